@@ -1,0 +1,107 @@
+"""Input checks shared by the layers and the evaluation functions.
+
+Each check either returns the input as a float64 tensor, ready to use, or raises one of the
+typed errors in `robustlqr.errors` with the argument's name in the message. The conversions
+are differentiable, so checked inputs keep their place in the autograd graph.
+"""
+
+import torch
+
+from robustlqr.errors import NonFiniteError, NotPositiveDefiniteError, ShapeError
+
+SYMMETRY_TOLERANCE = 1e-8
+
+
+def _first_bad_index(mask: torch.Tensor) -> str:
+    """Human-readable batch index of the first True entry of a batch-shaped mask."""
+    if mask.ndim == 0:
+        return ""
+    index = tuple(int(i) for i in torch.nonzero(mask)[0])
+    return f" (batch index {index})"
+
+
+def as_float64(name: str, value) -> torch.Tensor:
+    """`value` as a finite float64 tensor."""
+    if isinstance(value, torch.Tensor):
+        if not (value.is_floating_point() or value.dtype in (torch.int32, torch.int64)):
+            raise ShapeError(f"{name} must hold real numbers, got dtype {value.dtype}")
+        tensor = value.to(torch.float64)
+    else:
+        try:
+            tensor = torch.as_tensor(value, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError) as error:
+            raise ShapeError(f"{name} is not a numeric array: {error}") from None
+    if not torch.isfinite(tensor).all():
+        raise NonFiniteError(f"{name} contains NaN or infinity")
+    return tensor
+
+
+def matrix(name: str, value, rows: int | None = None, cols: int | None = None) -> torch.Tensor:
+    """`value` as a float64 tensor of shape (..., rows, cols); None accepts any size."""
+    tensor = as_float64(name, value)
+    if tensor.ndim < 2:
+        raise ShapeError(f"{name} must be a matrix (..., rows, cols), got shape {tuple(tensor.shape)}")
+    expected = (rows if rows is not None else tensor.shape[-2], cols if cols is not None else tensor.shape[-1])
+    if tuple(tensor.shape[-2:]) != expected:
+        raise ShapeError(
+            f"{name} must have shape (..., {expected[0]}, {expected[1]}), got {tuple(tensor.shape)}"
+        )
+    if 0 in tensor.shape[-2:]:
+        raise ShapeError(f"{name} must not be empty, got shape {tuple(tensor.shape)}")
+    return tensor
+
+
+def square_matrix(name: str, value, size: int | None = None) -> torch.Tensor:
+    tensor = matrix(name, value, size, size)
+    if tensor.shape[-1] != tensor.shape[-2]:
+        raise ShapeError(f"{name} must be square, got shape {tuple(tensor.shape)}")
+    return tensor
+
+
+def positive_definite(name: str, value, size: int | None = None) -> torch.Tensor:
+    """`value` as a symmetric positive definite (..., size, size) tensor, symmetrised.
+
+    Symmetry is required up to a relative tolerance; the returned matrix is (M + M^T) / 2,
+    so that gradients are symmetric too.
+    """
+    tensor = square_matrix(name, value, size)
+    asymmetry = (tensor - tensor.mT).abs().amax(dim=(-2, -1))
+    scale = tensor.abs().amax(dim=(-2, -1)).clamp_min(1.0)
+    not_symmetric = asymmetry > SYMMETRY_TOLERANCE * scale
+    if not_symmetric.any():
+        raise NotPositiveDefiniteError(f"{name} is not symmetric{_first_bad_index(not_symmetric)}")
+    symmetric = (tensor + tensor.mT) / 2
+    _, info = torch.linalg.cholesky_ex(symmetric.detach())
+    not_definite = info != 0
+    if not_definite.any():
+        raise NotPositiveDefiniteError(
+            f"{name} is not positive definite{_first_bad_index(not_definite)}"
+        )
+    return symmetric
+
+
+def positive_scalar(name: str, value) -> torch.Tensor:
+    """`value` as a float64 tensor of positive scalars (any batch shape, () for one)."""
+    tensor = as_float64(name, value)
+    not_positive = tensor <= 0
+    if not_positive.any():
+        raise NotPositiveDefiniteError(f"{name} must be positive{_first_bad_index(not_positive)}")
+    return tensor
+
+
+def batch_shape(**batched: tuple[torch.Tensor, int]) -> torch.Size:
+    """The broadcast batch shape of tensors given as name=(tensor, number of core dims)."""
+    shapes = {name: tensor.shape[: tensor.ndim - core] for name, (tensor, core) in batched.items()}
+    try:
+        return torch.broadcast_shapes(*shapes.values())
+    except RuntimeError:
+        listed = ", ".join(f"{name} {tuple(shape)}" for name, shape in shapes.items())
+        raise ShapeError(f"batch dimensions do not broadcast: {listed}") from None
+
+
+def system(A, B) -> tuple[torch.Tensor, torch.Tensor, int, int]:
+    """A (..., n, n) and B (..., n, m) as float64 tensors, with n and m."""
+    A = square_matrix("A", A)
+    n = A.shape[-1]
+    B = matrix("B", B, rows=n)
+    return A, B, n, B.shape[-1]

@@ -1,0 +1,45 @@
+"""Typed errors raised by the library.
+
+Every failure a caller can act on has its own class, so that the imitation engine and the
+service can tell bad input (a 4xx for a user) from a numerical failure (a fit that fails
+with a message) without parsing strings. All derive from `RobustLQRError`.
+"""
+
+
+class RobustLQRError(Exception):
+    """Base class of every error this library raises on purpose."""
+
+
+class ShapeError(RobustLQRError, ValueError):
+    """An input has the wrong number of dimensions or sizes that do not fit together."""
+
+
+class NonFiniteError(RobustLQRError, ValueError):
+    """An input holds NaN or infinity."""
+
+
+class NotPositiveDefiniteError(RobustLQRError, ValueError):
+    """A matrix that must be symmetric positive definite (Q, R, D) is not, or a scalar
+    that must be positive (sigma) is not."""
+
+
+class NotStabilizableError(RobustLQRError):
+    """No linear state feedback makes the closed loop stable, so no LQR gain exists."""
+
+
+class UnstableClosedLoopError(RobustLQRError):
+    """A computation needs a stable closed loop A + B K and the given one is not."""
+
+
+class SolverError(RobustLQRError):
+    """A numerical solver did not return a solution that passes its checks."""
+
+
+class InfeasibleError(SolverError):
+    """The optimisation problem has no feasible point; for the robust layer: no gain
+    guarantees a finite cost for every model in the uncertainty set."""
+
+
+class InaccurateSolutionError(SolverError):
+    """The solver stopped without reaching the required tolerance (its residuals are
+    reported in the message)."""

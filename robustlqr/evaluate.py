@@ -1,0 +1,213 @@
+"""How a gain behaves: stability, stationary cost, the robust certificate, sampled models, rollouts.
+
+Every function takes a gain K from any layer (u = K x), so gains learned in different ways are
+judged the same way. Unstable closed loops have infinite stationary cost: the functions return
++inf for them (a true value, not a failure), never NaN.
+"""
+
+import functools
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import torch
+
+from robustlqr import _checks
+from robustlqr.errors import InaccurateSolutionError
+from robustlqr.implicit import stein
+
+STABILITY_MARGIN = 1e-9
+CERTIFICATE_FEASIBILITY_TOLERANCE = 1e-7
+
+
+def _gain(K, n: int) -> torch.Tensor:
+    return _checks.matrix("K", K, cols=n)
+
+
+def spectral_radius(A, B, K) -> torch.Tensor:
+    """Spectral radius of the closed loop A + B K, shape (...)."""
+    A, B, n, m = _checks.system(A, B)
+    K = _checks.matrix("K", K, rows=m, cols=n)
+    return torch.linalg.eigvals(A + B @ K).abs().amax(dim=-1)
+
+
+def stationary_cost(A, B, K, Q, R, sigma=1.0) -> torch.Tensor:
+    """Average cost per step of u = K x on x' = A x + B u + w, w ~ N(0, sigma^2 I):
+
+        trace((Q + K^T R K) W),   W = (A + B K) W (A + B K)^T + sigma^2 I,
+
+    (+inf where the closed loop is unstable), differentiable where it is stable.
+    """
+    A, B, n, m = _checks.system(A, B)
+    K = _checks.matrix("K", K, rows=m, cols=n)
+    Q = _checks.positive_definite("Q", Q, n)
+    R = _checks.positive_definite("R", R, m)
+    sigma = _checks.positive_scalar("sigma", sigma)
+    batch = _checks.batch_shape(A=(A, 2), B=(B, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), sigma=(sigma, 0))
+    F = (A + B @ K).expand(*batch, n, n)
+    stable = torch.linalg.eigvals(F.detach()).abs().amax(dim=-1) < 1 - STABILITY_MARGIN
+    F_stable = torch.where(stable[..., None, None], F, torch.zeros_like(F))
+    noise = (sigma**2).expand(batch)[..., None, None] * torch.eye(n, dtype=F.dtype)
+    W = stein(F_stable, noise)
+    cost = ((Q + K.mT @ R @ K) * W).sum(dim=(-2, -1))
+    return torch.where(stable, cost, torch.full_like(cost, float("inf")))
+
+
+def uncertainty_set(A_bar, B_bar, D) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int, int]:
+    """Checked (A_bar, B_bar, D, n, m) of the set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I}."""
+    A_bar, B_bar, n, m = _checks.system(A_bar, B_bar)
+    D = _checks.positive_definite("D", D, n + m)
+    return A_bar, B_bar, D, n, m
+
+
+@functools.cache
+def _certificate_problem(n: int, m: int) -> cp.Problem:
+    """The robust SDP with K fixed (sigma = 1): Xi = [[W, W K^T], [K W, K W K^T]] is affine in
+    W once K is data, written with equalities so that the program is DPP (re-solved fast)."""
+    k = n + m
+    mu = cp.Parameter((n, k), name="mu")
+    D = cp.Parameter((k, k), name="D")
+    K = cp.Parameter((m, n), name="K")
+    Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
+    Xi = cp.Variable((k, k), symmetric=True)
+    S = cp.Variable((k, n))
+    lam = cp.Variable(nonneg=True)
+    W, Z, Y = Xi[:n, :n], Xi[:n, n:], Xi[n:, n:]
+    M = cp.bmat([[W - mu @ S - (lam + 1) * np.eye(n), S.T], [S, lam * D - Xi]])
+    constraints = [Z.T == K @ W, Y == K @ Z, S == Xi @ mu.T, (M + M.T) / 2 >> 0, W >> 0]
+    return cp.Problem(cp.Minimize(cp.trace(Q @ W) + cp.trace(R @ Y)), constraints)
+
+
+def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
+    """Certified bound on the stationary cost of the fixed gain K over every [A, B] in the set.
+
+    The optimal value of the robust SDP with K fixed (sigma^2 times the sigma = 1 value, which
+    is exact). +inf where the program is infeasible: then no quadratic certificate exists, and
+    the set may contain models that the gain does not stabilise. A certificate, not a layer:
+    the result carries no gradient. Shape (...).
+    """
+    A_bar, B_bar, D, n, m = uncertainty_set(A_bar, B_bar, D)
+    K = _checks.matrix("K", K, rows=m, cols=n)
+    Q = _checks.positive_definite("Q", Q, n)
+    R = _checks.positive_definite("R", R, m)
+    sigma = _checks.positive_scalar("sigma", sigma)
+    batch = _checks.batch_shape(
+        A_bar=(A_bar, 2), B_bar=(B_bar, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), D=(D, 2), sigma=(sigma, 0)
+    )
+    mu = torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1)
+    data = {
+        "mu": mu.detach().reshape(-1, n, n + m),
+        "D": D.detach().expand(*batch, n + m, n + m).reshape(-1, n + m, n + m),
+        "K": K.detach().expand(*batch, m, n).reshape(-1, m, n),
+        "Q": Q.detach().expand(*batch, n, n).reshape(-1, n, n),
+        "R": R.detach().expand(*batch, m, m).reshape(-1, m, m),
+    }
+    problem = _certificate_problem(n, m)
+    parameters = {p.name(): p for p in problem.parameters()}
+    bounds = []
+    for index in range(data["mu"].shape[0]):
+        for name, parameter in parameters.items():
+            parameter.value = data[name][index].numpy()
+        try:
+            problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as error:
+            raise InaccurateSolutionError(f"certificate SDP failed (batch element {index}): {error}") from None
+        if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            bounds.append(float("inf"))
+        elif problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and _certificate_is_feasible(problem):
+            bounds.append(problem.value)
+        else:
+            raise InaccurateSolutionError(
+                f"certificate SDP not solved to tolerance (batch element {index}): status {problem.status}"
+            )
+    unit = torch.tensor(bounds, dtype=torch.float64).reshape(batch)
+    return (sigma.detach() ** 2).expand(batch) * unit
+
+
+def _certificate_is_feasible(problem: cp.Problem) -> bool:
+    worst = max(np.max(np.abs(c.violation())) for c in problem.constraints)
+    return bool(worst <= CERTIFICATE_FEASIBILITY_TOLERANCE * max(1.0, abs(problem.value)))
+
+
+def sample_models(A_bar, B_bar, D, count: int, boundary: bool = False, generator=None):
+    """`count` models [A, B] from the set {X : (X^T - mu^T)^T D (X^T - mu^T) <= I}.
+
+    Each model is X^T = mu^T + D^{-1/2} F with F ((n+m) x n) a standard Gaussian matrix scaled
+    to spectral norm r, so F^T F <= r^2 I. boundary=False: r = U^{1/(n(n+m))}, U ~ Uniform(0, 1)
+    (more mass near the edge, as volume has); boundary=True: r = 1, models on the set's edge.
+    Unbatched A_bar, B_bar, D; returns A (count, n, n) and B (count, n, m).
+    """
+    A_bar, B_bar, D, n, m = uncertainty_set(A_bar, B_bar, D)
+    if A_bar.ndim != 2 or B_bar.ndim != 2 or D.ndim != 2:
+        raise _checks.ShapeError("sample_models takes one nominal model and one D (no batch)")
+    if count < 1:
+        raise _checks.ShapeError(f"count must be positive, got {count}")
+    F = torch.randn(count, n + m, n, dtype=torch.float64, generator=generator)
+    F = F / torch.linalg.matrix_norm(F, ord=2)[:, None, None]
+    if not boundary:
+        radius = torch.rand(count, dtype=torch.float64, generator=generator) ** (1.0 / (n * (n + m)))
+        F = radius[:, None, None] * F
+    eigenvalues, eigenvectors = torch.linalg.eigh(D)
+    D_inv_sqrt = eigenvectors @ torch.diag(eigenvalues.rsqrt()) @ eigenvectors.mT
+    X = torch.cat([A_bar, B_bar], dim=-1) + (D_inv_sqrt @ F).mT
+    return X[..., :n], X[..., n:]
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """states (..., T+1, n), actions (..., T, m), costs (..., T) with
+    costs[t] = x_t^T Q x_t + u_t^T R u_t."""
+
+    states: torch.Tensor
+    actions: torch.Tensor
+    costs: torch.Tensor
+
+
+def rollout(A, B, K, Q, R, x0, horizon: int, sigma=0.0, generator=None) -> Rollout:
+    """Simulate u_t = K x_t on x_{t+1} = A x_t + B u_t + sigma w_t, w_t ~ N(0, I).
+
+    A, B may carry a batch of models (e.g. from `sample_models`) and x0 (..., n) a batch of
+    initial states; they broadcast. sigma = 0 gives the noise-free rollout. Differentiable.
+    """
+    A, B, n, m = _checks.system(A, B)
+    K = _checks.matrix("K", K, rows=m, cols=n)
+    Q = _checks.positive_definite("Q", Q, n)
+    R = _checks.positive_definite("R", R, m)
+    x0 = _checks.as_float64("x0", x0)
+    sigma = _checks.as_float64("sigma", sigma)
+    if x0.ndim < 1 or x0.shape[-1] != n:
+        raise _checks.ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}")
+    if bool((sigma < 0).any()):
+        raise _checks.NotPositiveDefiniteError("sigma must be non-negative")
+    batch = _checks.batch_shape(A=(A, 2), B=(B, 2), K=(K, 2), x0=(x0, 1), sigma=(sigma, 0))
+    closed_loop = A + B @ K
+    x = x0.expand(*batch, n)
+    states, actions, costs = [x], [], []
+    for _ in range(horizon):
+        u = (K @ x[..., None])[..., 0]
+        costs.append((x * (Q @ x[..., None])[..., 0]).sum(-1) + (u * (R @ u[..., None])[..., 0]).sum(-1))
+        noise = torch.randn(*batch, n, dtype=torch.float64, generator=generator)
+        x = (closed_loop @ x[..., None])[..., 0] + sigma[..., None] * noise
+        actions.append(u)
+        states.append(x)
+    return Rollout(torch.stack(states, -2), torch.stack(actions, -2), torch.stack(costs, -1))
+
+
+@dataclass(frozen=True)
+class SampledWorstCase:
+    """The stationary costs of a gain on sampled models; `worst` is their maximum."""
+
+    worst: torch.Tensor
+    costs: torch.Tensor
+    A: torch.Tensor
+    B: torch.Tensor
+
+
+def sampled_worst_case(A_bar, B_bar, K, Q, R, D, sigma, count: int, generator=None) -> SampledWorstCase:
+    """Stationary cost of K on `count` models from the set, half inside and half on the edge."""
+    inside = sample_models(A_bar, B_bar, D, count - count // 2, boundary=False, generator=generator)
+    edge = sample_models(A_bar, B_bar, D, count // 2, boundary=True, generator=generator) if count > 1 else None
+    A = torch.cat([inside[0], edge[0]]) if edge else inside[0]
+    B = torch.cat([inside[1], edge[1]]) if edge else inside[1]
+    costs = stationary_cost(A, B, K, Q, R, sigma)
+    return SampledWorstCase(worst=costs.max(), costs=costs, A=A, B=B)

@@ -1,0 +1,101 @@
+"""Implicit differentiation of matrix fixed points X* = T(X*, theta).
+
+Both exact solvers in this library compute such a fixed point: the discrete Lyapunov (Stein)
+equation X = F X F^T + C and the discrete algebraic Riccati equation P = Ric(P; A, B, Q, R).
+In both, the derivative of T with respect to X at the solution is a congruence,
+
+    dT/dX [dX] = M^T dX M,        M stable (spectral radius < 1),
+
+with M = F^T for Stein and M = A + B K (the optimal closed loop) for Riccati. So the
+implicit function theorem gives the vector-Jacobian product in one generic form: for an
+incoming gradient Xbar, solve the adjoint Stein equation S = M S M^T + Xbar and pull S back
+through T's dependence on theta with ordinary autograd. The solver itself is never unrolled.
+"""
+
+from collections.abc import Callable
+
+import torch
+
+from robustlqr.errors import UnstableClosedLoopError
+
+MAX_DOUBLING_STEPS = 64
+DOUBLING_TOLERANCE = 1e-15
+
+
+def stein_doubling(F: torch.Tensor, C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Solve X = F X F^T + C by doubling, X = sum_k F^k C F^kT, summed 2^j terms at a time.
+
+    Returns X and a boolean mask over the batch, True where the series converged (which it
+    does iff the spectral radius of F is below one). No autograd: see `stein`.
+    """
+    X, F_power = C.clone(), F.clone()
+    converged = torch.zeros(C.shape[:-2], dtype=torch.bool)
+    for _ in range(MAX_DOUBLING_STEPS):
+        increment = F_power @ X @ F_power.mT
+        X = X + increment
+        F_power = F_power @ F_power
+        size = X.abs().amax(dim=(-2, -1))
+        converged = increment.abs().amax(dim=(-2, -1)) <= DOUBLING_TOLERANCE * size
+        if bool(converged.all()) or not bool(torch.isfinite(size).all()):
+            break
+    return X, converged & torch.isfinite(X).all(dim=-1).all(dim=-1)
+
+
+class _FixedPoint(torch.autograd.Function):
+    """X* with X* = T(X*, *theta), differentiated implicitly (see the module docstring)."""
+
+    @staticmethod
+    def forward(ctx, solve, fixed_point_map, contraction, *theta):
+        X = solve(*theta)
+        ctx.fixed_point_map, ctx.contraction = fixed_point_map, contraction
+        ctx.save_for_backward(X, *theta)
+        return X
+
+    @staticmethod
+    def backward(ctx, X_bar):
+        X, *theta = ctx.saved_tensors
+        M = ctx.contraction(X, *theta)
+        S, converged = stein_doubling(M, X_bar)
+        if not bool(converged.all()):
+            raise UnstableClosedLoopError(
+                "adjoint Stein equation diverged: the fixed point's linearisation is not stable"
+            )
+        with torch.enable_grad():
+            theta = [t.detach().requires_grad_(t.requires_grad) for t in theta]
+            T = ctx.fixed_point_map(X.detach(), *theta)
+            wanted = [t for t in theta if t.requires_grad]
+            grads = iter(torch.autograd.grad(T, wanted, S, allow_unused=True)) if wanted else iter(())
+        theta_bar = [next(grads) if t.requires_grad else None for t in theta]
+        return (None, None, None, *theta_bar)
+
+
+def fixed_point(
+    solve: Callable[..., torch.Tensor],
+    fixed_point_map: Callable[..., torch.Tensor],
+    contraction: Callable[..., torch.Tensor],
+    *theta: torch.Tensor,
+) -> torch.Tensor:
+    """X = solve(*theta), differentiable in theta, where the solution satisfies
+
+        fixed_point_map(X, *theta) == X,
+        d fixed_point_map / dX [dX] == M^T dX M  with  M = contraction(X, *theta).
+
+    `solve` runs without autograd; gradients come from `fixed_point_map` alone.
+    """
+    return _FixedPoint.apply(solve, fixed_point_map, contraction, *theta)
+
+
+def _stein_map(X: torch.Tensor, F: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
+    return F @ X @ F.mT + C
+
+
+def _solve_stein(F: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
+    X, converged = stein_doubling(F, C)
+    if not bool(converged.all()):
+        raise UnstableClosedLoopError("the Stein equation X = F X F^T + C needs F stable")
+    return X
+
+
+def stein(F: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
+    """The solution of X = F X F^T + C (F stable), differentiable in F and C."""
+    return fixed_point(_solve_stein, _stein_map, lambda X, F, C: F.mT, F, C)

@@ -1,0 +1,254 @@
+"""The paper's SDP layers, LMI-LQR and LMI-Robust-LQR, solved and differentiated by cvxpylayers.
+
+Solver choice: Clarabel (an interior-point method) through diffcp, derivatives in diffcp's
+`dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`). Measured on a
+2-core machine (notes, section 3, and `python -m benchmarks.layers`):
+
+- SCS, cvxpylayers' default, with the default `lsqr` derivative: directional derivatives of the
+  robust cost 30 % off, derivatives of K with the wrong sign; the robust layer takes about 6 s
+  forward on a batch of 128. SCS's tolerance (1e-4) caps the accuracy of everything downstream.
+- `mode="dense"` solves the derivative's linear system exactly: gradients agree with central
+  finite differences (the tests check 1e-4 relative); it is what lsqr only approximates.
+- Clarabel converges to 1e-10 in tens of iterations and is about 10 times faster than SCS here,
+  but diffcp 1.1.9 scrambles its duals for PSD cones of size >= 4, which both layers have.
+  `_clarabel_fix` detects that by behaviour and corrects it; a diffcp without the bug is left
+  alone. The tests keep a comparison that the uncorrected and the default settings fail.
+
+`mode` is passed only when a gradient is needed: diffcp's solve-only path hands unknown keys to
+the cone solver, which rejects `mode`.
+
+Clarabel reports no status through cvxpylayers, so each solution is checked here: constraint
+residuals, and a bound against the exact DARE (the nominal LQR cost is a lower bound on the
+robust cost; P of LMI-LQR must solve the DARE). A solution that fails is solved again by cvxpy
+alone to read the solver's status, which decides between `InfeasibleError` and
+`InaccurateSolutionError`.
+
+sigma is factored out of the robust program, exactly: Xi and lambda scale with sigma^2 and K
+does not depend on sigma, so the SDP is solved for sigma = 1 and scaled after (exact gradients,
+dK/dsigma = 0, and no conditioning loss for small sigma).
+"""
+
+import functools
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import torch
+from cvxpylayers.torch import CvxpyLayer
+
+from robustlqr import _checks
+from robustlqr.errors import InaccurateSolutionError, InfeasibleError
+from robustlqr.layers import _clarabel_fix, _refinement
+from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, lqr_gain
+
+CLARABEL_FIX_APPLIED = _clarabel_fix.apply()
+_refinement.install()
+
+SOLVER_ARGS = {
+    "solve_method": "Clarabel",
+    "tol_gap_abs": 1e-14,
+    "tol_gap_rel": 1e-14,
+    "tol_feas": 1e-14,
+    "max_iter": 200,
+}
+GRADIENT_ARGS = {"mode": "dense"}
+LMI_LQR_RESIDUAL_TOLERANCE = 1e-6
+ROBUST_FEASIBILITY_TOLERANCE = 1e-7
+NOMINAL_BOUND_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class RobustLQRSolution:
+    """LMI-Robust-LQR solution, u = K x.
+
+    K (..., m, n); W (..., n, n) the worst-case stationary state covariance bound; Xi
+    (..., n+m, n+m) = [[W, W K^T], [K W, K W K^T]]; lam (...) the S-lemma multiplier;
+    cost (...) = trace(blkdiag(Q, R) Xi), the bound on the stationary average cost per step
+    that holds for every [A, B] in the uncertainty set.
+    """
+
+    K: torch.Tensor
+    W: torch.Tensor
+    Xi: torch.Tensor
+    lam: torch.Tensor
+    cost: torch.Tensor
+
+
+def _solve_args(inputs: list[torch.Tensor]) -> dict:
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
+    return {**SOLVER_ARGS, **GRADIENT_ARGS} if needs_grad else dict(SOLVER_ARGS)
+
+
+def _flat(tensor: torch.Tensor, batch: torch.Size, core: int) -> torch.Tensor:
+    """Broadcast to the batch and flatten the batch into one dimension, as cvxpylayers wants."""
+    shape = tensor.shape[tensor.ndim - core :]
+    return tensor.expand(*batch, *shape).reshape(-1, *shape)
+
+
+def _status_of(problem: cp.Problem, values: dict) -> str:
+    for parameter in problem.parameters():
+        parameter.value = values[parameter.name()]
+    try:
+        problem.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as error:
+        return f"solver error ({error})"
+    return problem.status
+
+
+def _raise_for(problem, values, index, what: str):
+    """Raise the typed error for a solution at flat batch `index` that failed its checks."""
+    status = _status_of(problem, values)
+    where = f" (batch element {index})"
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        raise InfeasibleError(f"{what}: the SDP is infeasible{where}")
+    raise InaccurateSolutionError(f"{what}: the SDP was not solved to tolerance{where}, status {status}")
+
+
+# --- LMI-LQR ---------------------------------------------------------------------------------
+
+
+@functools.cache
+def _lmi_lqr_layer(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
+    """max trace(P) s.t. [[R + B^T P B, B^T P A], [A^T P B, A^T P A + Q - P]] >= 0, P >= 0,
+    in DPP form with S1 = P B and S2 = P A."""
+    A, B = cp.Parameter((n, n), name="A"), cp.Parameter((n, m), name="B")
+    Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
+    P = cp.Variable((n, n), symmetric=True)
+    S1, S2 = cp.Variable((n, m)), cp.Variable((n, n))
+    M = cp.bmat([[R + B.T @ S1, B.T @ S2], [S2.T @ B, A.T @ S2 + Q - P]])
+    constraints = [S1 == P @ B, S2 == P @ A, (M + M.T) / 2 >> 0, P >> 0]
+    problem = cp.Problem(cp.Maximize(cp.trace(P)), constraints)
+    return CvxpyLayer(problem, parameters=[A, B, Q, R], variables=[P]), problem
+
+
+def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
+    """The paper's LMI-LQR layer: P from the SDP, K and cost as in `dare_lqr` (which it must
+    agree with). Same arguments and batching as `dare_lqr`."""
+    A, B, n, m = _checks.system(A, B)
+    Q = _checks.positive_definite("Q", Q, n)
+    R = _checks.positive_definite("R", R, m)
+    sigma = _checks.positive_scalar("sigma", sigma)
+    batch = _checks.batch_shape(A=(A, 2), B=(B, 2), Q=(Q, 2), R=(R, 2), sigma=(sigma, 0))
+    inputs = [_flat(A, batch, 2), _flat(B, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)]
+    layer, problem = _lmi_lqr_layer(n, m)
+    (P,) = layer(*inputs, solver_args=_solve_args(inputs))
+    P = (P + P.mT) / 2
+    residual = dare_residual(P.detach(), *(t.detach() for t in inputs))
+    bad = ~(residual <= LMI_LQR_RESIDUAL_TOLERANCE)
+    if bool(bad.any()):
+        index = int(torch.nonzero(bad)[0])
+        values = {name: t[index].detach().numpy() for name, t in zip("ABQR", inputs)}
+        _raise_for(problem, values, index, f"LMI-LQR (DARE residual {float(residual[index]):.1e})")
+    A_, B_, _, R_ = inputs
+    P = P.reshape(*batch, n, n)
+    K = lqr_gain(P, A_.reshape(*batch, n, n), B_.reshape(*batch, n, m), R_.reshape(*batch, m, m))
+    cost = sigma**2 * P.diagonal(dim1=-2, dim2=-1).sum(-1)
+    return LQRSolution(K=K, P=P, cost=cost)
+
+
+# --- LMI-Robust-LQR --------------------------------------------------------------------------
+
+
+@functools.cache
+def _robust_layer(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
+    """The corrected robust SDP of the notes (erratum: the - lambda I term), for sigma = 1.
+
+    min trace(blkdiag(Q, R) Xi) s.t.
+        [[W - mu Xi mu^T - (lambda + 1) I, mu Xi], [Xi mu^T, lambda D - Xi]] >= 0,
+        Xi >= 0, lambda >= 0,
+    where the paper's leading [[I, sigma I], [sigma I, .]] block is eliminated by its Schur
+    complement (exact: it subtracts sigma^2 I = I), and S = Xi mu^T makes the program DPP.
+    """
+    k = n + m
+    mu = cp.Parameter((n, k), name="mu")
+    D = cp.Parameter((k, k), name="D")
+    Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
+    Xi = cp.Variable((k, k), PSD=True)
+    S = cp.Variable((k, n))
+    lam = cp.Variable(nonneg=True)
+    W = Xi[:n, :n]
+    M = cp.bmat([[W - mu @ S - (lam + 1) * np.eye(n), S.T], [S, lam * D - Xi]])
+    constraints = [S == Xi @ mu.T, (M + M.T) / 2 >> 0]
+    objective = cp.Minimize(cp.trace(Q @ W) + cp.trace(R @ Xi[n:, n:]))
+    problem = cp.Problem(objective, constraints)
+    return CvxpyLayer(problem, parameters=[mu, D, Q, R], variables=[Xi, lam]), problem
+
+
+def robust_lmi_matrix(mu, D, Xi, lam, sigma) -> torch.Tensor:
+    """The robust LMI's matrix (after the Schur complement), PSD at a feasible point."""
+    n = mu.shape[-2]
+    eye = torch.eye(n, dtype=mu.dtype)
+    W = Xi[..., :n, :n]
+    shift = (lam + sigma**2)[..., None, None] * eye
+    top = torch.cat([W - mu @ Xi @ mu.mT - shift, mu @ Xi], dim=-1)
+    bottom = torch.cat([Xi @ mu.mT, lam[..., None, None] * D - Xi], dim=-1)
+    return torch.cat([top, bottom], dim=-2)
+
+
+def _min_eigenvalue_relative(M: torch.Tensor) -> torch.Tensor:
+    M = (M + M.mT) / 2
+    return torch.linalg.eigvalsh(M)[..., 0] / M.abs().amax(dim=(-2, -1)).clamp_min(1e-300)
+
+
+def robust_lqr(A_bar, B_bar, Q, R, D, sigma) -> RobustLQRSolution:
+    """The LMI-Robust-LQR layer for the set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I}.
+
+    A_bar (..., n, n), B_bar (..., n, m), Q (..., n, n) > 0, R (..., m, m) > 0,
+    D (..., n+m, n+m) > 0, sigma (...) > 0, broadcast over leading batch dimensions and
+    differentiable in all of them.
+    """
+    A_bar, B_bar, n, m = _checks.system(A_bar, B_bar)
+    Q = _checks.positive_definite("Q", Q, n)
+    R = _checks.positive_definite("R", R, m)
+    D = _checks.positive_definite("D", D, n + m)
+    sigma = _checks.positive_scalar("sigma", sigma)
+    batch = _checks.batch_shape(
+        A_bar=(A_bar, 2), B_bar=(B_bar, 2), Q=(Q, 2), R=(R, 2), D=(D, 2), sigma=(sigma, 0)
+    )
+    with torch.no_grad():
+        nominal_cost = dare_lqr(A_bar, B_bar, Q, R, 1.0).cost.expand(batch).reshape(-1)
+    mu = _flat(torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1), batch, 2)
+    inputs = [mu, _flat(D, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)]
+    layer, problem = _robust_layer(n, m)
+    Xi, lam = layer(*inputs, solver_args=_solve_args(inputs))
+    Xi = (Xi + Xi.mT) / 2
+    unit_cost = (inputs[2] * Xi[:, :n, :n]).sum((-2, -1)) + (inputs[3] * Xi[:, n:, n:]).sum((-2, -1))
+    _check_robust_solution(problem, inputs, Xi.detach(), lam.detach(), unit_cost.detach(), nominal_cost)
+
+    sigma2 = (sigma**2).expand(batch).reshape(-1)
+    Xi = sigma2[:, None, None] * Xi
+    lam = sigma2 * lam
+    W, Z = Xi[:, :n, :n], Xi[:, :n, n:]
+    K = torch.linalg.solve(W, Z).mT
+    cost = sigma2 * unit_cost
+    return RobustLQRSolution(
+        K=K.reshape(*batch, m, n),
+        W=W.reshape(*batch, n, n),
+        Xi=Xi.reshape(*batch, n + m, n + m),
+        lam=lam.reshape(batch),
+        cost=cost.reshape(batch),
+    )
+
+
+def _check_robust_solution(problem, inputs, Xi, lam, unit_cost, nominal_cost):
+    """Feasibility (LMI, Xi, lambda, W > 0) and the nominal lower bound, per batch element."""
+    mu, D, _, _ = inputs
+    n = mu.shape[-2]
+    lmi = _min_eigenvalue_relative(robust_lmi_matrix(mu, D, Xi, lam, torch.ones_like(lam)))
+    xi = _min_eigenvalue_relative(Xi)
+    w = _min_eigenvalue_relative(Xi[:, :n, :n])
+    tol = ROBUST_FEASIBILITY_TOLERANCE
+    checks = {
+        "LMI residual": lmi >= -tol,
+        "Xi >= 0": xi >= -tol,
+        "lambda >= 0": lam >= -tol,
+        "W > 0": w > tol,
+        "bound >= nominal LQR cost": unit_cost >= nominal_cost * (1 - NOMINAL_BOUND_TOLERANCE),
+    }
+    for what, ok in checks.items():
+        ok = ok & torch.isfinite(Xi).all(dim=-1).all(dim=-1) & torch.isfinite(lam)
+        if not bool(ok.all()):
+            index = int(torch.nonzero(~ok)[0])
+            values = {name: t[index].numpy() for name, t in zip(("mu", "D", "Q", "R"), inputs)}
+            values = {k: v.detach() if isinstance(v, torch.Tensor) else v for k, v in values.items()}
+            _raise_for(problem, values, index, f"LMI-Robust-LQR ({what} failed)")

@@ -1,0 +1,127 @@
+"""Learnable parameters with sound parameterisations, and the module that feeds them to a layer.
+
+- `PositiveDefinite`: S = L L^T with L lower triangular and a positive (exp) diagonal (full), or
+  S = diag(exp(v)) (diagonal). Always symmetric positive definite, for any raw values.
+- `PositiveScalar`: s = exp(v) > 0.
+- `Unconstrained`: a plain matrix (A_bar, B_bar).
+- `Known`: a fixed value held as a buffer, so known and learned parameters read the same way.
+
+Each is initialised from a given value and returns it, exactly, before the first step.
+"""
+
+import torch
+from torch import nn
+
+from robustlqr import _checks
+from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
+
+
+class Known(nn.Module):
+    def __init__(self, value):
+        super().__init__()
+        self.register_buffer("value", _checks.as_float64("value", value).clone())
+
+    def forward(self) -> torch.Tensor:
+        return self.value
+
+
+class Unconstrained(nn.Module):
+    def __init__(self, value):
+        super().__init__()
+        self.value = nn.Parameter(_checks.as_float64("value", value).clone())
+
+    def forward(self) -> torch.Tensor:
+        return self.value
+
+
+class PositiveScalar(nn.Module):
+    def __init__(self, value):
+        super().__init__()
+        self.log_value = nn.Parameter(_checks.positive_scalar("value", value).log())
+
+    def forward(self) -> torch.Tensor:
+        return self.log_value.exp()
+
+
+class PositiveDefinite(nn.Module):
+    """A symmetric positive definite matrix; structure "full" (Cholesky) or "diagonal"."""
+
+    def __init__(self, value, structure: str = "full"):
+        super().__init__()
+        value = _checks.positive_definite("value", value)
+        if structure == "diagonal":
+            off_diagonal = value - torch.diag_embed(value.diagonal(dim1=-2, dim2=-1))
+            if bool((off_diagonal != 0).any()):
+                raise _checks.ShapeError("a diagonal parameter needs a diagonal initial value")
+            self.log_diagonal = nn.Parameter(value.diagonal(dim1=-2, dim2=-1).log())
+        elif structure == "full":
+            L = torch.linalg.cholesky(value)
+            self.log_diagonal = nn.Parameter(L.diagonal(dim1=-2, dim2=-1).log())
+            self.strict_lower = nn.Parameter(L.tril(-1))
+        else:
+            raise ValueError(f"structure must be 'full' or 'diagonal', got {structure!r}")
+        self.structure = structure
+
+    def forward(self) -> torch.Tensor:
+        diagonal = torch.diag_embed(self.log_diagonal.exp())
+        if self.structure == "diagonal":
+            return diagonal
+        L = self.strict_lower.tril(-1) + diagonal
+        return L @ L.mT
+
+
+PARAMETER_NAMES = ("A_bar", "B_bar", "Q", "R", "D", "sigma")
+LAYERS = ("dare", "lmi", "robust", "finite_horizon")
+
+
+class LQRParameters(nn.Module):
+    """The parameters of an LQR layer, each known (fixed) or learned.
+
+    `learn` names the learned ones among A_bar, B_bar, Q, R, D, sigma; the rest are known.
+    D (needed by the robust layer only) is "diagonal" or "full" by `D_structure`.
+    Calling the module solves `layer` on the current values.
+    """
+
+    def __init__(self, A_bar, B_bar, Q, R, D=None, sigma=1.0, learn=(), D_structure="diagonal"):
+        super().__init__()
+        unknown = set(learn) - set(PARAMETER_NAMES)
+        if unknown:
+            raise ValueError(f"unknown parameters to learn: {sorted(unknown)}")
+        if D is None and "D" in learn:
+            raise ValueError("D is learned but has no initial value")
+        initial = {"A_bar": A_bar, "B_bar": B_bar, "Q": Q, "R": R, "D": D, "sigma": sigma}
+        learned = {
+            "A_bar": Unconstrained,
+            "B_bar": Unconstrained,
+            "Q": PositiveDefinite,
+            "R": PositiveDefinite,
+            "D": lambda value: PositiveDefinite(value, D_structure),
+            "sigma": PositiveScalar,
+        }
+        self.parameters_by_name = nn.ModuleDict(
+            {
+                name: learned[name](value) if name in learn else Known(value)
+                for name, value in initial.items()
+                if value is not None
+            }
+        )
+        self.learn = frozenset(learn)
+
+    def values(self) -> dict[str, torch.Tensor]:
+        return {name: parameter() for name, parameter in self.parameters_by_name.items()}
+
+    def forward(self, layer: str, x0=None, horizon: int | None = None):
+        v = self.values()
+        if layer == "dare":
+            return dare_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
+        if layer == "lmi":
+            return lmi_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
+        if layer == "robust":
+            if "D" not in v:
+                raise ValueError("the robust layer needs D")
+            return robust_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"])
+        if layer == "finite_horizon":
+            if x0 is None or horizon is None:
+                raise ValueError("the finite-horizon layer needs x0 and horizon")
+            return finite_horizon_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], x0, horizon)
+        raise ValueError(f"layer must be one of {LAYERS}, got {layer!r}")
