@@ -41,7 +41,10 @@ def matrix(name: str, value, rows: int | None = None, cols: int | None = None) -
     tensor = as_float64(name, value)
     if tensor.ndim < 2:
         raise ShapeError(f"{name} must be a matrix (..., rows, cols), got shape {tuple(tensor.shape)}")
-    expected = (rows if rows is not None else tensor.shape[-2], cols if cols is not None else tensor.shape[-1])
+    expected = (
+        rows if rows is not None else tensor.shape[-2],
+        cols if cols is not None else tensor.shape[-1],
+    )
     if tuple(tensor.shape[-2:]) != expected:
         raise ShapeError(
             f"{name} must have shape (..., {expected[0]}, {expected[1]}), got {tuple(tensor.shape)}"
@@ -74,9 +77,7 @@ def positive_definite(name: str, value, size: int | None = None) -> torch.Tensor
     _, info = torch.linalg.cholesky_ex(symmetric.detach())
     not_definite = info != 0
     if not_definite.any():
-        raise NotPositiveDefiniteError(
-            f"{name} is not positive definite{_first_bad_index(not_definite)}"
-        )
+        raise NotPositiveDefiniteError(f"{name} is not positive definite{_first_bad_index(not_definite)}")
     return symmetric
 
 

@@ -111,7 +111,9 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
         try:
             problem.solve(solver=cp.CLARABEL)
         except cp.error.SolverError as error:
-            raise InaccurateSolutionError(f"certificate SDP failed (batch element {index}): {error}") from None
+            raise InaccurateSolutionError(
+                f"certificate SDP failed (batch element {index}): {error}"
+            ) from None
         if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             bounds.append(float("inf"))
         elif problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and _certificate_is_feasible(problem):
@@ -206,7 +208,9 @@ class SampledWorstCase:
 def sampled_worst_case(A_bar, B_bar, K, Q, R, D, sigma, count: int, generator=None) -> SampledWorstCase:
     """Stationary cost of K on `count` models from the set, half inside and half on the edge."""
     inside = sample_models(A_bar, B_bar, D, count - count // 2, boundary=False, generator=generator)
-    edge = sample_models(A_bar, B_bar, D, count // 2, boundary=True, generator=generator) if count > 1 else None
+    edge = (
+        sample_models(A_bar, B_bar, D, count // 2, boundary=True, generator=generator) if count > 1 else None
+    )
     A = torch.cat([inside[0], edge[0]]) if edge else inside[0]
     B = torch.cat([inside[1], edge[1]]) if edge else inside[1]
     costs = stationary_cost(A, B, K, Q, R, sigma)

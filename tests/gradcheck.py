@@ -27,11 +27,13 @@ def directional_errors(fn, inputs: dict, directions: dict, h: float, reference_f
         rows = []
         for entry in flat:
             grads = torch.autograd.grad(entry, list(leaves.values()), retain_graph=True, allow_unused=True)
-            rows.append({k: g for k, g in zip(leaves, grads)})
+            rows.append({k: g for k, g in zip(leaves, grads, strict=True)})
         for in_name in directions:
             jv = torch.stack(
                 [
-                    (row[in_name] * directions[in_name]).sum() if row[in_name] is not None else torch.zeros((), dtype=flat.dtype)
+                    (row[in_name] * directions[in_name]).sum()
+                    if row[in_name] is not None
+                    else torch.zeros((), dtype=flat.dtype)
                     for row in rows
                 ]
             )

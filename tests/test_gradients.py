@@ -41,26 +41,47 @@ def robust_outputs(A_bar, B_bar, Q, R, D, sigma):
 
 def nominal_problem(n, m, seed):
     A, B = random_system(n, m, seed)
-    return {"A": A, "B": B, "Q": spd(n, seed + 1), "R": spd(m, seed + 2), "sigma": torch.tensor(0.3, dtype=F64)}
+    return {
+        "A": A,
+        "B": B,
+        "Q": spd(n, seed + 1),
+        "R": spd(m, seed + 2),
+        "sigma": torch.tensor(0.3, dtype=F64),
+    }
 
 
 def robust_problem(n, m, seed, full_D=False):
     A, B = stable_system(n, m, seed)
     g = torch.Generator().manual_seed(seed)
-    D = spd(n + m, seed + 3, 40.0, 80.0) if full_D else torch.diag(40 + 40 * torch.rand(n + m, dtype=F64, generator=g))
-    return {"A_bar": A, "B_bar": B, "Q": spd(n, seed + 1), "R": spd(m, seed + 2), "D": D, "sigma": torch.tensor(0.1, dtype=F64)}
+    D = (
+        spd(n + m, seed + 3, 40.0, 80.0)
+        if full_D
+        else torch.diag(40 + 40 * torch.rand(n + m, dtype=F64, generator=g))
+    )
+    return {
+        "A_bar": A,
+        "B_bar": B,
+        "Q": spd(n, seed + 1),
+        "R": spd(m, seed + 2),
+        "D": D,
+        "sigma": torch.tensor(0.1, dtype=F64),
+    }
 
 
 @pytest.mark.parametrize("n,m", SIZES)
 def test_dare_lqr_gradients(n, m):
     inputs = nominal_problem(n, m, seed=10 * n + m)
-    assert_gradients_match(f"dare_lqr n={n} m={m}", lqr_outputs(dare_lqr), inputs, directions_for(inputs, 1), 1e-4, TOLERANCE)
+    assert_gradients_match(
+        f"dare_lqr n={n} m={m}", lqr_outputs(dare_lqr), inputs, directions_for(inputs, 1), 1e-4, TOLERANCE
+    )
 
 
 @pytest.mark.parametrize("n,m", SIZES)
 def test_lmi_lqr_gradients(n, m):
     inputs = nominal_problem(n, m, seed=10 * n + m)
-    assert_gradients_match(f"lmi_lqr n={n} m={m}", lqr_outputs(lmi_lqr), inputs, directions_for(inputs, 2), 1e-4, TOLERANCE)
+    assert_gradients_match(
+        f"lmi_lqr n={n} m={m}", lqr_outputs(lmi_lqr), inputs, directions_for(inputs, 2), 1e-4, TOLERANCE
+    )
 
 
 @pytest.mark.parametrize("n,m,full_D", [(2, 1, False), (3, 3, False), (4, 2, False), (3, 3, True)])
@@ -78,9 +99,16 @@ def test_finite_horizon_lqr_gradients(n, m):
 
     def fn(A, B, Q, R, x0):
         solution = finite_horizon_lqr(A, B, Q, R, x0, horizon=6)
-        return {"cost": solution.cost, "K": solution.K, "states": solution.states, "actions": solution.actions}
+        return {
+            "cost": solution.cost,
+            "K": solution.K,
+            "states": solution.states,
+            "actions": solution.actions,
+        }
 
-    assert_gradients_match(f"finite_horizon_lqr n={n} m={m}", fn, inputs, directions_for(inputs, 4), 1e-4, TOLERANCE)
+    assert_gradients_match(
+        f"finite_horizon_lqr n={n} m={m}", fn, inputs, directions_for(inputs, 4), 1e-4, TOLERANCE
+    )
 
 
 def test_stationary_cost_gradients():
@@ -115,7 +143,9 @@ def test_default_cvxpylayers_settings_give_wrong_robust_gradients():
     """Guards the solver choice: SCS with the lsqr derivative (cvxpylayers' defaults) misses the
     true derivative of K by far more than the tolerance that the chosen settings meet."""
     inputs = robust_problem(3, 3, seed=33)
-    errors = directional_errors(_robust_outputs_through({}), inputs, directions_for(inputs, 3), 1e-3, robust_outputs)
+    errors = directional_errors(
+        _robust_outputs_through({}), inputs, directions_for(inputs, 3), 1e-3, robust_outputs
+    )
     worst_K = max(error for (_, out), error in errors.items() if out == "K")
     assert worst_K > 10 * TOLERANCE
 

@@ -94,7 +94,9 @@ def test_the_papers_printed_sdp_is_no_bound(generator):
     models in the set; the corrected layer's bound holds on the same models."""
     A, B = stable_system(2, 1, seed=7)
     D, sigma = 2000.0 * eye(3), 0.5
-    printed_cost, printed_K = printed_robust_sdp(A.numpy(), B.numpy(), eye(2).numpy(), eye(1).numpy(), D.numpy(), sigma)
+    printed_cost, printed_K = printed_robust_sdp(
+        A.numpy(), B.numpy(), eye(2).numpy(), eye(1).numpy(), D.numpy(), sigma
+    )
     nominal = dare_lqr(A, B, eye(2), eye(1), sigma)
     assert printed_cost == pytest.approx(float(nominal.cost), rel=1e-4)
     printed_K = torch.as_tensor(printed_K)

@@ -12,10 +12,11 @@ solution (x, y, s) is the zero of the residual map of the homogeneous embedding,
 
     N(z) = Q Pi(z) - Pi(z) + z = 0,   z = (x, y - s, 1),
 
-and diffcp builds N's Jacobian M (`_diffcp.M_dense`) to differentiate. Gauss-Newton steps
-in (x, y - s) with the last entry held at 1 converge quadratically at a regular solution (the same condition under
-which the derivative exists); a step is kept only if it lowers |N|, so refinement never makes a
-solution worse. Measured: |N| from 6e-8 to 1e-14 in one or two steps, K noise from 1e-6 to 3e-13.
+and diffcp builds N's Jacobian M (`_diffcp.M_dense`) to differentiate. Gauss-Newton steps in
+(x, y - s), the last entry held at 1, converge quadratically at a regular solution (the same
+condition under which the derivative exists); a step is kept only if it lowers |N|, so
+refinement never makes a solution worse. Measured: |N| from 6e-8 to 1e-14 in one or two steps,
+K noise (spread under 1e-11 perturbations of R) from 1e-6 to 3e-13.
 
 Installed by wrapping `diffcp.cone_program.solve_internal`, for solve_method "Clarabel" only
 (the solver the layers use); other solvers' results pass through unchanged.

@@ -37,9 +37,9 @@ import torch
 from cvxpylayers.torch import CvxpyLayer
 
 from robustlqr import _checks
-from robustlqr.errors import InaccurateSolutionError, InfeasibleError
+from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NotStabilizableError
 from robustlqr.layers import _clarabel_fix, _refinement
-from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, lqr_gain
+from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, is_stabilisable, lqr_gain
 
 CLARABEL_FIX_APPLIED = _clarabel_fix.apply()
 _refinement.install()
@@ -137,7 +137,11 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
     bad = ~(residual <= LMI_LQR_RESIDUAL_TOLERANCE)
     if bool(bad.any()):
         index = int(torch.nonzero(bad)[0])
-        values = {name: t[index].detach().numpy() for name, t in zip("ABQR", inputs)}
+        if not is_stabilisable(inputs[0][index].detach(), inputs[1][index].detach()):
+            raise NotStabilizableError(
+                f"(A, B) is not stabilisable (batch element {index}): no LQR gain exists"
+            )
+        values = {name: t[index].detach().numpy() for name, t in zip("ABQR", inputs, strict=True)}
         _raise_for(problem, values, index, f"LMI-LQR (DARE residual {float(residual[index]):.1e})")
     A_, B_, _, R_ = inputs
     P = P.reshape(*batch, n, n)
@@ -234,21 +238,23 @@ def _check_robust_solution(problem, inputs, Xi, lam, unit_cost, nominal_cost):
     """Feasibility (LMI, Xi, lambda, W > 0) and the nominal lower bound, per batch element."""
     mu, D, _, _ = inputs
     n = mu.shape[-2]
-    lmi = _min_eigenvalue_relative(robust_lmi_matrix(mu, D, Xi, lam, torch.ones_like(lam)))
-    xi = _min_eigenvalue_relative(Xi)
-    w = _min_eigenvalue_relative(Xi[:, :n, :n])
+    finite = torch.isfinite(Xi).all(dim=-1).all(dim=-1) & torch.isfinite(lam)
+    Xi = torch.where(finite[:, None, None], Xi, torch.zeros_like(Xi))
+    lam = torch.where(finite, lam, torch.zeros_like(lam))
     tol = ROBUST_FEASIBILITY_TOLERANCE
     checks = {
-        "LMI residual": lmi >= -tol,
-        "Xi >= 0": xi >= -tol,
+        "finite solution": finite,
+        "LMI residual": _min_eigenvalue_relative(robust_lmi_matrix(mu, D, Xi, lam, torch.ones_like(lam)))
+        >= -tol,
+        "Xi >= 0": _min_eigenvalue_relative(Xi) >= -tol,
         "lambda >= 0": lam >= -tol,
-        "W > 0": w > tol,
+        "W > 0": _min_eigenvalue_relative(Xi[:, :n, :n]) > tol,
         "bound >= nominal LQR cost": unit_cost >= nominal_cost * (1 - NOMINAL_BOUND_TOLERANCE),
     }
     for what, ok in checks.items():
-        ok = ok & torch.isfinite(Xi).all(dim=-1).all(dim=-1) & torch.isfinite(lam)
         if not bool(ok.all()):
             index = int(torch.nonzero(~ok)[0])
-            values = {name: t[index].numpy() for name, t in zip(("mu", "D", "Q", "R"), inputs)}
-            values = {k: v.detach() if isinstance(v, torch.Tensor) else v for k, v in values.items()}
+            values = {
+                name: t[index].detach().numpy() for name, t in zip(("mu", "D", "Q", "R"), inputs, strict=True)
+            }
             _raise_for(problem, values, index, f"LMI-Robust-LQR ({what} failed)")

@@ -1,0 +1,140 @@
+"""Each typed error, raised by the input that should raise it, from every entry point."""
+
+import math
+
+import pytest
+import torch
+
+from robustlqr import errors, evaluate
+from robustlqr.implicit import stein
+from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr, sdp
+from tests.systems import F64, eye, stable_system
+
+A, B = stable_system(2, 1, seed=0)
+Q, R, D = eye(2), eye(1), 50.0 * eye(3)
+NOMINAL = [dare_lqr, lmi_lqr]
+
+
+def robust(**changes):
+    arguments = {"A_bar": A, "B_bar": B, "Q": Q, "R": R, "D": D, "sigma": 0.1} | changes
+    return robust_lqr(**arguments)
+
+
+@pytest.mark.parametrize("layer", NOMINAL, ids=lambda f: f.__name__)
+@pytest.mark.parametrize(
+    "arguments, match",
+    [
+        ((torch.ones(2, 3, dtype=F64), B, Q, R), "A must be square"),
+        ((A, torch.ones(3, 1, dtype=F64), Q, R), "B must have shape"),
+        ((A, B, eye(3), R), "Q must have shape"),
+        ((A, B, Q, eye(2)), "R must have shape"),
+        ((torch.ones(2, dtype=F64), B, Q, R), "A must be a matrix"),
+        ((A.expand(3, 2, 2), B.expand(4, 2, 1), Q, R), "batch dimensions do not broadcast"),
+        (("not a matrix", B, Q, R), "not a numeric array"),
+    ],
+)
+def test_shape_errors(layer, arguments, match):
+    with pytest.raises(errors.ShapeError, match=match):
+        layer(*arguments)
+
+
+@pytest.mark.parametrize("layer", NOMINAL, ids=lambda f: f.__name__)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_inputs(layer, bad):
+    A_bad = A.clone()
+    A_bad[0, 1] = bad
+    with pytest.raises(errors.NonFiniteError, match="A contains NaN or infinity"):
+        layer(A_bad, B, Q, R)
+    Q_bad = Q.clone()
+    Q_bad[1, 1] = bad
+    with pytest.raises(errors.NonFiniteError, match="Q contains"):
+        layer(A, B, Q_bad, R)
+
+
+@pytest.mark.parametrize("layer", NOMINAL, ids=lambda f: f.__name__)
+def test_definiteness_errors(layer):
+    with pytest.raises(errors.NotPositiveDefiniteError, match="Q is not symmetric"):
+        layer(A, B, torch.tensor([[1.0, 0.5], [0.0, 1.0]], dtype=F64), R)
+    with pytest.raises(errors.NotPositiveDefiniteError, match="Q is not positive definite"):
+        layer(A, B, torch.diag(torch.tensor([1.0, -1.0], dtype=F64)), R)
+    with pytest.raises(errors.NotPositiveDefiniteError, match="R is not positive definite"):
+        layer(A, B, Q, torch.zeros(1, 1, dtype=F64))
+    with pytest.raises(
+        errors.NotPositiveDefiniteError, match=r"sigma must be positive \(batch index \(1,\)\)"
+    ):
+        layer(A, B, Q, R, torch.tensor([0.1, 0.0], dtype=F64))
+
+
+def test_batch_index_is_reported():
+    Qs = torch.stack([eye(2), -eye(2), eye(2)])
+    with pytest.raises(errors.NotPositiveDefiniteError, match=r"batch index \(1,\)"):
+        dare_lqr(A, B, Qs, R)
+
+
+def test_robust_input_errors():
+    with pytest.raises(errors.ShapeError, match="D must have shape"):
+        robust(D=eye(2))
+    with pytest.raises(errors.NotPositiveDefiniteError, match="D is not positive definite"):
+        robust(D=torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=F64)))
+    with pytest.raises(errors.NotPositiveDefiniteError, match="sigma must be positive"):
+        robust(sigma=-0.1)
+    with pytest.raises(errors.NonFiniteError, match="D contains"):
+        robust(D=D * math.nan)
+
+
+UNSTABILISABLE = (torch.diag(torch.tensor([1.5, 0.5], dtype=F64)), torch.tensor([[0.0], [1.0]], dtype=F64))
+
+
+@pytest.mark.parametrize("layer", NOMINAL, ids=lambda f: f.__name__)
+def test_unstabilisable_system(layer):
+    with pytest.raises(errors.NotStabilizableError, match="not stabilisable"):
+        layer(*UNSTABILISABLE, Q, R)
+
+
+def test_unstabilisable_nominal_model_in_the_robust_layer():
+    with pytest.raises(errors.NotStabilizableError):
+        robust(A_bar=UNSTABILISABLE[0], B_bar=UNSTABILISABLE[1])
+
+
+def test_infeasible_robust_problem():
+    with pytest.raises(errors.InfeasibleError, match="infeasible"):
+        robust(D=0.05 * eye(3))
+
+
+def test_solver_stopped_early_is_an_inaccurate_solution(monkeypatch):
+    monkeypatch.setitem(sdp.SOLVER_ARGS, "max_iter", 2)
+    monkeypatch.setattr(sdp._refinement, "MAX_NEWTON_STEPS", 0)
+    with pytest.raises(errors.InaccurateSolutionError, match="not solved to tolerance"):
+        robust()
+    with pytest.raises(errors.InaccurateSolutionError, match="not solved to tolerance"):
+        lmi_lqr(A, B, Q, R)
+
+
+def test_unstable_closed_loop_in_a_stein_equation():
+    with pytest.raises(errors.UnstableClosedLoopError):
+        stein(1.1 * eye(2), eye(2))
+
+
+def test_evaluation_input_errors():
+    K = torch.zeros(1, 2, dtype=F64)
+    with pytest.raises(errors.ShapeError, match="K must have shape"):
+        evaluate.stationary_cost(A, B, torch.zeros(2, 2, dtype=F64), Q, R)
+    with pytest.raises(errors.NotPositiveDefiniteError, match="D is not symmetric"):
+        evaluate.worst_case_bound(A, B, K, Q, R, torch.triu(torch.ones(3, 3, dtype=F64)) + eye(3))
+    with pytest.raises(errors.ShapeError, match="x0 must have shape"):
+        finite_horizon_lqr(A, B, Q, R, torch.zeros(3, dtype=F64), horizon=5)
+    with pytest.raises(errors.ShapeError, match="horizon must be a positive integer"):
+        finite_horizon_lqr(A, B, Q, R, torch.zeros(2, dtype=F64), horizon=0)
+
+
+def test_every_error_is_a_robustlqr_error():
+    for name in (
+        "ShapeError",
+        "NonFiniteError",
+        "NotPositiveDefiniteError",
+        "NotStabilizableError",
+        "UnstableClosedLoopError",
+        "InfeasibleError",
+        "InaccurateSolutionError",
+    ):
+        assert issubclass(getattr(errors, name), errors.RobustLQRError)
