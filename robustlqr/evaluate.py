@@ -62,19 +62,20 @@ def uncertainty_set(A_bar, B_bar, D) -> tuple[torch.Tensor, torch.Tensor, torch.
 
 @functools.cache
 def _certificate_problem(n: int, m: int) -> cp.Problem:
-    """The robust SDP with K fixed (sigma = 1): Xi = [[W, W K^T], [K W, K W K^T]] is affine in
-    W once K is data, written with equalities so that the program is DPP (re-solved fast)."""
+    """The robust SDP of `robust_lqr` (its congruence form, sigma = 1) with K fixed:
+    Xi = [[W, W K^T], [K W, K W K^T]] is affine in W once K is data, written as equalities so
+    that the program is DPP and re-solves fast."""
     k = n + m
-    mu = cp.Parameter((n, k), name="mu")
     D = cp.Parameter((k, k), name="D")
+    muD = cp.Parameter((n, k), name="muD")
+    muDmu = cp.Parameter((n, n), name="muDmu")
     K = cp.Parameter((m, n), name="K")
     Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
     Xi = cp.Variable((k, k), symmetric=True)
-    S = cp.Variable((k, n))
     lam = cp.Variable(nonneg=True)
     W, Z, Y = Xi[:n, :n], Xi[:n, n:], Xi[n:, n:]
-    M = cp.bmat([[W - mu @ S - (lam + 1) * np.eye(n), S.T], [S, lam * D - Xi]])
-    constraints = [Z.T == K @ W, Y == K @ Z, S == Xi @ mu.T, (M + M.T) / 2 >> 0, W >> 0]
+    M = cp.bmat([[W - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
+    constraints = [Z.T == K @ W, Y == K @ Z, (M + M.T) / 2 >> 0, W >> 0]
     return cp.Problem(cp.Minimize(cp.trace(Q @ W) + cp.trace(R @ Y)), constraints)
 
 
@@ -94,10 +95,12 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
     batch = _checks.batch_shape(
         A_bar=(A_bar, 2), B_bar=(B_bar, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), D=(D, 2), sigma=(sigma, 0)
     )
-    mu = torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1)
+    mu = torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1).detach()
+    D = D.detach().expand(*batch, n + m, n + m)
     data = {
-        "mu": mu.detach().reshape(-1, n, n + m),
-        "D": D.detach().expand(*batch, n + m, n + m).reshape(-1, n + m, n + m),
+        "D": D.reshape(-1, n + m, n + m),
+        "muD": (mu @ D).reshape(-1, n, n + m),
+        "muDmu": (mu @ D @ mu.mT).reshape(-1, n, n),
         "K": K.detach().expand(*batch, m, n).reshape(-1, m, n),
         "Q": Q.detach().expand(*batch, n, n).reshape(-1, n, n),
         "R": R.detach().expand(*batch, m, m).reshape(-1, m, m),
@@ -105,7 +108,7 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
     problem = _certificate_problem(n, m)
     parameters = {p.name(): p for p in problem.parameters()}
     bounds = []
-    for index in range(data["mu"].shape[0]):
+    for index in range(data["D"].shape[0]):
         for name, parameter in parameters.items():
             parameter.value = data[name][index].numpy()
         try:

@@ -91,7 +91,7 @@ def test_unstabilisable_system(layer):
         layer(*UNSTABILISABLE, Q, R)
 
 
-def test_unstabilisable_nominal_model_in_the_robust_layer():
+def test_unstabilisable_nominal_model_in_therobust_program():
     with pytest.raises(errors.NotStabilizableError):
         robust(A_bar=UNSTABILISABLE[0], B_bar=UNSTABILISABLE[1])
 

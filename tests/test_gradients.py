@@ -6,8 +6,8 @@ import torch
 from diffcp import cone_program
 
 from robustlqr.evaluate import stationary_cost
-from robustlqr.layers import _clarabel_fix, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
-from robustlqr.layers.sdp import _robust_layer
+from robustlqr.layers import _clarabel_fix, _refinement, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
+from robustlqr.layers.sdp import robust_program, robust_program_inputs
 from tests.gradcheck import assert_gradients_match, directional_errors
 from tests.systems import F64, random_system, spd, stable_system
 
@@ -128,9 +128,9 @@ def _robust_outputs_through(solver_args):
 
     def fn(A_bar, B_bar, Q, R, D, sigma):
         n, m = B_bar.shape[-2:]
-        layer, _ = _robust_layer(n, m)
-        mu = torch.cat([A_bar, B_bar], dim=-1)
-        Xi, _ = layer(mu, D, Q, R, solver_args=solver_args)
+        layer, _ = robust_program(n, m)
+        inputs = robust_program_inputs(torch.cat([A_bar, B_bar], dim=-1), D, Q, R)
+        Xi, _ = layer(*inputs, solver_args=solver_args)
         Xi = sigma[..., None, None] ** 2 * (Xi + Xi.mT) / 2
         W, Z = Xi[..., :n, :n], Xi[..., :n, n:]
         cost = (Q * W).sum((-2, -1)) + (R * Xi[..., n:, n:]).sum((-2, -1))
@@ -152,10 +152,12 @@ def test_default_cvxpylayers_settings_give_wrong_robust_gradients():
 
 def test_uncorrected_clarabel_duals_give_wrong_gradients(monkeypatch):
     """Guards the diffcp fix: with diffcp's own PSD inverse permutation, Clarabel's gradients
-    are wrong (the LMI blocks have size > 3)."""
+    are wrong (the LMI blocks have size > 3). Refinement is off here: it starts from the duals,
+    and from scrambled ones it spoils the primal too, which the layer's checks then reject."""
     if not _clarabel_fix.original_is_broken():
         pytest.skip("this diffcp inverts the PSD permutation correctly")
     inputs = robust_problem(3, 3, seed=33)
     monkeypatch.setattr(cone_program, "inverse_permute_psd_solution", _clarabel_fix._original_inverse)
+    monkeypatch.setattr(_refinement, "MAX_NEWTON_STEPS", 0)
     errors = directional_errors(robust_outputs, inputs, directions_for(inputs, 3), 1e-3)
     assert max(errors.values()) > 100 * TOLERANCE

@@ -22,22 +22,77 @@ Installed by wrapping `diffcp.cone_program.solve_internal`, for solve_method "Cl
 (the solver the layers use); other solvers' results pass through unchanged.
 """
 
+import functools
+
 import numpy as np
-import scipy.sparse as sparse
 from diffcp import _diffcp, cone_program
 from diffcp import cones as cone_lib
 
 MAX_NEWTON_STEPS = 4
+RESIDUAL_TARGET = 1e-13
 STEP_FRACTIONS = (1.0, 0.5, 0.25, 0.125, 0.0625)
 _unrefined_solve_internal = cone_program.solve_internal
 
 
 def _embedding_matrix(A, b, c) -> np.ndarray:
-    return np.asarray(
-        sparse.bmat(
-            [[None, A.T, c[:, None]], [-A, None, b[:, None]], [-c[None, :], -b[None, :], None]]
-        ).todense()
-    )
+    """Q = [[0, A^T, c], [-A, 0, b], [-c^T, -b^T, 0]], dense."""
+    m, n = A.shape
+    Q = np.zeros((n + m + 1, n + m + 1))
+    dense_A = A.toarray()
+    Q[:n, n : n + m] = dense_A.T
+    Q[n : n + m, :n] = -dense_A
+    Q[:n, -1], Q[n : n + m, -1] = c, b
+    Q[-1, :n], Q[-1, n : n + m] = -c, -b
+    return Q
+
+
+@functools.cache
+def _psd_indices(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows, columns and scales of SCS's vectorisation of a size x size symmetric matrix
+    (lower triangle column by column, off-diagonal entries times sqrt(2))."""
+    columns, rows = np.triu_indices(size)
+    scale = np.where(rows == columns, 1.0, np.sqrt(2.0))
+    return rows, columns, scale
+
+
+def _project_psd(v: np.ndarray, size: int) -> np.ndarray:
+    rows, columns, scale = _psd_indices(size)
+    X = np.zeros((size, size))
+    X[rows, columns] = v / scale
+    X[columns, rows] = v / scale
+    eigenvalues, eigenvectors = np.linalg.eigh(X)
+    projected = (eigenvectors * np.maximum(eigenvalues, 0.0)) @ eigenvectors.T
+    return projected[rows, columns] * scale
+
+
+def _dual_cone_projector(cones):
+    """Projection onto the dual of a product of zero, nonnegative and PSD cones (the cones the
+    layers' programs have), faster than diffcp's general one; diffcp's for any other cone."""
+
+    def empty(sizes):
+        return not any(sizes) if isinstance(sizes, (list, tuple)) else sizes == 0
+
+    if any(
+        cone not in (cone_lib.ZERO, cone_lib.POS, cone_lib.PSD) and not empty(sizes) for cone, sizes in cones
+    ):
+        return lambda v: cone_lib.pi(v, cones, dual=True)
+
+    def project(v):
+        out, offset = v.copy(), 0
+        for cone, sizes in cones:
+            for size in sizes if isinstance(sizes, (list, tuple)) else (sizes,):
+                if cone == cone_lib.ZERO:  # dual of {0} is free
+                    offset += size
+                elif cone == cone_lib.POS:
+                    out[offset : offset + size] = np.maximum(v[offset : offset + size], 0.0)
+                    offset += size
+                elif cone == cone_lib.PSD:
+                    length = size * (size + 1) // 2
+                    out[offset : offset + length] = _project_psd(v[offset : offset + length], size)
+                    offset += length
+        return out
+
+    return project
 
 
 def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
@@ -47,18 +102,26 @@ def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndar
     parsed = cone_lib.parse_cone_dict_cpp(cones)
     Q = _embedding_matrix(A, b, c)
 
+    project_dual = _dual_cone_projector(cones)
+
     def residual(z):
-        projected = cone_program.pi((z[:n], z[n : n + m], z[n + m :]), cones)
+        projected = np.concatenate([z[:n], project_dual(z[n : n + m]), np.maximum(z[n + m :], 0.0)])
         return Q @ projected - projected + z
 
     z = np.concatenate([x, y - s, [1.0]])
     r = residual(z)
     before = after = float(np.linalg.norm(r))
+    target = RESIDUAL_TARGET * max(1.0, float(np.abs(z).max()))
     for _ in range(MAX_NEWTON_STEPS):
+        if after <= target:
+            break
         M = _diffcp.M_dense(Q, parsed, z[:n], z[n : n + m], z[n + m])
-        # N is positively homogeneous, so M is singular along z itself: keep w = 1 fixed
-        # and solve for the (u, v) step in the least-squares sense.
-        step = np.append(np.linalg.lstsq(M[:, :-1], -r, rcond=None)[0], 0.0)
+        # N is positively homogeneous, so M is singular along z itself: hold w = 1 (drop its
+        # column) and its equation, and solve the remaining square system.
+        try:
+            step = np.append(np.linalg.solve(M[:-1, :-1], -r[:-1]), 0.0)
+        except np.linalg.LinAlgError:
+            break
         for fraction in STEP_FRACTIONS:
             candidate = z + fraction * step
             r_candidate = residual(candidate)
@@ -69,7 +132,7 @@ def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndar
             break
         z, r, after = candidate, r_candidate, norm
     u, v = z[:n], z[n : n + m]
-    y = cone_lib.pi(v, cones, dual=True)
+    y = project_dual(v)
     return u, y, y - v, before, after
 
 

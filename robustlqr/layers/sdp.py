@@ -46,9 +46,9 @@ _refinement.install()
 
 SOLVER_ARGS = {
     "solve_method": "Clarabel",
-    "tol_gap_abs": 1e-14,
-    "tol_gap_rel": 1e-14,
-    "tol_feas": 1e-14,
+    "tol_gap_abs": 1e-8,
+    "tol_gap_rel": 1e-8,
+    "tol_feas": 1e-8,
     "max_iter": 200,
 }
 GRADIENT_ARGS = {"mode": "dense"}
@@ -108,9 +108,10 @@ def _raise_for(problem, values, index, what: str):
 
 
 @functools.cache
-def _lmi_lqr_layer(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
-    """max trace(P) s.t. [[R + B^T P B, B^T P A], [A^T P B, A^T P A + Q - P]] >= 0, P >= 0,
-    in DPP form with S1 = P B and S2 = P A."""
+def lmi_lqr_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
+    """The LMI-LQR SDP as a cvxpylayers layer (parameters A, B, Q, R; variable P) and its cvxpy
+    problem: max trace(P) s.t. [[R + B^T P B, B^T P A], [A^T P B, A^T P A + Q - P]] >= 0,
+    P >= 0, in DPP form with S1 = P B and S2 = P A."""
     A, B = cp.Parameter((n, n), name="A"), cp.Parameter((n, m), name="B")
     Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
     P = cp.Variable((n, n), symmetric=True)
@@ -130,7 +131,7 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
     sigma = _checks.positive_scalar("sigma", sigma)
     batch = _checks.batch_shape(A=(A, 2), B=(B, 2), Q=(Q, 2), R=(R, 2), sigma=(sigma, 0))
     inputs = [_flat(A, batch, 2), _flat(B, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)]
-    layer, problem = _lmi_lqr_layer(n, m)
+    layer, problem = lmi_lqr_program(n, m)
     (P,) = layer(*inputs, solver_args=_solve_args(inputs))
     P = (P + P.mT) / 2
     residual = dare_residual(P.detach(), *(t.detach() for t in inputs))
@@ -153,29 +154,49 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
 # --- LMI-Robust-LQR --------------------------------------------------------------------------
 
 
-@functools.cache
-def _robust_layer(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
-    """The corrected robust SDP of the notes (erratum: the - lambda I term), for sigma = 1.
+ROBUST_PARAMETERS = ("D", "muD", "muDmu", "Q", "R")
 
-    min trace(blkdiag(Q, R) Xi) s.t.
-        [[W - mu Xi mu^T - (lambda + 1) I, mu Xi], [Xi mu^T, lambda D - Xi]] >= 0,
-        Xi >= 0, lambda >= 0,
-    where the paper's leading [[I, sigma I], [sigma I, .]] block is eliminated by its Schur
-    complement (exact: it subtracts sigma^2 I = I), and S = Xi mu^T makes the program DPP.
+
+@functools.cache
+def robust_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
+    """The corrected robust SDP of the notes (erratum: the - lambda I term), for sigma = 1, as a
+    cvxpylayers layer (parameters ROBUST_PARAMETERS, from `robust_program_inputs`; variables Xi,
+    lambda) and its cvxpy problem. `robust_lqr` calls it with checks; comparisons of solver
+    settings call it directly.
+
+    The program of the notes, with the paper's leading [[I, sigma I], [sigma I, .]] block
+    eliminated by its Schur complement (exact: it subtracts sigma^2 I = I), is
+
+        min trace(blkdiag(Q, R) Xi) s.t. Xi >= 0, lambda >= 0,
+            [[W - mu Xi mu^T - (lambda + 1) I, mu Xi], [Xi mu^T, lambda D - Xi]] >= 0.
+
+    The congruence E M E^T with E = [[I, mu], [0, I]] (invertible) turns the LMI into
+
+            [[W - (lambda + 1) I + lambda mu D mu^T, lambda mu D], [lambda D mu^T, lambda D - Xi]] >= 0,
+
+    where the data enter only through D, mu D and mu D mu^T. Passed as parameters (computed,
+    and differentiated, in torch), they make the program DPP without the auxiliary variable
+    S = Xi mu^T and its n (n + m) equality constraints of the paper's form.
     """
     k = n + m
-    mu = cp.Parameter((n, k), name="mu")
     D = cp.Parameter((k, k), name="D")
+    muD = cp.Parameter((n, k), name="muD")
+    muDmu = cp.Parameter((n, n), name="muDmu")
     Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
     Xi = cp.Variable((k, k), PSD=True)
-    S = cp.Variable((k, n))
     lam = cp.Variable(nonneg=True)
     W = Xi[:n, :n]
-    M = cp.bmat([[W - mu @ S - (lam + 1) * np.eye(n), S.T], [S, lam * D - Xi]])
-    constraints = [S == Xi @ mu.T, (M + M.T) / 2 >> 0]
+    M = cp.bmat([[W - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
     objective = cp.Minimize(cp.trace(Q @ W) + cp.trace(R @ Xi[n:, n:]))
-    problem = cp.Problem(objective, constraints)
-    return CvxpyLayer(problem, parameters=[mu, D, Q, R], variables=[Xi, lam]), problem
+    problem = cp.Problem(objective, [(M + M.T) / 2 >> 0])
+    layer = CvxpyLayer(problem, parameters=[D, muD, muDmu, Q, R], variables=[Xi, lam])
+    return layer, problem
+
+
+def robust_program_inputs(mu, D, Q, R) -> list[torch.Tensor]:
+    """The parameters of `robust_program`, in its order, from mu = [A_bar, B_bar], D, Q, R."""
+    muD = mu @ D
+    return [D, muD, muD @ mu.mT, Q, R]
 
 
 def robust_lmi_matrix(mu, D, Xi, lam, sigma) -> torch.Tensor:
@@ -212,12 +233,14 @@ def robust_lqr(A_bar, B_bar, Q, R, D, sigma) -> RobustLQRSolution:
     with torch.no_grad():
         nominal_cost = dare_lqr(A_bar, B_bar, Q, R, 1.0).cost.expand(batch).reshape(-1)
     mu = _flat(torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1), batch, 2)
-    inputs = [mu, _flat(D, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)]
-    layer, problem = _robust_layer(n, m)
+    D, Q, R = _flat(D, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)
+    inputs = robust_program_inputs(mu, D, Q, R)
+    layer, problem = robust_program(n, m)
     Xi, lam = layer(*inputs, solver_args=_solve_args(inputs))
     Xi = (Xi + Xi.mT) / 2
-    unit_cost = (inputs[2] * Xi[:, :n, :n]).sum((-2, -1)) + (inputs[3] * Xi[:, n:, n:]).sum((-2, -1))
-    _check_robust_solution(problem, inputs, Xi.detach(), lam.detach(), unit_cost.detach(), nominal_cost)
+    unit_cost = (Q * Xi[:, :n, :n]).sum((-2, -1)) + (R * Xi[:, n:, n:]).sum((-2, -1))
+    with torch.no_grad():
+        _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost)
 
     sigma2 = (sigma**2).expand(batch).reshape(-1)
     Xi = sigma2[:, None, None] * Xi
@@ -234,9 +257,10 @@ def robust_lqr(A_bar, B_bar, Q, R, D, sigma) -> RobustLQRSolution:
     )
 
 
-def _check_robust_solution(problem, inputs, Xi, lam, unit_cost, nominal_cost):
-    """Feasibility (LMI, Xi, lambda, W > 0) and the nominal lower bound, per batch element."""
-    mu, D, _, _ = inputs
+def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost):
+    """Feasibility (the LMI in the notes' form, Xi, lambda, W > 0) and the nominal lower bound,
+    per batch element."""
+    D = inputs[0]
     n = mu.shape[-2]
     finite = torch.isfinite(Xi).all(dim=-1).all(dim=-1) & torch.isfinite(lam)
     Xi = torch.where(finite[:, None, None], Xi, torch.zeros_like(Xi))
@@ -254,7 +278,5 @@ def _check_robust_solution(problem, inputs, Xi, lam, unit_cost, nominal_cost):
     for what, ok in checks.items():
         if not bool(ok.all()):
             index = int(torch.nonzero(~ok)[0])
-            values = {
-                name: t[index].detach().numpy() for name, t in zip(("mu", "D", "Q", "R"), inputs, strict=True)
-            }
+            values = {name: t[index].numpy() for name, t in zip(ROBUST_PARAMETERS, inputs, strict=True)}
             _raise_for(problem, values, index, f"LMI-Robust-LQR ({what} failed)")

@@ -1,0 +1,175 @@
+"""The paper's Table 1 for this code: seconds per batch of 128 random problems, n = m = 3.
+
+    python -m benchmarks.layers [--repeats 5] [--skip-defaults]
+
+Forward = the layer's output without gradients (inference); forward+backward = the output with
+gradients enabled, then backward of a scalar that uses every output. Every row runs in this one
+process on the same batch; each time is the median of --repeats runs after a warm-up run.
+
+Baselines side by side:
+- the robust layer through cvxpylayers' default settings (SCS, lsqr derivative), which give wrong
+  gradients (tests/test_gradients.py): what the chosen settings are measured against;
+- mpc.pytorch (locuslab/mpc.pytorch, unconstrained LQR, lqr_iter=1) at T = 10 / 50 / 100 when
+  MPC_PYTORCH_DIR names a checkout of it (its PyPI package does not install).
+"""
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from datetime import date
+
+import torch
+
+from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
+from robustlqr.layers.sdp import robust_program, robust_program_inputs
+
+BATCH, N, M = 128, 3, 3
+HORIZONS = (10, 50, 100)
+F64 = torch.float64
+
+
+def problems(seed: int = 0) -> dict[str, torch.Tensor]:
+    """Stable A (spectral radius 0.8), Gaussian B, Q = R = I, diagonal D in [20, 60], sigma 0.1."""
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(BATCH, N, N, dtype=F64, generator=g)
+    A = 0.8 * A / torch.linalg.eigvals(A).abs().amax(-1)[:, None, None]
+    B = torch.randn(BATCH, N, M, dtype=F64, generator=g)
+    D = torch.diag_embed(20 + 40 * torch.rand(BATCH, N + M, dtype=F64, generator=g))
+    x0 = torch.randn(BATCH, N, dtype=F64, generator=g)
+    return {"A": A, "B": B, "Q": torch.eye(N, dtype=F64), "R": torch.eye(M, dtype=F64), "D": D, "x0": x0}
+
+
+def seconds(run, repeats: int) -> float:
+    run()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def measure(layer, data, repeats: int) -> tuple[float, float]:
+    """(forward, forward+backward) seconds of layer(**inputs) -> tensors to sum."""
+
+    def forward():
+        with torch.no_grad():
+            layer(**data)
+
+    def forward_backward():
+        inputs = {k: v.clone().requires_grad_(True) for k, v in data.items()}
+        sum(out.sum() for out in layer(**inputs)).backward()
+
+    return seconds(forward, repeats), seconds(forward_backward, repeats)
+
+
+def dare_row(A, B, Q, R, **_):
+    s = dare_lqr(A, B, Q, R, 0.1)
+    return s.K, s.cost
+
+
+def lmi_row(A, B, Q, R, **_):
+    s = lmi_lqr(A, B, Q, R, 0.1)
+    return s.K, s.cost
+
+
+def robust_row(A, B, Q, R, D, **_):
+    s = robust_lqr(A, B, Q, R, D, 0.1)
+    return s.K, s.cost
+
+
+def robust_defaults_row(A, B, Q, R, D, **_):
+    layer, _ = robust_program(N, M)
+    Xi, _ = layer(*robust_program_inputs(torch.cat([A, B], -1), D, Q, R))
+    return (torch.linalg.solve(Xi[:, :N, :N], Xi[:, :N, N:]),)
+
+
+def finite_horizon_row(horizon):
+    def row(A, B, Q, R, x0, **_):
+        s = finite_horizon_lqr(A, B, Q, R, x0, horizon)
+        return s.states, s.actions
+
+    return row
+
+
+def mpc_pytorch_row(horizon):
+    from mpc import mpc
+    from mpc.mpc import LinDx, QuadCost
+
+    def row(A, B, Q, R, x0, **_):
+        C = 2 * torch.block_diag(Q, R).expand(horizon, BATCH, N + M, N + M)
+        c = torch.zeros(horizon, BATCH, N + M, dtype=F64)
+        F = torch.cat([A, B], -1).expand(horizon - 1, BATCH, N, N + M)
+        solver = mpc.MPC(N, M, horizon, lqr_iter=1, exit_unconverged=False, backprop=True, verbose=-1)
+        x, u, _ = solver(x0, QuadCost(C, c), LinDx(F))
+        return x, u
+
+    return row
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as info:
+            cpu = next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--skip-defaults", action="store_true", help="skip the slow cvxpylayers-defaults row")
+    args = parser.parse_args(argv)
+    data = problems()
+    rows: dict[str, tuple[float, float]] = {}
+
+    def run(name, layer, repeats=args.repeats):
+        rows[name] = measure(layer, data, repeats)
+        print(f"  measured {name}", file=sys.stderr)
+
+    run("dare_lqr", dare_row)
+    run("lmi_lqr", lmi_row)
+    run("robust_lqr", robust_row)
+    if not args.skip_defaults:
+        run("robust_lqr, cvxpylayers defaults (SCS, lsqr)", robust_defaults_row, repeats=1)
+    for horizon in HORIZONS:
+        run(f"finite_horizon_lqr T={horizon}", finite_horizon_row(horizon))
+    mpc_dir = os.environ.get("MPC_PYTORCH_DIR")
+    if mpc_dir:
+        sys.path.insert(0, mpc_dir)
+        for horizon in HORIZONS:
+            run(f"mpc.pytorch T={horizon}", mpc_pytorch_row(horizon), repeats=3)
+
+    print(f"Layers on a batch of {BATCH} problems, n = m = {N}; {date.today()}; {machine()}\n")
+    print("| layer | forward (s) | forward+backward (s) |")
+    print("|---|---:|---:|")
+    for name, (forward, both) in rows.items():
+        print(f"| {name} | {forward:.4f} | {both:.4f} |")
+    print("\n| ratio (forward+backward) | value |")
+    print("|---|---:|")
+    dare = rows["dare_lqr"][1]
+    ratios = {"lmi_lqr / dare_lqr": rows["lmi_lqr"][1] / dare}
+    for horizon in HORIZONS:
+        ratios[f"finite_horizon_lqr T={horizon} / dare_lqr"] = (
+            rows[f"finite_horizon_lqr T={horizon}"][1] / dare
+        )
+    if mpc_dir:
+        for horizon in HORIZONS:
+            ratios[f"mpc.pytorch T={horizon} / dare_lqr"] = rows[f"mpc.pytorch T={horizon}"][1] / dare
+    if not args.skip_defaults:
+        defaults = rows["robust_lqr, cvxpylayers defaults (SCS, lsqr)"]
+        ratios["robust_lqr defaults / chosen (forward)"] = defaults[0] / rows["robust_lqr"][0]
+        ratios["robust_lqr defaults / chosen (forward+backward)"] = defaults[1] / rows["robust_lqr"][1]
+    for name, value in ratios.items():
+        print(f"| {name} | {value:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
