@@ -19,26 +19,28 @@ import torch
 from robustlqr.errors import UnstableClosedLoopError
 
 MAX_DOUBLING_STEPS = 64
-DOUBLING_TOLERANCE = 1e-15
+DOUBLING_CONVERGED = 1e-8
 
 
 def stein_doubling(F: torch.Tensor, C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Solve X = F X F^T + C by doubling, X = sum_k F^k C F^kT, summed 2^j terms at a time.
 
     Returns X and a boolean mask over the batch, True where the series converged (which it
-    does iff the spectral radius of F is below one). No autograd: see `stein`.
+    does iff the spectral radius of F is below one). The next increment is bounded by
+    |F^(2^j)|^2 |X|, so the sum stops once every |F^(2^j)| <= DOUBLING_CONVERGED.
+    No autograd: see `stein`.
     """
     X, F_power = C.clone(), F.clone()
-    converged = torch.zeros(C.shape[:-2], dtype=torch.bool)
     for _ in range(MAX_DOUBLING_STEPS):
-        increment = F_power @ X @ F_power.mT
-        X = X + increment
-        F_power = F_power @ F_power
-        size = X.abs().amax(dim=(-2, -1))
-        converged = increment.abs().amax(dim=(-2, -1)) <= DOUBLING_TOLERANCE * size
-        if bool(converged.all()) or not bool(torch.isfinite(size).all()):
+        # Stops on NaN too (the comparison is False); the mask below then reports it.
+        if not bool(F_power.abs().max() > DOUBLING_CONVERGED):
             break
-    return X, converged & torch.isfinite(X).all(dim=-1).all(dim=-1)
+        X = X + F_power @ X @ F_power.mT
+        F_power = F_power @ F_power
+    converged = (F_power.abs().amax(dim=(-2, -1)) <= DOUBLING_CONVERGED) & torch.isfinite(X).all(dim=-1).all(
+        dim=-1
+    )
+    return X, converged
 
 
 class _FixedPoint(torch.autograd.Function):

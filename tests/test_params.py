@@ -28,10 +28,10 @@ def test_diagonal_needs_a_diagonal_initial_value():
 
 def test_positive_scalar():
     sigma = PositiveScalar(0.1)
-    assert float(sigma()) == pytest.approx(0.1)
+    assert float(sigma().detach()) == pytest.approx(0.1)
     with torch.no_grad():
         sigma.log_value.fill_(-50.0)
-    assert float(sigma()) > 0
+    assert float(sigma().detach()) > 0
 
 
 def test_lqr_parameters_learn_only_what_is_asked():

@@ -20,7 +20,7 @@ from robustlqr.errors import InaccurateSolutionError, NotStabilizableError
 from robustlqr.implicit import fixed_point
 
 MAX_SDA_STEPS = 100
-SDA_TOLERANCE = 1e-14
+SDA_CONVERGED = 1e-8
 RESIDUAL_TOLERANCE = 1e-9
 STABILITY_MARGIN = 1e-9
 
@@ -60,26 +60,26 @@ def closed_loop(P, A, B, Q, R) -> torch.Tensor:
 
 
 def _structured_doubling(A, B, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
-    """(H_k, A_k) after convergence or the step limit: H_k -> P, and A_k -> 0 (at the rate of
-    the closed loop's spectral radius to the power 2^k) exactly when P is stabilising."""
+    """(H_k, A_k) after convergence or the step limit: H_k -> P, and A_k -> 0 (as the closed
+    loop's spectral radius to the power 2^k) exactly when P is stabilising. H's next increment
+    is A_k^T H_k (I + G_k H_k)^{-1} A_k, so once every |A_k| <= SDA_CONVERGED it is below
+    machine precision relative to H, and the iteration stops."""
     n = A.shape[-1]
     eye = torch.eye(n, dtype=A.dtype).expand_as(A)
     A_k = A.clone()
     G_k = B @ torch.linalg.solve(R, B.mT)
     H_k = Q.clone()
     for _ in range(MAX_SDA_STEPS):
-        W_inv_AG = torch.linalg.solve(eye + G_k @ H_k, torch.cat([A_k, G_k], dim=-1))
+        # Stops on NaN too (the comparison is False); the caller's checks then reject P.
+        if not bool(A_k.abs().max() > SDA_CONVERGED):
+            break
+        # solve_ex: no per-step sync on singularity; a failure shows up as non-finite H.
+        W_inv_AG = torch.linalg.solve_ex(eye + G_k @ H_k, torch.cat([A_k, G_k], dim=-1))[0]
         W_inv_A, W_inv_G = W_inv_AG[..., :n], W_inv_AG[..., n:]
-        H_next = H_k + A_k.mT @ H_k @ W_inv_A
+        H_k = H_k + A_k.mT @ H_k @ W_inv_A
         G_k = G_k + A_k @ W_inv_G @ A_k.mT
         A_k = A_k @ W_inv_A
-        H_next, G_k = (H_next + H_next.mT) / 2, (G_k + G_k.mT) / 2
-        change = (H_next - H_k).abs().amax(dim=(-2, -1))
-        H_k = H_next
-        size = H_k.abs().amax(dim=(-2, -1))
-        if not bool(torch.isfinite(size).all()) or bool((change <= SDA_TOLERANCE * size).all()):
-            break
-    return H_k, A_k
+    return (H_k + H_k.mT) / 2, A_k
 
 
 def is_stabilisable(A: torch.Tensor, B: torch.Tensor) -> bool:
@@ -103,7 +103,7 @@ def _solve_dare(A, B, Q, R) -> torch.Tensor:
     finite = torch.isfinite(P).all(dim=-1).all(dim=-1) & torch.isfinite(A_k).all(dim=-1).all(dim=-1)
     P_safe = torch.where(finite[..., None, None], P, Q)
     residual = dare_residual(P_safe, A, B, Q, R)
-    stabilising = A_k.abs().amax(dim=(-2, -1)) <= STABILITY_MARGIN
+    stabilising = A_k.abs().amax(dim=(-2, -1)) <= SDA_CONVERGED
     good = finite & stabilising & (residual <= RESIDUAL_TOLERANCE)
     if bool(good.all()):
         return P

@@ -1,6 +1,7 @@
 """The paper's Table 1 for this code: seconds per batch of 128 random problems, n = m = 3.
 
-    python -m benchmarks.layers [--repeats 5] [--skip-defaults]
+    rlqr experiment table1 [--repeats 5] [--skip-defaults]
+    python -m robustlqr.experiments.table1 [--repeats 5] [--skip-defaults]
 
 Forward = the layer's output without gradients (inference); forward+backward = the output with
 gradients enabled, then backward of a scalar that uses every output. Every row runs in this one
