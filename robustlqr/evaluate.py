@@ -15,6 +15,13 @@ import torch
 from robustlqr import _checks
 from robustlqr.errors import InaccurateSolutionError
 from robustlqr.implicit import stein
+from robustlqr.layers.sdp import (
+    ROBUST_PARAMETERS,
+    robust_lmi,
+    robust_objective,
+    robust_parameters,
+    robust_program_inputs,
+)
 
 STABILITY_MARGIN = 1e-9
 CERTIFICATE_FEASIBILITY_TOLERANCE = 1e-7
@@ -65,18 +72,13 @@ def _certificate_problem(n: int, m: int) -> cp.Problem:
     """The robust SDP of `robust_lqr` (its congruence form, sigma = 1) with K fixed:
     Xi = [[W, W K^T], [K W, K W K^T]] is affine in W once K is data, written as equalities so
     that the program is DPP and re-solves fast."""
-    k = n + m
-    D = cp.Parameter((k, k), name="D")
-    muD = cp.Parameter((n, k), name="muD")
-    muDmu = cp.Parameter((n, n), name="muDmu")
+    parameters = robust_parameters(n, m)
     K = cp.Parameter((m, n), name="K")
-    Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
-    Xi = cp.Variable((k, k), symmetric=True)
+    Xi = cp.Variable((n + m, n + m), symmetric=True)
     lam = cp.Variable(nonneg=True)
     W, Z, Y = Xi[:n, :n], Xi[:n, n:], Xi[n:, n:]
-    M = cp.bmat([[W - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
-    constraints = [Z.T == K @ W, Y == K @ Z, (M + M.T) / 2 >> 0, W >> 0]
-    return cp.Problem(cp.Minimize(cp.trace(Q @ W) + cp.trace(R @ Y)), constraints)
+    constraints = [Z.T == K @ W, Y == K @ Z, robust_lmi(parameters, Xi, lam), W >> 0]
+    return cp.Problem(robust_objective(parameters, Xi), constraints)
 
 
 def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
@@ -96,15 +98,14 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
         A_bar=(A_bar, 2), B_bar=(B_bar, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), D=(D, 2), sigma=(sigma, 0)
     )
     mu = torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1).detach()
-    D = D.detach().expand(*batch, n + m, n + m)
-    data = {
-        "D": D.reshape(-1, n + m, n + m),
-        "muD": (mu @ D).reshape(-1, n, n + m),
-        "muDmu": (mu @ D @ mu.mT).reshape(-1, n, n),
-        "K": K.detach().expand(*batch, m, n).reshape(-1, m, n),
+    flat = {
+        "mu": mu.reshape(-1, n, n + m),
+        "D": D.detach().expand(*batch, n + m, n + m).reshape(-1, n + m, n + m),
         "Q": Q.detach().expand(*batch, n, n).reshape(-1, n, n),
         "R": R.detach().expand(*batch, m, m).reshape(-1, m, m),
     }
+    data = dict(zip(ROBUST_PARAMETERS, robust_program_inputs(**flat), strict=True))
+    data["K"] = K.detach().expand(*batch, m, n).reshape(-1, m, n)
     problem = _certificate_problem(n, m)
     parameters = {p.name(): p for p in problem.parameters()}
     bounds = []

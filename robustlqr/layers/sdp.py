@@ -178,19 +178,33 @@ def robust_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
     and differentiated, in torch), they make the program DPP without the auxiliary variable
     S = Xi mu^T and its n (n + m) equality constraints of the paper's form.
     """
-    k = n + m
-    D = cp.Parameter((k, k), name="D")
-    muD = cp.Parameter((n, k), name="muD")
-    muDmu = cp.Parameter((n, n), name="muDmu")
-    Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
-    Xi = cp.Variable((k, k), PSD=True)
+    parameters = robust_parameters(n, m)
+    Xi = cp.Variable((n + m, n + m), PSD=True)
     lam = cp.Variable(nonneg=True)
-    W = Xi[:n, :n]
-    M = cp.bmat([[W - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
-    objective = cp.Minimize(cp.trace(Q @ W) + cp.trace(R @ Xi[n:, n:]))
-    problem = cp.Problem(objective, [(M + M.T) / 2 >> 0])
-    layer = CvxpyLayer(problem, parameters=[D, muD, muDmu, Q, R], variables=[Xi, lam])
+    problem = cp.Problem(robust_objective(parameters, Xi), [robust_lmi(parameters, Xi, lam)])
+    layer = CvxpyLayer(problem, parameters=list(parameters.values()), variables=[Xi, lam])
     return layer, problem
+
+
+def robust_parameters(n: int, m: int) -> dict[str, cp.Parameter]:
+    """The data of the robust program, named and ordered as ROBUST_PARAMETERS."""
+    k = n + m
+    shapes = {"D": (k, k), "muD": (n, k), "muDmu": (n, n), "Q": (n, n), "R": (m, m)}
+    return {name: cp.Parameter(shapes[name], name=name) for name in ROBUST_PARAMETERS}
+
+
+def robust_objective(parameters: dict[str, cp.Parameter], Xi) -> cp.Minimize:
+    """trace(blkdiag(Q, R) Xi)."""
+    n = parameters["Q"].shape[0]
+    return cp.Minimize(cp.trace(parameters["Q"] @ Xi[:n, :n]) + cp.trace(parameters["R"] @ Xi[n:, n:]))
+
+
+def robust_lmi(parameters: dict[str, cp.Parameter], Xi, lam) -> cp.Constraint:
+    """The robust LMI in congruence form (see `robust_program`), for sigma = 1."""
+    D, muD, muDmu = parameters["D"], parameters["muD"], parameters["muDmu"]
+    n = muD.shape[0]
+    M = cp.bmat([[Xi[:n, :n] - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
+    return (M + M.T) / 2 >> 0
 
 
 def robust_program_inputs(mu, D, Q, R) -> list[torch.Tensor]:
