@@ -1,0 +1,21 @@
+"""Imitation learning through the LQR layers: the engine the worker runs, and the paper's
+synthetic expert."""
+
+from robustlqr.imitation.data import Trajectory
+from robustlqr.imitation.engine import FitError, FitResult, IterationReport, fit
+from robustlqr.imitation.expert import UncertainSystem, demonstrations, synthetic_expert, validation_cost
+from robustlqr.imitation.spec import FitSpec, SpecError
+
+__all__ = [
+    "FitError",
+    "FitResult",
+    "FitSpec",
+    "IterationReport",
+    "SpecError",
+    "Trajectory",
+    "UncertainSystem",
+    "demonstrations",
+    "fit",
+    "synthetic_expert",
+    "validation_cost",
+]

@@ -1,0 +1,84 @@
+"""The paper's synthetic expert, its demonstrations, and the validation cost of Table 2."""
+
+from dataclasses import dataclass
+
+import torch
+
+from robustlqr.errors import InfeasibleError
+from robustlqr.evaluate import rollout, sample_models
+from robustlqr.imitation.data import Trajectory
+from robustlqr.layers import robust_lqr
+
+F64 = torch.float64
+
+
+@dataclass(frozen=True)
+class UncertainSystem:
+    """x' = A x + B u + sigma w with [A, B] in {X : (X^T - mu^T)^T D (X^T - mu^T) <= I},
+    mu = [A_bar, B_bar], cost x^T Q x + u^T R u; K is the expert's gain (u = K x), if any."""
+
+    A_bar: torch.Tensor
+    B_bar: torch.Tensor
+    D: torch.Tensor
+    sigma: float
+    Q: torch.Tensor
+    R: torch.Tensor
+    K: torch.Tensor | None = None
+
+    def as_dict(self) -> dict:
+        values = {"A_bar": self.A_bar, "B_bar": self.B_bar, "D": self.D, "Q": self.Q, "R": self.R}
+        out = {k: v.tolist() for k, v in values.items()} | {"sigma": self.sigma}
+        return out | ({"K": self.K.tolist()} if self.K is not None else {})
+
+
+def synthetic_expert(
+    n: int = 3, m: int = 3, seed: int = 0, sigma: float = 0.1, D_range=(8.0, 20.0), radius: float = 0.9
+) -> UncertainSystem:
+    """Seeded random (A_bar*, B_bar*) with A_bar* of spectral radius `radius`, B_bar* standard
+    Gaussian, diagonal D* with entries uniform in D_range, Q = R = I, and the expert gain
+    K* = robust_lqr(A_bar*, B_bar*, I, I, D*, sigma). Draws again (same generator) while the
+    robust program is infeasible."""
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(50):
+        A = torch.randn(n, n, dtype=F64, generator=g)
+        A = radius * A / torch.linalg.eigvals(A).abs().max()
+        B = torch.randn(n, m, dtype=F64, generator=g)
+        low, high = D_range
+        D = torch.diag(low + (high - low) * torch.rand(n + m, dtype=F64, generator=g))
+        Q, R = torch.eye(n, dtype=F64), torch.eye(m, dtype=F64)
+        try:
+            K = robust_lqr(A, B, Q, R, D, sigma).K
+        except InfeasibleError:
+            continue
+        return UncertainSystem(A, B, D, sigma, Q, R, K.detach())
+    raise InfeasibleError(f"no robustly stabilisable system drawn for seed {seed}; widen D_range")
+
+
+def demonstrations(
+    system: UncertainSystem, count: int, horizon: int, generator: torch.Generator
+) -> list[Trajectory]:
+    """`count` rollouts of the expert gain, each on its own model drawn from the set
+    (`sample_models`, interior), with noise sigma, from x_0 ~ N(0, I)."""
+    n = system.A_bar.shape[0]
+    A, B = sample_models(system.A_bar, system.B_bar, system.D, count, generator=generator)
+    x0 = torch.randn(count, n, dtype=F64, generator=generator)
+    with torch.no_grad():
+        run = rollout(A, B, system.K, system.Q, system.R, x0, horizon, system.sigma, generator)
+    return [Trajectory(run.states[i], run.actions[i]) for i in range(count)]
+
+
+def validation_cost(
+    K: torch.Tensor, system: UncertainSystem, draws: int = 200, horizon: int = 50, seed: int = 12345
+) -> float:
+    """The paper's Table 2 measure: the summed cost sum_{t<horizon} x_t^T Q x_t + u_t^T R u_t of
+    u = K x on the true stochastic dynamics, averaged over `draws` runs. Run i draws its model
+    [A_i, B_i] from the true set (`sample_models`, interior: F Gaussian scaled to spectral norm
+    r = U^(1/(n(n+m)))), x_0 ~ N(0, I) and noise w_t ~ N(0, sigma^2 I), all from a generator
+    seeded with `seed`, so every gain is judged on the same draws."""
+    generator = torch.Generator().manual_seed(seed)
+    n = system.A_bar.shape[0]
+    A, B = sample_models(system.A_bar, system.B_bar, system.D, draws, generator=generator)
+    x0 = torch.randn(draws, n, dtype=F64, generator=generator)
+    with torch.no_grad():
+        run = rollout(A, B, K.detach(), system.Q, system.R, x0, horizon, system.sigma, generator)
+    return float(run.costs.sum(-1).mean())

@@ -1,0 +1,141 @@
+"""The imitation-learning engine on small synthetic experts."""
+
+import pytest
+import torch
+from pydantic import ValidationError
+
+from robustlqr.errors import InfeasibleError
+from robustlqr.imitation import FitError, FitSpec, SpecError, demonstrations, fit, synthetic_expert
+from robustlqr.params import LQRParameters
+
+
+@pytest.fixture(scope="module")
+def expert():
+    system = synthetic_expert(2, 1, seed=3, D_range=(20.0, 40.0))
+    trajectories = demonstrations(system, 24, 12, torch.Generator().manual_seed(0))
+    return system, trajectories
+
+
+def known_of(system, *names):
+    values = {"A_bar": system.A_bar, "B_bar": system.B_bar, "D": system.D, "Q": system.Q, "R": system.R}
+    known = {name: values[name].tolist() for name in names if name in values}
+    return known | ({"sigma": system.sigma} if "sigma" in names else {})
+
+
+@pytest.mark.parametrize("layer", ["robust", "lmi", "dare", "finite_horizon"])
+@pytest.mark.parametrize("loss", ["trajectory", "action"])
+def test_a_fit_lowers_the_training_loss(expert, layer, loss):
+    system, trajectories = expert
+    known = known_of(system, "D", "sigma", "Q", "R") if layer == "robust" else known_of(system, "Q", "R")
+    init = {"A_bar": (0.8 * system.A_bar).tolist(), "B_bar": (1.3 * system.B_bar).tolist()}
+    spec = FitSpec(
+        layer=layer,
+        learn=["A_bar", "B_bar"],
+        known=known,
+        init=init,
+        loss=loss,
+        iterations=8,
+        batch_size=64,
+        optimizer={"name": "adam", "lr": 0.02},
+    )
+    result = fit(spec, trajectories)
+    losses = [report.train_loss for report in result.history]
+    assert len(losses) == 8 and losses[-1] < losses[0]
+    assert all(torch.isfinite(v).all() for v in result.parameters.values())
+    assert torch.isfinite(result.K).all() and result.K.shape == (1, 2)
+    assert result.spectral_radius < 1
+
+
+def test_learning_D_alone_moves_it_towards_the_truth():
+    """The notes' setup (n = m = 3, D* in [8, 20], start 50 I, action loss). D is only weakly
+    identified: on other seeds one diagonal entry drifts off while K still converges to K*."""
+    system = synthetic_expert(3, 3, seed=1, D_range=(8.0, 20.0))
+    trajectories = demonstrations(system, 32, 12, torch.Generator().manual_seed(0))
+    spec = FitSpec(
+        layer="robust",
+        learn=["D"],
+        known=known_of(system, "A_bar", "B_bar", "sigma", "Q", "R"),
+        init={"D": (50.0 * torch.eye(6, dtype=torch.float64)).tolist()},
+        loss="action",
+        iterations=20,
+        optimizer={"lr": 0.05},
+    )
+    result = fit(spec, trajectories, ground_truth=system)
+    first, last = result.history[0].model_losses, result.history[-1].model_losses
+    assert last["D"] < 0.5 * first["D"]
+    assert last["K"] < 0.5 * first["K"]
+    assert result.validation_cost is not None and result.worst_case_cost is not None
+
+
+def test_same_spec_and_seed_give_the_same_gain(expert):
+    system, trajectories = expert
+    spec = FitSpec(
+        layer="dare", learn=["A_bar", "B_bar"], known=known_of(system, "Q", "R"), iterations=5, seed=7
+    )
+    assert torch.equal(fit(spec, trajectories).K, fit(spec, trajectories).K)
+    other = spec.model_copy(update={"seed": 8})
+    assert not torch.equal(fit(spec, trajectories).K, fit(other, trajectories).K)
+
+
+def test_the_callback_stops_the_fit_within_one_iteration(expert):
+    system, trajectories = expert
+    seen = []
+
+    def stop_at_three(report):
+        seen.append(report.iteration)
+        return report.iteration == 3
+
+    spec = FitSpec(layer="dare", learn=["A_bar", "B_bar"], known=known_of(system, "Q", "R"), iterations=50)
+    result = fit(spec, trajectories, callback=stop_at_three)
+    assert seen == [1, 2, 3] and result.stopped and result.iterations == 3 and len(result.history) == 3
+
+
+def test_a_failing_step_is_retaken_smaller(expert, monkeypatch):
+    system, trajectories = expert
+    calls = {"count": 0}
+    solve = LQRParameters.forward
+
+    def fail_third_call(self, *args, **kwargs):
+        calls["count"] += 1
+        if calls["count"] == 3:
+            raise InfeasibleError("simulated infeasible step")
+        return solve(self, *args, **kwargs)
+
+    monkeypatch.setattr(LQRParameters, "forward", fail_third_call)
+    spec = FitSpec(
+        layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar", "sigma", "Q", "R"), iterations=4
+    )
+    result = fit(spec, trajectories)
+    assert len(result.history) == 4 and all(torch.isfinite(v).all() for v in result.parameters.values())
+
+
+def test_an_infeasible_start_fails_with_the_layers_message(expert):
+    system, trajectories = expert
+    spec = FitSpec(
+        layer="robust",
+        learn=["D"],
+        known=known_of(system, "A_bar", "B_bar", "sigma", "Q", "R"),
+        init={"D": (0.01 * torch.eye(3, dtype=torch.float64)).tolist()},
+        iterations=3,
+    )
+    with pytest.raises(FitError, match="iteration 1: .*infeasible"):
+        fit(spec, trajectories)
+
+
+def test_spec_validation(expert):
+    system, trajectories = expert
+    with pytest.raises(ValidationError, match="both known and learned"):
+        FitSpec(learn=["D"], known={"D": system.D.tolist()})
+    with pytest.raises(ValidationError):
+        FitSpec(layer="unknown")
+    with pytest.raises(ValidationError, match="NaN"):
+        FitSpec(learn=["A_bar"], init={"A_bar": [[float("nan")]]})
+    with pytest.raises(ValidationError):
+        FitSpec(iterations=10**6)
+    spec = FitSpec(layer="robust", learn=["D"], known={"A_bar": [[0.5]], "B_bar": [[1.0]], "sigma": 0.1})
+    with pytest.raises(SpecError, match="known.A_bar") as error:
+        fit(spec, trajectories)
+    assert error.value.field == "known.A_bar"
+    missing = FitSpec(layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar"))
+    with pytest.raises(SpecError, match="needs sigma"):
+        fit(missing, trajectories)
