@@ -6,6 +6,7 @@ judged the same way. Unstable closed loops have infinite stationary cost: the fu
 """
 
 import functools
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -113,7 +114,10 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
         for name, parameter in parameters.items():
             parameter.value = data[name][index].numpy()
         try:
-            problem.solve(solver=cp.CLARABEL)
+            with warnings.catch_warnings():
+                # cvxpy warns on OPTIMAL_INACCURATE; such a solution is checked below instead.
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                problem.solve(solver=cp.CLARABEL)
         except cp.error.SolverError as error:
             raise InaccurateSolutionError(
                 f"certificate SDP failed (batch element {index}): {error}"

@@ -1,0 +1,27 @@
+"""Each experiment runs end to end in a reduced configuration and writes its outputs."""
+
+import json
+
+from robustlqr.experiments import table1, table2
+
+
+def test_table2_reduced_run_writes_json_table_and_plots(tmp_path, capsys):
+    table2.main(["--seeds", "2", "--iterations", "3", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "table2.json").read_text())
+    assert record["seeds"] == 2 and len(record["runs"]) == 2
+    run = record["runs"][0]
+    for scenario in ("S1", "S2"):
+        for layer in ("finite_horizon", "lmi", "robust"):
+            assert "validation_cost" in run[scenario][layer], run[scenario][layer]
+    assert len(run["S2"]["robust"]["history"]) == 3 and run["S1"]["lmi"]["history"] == []
+    markdown = (tmp_path / "table2.md").read_text()
+    assert markdown.count("| S1 |") == 4 and markdown.count("| S2 |") == 4
+    for name in ("table2_S1_losses.png", "table2_S2_losses.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_table1_prints_every_row(capsys):
+    table1.main(["--repeats", "1", "--skip-defaults"])
+    out = capsys.readouterr().out
+    for row in ("dare_lqr", "lmi_lqr", "robust_lqr", "finite_horizon_lqr T=100", "lmi_lqr / dare_lqr"):
+        assert f"| {row} |" in out
