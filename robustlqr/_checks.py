@@ -5,6 +5,9 @@ typed errors in `robustlqr.errors` with the argument's name in the message. The 
 are differentiable, so checked inputs keep their place in the autograd graph.
 """
 
+import operator
+
+import numpy as np
 import torch
 
 from robustlqr.errors import NonFiniteError, NotPositiveDefiniteError, ShapeError
@@ -22,6 +25,8 @@ def _first_bad_index(mask: torch.Tensor) -> str:
 
 def as_float64(name: str, value) -> torch.Tensor:
     """`value` as a finite float64 tensor."""
+    if value.is_complex() if isinstance(value, torch.Tensor) else np.iscomplexobj(value):
+        raise ShapeError(f"{name} must hold real numbers, got complex values")
     if isinstance(value, torch.Tensor):
         if not (value.is_floating_point() or value.dtype in (torch.int32, torch.int64)):
             raise ShapeError(f"{name} must hold real numbers, got dtype {value.dtype}")
@@ -69,7 +74,7 @@ def positive_definite(name: str, value, size: int | None = None) -> torch.Tensor
     """
     tensor = square_matrix(name, value, size)
     asymmetry = (tensor - tensor.mT).abs().amax(dim=(-2, -1))
-    scale = tensor.abs().amax(dim=(-2, -1)).clamp_min(1.0)
+    scale = tensor.abs().amax(dim=(-2, -1)).clamp_min(torch.finfo(torch.float64).tiny)
     not_symmetric = asymmetry > SYMMETRY_TOLERANCE * scale
     if not_symmetric.any():
         raise NotPositiveDefiniteError(f"{name} is not symmetric{_first_bad_index(not_symmetric)}")
@@ -93,11 +98,27 @@ def positive_scalar(name: str, value) -> torch.Tensor:
 def batch_shape(**batched: tuple[torch.Tensor, int]) -> torch.Size:
     """The broadcast batch shape of tensors given as name=(tensor, number of core dims)."""
     shapes = {name: tensor.shape[: tensor.ndim - core] for name, (tensor, core) in batched.items()}
+    listed = ", ".join(f"{name} {tuple(shape)}" for name, shape in shapes.items())
     try:
-        return torch.broadcast_shapes(*shapes.values())
+        batch = torch.broadcast_shapes(*shapes.values())
     except RuntimeError:
-        listed = ", ".join(f"{name} {tuple(shape)}" for name, shape in shapes.items())
         raise ShapeError(f"batch dimensions do not broadcast: {listed}") from None
+    if batch.numel() == 0:
+        raise ShapeError(f"the batch is empty: {listed}")
+    return batch
+
+
+def positive_int(name: str, value) -> int:
+    """`value` as a positive int (numpy integers included; bools and floats refused)."""
+    if isinstance(value, bool):
+        raise ShapeError(f"{name} must be a positive integer, got {value!r}")
+    try:
+        number = operator.index(value)
+    except TypeError:
+        raise ShapeError(f"{name} must be a positive integer, got {value!r}") from None
+    if number < 1:
+        raise ShapeError(f"{name} must be a positive integer, got {value!r}")
+    return number
 
 
 def system(A, B) -> tuple[torch.Tensor, torch.Tensor, int, int]:

@@ -15,7 +15,7 @@ import torch
 
 from robustlqr import _checks
 from robustlqr.errors import InaccurateSolutionError
-from robustlqr.implicit import stein
+from robustlqr.implicit import stein, stein_doubling
 from robustlqr.layers.sdp import (
     ROBUST_PARAMETERS,
     robust_lmi,
@@ -24,18 +24,14 @@ from robustlqr.layers.sdp import (
     robust_program_inputs,
 )
 
-STABILITY_MARGIN = 1e-9
 CERTIFICATE_FEASIBILITY_TOLERANCE = 1e-7
-
-
-def _gain(K, n: int) -> torch.Tensor:
-    return _checks.matrix("K", K, cols=n)
 
 
 def spectral_radius(A, B, K) -> torch.Tensor:
     """Spectral radius of the closed loop A + B K, shape (...)."""
     A, B, n, m = _checks.system(A, B)
     K = _checks.matrix("K", K, rows=m, cols=n)
+    _checks.batch_shape(A=(A, 2), B=(B, 2), K=(K, 2))
     return torch.linalg.eigvals(A + B @ K).abs().amax(dim=-1)
 
 
@@ -53,9 +49,10 @@ def stationary_cost(A, B, K, Q, R, sigma=1.0) -> torch.Tensor:
     sigma = _checks.positive_scalar("sigma", sigma)
     batch = _checks.batch_shape(A=(A, 2), B=(B, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), sigma=(sigma, 0))
     F = (A + B @ K).expand(*batch, n, n)
-    stable = torch.linalg.eigvals(F.detach()).abs().amax(dim=-1) < 1 - STABILITY_MARGIN
-    F_stable = torch.where(stable[..., None, None], F, torch.zeros_like(F))
     noise = (sigma**2).expand(batch)[..., None, None] * torch.eye(n, dtype=F.dtype)
+    # Stable exactly where the Lyapunov series converges; the others cost +inf.
+    _, stable = stein_doubling(F.detach(), noise.detach())
+    F_stable = torch.where(stable[..., None, None], F, torch.zeros_like(F))
     W = stein(F_stable, noise)
     cost = ((Q + K.mT @ R @ K) * W).sum(dim=(-2, -1))
     return torch.where(stable, cost, torch.full_like(cost, float("inf")))
@@ -135,8 +132,14 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
 
 
 def _certificate_is_feasible(problem: cp.Problem) -> bool:
-    worst = max(np.max(np.abs(c.violation())) for c in problem.constraints)
-    return bool(worst <= CERTIFICATE_FEASIBILITY_TOLERANCE * max(1.0, abs(problem.value)))
+    """Every constraint's violation small relative to the size of its own terms (the LMI's
+    entries grow like lambda D, so an absolute tolerance would reject small sets)."""
+    for constraint in problem.constraints:
+        scale = max(float(np.max(np.abs(arg.value))) for arg in constraint.args)
+        violation = float(np.max(np.abs(constraint.violation())))
+        if not violation <= CERTIFICATE_FEASIBILITY_TOLERANCE * max(scale, np.finfo(float).tiny):
+            return False
+    return True
 
 
 def sample_models(A_bar, B_bar, D, count: int, boundary: bool = False, generator=None):
@@ -150,8 +153,7 @@ def sample_models(A_bar, B_bar, D, count: int, boundary: bool = False, generator
     A_bar, B_bar, D, n, m = uncertainty_set(A_bar, B_bar, D)
     if A_bar.ndim != 2 or B_bar.ndim != 2 or D.ndim != 2:
         raise _checks.ShapeError("sample_models takes one nominal model and one D (no batch)")
-    if count < 1:
-        raise _checks.ShapeError(f"count must be positive, got {count}")
+    count = _checks.positive_int("count", count)
     F = torch.randn(count, n + m, n, dtype=torch.float64, generator=generator)
     F = F / torch.linalg.matrix_norm(F, ord=2)[:, None, None]
     if not boundary:
@@ -189,7 +191,10 @@ def rollout(A, B, K, Q, R, x0, horizon: int, sigma=0.0, generator=None) -> Rollo
         raise _checks.ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}")
     if bool((sigma < 0).any()):
         raise _checks.NotPositiveDefiniteError("sigma must be non-negative")
-    batch = _checks.batch_shape(A=(A, 2), B=(B, 2), K=(K, 2), x0=(x0, 1), sigma=(sigma, 0))
+    horizon = _checks.positive_int("horizon", horizon)
+    batch = _checks.batch_shape(
+        A=(A, 2), B=(B, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), x0=(x0, 1), sigma=(sigma, 0)
+    )
     closed_loop = A + B @ K
     x = x0.expand(*batch, n)
     states, actions, costs = [x], [], []
@@ -200,7 +205,9 @@ def rollout(A, B, K, Q, R, x0, horizon: int, sigma=0.0, generator=None) -> Rollo
         x = (closed_loop @ x[..., None])[..., 0] + sigma[..., None] * noise
         actions.append(u)
         states.append(x)
-    return Rollout(torch.stack(states, -2), torch.stack(actions, -2), torch.stack(costs, -1))
+    # A diverging run overflows to inf, and inf - inf to NaN; its cost is +inf either way.
+    costs = torch.nan_to_num(torch.stack(costs, -1), nan=float("inf"))
+    return Rollout(torch.stack(states, -2), torch.stack(actions, -2), costs)
 
 
 @dataclass(frozen=True)

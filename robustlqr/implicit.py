@@ -55,6 +55,8 @@ class _FixedPoint(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, X_bar):
+        if torch.is_grad_enabled():  # create_graph=True: a second derivative is being built
+            raise NotImplementedError("implicit fixed points give first derivatives only")
         X, *theta = ctx.saved_tensors
         M = ctx.contraction(X, *theta)
         S, converged = stein_doubling(M, X_bar)
@@ -82,7 +84,8 @@ def fixed_point(
         fixed_point_map(X, *theta) == X,
         d fixed_point_map / dX [dX] == M^T dX M  with  M = contraction(X, *theta).
 
-    `solve` runs without autograd; gradients come from `fixed_point_map` alone.
+    `solve` runs without autograd; gradients come from `fixed_point_map` alone. First
+    derivatives only: asking for a second derivative through the fixed point raises.
     """
     return _FixedPoint.apply(solve, fixed_point_map, contraction, *theta)
 

@@ -17,27 +17,27 @@ from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
 
 
 class Known(nn.Module):
-    def __init__(self, value):
+    def __init__(self, value, name: str = "value"):
         super().__init__()
-        self.register_buffer("value", _checks.as_float64("value", value).clone())
+        self.register_buffer("value", _checks.as_float64(name, value).clone())
 
     def forward(self) -> torch.Tensor:
         return self.value
 
 
 class Unconstrained(nn.Module):
-    def __init__(self, value):
+    def __init__(self, value, name: str = "value"):
         super().__init__()
-        self.value = nn.Parameter(_checks.as_float64("value", value).clone())
+        self.value = nn.Parameter(_checks.as_float64(name, value).clone())
 
     def forward(self) -> torch.Tensor:
         return self.value
 
 
 class PositiveScalar(nn.Module):
-    def __init__(self, value):
+    def __init__(self, value, name: str = "value"):
         super().__init__()
-        self.log_value = nn.Parameter(_checks.positive_scalar("value", value).log())
+        self.log_value = nn.Parameter(_checks.positive_scalar(name, value).log())
 
     def forward(self) -> torch.Tensor:
         return self.log_value.exp()
@@ -46,13 +46,13 @@ class PositiveScalar(nn.Module):
 class PositiveDefinite(nn.Module):
     """A symmetric positive definite matrix; structure "full" (Cholesky) or "diagonal"."""
 
-    def __init__(self, value, structure: str = "full"):
+    def __init__(self, value, structure: str = "full", name: str = "value"):
         super().__init__()
-        value = _checks.positive_definite("value", value)
+        value = _checks.positive_definite(name, value)
         if structure == "diagonal":
             off_diagonal = value - torch.diag_embed(value.diagonal(dim1=-2, dim2=-1))
             if bool((off_diagonal != 0).any()):
-                raise _checks.ShapeError("a diagonal parameter needs a diagonal initial value")
+                raise _checks.ShapeError(f"{name}: a diagonal parameter needs a diagonal initial value")
             self.log_diagonal = nn.Parameter(value.diagonal(dim1=-2, dim2=-1).log())
         elif structure == "full":
             L = torch.linalg.cholesky(value)
@@ -93,14 +93,14 @@ class LQRParameters(nn.Module):
         learned = {
             "A_bar": Unconstrained,
             "B_bar": Unconstrained,
-            "Q": PositiveDefinite,
-            "R": PositiveDefinite,
-            "D": lambda value: PositiveDefinite(value, D_structure),
+            "Q": lambda value, name: PositiveDefinite(value, "full", name),
+            "R": lambda value, name: PositiveDefinite(value, "full", name),
+            "D": lambda value, name: PositiveDefinite(value, D_structure, name),
             "sigma": PositiveScalar,
         }
         self.parameters_by_name = nn.ModuleDict(
             {
-                name: learned[name](value) if name in learn else Known(value)
+                name: learned[name](value, name=name) if name in learn else Known(value, name=name)
                 for name, value in initial.items()
                 if value is not None
             }

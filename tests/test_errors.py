@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -91,7 +92,7 @@ def test_unstabilisable_system(layer):
         layer(*UNSTABILISABLE, Q, R)
 
 
-def test_unstabilisable_nominal_model_in_therobust_program():
+def test_unstabilisable_nominal_model_in_the_robust_program():
     with pytest.raises(errors.NotStabilizableError):
         robust(A_bar=UNSTABILISABLE[0], B_bar=UNSTABILISABLE[1])
 
@@ -104,9 +105,9 @@ def test_infeasible_robust_problem():
 def test_solver_stopped_early_is_an_inaccurate_solution(monkeypatch):
     monkeypatch.setitem(sdp.SOLVER_ARGS, "max_iter", 2)
     monkeypatch.setattr(sdp._refinement, "MAX_NEWTON_STEPS", 0)
-    with pytest.raises(errors.InaccurateSolutionError, match="not solved to tolerance"):
+    with pytest.raises(errors.InaccurateSolutionError, match="failed its checks"):
         robust()
-    with pytest.raises(errors.InaccurateSolutionError, match="not solved to tolerance"):
+    with pytest.raises(errors.InaccurateSolutionError, match="failed its checks"):
         lmi_lqr(A, B, Q, R)
 
 
@@ -127,14 +128,44 @@ def test_evaluation_input_errors():
         finite_horizon_lqr(A, B, Q, R, torch.zeros(2, dtype=F64), horizon=0)
 
 
-def test_every_error_is_a_robustlqr_error():
-    for name in (
-        "ShapeError",
-        "NonFiniteError",
-        "NotPositiveDefiniteError",
-        "NotStabilizableError",
-        "UnstableClosedLoopError",
-        "InfeasibleError",
-        "InaccurateSolutionError",
-    ):
-        assert issubclass(getattr(errors, name), errors.RobustLQRError)
+def test_second_derivatives_through_a_fixed_point_are_refused():
+    Q_leaf = Q.clone().requires_grad_(True)
+    (gradient,) = torch.autograd.grad(dare_lqr(A, B, Q_leaf, R).cost, Q_leaf, create_graph=False)
+    assert torch.isfinite(gradient).all()
+    with pytest.raises(NotImplementedError, match="first derivatives only"):
+        torch.autograd.grad(dare_lqr(A, B, Q_leaf, R).cost, Q_leaf, create_graph=True)
+
+
+def test_empty_batches_and_bad_horizons_and_counts():
+    with pytest.raises(errors.ShapeError, match="batch is empty"):
+        dare_lqr(A.expand(0, 2, 2), B, Q, R)
+    with pytest.raises(errors.ShapeError, match="horizon must be a positive integer"):
+        evaluate.rollout(A, B, torch.zeros(1, 2, dtype=F64), Q, R, torch.zeros(2, dtype=F64), horizon=2.5)
+    with pytest.raises(errors.ShapeError, match="count must be a positive integer"):
+        evaluate.sample_models(A, B, D, 2.5)
+    with pytest.raises(errors.ShapeError, match="batch dimensions do not broadcast"):
+        evaluate.spectral_radius(A.expand(3, 2, 2), B.expand(4, 2, 1), torch.zeros(1, 2, dtype=F64))
+    with pytest.raises(errors.ShapeError, match="complex"):
+        dare_lqr(A.to(torch.complex128), B, Q, R)
+    assert finite_horizon_lqr(A, B, Q, R, torch.zeros(2, dtype=F64), horizon=np.int64(3)).K.shape == (3, 1, 2)
+
+
+def test_diverging_plans_and_rollouts_are_not_nan():
+    growing = torch.diag(torch.tensor([2.0, 0.5], dtype=F64))
+    with pytest.raises(errors.InaccurateSolutionError, match="overflowed"):
+        finite_horizon_lqr(growing, UNSTABILISABLE[1], Q, R, torch.ones(2, dtype=F64), horizon=600)
+    K = torch.zeros(1, 2, dtype=F64)
+    run = evaluate.rollout(growing, UNSTABILISABLE[1], K, Q, R, torch.ones(2, dtype=F64), horizon=1100)
+    assert not torch.isnan(run.costs).any() and run.costs[-1] == float("inf")
+
+
+def test_extreme_sigma_gives_the_same_gain_or_a_typed_error():
+    K = robust(sigma=1.0).K
+    assert torch.allclose(robust(sigma=1e-150).K, K)
+    with pytest.raises(errors.NonFiniteError, match="rescale sigma"):
+        robust(sigma=1e160)
+
+
+def test_small_asymmetry_of_a_small_matrix_is_refused():
+    with pytest.raises(errors.NotPositiveDefiniteError, match="Q is not symmetric"):
+        dare_lqr(A, B, 1e-9 * torch.tensor([[1.0, 1.0], [0.0, 1.0]], dtype=F64), R)

@@ -113,7 +113,11 @@ def test_finite_horizon_lqr_gradients(n, m):
 
 def test_stationary_cost_gradients():
     A, B = stable_system(4, 2, seed=5)
-    K = dare_lqr(A, B, spd(4, 1), spd(2, 2)).K
+    # away from the LQR gain, where dcost/dK would vanish and test nothing
+    K = dare_lqr(A, B, spd(4, 1), spd(2, 2)).K + 0.05 * torch.randn(
+        2, 4, dtype=F64, generator=torch.Generator().manual_seed(1)
+    )
+    assert float(torch.linalg.eigvals(A + B @ K).abs().max()) < 1
     inputs = {"A": A, "B": B, "K": K, "Q": spd(4, 1), "R": spd(2, 2), "sigma": torch.tensor(0.2, dtype=F64)}
 
     def fn(A, B, K, Q, R, sigma):

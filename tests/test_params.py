@@ -45,12 +45,16 @@ def test_lqr_parameters_learn_only_what_is_asked():
 
 
 @pytest.mark.parametrize("layer", ["dare", "lmi", "robust", "finite_horizon"])
-def test_every_layer_runs_from_the_module(layer):
+def test_every_layer_runs_from_the_module_and_reaches_every_learned_parameter(layer):
     A, B = stable_system(2, 1, seed=1)
-    module = LQRParameters(A, B, eye(2), eye(1), D=50 * eye(3), sigma=0.1, learn={"B_bar", "Q", "R", "sigma"})
+    learn = {"B_bar", "Q", "R"} | ({"sigma"} if layer != "finite_horizon" else set())
+    module = LQRParameters(A, B, eye(2), eye(1), D=50 * eye(3), sigma=0.1, learn=learn)
     solution = module(layer, x0=torch.ones(2, dtype=F64), horizon=5)
-    solution.K.sum().backward()
-    assert module.parameters_by_name["B_bar"].value.grad is not None
+    (solution.K.sum() + solution.cost.sum()).backward()
+    for name in learn:
+        grads = [raw.grad for raw in module.parameters_by_name[name].parameters()]
+        assert all(g is not None and torch.isfinite(g).all() for g in grads), name
+        assert any(g.abs().sum() > 0 for g in grads), name
 
 
 def test_bad_learn_sets_are_refused():

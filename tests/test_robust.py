@@ -48,9 +48,10 @@ def test_bound_holds_on_models_sampled_from_the_set(n, m, seed, generator):
     assert bool((radius < 1).all())
     assert bool(torch.isfinite(worst.costs).all())
     assert float(worst.worst) <= float(robust.cost)
-    # the nominal LQR gain is cheaper on the nominal model, and costlier in the worst case
+    # the nominal LQR gain is cheaper on the nominal model, and certified worse over the set
     nominal = dare_lqr(A, B, eye(n), eye(m), SIGMA)
     assert float(stationary_cost(A, B, robust.K, eye(n), eye(m), SIGMA)) >= float(nominal.cost)
+    assert float(worst_case_bound(A, B, nominal.K, eye(n), eye(m), D, SIGMA)) >= float(robust.cost)
 
 
 def test_certificate_of_the_robust_gain_equals_the_layers_bound():

@@ -136,9 +136,14 @@ def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndar
     return u, y, y - v, before, after
 
 
+REFINED_STATUSES = ("Solved", "Optimal Inaccurate")
+
+
 def _refined_solve_internal(A, b, c, cone_dict, solve_method=None, **kwargs):
+    """diffcp's solve, then refinement of linear cone programs (P None) that Clarabel solved."""
     result = _unrefined_solve_internal(A, b, c, cone_dict, solve_method=solve_method, **kwargs)
-    if solve_method in ("Clarabel", "CLARABEL") and np.all(np.isfinite(result["x"])):
+    solved = result["info"]["status"] in REFINED_STATUSES and np.all(np.isfinite(result["x"]))
+    if solve_method in ("Clarabel", "CLARABEL") and kwargs.get("P") is None and solved:
         x, y, s, _, _ = refine(A, b, c, cone_dict, result["x"], result["y"], result["s"])
         result["x"], result["y"], result["s"] = x, y, s
     return result

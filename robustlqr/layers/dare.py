@@ -17,11 +17,12 @@ import torch
 
 from robustlqr import _checks
 from robustlqr.errors import InaccurateSolutionError, NotStabilizableError
-from robustlqr.implicit import fixed_point
+from robustlqr.implicit import fixed_point, stein_doubling
 
 MAX_SDA_STEPS = 100
 SDA_CONVERGED = 1e-8
 RESIDUAL_TOLERANCE = 1e-9
+NEWTON_STEPS = 3
 STABILITY_MARGIN = 1e-9
 
 
@@ -56,6 +57,7 @@ def dare_residual(P, A, B, Q, R) -> torch.Tensor:
 
 
 def closed_loop(P, A, B, Q, R) -> torch.Tensor:
+    """A + B K(P). (Q is unused; the signature is the fixed point's: contraction(X, *theta).)"""
     return A + B @ lqr_gain(P, A, B, R)
 
 
@@ -97,21 +99,39 @@ def is_stabilisable(A: torch.Tensor, B: torch.Tensor) -> bool:
     return True
 
 
+def _newton_step(P, A, B, Q, R) -> torch.Tensor:
+    """One Newton (Hewer / Kleinman) step: the cost-to-go of P's own gain, a Stein solve."""
+    K = lqr_gain(P, A, B, R)
+    F = A + B @ K
+    P_next, _ = stein_doubling(F.mT, Q + K.mT @ R @ K)
+    return (P_next + P_next.mT) / 2
+
+
 def _solve_dare(A, B, Q, R) -> torch.Tensor:
-    """The stabilising DARE solution, checked: finite, small residual, stable closed loop."""
+    """The stabilising DARE solution, checked: finite, small residual, stable closed loop.
+    Where doubling leaves a residual above tolerance (cheap control, R << Q, loses digits in
+    (R + B^T P B)^{-1}), up to NEWTON_STEPS Newton steps refine it."""
     P, A_k = _structured_doubling(A, B, Q, R)
     finite = torch.isfinite(P).all(dim=-1).all(dim=-1) & torch.isfinite(A_k).all(dim=-1).all(dim=-1)
-    P_safe = torch.where(finite[..., None, None], P, Q)
-    residual = dare_residual(P_safe, A, B, Q, R)
-    stabilising = A_k.abs().amax(dim=(-2, -1)) <= SDA_CONVERGED
-    good = finite & stabilising & (residual <= RESIDUAL_TOLERANCE)
+    P = torch.where(finite[..., None, None], P, Q)
+    stabilising = finite & (A_k.abs().amax(dim=(-2, -1)) <= SDA_CONVERGED)
+    residual = dare_residual(P, A, B, Q, R)
+    for _ in range(NEWTON_STEPS):
+        if bool((residual[stabilising] <= RESIDUAL_TOLERANCE).all()):
+            break
+        refined = _newton_step(P, A, B, Q, R)
+        refined_residual = dare_residual(refined, A, B, Q, R)
+        better = stabilising & (refined_residual < residual)
+        P = torch.where(better[..., None, None], refined, P)
+        residual = torch.where(better, refined_residual, residual)
+    good = stabilising & (residual <= RESIDUAL_TOLERANCE)
     if bool(good.all()):
         return P
     index = tuple(int(i) for i in torch.nonzero(~good)[0])
     where = f" at batch index {index}" if index else ""
     if not is_stabilisable(A[index], B[index]):
         raise NotStabilizableError(f"(A, B) is not stabilisable{where}: no LQR gain exists")
-    radius = torch.linalg.eigvals(closed_loop(P_safe[index], A[index], B[index], Q[index], R[index]))
+    radius = torch.linalg.eigvals(closed_loop(P[index], A[index], B[index], Q[index], R[index]))
     raise InaccurateSolutionError(
         f"the DARE solver did not converge{where}: relative residual {float(residual[index]):.2e},"
         f" closed-loop spectral radius {float(radius.abs().max()):.6f}"

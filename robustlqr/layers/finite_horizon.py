@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from robustlqr import _checks
+from robustlqr.errors import InaccurateSolutionError
 from robustlqr.layers.dare import lqr_gain
 
 
@@ -35,8 +36,7 @@ def finite_horizon_lqr(A, B, Q, R, x0, horizon: int) -> FiniteHorizonSolution:
     x0 = _checks.as_float64("x0", x0)
     if x0.ndim < 1 or x0.shape[-1] != n:
         raise _checks.ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}")
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-        raise _checks.ShapeError(f"horizon must be a positive integer, got {horizon!r}")
+    horizon = _checks.positive_int("horizon", horizon)
     batch = _checks.batch_shape(A=(A, 2), B=(B, 2), Q=(Q, 2), R=(R, 2), x0=(x0, 1))
     A, B = A.expand(*batch, n, n), B.expand(*batch, n, m)
     Q, R = Q.expand(*batch, n, n), R.expand(*batch, m, m)
@@ -44,10 +44,15 @@ def finite_horizon_lqr(A, B, Q, R, x0, horizon: int) -> FiniteHorizonSolution:
     P, gains = Q, []
     for _ in range(horizon):
         K = lqr_gain(P, A, B, R)
-        P = Q + A.mT @ P @ (A + B @ K)
+        P = Q + A.mT @ P @ (A + B @ K)  # Ric(P), reusing this step's gain
         P = (P + P.mT) / 2
         gains.append(K)
     gains.reverse()
+    if not bool(torch.isfinite(P).all()):
+        raise InaccurateSolutionError(
+            f"the Riccati recursion overflowed within {horizon} steps: the cost-to-go grows without"
+            " bound (is (A, B) stabilisable?)"
+        )
 
     x, states, actions = x0.expand(*batch, n), [x0.expand(*batch, n)], []
     for K in gains:

@@ -2,17 +2,23 @@
 
 Solver choice: Clarabel (an interior-point method) through diffcp, derivatives in diffcp's
 `dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`). Measured on a
-2-core machine (notes, section 3, and `python -m benchmarks.layers`):
+2-core machine (notes, section 3, and `rlqr experiment table1`):
 
 - SCS, cvxpylayers' default, with the default `lsqr` derivative: directional derivatives of the
   robust cost 30 % off, derivatives of K with the wrong sign; the robust layer takes about 6 s
   forward on a batch of 128. SCS's tolerance (1e-4) caps the accuracy of everything downstream.
 - `mode="dense"` solves the derivative's linear system exactly: gradients agree with central
   finite differences (the tests check 1e-4 relative); it is what lsqr only approximates.
-- Clarabel converges to 1e-10 in tens of iterations and is about 10 times faster than SCS here,
-  but diffcp 1.1.9 scrambles its duals for PSD cones of size >= 4, which both layers have.
-  `_clarabel_fix` detects that by behaviour and corrects it; a diffcp without the bug is left
-  alone. The tests keep a comparison that the uncorrected and the default settings fail.
+- Clarabel is about 10 to 30 times faster than SCS here, but diffcp 1.1.9 scrambles its duals
+  for PSD cones of size >= 4, which both layers have. `_clarabel_fix` detects that by behaviour
+  and corrects it; a diffcp without the bug is left alone.
+- Clarabel's answer determines K only to about 1e-6 on some problems (its final residuals stall
+  near 1e-8 whatever the tolerances), too coarse for finite-difference checks and for a
+  learner's steps. `_refinement` polishes each solution with Newton steps on diffcp's residual
+  map, to about 1e-13, at a third of the forward time; Clarabel itself then runs at its default
+  tolerance 1e-8.
+- The tests keep comparisons showing that the uncorrected permutation and cvxpylayers' default
+  settings give wrong gradients.
 
 `mode` is passed only when a gradient is needed: diffcp's solve-only path hands unknown keys to
 the cone solver, which rejects `mode`.
@@ -24,8 +30,9 @@ alone to read the solver's status, which decides between `InfeasibleError` and
 `InaccurateSolutionError`.
 
 sigma is factored out of the robust program, exactly: Xi and lambda scale with sigma^2 and K
-does not depend on sigma, so the SDP is solved for sigma = 1 and scaled after (exact gradients,
-dK/dsigma = 0, and no conditioning loss for small sigma).
+does not depend on sigma, so the SDP is solved for sigma = 1, K is read off that solution, and
+Xi, lambda and the cost are scaled after (dK/dsigma = 0, and no conditioning loss for small
+sigma; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
 """
 
 import functools
@@ -37,7 +44,7 @@ import torch
 from cvxpylayers.torch import CvxpyLayer
 
 from robustlqr import _checks
-from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NotStabilizableError
+from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NonFiniteError, NotStabilizableError
 from robustlqr.layers import _clarabel_fix, _refinement
 from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, is_stabilisable, lqr_gain
 
@@ -86,22 +93,33 @@ def _flat(tensor: torch.Tensor, batch: torch.Size, core: int) -> torch.Tensor:
 
 
 def _status_of(problem: cp.Problem, values: dict) -> str:
+    """The status Clarabel reports for the problem alone, at the layer's tolerances."""
     for parameter in problem.parameters():
         parameter.value = values[parameter.name()]
+    tolerances = {key: value for key, value in SOLVER_ARGS.items() if key.startswith("tol_")}
     try:
-        problem.solve(solver=cp.CLARABEL)
+        problem.solve(solver=cp.CLARABEL, **tolerances)
     except cp.error.SolverError as error:
         return f"solver error ({error})"
     return problem.status
 
 
-def _raise_for(problem, values, index, what: str):
-    """Raise the typed error for a solution at flat batch `index` that failed its checks."""
+def _where(index: int, batch: torch.Size) -> str:
+    """' at batch index (i, j)' for flat `index` in `batch`, as the other layers say it."""
+    if len(batch) == 0:
+        return ""
+    return f" at batch index {tuple(int(i) for i in np.unravel_index(index, tuple(batch)))}"
+
+
+def _raise_for(problem, values, where: str, what: str):
+    """Raise the typed error for a solution that failed its checks, by the solver's own
+    verdict on the problem alone."""
     status = _status_of(problem, values)
-    where = f" (batch element {index})"
     if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         raise InfeasibleError(f"{what}: the SDP is infeasible{where}")
-    raise InaccurateSolutionError(f"{what}: the SDP was not solved to tolerance{where}, status {status}")
+    raise InaccurateSolutionError(
+        f"{what}: the layer's solution failed its checks{where}; solved alone, the SDP's status is {status}"
+    )
 
 
 # --- LMI-LQR ---------------------------------------------------------------------------------
@@ -254,14 +272,16 @@ def robust_lqr(A_bar, B_bar, Q, R, D, sigma) -> RobustLQRSolution:
     Xi = (Xi + Xi.mT) / 2
     unit_cost = (Q * Xi[:, :n, :n]).sum((-2, -1)) + (R * Xi[:, n:, n:]).sum((-2, -1))
     with torch.no_grad():
-        _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost)
+        _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost, batch)
 
+    K = torch.linalg.solve(Xi[:, :n, :n], Xi[:, :n, n:]).mT
     sigma2 = (sigma**2).expand(batch).reshape(-1)
     Xi = sigma2[:, None, None] * Xi
     lam = sigma2 * lam
-    W, Z = Xi[:, :n, :n], Xi[:, :n, n:]
-    K = torch.linalg.solve(W, Z).mT
+    W = Xi[:, :n, :n]
     cost = sigma2 * unit_cost
+    if not (bool(torch.isfinite(Xi).all()) and bool(torch.isfinite(cost).all())):
+        raise NonFiniteError("sigma^2 times the robust solution overflows or underflows: rescale sigma")
     return RobustLQRSolution(
         K=K.reshape(*batch, m, n),
         W=W.reshape(*batch, n, n),
@@ -271,7 +291,7 @@ def robust_lqr(A_bar, B_bar, Q, R, D, sigma) -> RobustLQRSolution:
     )
 
 
-def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost):
+def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost, batch):
     """Feasibility (the LMI in the notes' form, Xi, lambda, W > 0) and the nominal lower bound,
     per batch element."""
     D = inputs[0]
@@ -292,5 +312,7 @@ def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost
     for what, ok in checks.items():
         if not bool(ok.all()):
             index = int(torch.nonzero(~ok)[0])
-            values = {name: t[index].numpy() for name, t in zip(ROBUST_PARAMETERS, inputs, strict=True)}
-            _raise_for(problem, values, index, f"LMI-Robust-LQR ({what} failed)")
+            values = {
+                name: t[index].detach().numpy() for name, t in zip(ROBUST_PARAMETERS, inputs, strict=True)
+            }
+            _raise_for(problem, values, _where(index, batch), f"LMI-Robust-LQR ({what} failed)")
