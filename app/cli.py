@@ -2,9 +2,9 @@
 
 import argparse
 
-from robustlqr.experiments import table1, table2
+from robustlqr.experiments import adp, table1, table2
 
-EXPERIMENTS = {"table1": table1.main, "table2": table2.main}
+EXPERIMENTS = {"table1": table1.main, "table2": table2.main, "adp": adp.main}
 
 
 def main(argv=None) -> None:

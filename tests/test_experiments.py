@@ -2,7 +2,7 @@
 
 import json
 
-from robustlqr.experiments import table1, table2
+from robustlqr.experiments import adp, table1, table2
 
 
 def test_table2_reduced_run_writes_json_table_and_plots(tmp_path, capsys):
@@ -25,3 +25,19 @@ def test_table1_prints_every_row(capsys):
     out = capsys.readouterr().out
     for row in ("dare_lqr", "lmi_lqr", "robust_lqr", "finite_horizon_lqr T=100", "lmi_lqr / dare_lqr"):
         assert f"| {row} |" in out
+
+
+def test_table2_report_rebuilds_the_table_from_json(tmp_path):
+    table2.main(["--seeds", "1", "--iterations", "2", "--out", str(tmp_path)])
+    assert table2.report(tmp_path) == (tmp_path / "table2.md").read_text().strip()
+
+
+def test_adp_reduced_run_writes_json_table_and_plot(tmp_path):
+    options = ["--seeds", "2", "--iterations", "2", "--every", "1", "--horizon", "3", "--batch", "4"]
+    adp.main([*options, "--evaluation-runs", "8", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "adp_T3.json").read_text())
+    assert set(record["results"]) == set(adp.POLICIES)
+    for runs in record["results"].values():
+        assert len(runs) == 2 and len(runs[0]["curve"]) in (1, 2, 3)
+    assert (tmp_path / "adp_T3.md").read_text().count("|") > 30
+    assert (tmp_path / "adp_T3_cost.png").read_bytes()[:4] == b"\x89PNG"

@@ -132,26 +132,29 @@ def _json_safe(value):
 def table(rows: list[dict]) -> str:
     lines = [
         "| scenario | learner | validation cost (here) | paper | certified worst-case cost"
-        " | K distance to K* | failed fits |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        " | worst-case cost / expert's (median, max) | K distance to K* | failed fits |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for scenario in ("S1", "S2"):
         for layer, name in LEARNERS.items():
-            runs = [row[scenario][layer] for row in rows]
-            ok = [r for r in runs if "error" not in r]
+            pairs = [
+                (row[scenario][layer], row["expert"]) for row in rows if "error" not in row[scenario][layer]
+            ]
+            ok = [run for run, _ in pairs]
             cells = [
                 _mean_std([r[key] for r in ok])
                 for key in ("validation_cost", "worst_case_bound", "K_distance")
             ]
-            failed = len(runs) - len(ok)
+            ratios = sorted(run["worst_case_bound"] / expert["worst_case_bound"] for run, expert in pairs)
+            ratio = f"{statistics.median(ratios):.3f}, {ratios[-1]:.3g}" if ratios else "n/a"
+            failed = len(rows) - len(ok)
             paper = PAPER[scenario][layer]
-            lines.append(
-                f"| {scenario} | {name} | {cells[0]} | {paper} | {cells[1]} | {cells[2]} | {failed} |"
-            )
+            row = [scenario, name, cells[0], paper, cells[1], ratio, cells[2], str(failed)]
+            lines.append("| " + " | ".join(row) + " |")
         expert = [
             _mean_std([row["expert"][key] for row in rows]) for key in ("validation_cost", "worst_case_bound")
         ]
-        lines.append(f"| {scenario} | expert (floor) | {expert[0]} | | {expert[1]} | 0 | |")
+        lines.append(f"| {scenario} | expert (floor) | {expert[0]} | | {expert[1]} | 1 | 0 | |")
     return "\n".join(lines)
 
 
@@ -189,6 +192,17 @@ def plot(rows: list[dict], out: Path) -> list[str]:
         plt.close(figure)
         written.append(path.name)
     return written
+
+
+def report(directory: Path) -> str:
+    """The markdown table again from a run's JSON (for a changed table, without re-running)."""
+    record = json.loads((directory / "table2.json").read_text(), parse_constant=float)
+    runs = json.loads(json.dumps(record["runs"]), object_hook=_floats_back)
+    return table(runs)
+
+
+def _floats_back(mapping: dict) -> dict:
+    return {k: float(v) if v in ("inf", "-inf", "nan") else v for k, v in mapping.items()}
 
 
 def main(argv=None) -> None:

@@ -1,0 +1,284 @@
+"""The paper's section 5.2: convex approximate dynamic programming on an uncertain stochastic
+control problem, six policies.
+
+    rlqr experiment adp --seeds 10 --horizon 20 --sigma 0.1 --iterations 200 --out results/adp
+    rlqr experiment adp --seeds 10 --horizon 100 --sigma 0.5 --iterations 1000 --out results/adp100
+
+Per seed, the problem (`synthetic_expert(3, 3, seed)` without its gain): nominal (A_bar, B_bar)
+with A_bar of spectral radius 0.9, diagonal D uniform in [8, 20], noise sigma, cost
+|x|^2 + |u|^2. The training loss of every policy is the average cost per step of `--batch` (64)
+simulated runs of `--horizon` steps, each on its own model drawn from the set (`sample_models`),
+from x_0 ~ N(0, I), fresh draws each iteration, differentiated through the simulation. The
+reported cost is the same average on a fixed evaluation set of --evaluation-runs (128) runs (the
+same draws for every policy), every `--every` iterations.
+
+Policies (u = pi(x)):
+- LMI-LQR: u = K x, K = lmi_lqr(A, B, Q, R) with A, B, Q, R learned from a Gaussian start.
+- LMI-Robust-LQR: u = K x, K = robust_lqr(A_bar, B_bar, Q, R, D, sigma), all six learned.
+- SOCP: the control-Lyapunov policy of Agrawal et al. 2019 through cvxpylayers,
+  u = argmin_{|u| <= 1} |P^{1/2} u|^2 + (Q^T x + q)^T u, started at the LQR solution of the
+  nominal model (P = R + B^T S B, Q = 2 A^T S B, q = 0, S from the DARE).
+- linear gain u = K x, MLP (32, 32, ReLU), LSTM (64 units): Adam, step 1e-4 (the paper's).
+The LQR-based policies use RMSprop (lr --lr, 0.01). A policy whose cost overflows is recorded
+as diverged (inf) from that iteration on, as the paper reports for its baselines.
+"""
+
+import argparse
+import json
+import math
+import statistics
+import time
+from pathlib import Path
+
+import cvxpy as cp
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from cvxpylayers.torch import CvxpyLayer  # noqa: E402
+from torch import nn  # noqa: E402
+
+from robustlqr.errors import RobustLQRError  # noqa: E402
+from robustlqr.evaluate import sample_models  # noqa: E402
+from robustlqr.imitation import synthetic_expert  # noqa: E402
+from robustlqr.layers import dare_lqr  # noqa: E402
+from robustlqr.params import LQRParameters  # noqa: E402
+
+F64 = torch.float64
+N = M = 3
+POLICIES = ("lmi", "robust", "socp", "linear", "mlp", "lstm")
+NAMES = {
+    "lmi": "LMI-LQR",
+    "robust": "LMI-Robust-LQR",
+    "socp": "SOCP (Agrawal et al.)",
+    "linear": "linear gain",
+    "mlp": "MLP (32, 32)",
+    "lstm": "LSTM (64)",
+}
+
+
+class GainPolicy(nn.Module):
+    """u = K x with K from an LQR layer on learned parameters, or a learned matrix."""
+
+    def __init__(self, layer: str | None, generator: torch.Generator):
+        super().__init__()
+        self.layer = layer
+        if layer is None:
+            self.K = nn.Parameter(0.1 * torch.randn(M, N, dtype=F64, generator=generator))
+            return
+        A = torch.randn(N, N, dtype=F64, generator=generator) / math.sqrt(N)
+        B = torch.randn(N, M, dtype=F64, generator=generator) / math.sqrt(N)
+        learn = {"A_bar", "B_bar", "Q", "R"} | ({"D", "sigma"} if layer == "robust" else set())
+        self.parameters_module = LQRParameters(
+            A, B, _random_spd(N, generator), _random_spd(M, generator),
+            D=50 * torch.eye(N + M, dtype=F64) if layer == "robust" else None,
+            sigma=0.1 if layer == "robust" else 1.0, learn=learn,
+        )  # fmt: skip
+
+    def start(self, batch: int) -> torch.Tensor:
+        return self.K if self.layer is None else self.parameters_module(self.layer).K
+
+    def act(self, state, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return x @ state.mT, state
+
+
+class SOCPPolicy(nn.Module):
+    """Agrawal et al.'s control-Lyapunov policy as a cvxpylayers layer, batched over runs."""
+
+    def __init__(self, A_bar, B_bar):
+        super().__init__()
+        S = dare_lqr(A_bar, B_bar, torch.eye(N, dtype=F64), torch.eye(M, dtype=F64)).P
+        P = torch.eye(M, dtype=F64) + B_bar.mT @ S @ B_bar
+        self.P_sqrt = nn.Parameter(torch.linalg.cholesky(P).mT.clone())
+        self.Q = nn.Parameter(2 * A_bar.mT @ S @ B_bar)
+        self.q = nn.Parameter(torch.zeros(M, dtype=F64))
+        u = cp.Variable(M)
+        P_sqrt, c = cp.Parameter((M, M)), cp.Parameter(M)
+        problem = cp.Problem(cp.Minimize(cp.sum_squares(P_sqrt @ u) + c @ u), [cp.norm(u, 2) <= 1])
+        self.layer = CvxpyLayer(problem, parameters=[P_sqrt, c], variables=[u])
+
+    def start(self, batch: int):
+        return None
+
+    def act(self, state, x):
+        (u,) = self.layer(
+            self.P_sqrt.expand(x.shape[0], M, M), x @ self.Q + self.q, solver_args={"solve_method": "SCS"}
+        )
+        return u, state
+
+
+class NetworkPolicy(nn.Module):
+    """u = f(x) by an MLP, or by an LSTM that carries its state along the run."""
+
+    def __init__(self, kind: str):
+        super().__init__()
+        self.kind = kind
+        if kind == "mlp":
+            self.net = nn.Sequential(
+                nn.Linear(N, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, M)
+            )
+        else:
+            self.cell = nn.LSTMCell(N, 64)
+            self.head = nn.Linear(64, M)
+        self.double()
+
+    def start(self, batch: int):
+        if self.kind == "mlp":
+            return None
+        return (torch.zeros(batch, 64, dtype=F64), torch.zeros(batch, 64, dtype=F64))
+
+    def act(self, state, x):
+        if self.kind == "mlp":
+            return self.net(x), state
+        h, c = self.cell(x, state)
+        return self.head(h), (h, c)
+
+
+def _random_spd(size: int, generator: torch.Generator) -> torch.Tensor:
+    G = torch.randn(size, size, dtype=F64, generator=generator) / math.sqrt(size)
+    return G @ G.mT + 0.5 * torch.eye(size, dtype=F64)
+
+
+def make_policy(kind: str, system, generator) -> nn.Module:
+    if kind in ("lmi", "robust"):
+        return GainPolicy(kind, generator)
+    if kind == "linear":
+        return GainPolicy(None, generator)
+    if kind == "socp":
+        return SOCPPolicy(system.A_bar, system.B_bar)
+    return NetworkPolicy(kind)
+
+
+def draws(system, runs: int, horizon: int, generator):
+    A, B = sample_models(system.A_bar, system.B_bar, system.D, runs, generator=generator)
+    x0 = torch.randn(runs, N, dtype=F64, generator=generator)
+    noise = system.sigma * torch.randn(horizon, runs, N, dtype=F64, generator=generator)
+    return A, B, x0, noise
+
+
+def average_cost(policy, A, B, x0, noise) -> torch.Tensor:
+    """Average of |x_t|^2 + |u_t|^2 over runs and steps t < horizon."""
+    state = policy.start(x0.shape[0])
+    x, total = x0, 0.0
+    for w in noise:
+        u, state = policy.act(state, x)
+        total = total + (x * x).sum(-1) + (u * u).sum(-1)
+        x = (A @ x[..., None])[..., 0] + (B @ u[..., None])[..., 0] + w
+    return (total / noise.shape[0]).mean()
+
+
+def run(kind: str, seed: int, args) -> dict:
+    system = synthetic_expert(N, M, seed=seed, sigma=args.sigma)
+    generator = torch.Generator().manual_seed(1000 * seed + POLICIES.index(kind))
+    torch.manual_seed(1000 * seed + POLICIES.index(kind))  # the networks' initial weights
+    policy = make_policy(kind, system, generator)
+    evaluation = draws(system, args.evaluation_runs, args.horizon, torch.Generator().manual_seed(seed))
+    if kind in ("linear", "mlp", "lstm"):
+        optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
+    else:
+        optimizer = torch.optim.RMSprop(policy.parameters(), lr=args.lr, momentum=0.5)
+    curve, failures, start = [], 0, time.perf_counter()
+    for iteration in range(args.iterations + 1):
+        if iteration % args.every == 0 or iteration == args.iterations:
+            with torch.no_grad():
+                try:
+                    cost = float(average_cost(policy, *evaluation))
+                except RobustLQRError:
+                    cost = float("nan")
+            curve.append((iteration, cost if math.isfinite(cost) else float("inf")))
+            if not math.isfinite(cost):
+                break  # diverged: the paper's nan / inf
+        if iteration == args.iterations:
+            break
+        optimizer.zero_grad()
+        try:
+            loss = average_cost(policy, *draws(system, args.batch, args.horizon, generator))
+            loss.backward()
+        except RobustLQRError:
+            failures += 1  # the layer failed at these parameters: skip the step
+            continue
+        if all(p.grad is None or torch.isfinite(p.grad).all() for p in policy.parameters()):
+            optimizer.step()
+        else:
+            failures += 1
+    return {
+        "curve": curve,
+        "final": curve[-1][1],
+        "failed_steps": failures,
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def summary(results: dict) -> str:
+    lines = ["| policy | final average cost (mean ± std) | diverged runs | failed steps | seconds per run |"]
+    lines.append("|---|---:|---:|---:|---:|")
+    for kind, runs in results.items():
+        finals = [r["final"] for r in runs]
+        finite = [f for f in finals if math.isfinite(f)]
+        text = "n/a"
+        if finite:
+            std = statistics.stdev(finite) if len(finite) > 1 else 0.0
+            text = f"{statistics.mean(finite):.3f} ± {std:.3f}"
+        seconds = statistics.mean(r["seconds"] for r in runs)
+        failed = sum(r["failed_steps"] for r in runs)
+        lines.append(f"| {NAMES[kind]} | {text} | {len(finals) - len(finite)} | {failed} | {seconds:.1f} |")
+    return "\n".join(lines)
+
+
+def plot(results: dict, path: Path) -> None:
+    """Cost curves, mean over seeds with the standard deviation shaded (finite runs)."""
+    figure, axis = plt.subplots(figsize=(7, 4.5))
+    for kind, runs in results.items():
+        finite = [r for r in runs if math.isfinite(r["final"])]
+        if not finite:
+            continue
+        iterations = [i for i, _ in finite[0]["curve"]]
+        values = torch.tensor([[c for _, c in r["curve"]] for r in finite], dtype=F64)
+        mean, std = values.mean(0), values.std(0) if len(finite) > 1 else torch.zeros(len(iterations))
+        axis.plot(iterations, mean, label=f"{NAMES[kind]} ({len(finite)}/{len(runs)} runs)")
+        axis.fill_between(iterations, mean - std, mean + std, alpha=0.2)
+    axis.set_xlabel("iteration")
+    axis.set_ylabel("average cost per step")
+    axis.set_yscale("log")
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--horizon", type=int, default=20)
+    parser.add_argument("--sigma", type=float, default=0.1)
+    parser.add_argument("--iterations", type=int, default=200)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--every", type=int, default=10)
+    parser.add_argument("--evaluation-runs", type=int, default=128)
+    parser.add_argument("--lr", type=float, default=0.01)
+    parser.add_argument("--policies", nargs="+", choices=POLICIES, default=list(POLICIES))
+    parser.add_argument("--out", type=Path, default=Path("results/adp"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    results = {}
+    for kind in args.policies:
+        results[kind] = [run(kind, seed, args) for seed in range(args.seeds)]
+        print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)
+    elapsed = time.perf_counter() - start
+    stem = f"adp_T{args.horizon}"
+    record = {"arguments": {k: str(v) for k, v in vars(args).items()}, "seconds": elapsed, "results": results}
+    (args.out / f"{stem}.json").write_text(json.dumps(record, indent=1).replace("Infinity", '"inf"'))
+    table = summary(results)
+    (args.out / f"{stem}.md").write_text(table + "\n")
+    plot(results, args.out / f"{stem}_cost.png")
+    print(table)
+    print(f"\n{args.seeds} seeds, T = {args.horizon}, sigma = {args.sigma}, {args.iterations} iterations")
+    print(f"{elapsed:.0f} s; wrote {stem}.json, {stem}.md, {stem}_cost.png to {args.out}")
+
+
+if __name__ == "__main__":
+    main()
