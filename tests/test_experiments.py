@@ -20,11 +20,15 @@ def test_table2_reduced_run_writes_json_table_and_plots(tmp_path, capsys):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_table1_prints_every_row(capsys):
-    table1.main(["--repeats", "1", "--skip-defaults"])
+def test_table1_prints_and_writes_every_row(capsys, tmp_path):
+    table1.main(["--repeats", "1", "--skip-defaults", "--out", str(tmp_path)])
     out = capsys.readouterr().out
     for row in ("dare_lqr", "lmi_lqr", "robust_lqr", "finite_horizon_lqr T=100", "lmi_lqr / dare_lqr"):
         assert f"| {row} |" in out
+    record = json.loads((tmp_path / "table1.json").read_text())
+    assert record["seconds"]["dare_lqr"]["forward_backward"] > 0
+    assert (tmp_path / "table1.md").read_text().strip() in out
+    assert (tmp_path / "table1.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_table2_report_rebuilds_the_table_from_json(tmp_path):

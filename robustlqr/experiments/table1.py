@@ -15,14 +15,20 @@ Baselines side by side:
 """
 
 import argparse
+import json
 import os
 import platform
 import statistics
 import sys
 import time
 from datetime import date
+from pathlib import Path
 
-import torch
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
 
 from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
 from robustlqr.layers.sdp import robust_program, robust_program_inputs
@@ -127,6 +133,7 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-defaults", action="store_true", help="skip the slow cvxpylayers-defaults row")
+    parser.add_argument("--out", type=Path, help="also write table1.json, table1.md and table1.png here")
     args = parser.parse_args(argv)
     data = problems()
     rows: dict[str, tuple[float, float]] = {}
@@ -148,13 +155,6 @@ def main(argv=None) -> None:
         for horizon in HORIZONS:
             run(f"mpc.pytorch T={horizon}", mpc_pytorch_row(horizon), repeats=3)
 
-    print(f"Layers on a batch of {BATCH} problems, n = m = {N}; {date.today()}; {machine()}\n")
-    print("| layer | forward (s) | forward+backward (s) |")
-    print("|---|---:|---:|")
-    for name, (forward, both) in rows.items():
-        print(f"| {name} | {forward:.4f} | {both:.4f} |")
-    print("\n| ratio (forward+backward) | value |")
-    print("|---|---:|")
     dare = rows["dare_lqr"][1]
     ratios = {"lmi_lqr / dare_lqr": rows["lmi_lqr"][1] / dare}
     for horizon in HORIZONS:
@@ -168,8 +168,38 @@ def main(argv=None) -> None:
         defaults = rows["robust_lqr, cvxpylayers defaults (SCS, lsqr)"]
         ratios["robust_lqr defaults / chosen (forward)"] = defaults[0] / rows["robust_lqr"][0]
         ratios["robust_lqr defaults / chosen (forward+backward)"] = defaults[1] / rows["robust_lqr"][1]
-    for name, value in ratios.items():
-        print(f"| {name} | {value:.1f} |")
+
+    heading = f"Layers on a batch of {BATCH} problems, n = m = {N}; {date.today()}; {machine()}"
+    lines = [heading, "", "| layer | forward (s) | forward+backward (s) |", "|---|---:|---:|"]
+    lines += [f"| {name} | {forward:.4f} | {both:.4f} |" for name, (forward, both) in rows.items()]
+    lines += ["", "| ratio (forward+backward) | value |", "|---|---:|"]
+    lines += [f"| {name} | {value:.1f} |" for name, value in ratios.items()]
+    markdown = "\n".join(lines)
+    print(markdown)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        record = {"machine": machine(), "date": str(date.today()), "batch": BATCH, "n": N, "m": M}
+        record |= {"seconds": {name: {"forward": f, "forward_backward": b} for name, (f, b) in rows.items()}}
+        (args.out / "table1.json").write_text(json.dumps(record | {"ratios": ratios}, indent=1))
+        (args.out / "table1.md").write_text(markdown + "\n")
+        plot(rows, args.out / "table1.png")
+
+
+def plot(rows: dict[str, tuple[float, float]], path: Path) -> None:
+    """Forward and forward+backward seconds per layer, log scale."""
+    figure, axis = plt.subplots(figsize=(8, 4.5))
+    names = list(rows)
+    positions = range(len(names))
+    axis.barh([p - 0.2 for p in positions], [rows[n][0] for n in names], height=0.4, label="forward")
+    axis.barh([p + 0.2 for p in positions], [rows[n][1] for n in names], height=0.4, label="forward+backward")
+    axis.set_yticks(list(positions), names, fontsize=8)
+    axis.set_xscale("log")
+    axis.set_xlabel(f"seconds per batch of {BATCH}")
+    axis.invert_yaxis()
+    axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
 
 
 if __name__ == "__main__":
