@@ -6,7 +6,7 @@ control problem, six policies.
 
 Per seed, the problem (`synthetic_expert(3, 3, seed)` without its gain): nominal (A_bar, B_bar)
 with A_bar of spectral radius 0.9, diagonal D uniform in [8, 20], noise sigma, cost
-|x|^2 + |u|^2. The training loss of every policy is the average cost per step of `--batch` (64)
+|x|^2 + |u|^2. The training loss of every policy is the log of the average cost per step of `--batch` (64)
 simulated runs of `--horizon` steps, each on its own model drawn from the set (`sample_models`),
 from x_0 ~ N(0, I), fresh draws each iteration, differentiated through the simulation. The
 reported cost is the same average on a fixed evaluation set of --evaluation-runs (128) runs (the
@@ -193,7 +193,9 @@ def run(kind: str, seed: int, args) -> dict:
             break
         optimizer.zero_grad()
         try:
-            loss = average_cost(policy, *draws(system, args.batch, args.horizon, generator))
+            # The log keeps the gradient's scale steady while the cost falls by many orders of
+            # magnitude from an unstable start (RMSprop's running scale would lag behind).
+            loss = average_cost(policy, *draws(system, args.batch, args.horizon, generator)).log()
             loss.backward()
         except RobustLQRError:
             failures += 1  # the layer failed at these parameters: skip the step
