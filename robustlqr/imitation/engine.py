@@ -221,7 +221,7 @@ def fit(
             stopped = True
             break
 
-    return _result(spec, objective, module, optimizer, previous, history, ground_truth, iteration, stopped)
+    return _result(spec, objective, module, previous, history, ground_truth, iteration, stopped)
 
 
 def _require_finite(tensor: torch.Tensor, what: str) -> None:
@@ -244,7 +244,7 @@ def _retake_previous_step(module, optimizer, previous, lr_factor: float) -> None
         group["lr"] = lr
 
 
-def _final_gains(objective, module, optimizer, previous) -> torch.Tensor:
+def _final_gains(objective, module, previous) -> torch.Tensor:
     """Gains at the final parameters; if the layer fails there, at the last good ones."""
     with torch.no_grad():
         try:
@@ -256,8 +256,8 @@ def _final_gains(objective, module, optimizer, previous) -> torch.Tensor:
             return objective.gains()
 
 
-def _result(spec, objective, module, optimizer, previous, history, truth, iterations, stopped) -> FitResult:
-    gains = _final_gains(objective, module, optimizer, previous)
+def _result(spec, objective, module, previous, history, truth, iterations, stopped) -> FitResult:
+    gains = _final_gains(objective, module, previous)
     K = (gains if gains.ndim == 2 else gains[0]).detach()
     with torch.no_grad():
         values = {name: value.detach().clone() for name, value in module.values().items()}
