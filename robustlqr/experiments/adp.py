@@ -212,7 +212,25 @@ def run(kind: str, seed: int, args) -> dict:
     }
 
 
-def summary(results: dict) -> str:
+def references(seed: int, args) -> dict:
+    """Untrained yardsticks on the same evaluation draws: the LQR gain of the true nominal
+    model, and the robust gain of the true set (the best certified gain)."""
+    system = synthetic_expert(N, M, seed=seed, sigma=args.sigma)
+    evaluation = draws(system, args.evaluation_runs, args.horizon, torch.Generator().manual_seed(seed))
+    gains = {
+        "true nominal LQR gain": dare_lqr(system.A_bar, system.B_bar, system.Q, system.R).K,
+        "true robust gain": system.K,
+    }
+    out = {}
+    with torch.no_grad():
+        for name, K in gains.items():
+            fixed = GainPolicy(None, torch.Generator())
+            fixed.K.data = K.clone()
+            out[name] = float(average_cost(fixed, *evaluation))
+    return out
+
+
+def summary(results: dict, yardsticks: list[dict] | None = None) -> str:
     lines = ["| policy | final average cost (mean ± std) | diverged runs | failed steps | seconds per run |"]
     lines.append("|---|---:|---:|---:|---:|")
     for kind, runs in results.items():
@@ -225,6 +243,10 @@ def summary(results: dict) -> str:
         seconds = statistics.mean(r["seconds"] for r in runs)
         failed = sum(r["failed_steps"] for r in runs)
         lines.append(f"| {NAMES[kind]} | {text} | {len(finals) - len(finite)} | {failed} | {seconds:.1f} |")
+    for name in (yardsticks or [{}])[0]:
+        values = [y[name] for y in yardsticks]
+        std = statistics.stdev(values) if len(values) > 1 else 0.0
+        lines.append(f"| {name} (not trained) | {statistics.mean(values):.3f} ± {std:.3f} | | | |")
     return "\n".join(lines)
 
 
@@ -270,11 +292,13 @@ def main(argv=None) -> None:
     for kind in args.policies:
         results[kind] = [run(kind, seed, args) for seed in range(args.seeds)]
         print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)
+    yardsticks = [references(seed, args) for seed in range(args.seeds)]
     elapsed = time.perf_counter() - start
     stem = f"adp_T{args.horizon}"
     record = {"arguments": {k: str(v) for k, v in vars(args).items()}, "seconds": elapsed, "results": results}
+    record["references"] = yardsticks
     (args.out / f"{stem}.json").write_text(json.dumps(record, indent=1).replace("Infinity", '"inf"'))
-    table = summary(results)
+    table = summary(results, yardsticks)
     (args.out / f"{stem}.md").write_text(table + "\n")
     plot(results, args.out / f"{stem}_cost.png")
     print(table)
