@@ -251,19 +251,27 @@ def summary(results: dict, yardsticks: list[dict] | None = None) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    """Cost curves, mean over seeds with the standard deviation shaded (finite runs)."""
+    """Cost curves: mean over the seeds that did not diverge, the standard deviation shaded.
+    The y axis stops at 50 times the largest final mean, so that the first iterations (costs up
+    to 1e20 from unstable random starts) do not flatten the rest."""
     figure, axis = plt.subplots(figsize=(7, 4.5))
+    finals, lowest = [], math.inf
     for kind, runs in results.items():
         finite = [r for r in runs if math.isfinite(r["final"])]
         if not finite:
             continue
         iterations = [i for i, _ in finite[0]["curve"]]
         values = torch.tensor([[c for _, c in r["curve"]] for r in finite], dtype=F64)
-        mean, std = values.mean(0), values.std(0) if len(finite) > 1 else torch.zeros(len(iterations))
+        mean = values.mean(0)
+        std = values.std(0) if len(finite) > 1 else torch.zeros_like(mean)
         axis.plot(iterations, mean, label=f"{NAMES[kind]} ({len(finite)}/{len(runs)} runs)")
-        axis.fill_between(iterations, mean - std, mean + std, alpha=0.2)
+        axis.fill_between(iterations, (mean - std).clamp_min(float(values.min())), mean + std, alpha=0.2)
+        finals.append(float(mean[-1]))
+        lowest = min(lowest, float(values.min()))
+    if finals:
+        axis.set_ylim(0.5 * lowest, 50 * max(finals))
     axis.set_xlabel("iteration")
-    axis.set_ylabel("average cost per step")
+    axis.set_ylabel("average cost per step (evaluation draws)")
     axis.set_yscale("log")
     axis.legend(fontsize=8)
     figure.tight_layout()
