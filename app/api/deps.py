@@ -1,0 +1,45 @@
+"""Request dependencies: a database session, and the tenant behind the bearer key."""
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+
+from app.api.problems import Problem
+from app.core.config import Settings
+from app.core.security import tenant_for_key
+from app.models import Tenant
+
+bearer = HTTPBearer(auto_error=False)
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    with request.app.state.database.session() as session:
+        yield session
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def current_tenant(
+    session: SessionDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+) -> Tenant:
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if credentials is None:
+        raise Problem(
+            401, "Unauthorized", "an Authorization: Bearer <key> header is required", headers=challenge
+        )
+    tenant = tenant_for_key(session, credentials.credentials)
+    if tenant is None:
+        raise Problem(401, "Unauthorized", "the key is not valid", headers=challenge)
+    return tenant
+
+
+TenantDep = Annotated[Tenant, Depends(current_tenant)]

@@ -1,0 +1,123 @@
+"""Datasets: demonstrations stored once, fitted many times."""
+
+from fastapi import APIRouter, Query, Response, status
+from sqlalchemy import delete, select
+
+from app.api import pagination, validation
+from app.api.deps import SessionDep, SettingsDep, TenantDep
+from app.api.problems import Problem
+from app.models import Dataset, DatasetTrajectory
+from app.schemas import DatasetCreate, DatasetOut, Page, TrajectoryIn
+
+router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
+
+
+def dataset_out(dataset: Dataset) -> DatasetOut:
+    return DatasetOut(
+        id=dataset.id,
+        name=dataset.name,
+        n=dataset.n,
+        m=dataset.m,
+        trajectory_count=dataset.trajectory_count,
+        lengths=dataset.lengths,
+        has_ground_truth=dataset.ground_truth is not None,
+        created_at=dataset.created_at,
+    )
+
+
+def owned_dataset(session, tenant, dataset_id: str) -> Dataset:
+    dataset = session.get(Dataset, dataset_id)
+    if dataset is None or dataset.tenant_id != tenant.id:
+        raise Problem(404, "Not found", f"no dataset {dataset_id}")
+    return dataset
+
+
+def store_dataset(session, tenant, name: str, trajectories: list[TrajectoryIn], truth, settings) -> Dataset:
+    """Validate and add (not commit) a dataset with its trajectories."""
+    n, m, lengths = validation.trajectories(trajectories, settings)
+    if truth is not None:
+        validation.ground_truth(truth, n, m)
+    dataset = Dataset(
+        tenant_id=tenant.id,
+        name=name,
+        n=n,
+        m=m,
+        trajectory_count=len(trajectories),
+        lengths=lengths,
+        ground_truth=truth.model_dump() if truth is not None else None,
+    )
+    session.add(dataset)
+    session.flush()
+    session.add_all(
+        DatasetTrajectory(dataset_id=dataset.id, position=i, states=t.states, actions=t.actions)
+        for i, t in enumerate(trajectories)
+    )
+    return dataset
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
+def create_dataset(
+    body: DatasetCreate, session: SessionDep, tenant: TenantDep, settings: SettingsDep, response: Response
+):
+    dataset = store_dataset(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
+    session.commit()
+    response.headers["Location"] = f"/v1/datasets/{dataset.id}"
+    return dataset_out(dataset)
+
+
+@router.get("", response_model=Page[DatasetOut])
+def list_datasets(
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    page_size: int = Query(default=None, ge=1),
+    page_token: str | None = None,
+):
+    size = min(page_size or settings.page_size_default, settings.page_size_max)
+    offset = pagination.decode(page_token)
+    rows = session.scalars(
+        select(Dataset)
+        .where(Dataset.tenant_id == tenant.id)
+        .order_by(Dataset.created_at, Dataset.id)
+        .offset(offset)
+        .limit(size + 1)
+    ).all()
+    items, token = pagination.page(list(rows), offset, size)
+    return Page[DatasetOut](items=[dataset_out(d) for d in items], next_page_token=token)
+
+
+@router.get("/{dataset_id}", response_model=DatasetOut)
+def get_dataset(dataset_id: str, session: SessionDep, tenant: TenantDep):
+    return dataset_out(owned_dataset(session, tenant, dataset_id))
+
+
+@router.get("/{dataset_id}/trajectories", response_model=Page[TrajectoryIn])
+def list_trajectories(
+    dataset_id: str,
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    page_size: int = Query(default=None, ge=1),
+    page_token: str | None = None,
+):
+    owned_dataset(session, tenant, dataset_id)
+    size = min(page_size or settings.page_size_default, settings.page_size_max)
+    offset = pagination.decode(page_token)
+    rows = session.scalars(
+        select(DatasetTrajectory)
+        .where(DatasetTrajectory.dataset_id == dataset_id)
+        .order_by(DatasetTrajectory.position)
+        .offset(offset)
+        .limit(size + 1)
+    ).all()
+    items, token = pagination.page(list(rows), offset, size)
+    return Page[TrajectoryIn](
+        items=[TrajectoryIn(states=t.states, actions=t.actions) for t in items], next_page_token=token
+    )
+
+
+@router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_dataset(dataset_id: str, session: SessionDep, tenant: TenantDep):
+    owned_dataset(session, tenant, dataset_id)
+    session.execute(delete(Dataset).where(Dataset.id == dataset_id))
+    session.commit()

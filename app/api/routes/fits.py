@@ -1,0 +1,173 @@
+"""Fits: queued by the API, run by workers, read back here."""
+
+from typing import Literal
+
+from fastapi import APIRouter, Query, Response, status
+from sqlalchemy import delete, select
+
+from app.api import pagination
+from app.api.deps import SessionDep, SettingsDep, TenantDep
+from app.api.problems import Problem
+from app.api.routes.datasets import owned_dataset, store_dataset
+from app.models import Fit, FitMetric, FitResult, now
+from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page, Progress
+from robustlqr.imitation import FitSpec
+
+router = APIRouter(prefix="/v1/fits", tags=["fits"])
+FitState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+PLACEMENT_FIELDS = {"dataset_id", "trajectories", "priority"}
+
+
+def fit_out(fit: Fit) -> FitOut:
+    return FitOut(
+        id=fit.id,
+        state=fit.state,
+        layer=fit.layer,
+        dataset_id=fit.dataset_id,
+        batch_id=fit.batch_id,
+        progress=Progress(iteration=fit.iteration, total=fit.total),
+        attempts=fit.attempts,
+        max_attempts=fit.max_attempts,
+        error=fit.error,
+        spec=fit.spec,
+        created_at=fit.created_at,
+        started_at=fit.started_at,
+        finished_at=fit.finished_at,
+    )
+
+
+def owned_fit(session, tenant, fit_id: str) -> Fit:
+    fit = session.get(Fit, fit_id)
+    if fit is None or fit.tenant_id != tenant.id:
+        raise Problem(404, "Not found", f"no fit {fit_id}")
+    return fit
+
+
+def queue_fit(session, tenant, body: FitCreate, settings, batch_id: str | None = None) -> Fit:
+    """Validate the spec against its data and add (not commit) a queued fit."""
+    if (body.dataset_id is None) == (body.trajectories is None):
+        raise Problem(422, "Invalid request", "give exactly one of dataset_id and trajectories", "dataset_id")
+    if body.dataset_id is not None:
+        dataset = owned_dataset(session, tenant, body.dataset_id)
+    else:
+        dataset = store_dataset(session, tenant, "inline trajectories", body.trajectories, None, settings)
+    spec = FitSpec(**body.model_dump(exclude=PLACEMENT_FIELDS))
+    spec.check_dimensions(dataset.n, dataset.m)
+    fit = Fit(
+        tenant_id=tenant.id,
+        dataset_id=dataset.id,
+        batch_id=batch_id,
+        spec=spec.model_dump(mode="json"),
+        layer=spec.layer,
+        priority=body.priority,
+        max_attempts=settings.max_attempts,
+        total=spec.iterations,
+    )
+    session.add(fit)
+    session.flush()
+    return fit
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=FitOut)
+def create_fit(
+    body: FitCreate, session: SessionDep, tenant: TenantDep, settings: SettingsDep, response: Response
+):
+    fit = queue_fit(session, tenant, body, settings)
+    session.commit()
+    response.headers["Location"] = f"/v1/fits/{fit.id}"
+    return fit_out(fit)
+
+
+@router.get("", response_model=Page[FitOut])
+def list_fits(
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    state: FitState | None = None,
+    layer: str | None = None,
+    dataset_id: str | None = None,
+    batch_id: str | None = None,
+    page_size: int = Query(default=None, ge=1),
+    page_token: str | None = None,
+):
+    size = min(page_size or settings.page_size_default, settings.page_size_max)
+    offset = pagination.decode(page_token)
+    query = select(Fit).where(Fit.tenant_id == tenant.id)
+    for column, value in (
+        (Fit.state, state),
+        (Fit.layer, layer),
+        (Fit.dataset_id, dataset_id),
+        (Fit.batch_id, batch_id),
+    ):
+        if value is not None:
+            query = query.where(column == value)
+    rows = session.scalars(query.order_by(Fit.created_at, Fit.id).offset(offset).limit(size + 1)).all()
+    items, token = pagination.page(list(rows), offset, size)
+    return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
+
+
+@router.get("/{fit_id}", response_model=FitOut)
+def get_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
+    return fit_out(owned_fit(session, tenant, fit_id))
+
+
+@router.post("/{fit_id}/cancel", response_model=FitOut)
+def cancel_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
+    """A queued fit is cancelled at once; a running one stops within one iteration."""
+    fit = owned_fit(session, tenant, fit_id)
+    if fit.state == "queued":
+        fit.state, fit.finished_at = "cancelled", now()
+    elif fit.state == "running":
+        fit.cancel_requested = True
+    session.commit()
+    return fit_out(fit)
+
+
+@router.delete("/{fit_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
+    fit = owned_fit(session, tenant, fit_id)
+    if fit.state == "running":
+        raise Problem(409, "Conflict", "the fit is running: cancel it first")
+    session.execute(delete(Fit).where(Fit.id == fit_id))
+    session.commit()
+
+
+@router.get("/{fit_id}/controller", response_model=ControllerOut)
+def get_controller(fit_id: str, session: SessionDep, tenant: TenantDep):
+    fit = owned_fit(session, tenant, fit_id)
+    result = session.get(FitResult, fit_id)
+    if fit.state != "succeeded" or result is None:
+        raise Problem(409, "Conflict", f"the fit is {fit.state}: a controller exists once it has succeeded")
+    p = result.parameters
+    return ControllerOut(
+        fit_id=fit.id,
+        layer=fit.layer,
+        K=result.K,
+        A_bar=p["A_bar"],
+        B_bar=p["B_bar"],
+        D=p.get("D"),
+        sigma=p.get("sigma"),
+        Q=p["Q"],
+        R=p["R"],
+        worst_case_cost=result.worst_case_cost,
+        spectral_radius=result.spectral_radius,
+        validation_cost=result.validation_cost,
+    )
+
+
+@router.get("/{fit_id}/metrics", response_model=MetricsOut)
+def get_metrics(fit_id: str, session: SessionDep, tenant: TenantDep):
+    owned_fit(session, tenant, fit_id)
+    rows = session.scalars(
+        select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
+    ).all()
+    items = [
+        MetricOut(
+            iteration=r.iteration,
+            train_loss=r.train_loss,
+            validation_loss=r.validation_loss,
+            model_losses=r.model_losses,
+        )
+        for r in rows
+    ]
+    return MetricsOut(fit_id=fit_id, items=items)

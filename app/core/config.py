@@ -1,0 +1,29 @@
+"""Settings, from the environment (RLQR_*) and defaults: one place for every knob."""
+
+from functools import lru_cache
+
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="RLQR_")
+
+    database_url: str = "sqlite:///./rlqr.db"
+    # Limits on what one request may ask for.
+    max_body_bytes: int = 20 * 1024 * 1024
+    max_trajectories: int = 10_000
+    max_trajectory_length: int = 10_000
+    max_state_dim: int = 20
+    max_action_dim: int = 20
+    max_batch_fits: int = 1_000
+    page_size_default: int = 50
+    page_size_max: int = 500
+    # The queue.
+    lease_seconds: float = 30.0
+    max_attempts: int = 3
+    progress_interval_seconds: float = 1.0
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

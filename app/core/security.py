@@ -1,0 +1,49 @@
+"""API keys: random tokens, shown once, stored as SHA-256 digests, owned by tenants."""
+
+import hashlib
+import os
+import secrets
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.models import ApiKey, Tenant
+
+KEY_PREFIX = "rlqr_"
+DEFAULT_TENANT = "default"
+
+
+def digest(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def create_key(session: Session, tenant_name: str) -> str:
+    """A new key for the tenant (created if new); the only time the key itself is seen."""
+    tenant = session.scalar(select(Tenant).where(Tenant.name == tenant_name))
+    if tenant is None:
+        tenant = Tenant(name=tenant_name)
+        session.add(tenant)
+        session.flush()
+    token = KEY_PREFIX + secrets.token_urlsafe(32)
+    session.add(ApiKey(tenant_id=tenant.id, prefix=token[:12], digest=digest(token)))
+    session.commit()
+    return token
+
+
+def tenant_for_key(session: Session, token: str) -> Tenant | None:
+    key = session.scalar(select(ApiKey).where(ApiKey.digest == digest(token), ApiKey.revoked_at.is_(None)))
+    return session.get(Tenant, key.tenant_id) if key else None
+
+
+def bootstrap(session: Session, key_file: Path) -> Path | None:
+    """On an empty database: tenant `default` and its key, written to `key_file` (mode 0600).
+    Returns the file's path when it did so."""
+    if session.scalar(select(Tenant.id).limit(1)) is not None:
+        return None
+    token = create_key(session, DEFAULT_TENANT)
+    key_file.parent.mkdir(parents=True, exist_ok=True)
+    descriptor = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w") as handle:
+        handle.write(token + "\n")
+    return key_file

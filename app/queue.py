@@ -1,0 +1,122 @@
+"""The fit queue, shared by the API and the workers.
+
+A worker claims the best queued fit (highest priority, then oldest) with one atomic UPDATE,
+holds it under a lease that its progress reports renew, and finishes it in one transaction.
+On PostgreSQL the claim's inner SELECT takes the row FOR UPDATE SKIP LOCKED, so concurrent
+workers pass each other instead of waiting; on SQLite the UPDATE itself takes the database's
+write lock. A fit whose lease ran out (its worker died) goes back to the queue, or fails once
+it has had max_attempts.
+"""
+
+from datetime import timedelta
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from app.models import Fit, FitAttempt, FitMetric, FitResult, now
+
+
+def requeue_expired(session: Session) -> int:
+    """Fits whose worker stopped renewing: back to the queue, or failed after the last attempt."""
+    moment = now()
+    expired = session.scalars(
+        select(Fit)
+        .where(Fit.state == "running", Fit.lease_expires_at < moment)
+        .with_for_update(skip_locked=True)
+    ).all()
+    for fit in expired:
+        _end_attempt(session, fit, "lease expired")
+        if fit.cancel_requested:
+            fit.state, fit.finished_at = "cancelled", moment
+        elif fit.attempts >= fit.max_attempts:
+            fit.state, fit.finished_at = "failed", moment
+            fit.error = f"the worker stopped reporting (lease expired) on each of {fit.attempts} attempts"
+        else:
+            fit.state = "queued"
+        fit.worker_id, fit.lease_expires_at = None, None
+    session.commit()
+    return len(expired)
+
+
+def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
+    """Take the next queued fit for `worker_id`, or None if the queue is empty."""
+    moment = now()
+    candidate = (
+        select(Fit.id)
+        .where(Fit.state == "queued")
+        .order_by(Fit.priority.desc(), Fit.created_at, Fit.id)
+        .limit(1)
+        .with_for_update(skip_locked=True)
+        .scalar_subquery()
+    )
+    claimed = session.scalar(
+        update(Fit)
+        .where(Fit.id == candidate, Fit.state == "queued")
+        .values(
+            state="running",
+            attempts=Fit.attempts + 1,
+            worker_id=worker_id,
+            lease_expires_at=moment + timedelta(seconds=lease_seconds),
+            started_at=moment,
+        )
+        .returning(Fit.id)
+    )
+    if claimed is None:
+        session.commit()
+        return None
+    fit = session.get(Fit, claimed)
+    session.add(FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment))
+    session.commit()
+    return fit
+
+
+def report_progress(
+    session: Session, fit_id: str, worker_id: str, lease_seconds: float, iteration: int, metrics: list[dict]
+) -> str:
+    """Write progress and new metrics and renew the lease. Returns "continue", "cancel" (asked
+    for) or "lost" (the fit is no longer this worker's: its lease expired and it moved on)."""
+    moment = now()
+    renewed = session.execute(
+        update(Fit)
+        .where(Fit.id == fit_id, Fit.worker_id == worker_id, Fit.state == "running")
+        .values(iteration=iteration, lease_expires_at=moment + timedelta(seconds=lease_seconds))
+    ).rowcount
+    if not renewed:
+        session.rollback()
+        return "lost"
+    session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
+    cancel = session.scalar(select(Fit.cancel_requested).where(Fit.id == fit_id))
+    session.commit()
+    return "cancel" if cancel else "continue"
+
+
+def finish(
+    session: Session,
+    fit_id: str,
+    worker_id: str,
+    state: str,
+    error: str | None = None,
+    result: dict | None = None,
+    metrics=(),
+) -> bool:
+    """End this worker's attempt: succeeded (with the result), failed or cancelled, in one
+    transaction. False if the fit was no longer this worker's."""
+    fit = session.get(Fit, fit_id, with_for_update=True)
+    if fit is None or fit.worker_id != worker_id or fit.state != "running":
+        session.rollback()
+        return False
+    session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
+    if result is not None:
+        session.add(FitResult(fit_id=fit_id, **result))
+        fit.iteration = result["iterations"]
+    _end_attempt(session, fit, state)
+    fit.state, fit.error, fit.finished_at = state, error, now()
+    fit.worker_id, fit.lease_expires_at = None, None
+    session.commit()
+    return True
+
+
+def _end_attempt(session: Session, fit: Fit, outcome: str) -> None:
+    attempt = session.get(FitAttempt, (fit.id, fit.attempts))
+    if attempt is not None and attempt.ended_at is None:
+        attempt.ended_at, attempt.outcome = now(), outcome

@@ -1,0 +1,111 @@
+"""Request and response bodies (pydantic v2). The fit spec itself is robustlqr's `FitSpec`."""
+
+from datetime import datetime
+from typing import Annotated, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from robustlqr.imitation import FitSpec
+
+Number = Annotated[float, Field(allow_inf_nan=False)]
+Matrix = list[list[Number]]
+T = TypeVar("T")
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TrajectoryIn(Strict):
+    states: Matrix = Field(description="x_0..x_T, (T+1) rows of n numbers")
+    actions: Matrix = Field(description="u_0..u_(T-1), T rows of m numbers")
+
+
+class GroundTruth(Strict):
+    """The true uncertain system, for synthetic benchmarks (validation cost, model losses)."""
+
+    A_bar: Matrix
+    B_bar: Matrix
+    D: Matrix
+    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    Q: Matrix | None = None
+    R: Matrix | None = None
+    K: Matrix | None = Field(default=None, description="the expert's gain, if known")
+
+
+class DatasetCreate(Strict):
+    name: Annotated[str, Field(min_length=1, max_length=200)]
+    trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)]
+    ground_truth: GroundTruth | None = None
+
+
+class DatasetOut(BaseModel):
+    id: str
+    name: str
+    n: int
+    m: int
+    trajectory_count: int
+    lengths: list[int]
+    has_ground_truth: bool
+    created_at: datetime
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    next_page_token: str | None = None
+
+
+class FitCreate(FitSpec):
+    """A fit spec plus where its data is: a stored dataset, or trajectories inline."""
+
+    dataset_id: str | None = None
+    trajectories: list[TrajectoryIn] | None = None
+    priority: Annotated[int, Field(ge=-100, le=100)] = 0
+
+
+class Progress(BaseModel):
+    iteration: int
+    total: int
+
+
+class FitOut(BaseModel):
+    id: str
+    state: str
+    layer: str
+    dataset_id: str
+    batch_id: str | None
+    progress: Progress
+    attempts: int
+    max_attempts: int
+    error: str | None
+    spec: dict
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class ControllerOut(BaseModel):
+    fit_id: str
+    layer: str
+    K: list[list[float]]
+    A_bar: list[list[float]]
+    B_bar: list[list[float]]
+    D: list[list[float]] | None
+    sigma: float | None
+    Q: list[list[float]]
+    R: list[list[float]]
+    worst_case_cost: float | None
+    spectral_radius: float
+    validation_cost: float | None
+
+
+class MetricOut(BaseModel):
+    iteration: int
+    train_loss: float
+    validation_loss: float | None
+    model_losses: dict[str, float]
+
+
+class MetricsOut(BaseModel):
+    fit_id: str
+    items: list[MetricOut]

@@ -1,0 +1,1 @@
+"""The worker: claims queued fits from the database and runs them."""

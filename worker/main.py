@@ -1,0 +1,134 @@
+"""The worker loop: claim, run `robustlqr.imitation.fit` with a callback that reports progress
+(at most about once a second), renews the lease and honours cancellation; store the result."""
+
+import logging
+import math
+import os
+import signal
+import socket
+import time
+import uuid
+
+import torch
+from sqlalchemy import select
+
+from app import queue
+from app.core.config import Settings
+from app.db import Database
+from app.models import Dataset, DatasetTrajectory, Fit
+from robustlqr.imitation import FitSpec, Trajectory, UncertainSystem, fit
+
+log = logging.getLogger("rlqr.worker")
+F64 = torch.float64
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+
+
+def _finite(value):
+    return value if value is None or math.isfinite(value) else None
+
+
+def load(database: Database, fit_id: str):
+    with database.session() as session:
+        row = session.get(Fit, fit_id)
+        dataset = session.get(Dataset, row.dataset_id)
+        trajectories = [
+            Trajectory(torch.tensor(t.states, dtype=F64), torch.tensor(t.actions, dtype=F64))
+            for t in session.scalars(
+                select(DatasetTrajectory)
+                .where(DatasetTrajectory.dataset_id == dataset.id)
+                .order_by(DatasetTrajectory.position)
+            )
+        ]
+        truth = dataset.ground_truth
+        spec = FitSpec(**row.spec)
+    system = None
+    if truth is not None:
+        n, m = dataset.n, dataset.m
+        system = UncertainSystem(
+            A_bar=torch.tensor(truth["A_bar"], dtype=F64),
+            B_bar=torch.tensor(truth["B_bar"], dtype=F64),
+            D=torch.tensor(truth["D"], dtype=F64),
+            sigma=float(truth["sigma"]),
+            Q=torch.tensor(truth["Q"], dtype=F64) if truth.get("Q") else torch.eye(n, dtype=F64),
+            R=torch.tensor(truth["R"], dtype=F64) if truth.get("R") else torch.eye(m, dtype=F64),
+            K=torch.tensor(truth["K"], dtype=F64) if truth.get("K") else None,
+        )
+    return spec, trajectories, system
+
+
+def run_one(database: Database, settings: Settings, fit_id: str, worker_id: str) -> str:
+    """Run one claimed fit to its end; returns the state it ended in (or "lost")."""
+    spec, trajectories, system = load(database, fit_id)
+    pending: list[dict] = []
+    last_report = [time.monotonic()]
+    verdict = ["continue"]
+
+    def callback(report) -> bool:
+        pending.append(
+            {
+                "iteration": report.iteration,
+                "train_loss": report.train_loss,
+                "validation_loss": _finite(report.validation_loss),
+                "model_losses": report.model_losses,
+            }
+        )
+        if time.monotonic() - last_report[0] >= settings.progress_interval_seconds:
+            with database.session() as session:
+                verdict[0] = queue.report_progress(
+                    session, fit_id, worker_id, settings.lease_seconds, report.iteration, pending
+                )
+            pending.clear()
+            last_report[0] = time.monotonic()
+        return verdict[0] != "continue"
+
+    try:
+        result = fit(spec, trajectories, ground_truth=system, callback=callback)
+    except Exception as error:  # the fit's failure, recorded for the user; the worker goes on
+        log.warning("fit %s failed: %s", fit_id, error)
+        with database.session() as session:
+            queue.finish(session, fit_id, worker_id, "failed", error=str(error), metrics=pending)
+        return "failed"
+    if verdict[0] == "lost":
+        return "lost"
+    with database.session() as session:
+        if verdict[0] == "cancel":
+            queue.finish(session, fit_id, worker_id, "cancelled", metrics=pending)
+            return "cancelled"
+        stored = {
+            "K": result.K.tolist(),
+            "parameters": {k: v.tolist() for k, v in result.parameters.items()},
+            "worst_case_cost": _finite(result.worst_case_cost),
+            "spectral_radius": result.spectral_radius,
+            "validation_cost": _finite(result.validation_cost),
+            "iterations": result.iterations,
+        }
+        done = queue.finish(session, fit_id, worker_id, "succeeded", result=stored, metrics=pending)
+    return "succeeded" if done else "lost"
+
+
+def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False) -> None:
+    """Claim and run fits until SIGTERM / SIGINT (or, with once, until the queue is empty)."""
+    database = Database(settings.database_url)
+    worker_id = worker_name()
+    stopping = [False]
+
+    def stop(_signal, _frame):
+        stopping[0] = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
+    while not stopping[0]:
+        with database.session() as session:
+            queue.requeue_expired(session)
+            claimed = queue.claim(session, worker_id, settings.lease_seconds)
+        if claimed is None:
+            if once:
+                return
+            time.sleep(poll_seconds)
+            continue
+        outcome = run_one(database, settings, claimed.id, worker_id)
+        log.info("fit %s: %s", claimed.id, outcome)
