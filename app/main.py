@@ -3,7 +3,7 @@
 from fastapi import FastAPI
 
 from app.api import problems
-from app.api.routes import datasets, fits
+from app.api.routes import batches, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.db import Database
 
@@ -18,4 +18,6 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     problems.install(app)
     app.include_router(datasets.router)
     app.include_router(fits.router)
+    app.include_router(batches.router)
+    app.include_router(evaluations.router)
     return app

@@ -109,3 +109,48 @@ class MetricOut(BaseModel):
 class MetricsOut(BaseModel):
     fit_id: str
     items: list[MetricOut]
+
+
+class BatchCreate(Strict):
+    """Either explicit fits, or one spec and a sweep whose cartesian product gives the fits."""
+
+    fits: list[FitCreate] | None = None
+    spec: FitCreate | None = None
+    sweep: dict[str, Annotated[list, Field(min_length=1)]] | None = None
+
+
+class BatchCreated(BaseModel):
+    id: str
+    fit_ids: list[str]
+
+
+class BatchOut(BaseModel):
+    id: str
+    created_at: datetime
+    counts: dict[str, int]
+    fits: list[FitOut]
+
+
+class EvaluationCreate(Strict):
+    """A gain and a system: one model [A, B], or a nominal model with its uncertainty D."""
+
+    K: Matrix
+    A: Matrix | None = None
+    B: Matrix | None = None
+    A_bar: Matrix | None = None
+    B_bar: Matrix | None = None
+    D: Matrix | None = None
+    Q: Matrix | None = None
+    R: Matrix | None = None
+    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+
+
+class EvaluationOut(BaseModel):
+    spectral_radius: float
+    stable: bool
+    stationary_cost: float | None = Field(
+        description="average cost per step on the nominal model; null if unstable"
+    )
+    worst_case_bound: float | None = Field(
+        default=None, description="certified bound over the set (with D); null if no certificate exists"
+    )

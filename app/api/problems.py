@@ -6,7 +6,6 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from robustlqr.errors import RobustLQRError
-from robustlqr.imitation import SpecError
 
 PROBLEM_JSON = "application/problem+json"
 
@@ -45,16 +44,6 @@ def install(app: FastAPI) -> None:
         errors = [{"field": _field(e["loc"]), "message": e["msg"]} for e in error.errors()]
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return problem_response(422, "Invalid request", detail, errors, request.url.path)
-
-    @app.exception_handler(SpecError)
-    async def _spec(request: Request, error: SpecError):
-        return problem_response(
-            422,
-            "Invalid fit spec",
-            str(error),
-            [{"field": error.field, "message": str(error)}],
-            request.url.path,
-        )
 
     @app.exception_handler(RobustLQRError)
     async def _numerics(request: Request, error: RobustLQRError):

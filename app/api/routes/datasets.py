@@ -1,9 +1,11 @@
 """Datasets: demonstrations stored once, fitted many times."""
 
-from fastapi import APIRouter, Query, Response, status
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Query, status
 from sqlalchemy import delete, select
 
-from app.api import pagination, validation
+from app.api import idempotency, pagination, validation
 from app.api.deps import SessionDep, SettingsDep, TenantDep
 from app.api.problems import Problem
 from app.models import Dataset, DatasetTrajectory
@@ -57,12 +59,18 @@ def store_dataset(session, tenant, name: str, trajectories: list[TrajectoryIn], 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
 def create_dataset(
-    body: DatasetCreate, session: SessionDep, tenant: TenantDep, settings: SettingsDep, response: Response
+    body: DatasetCreate,
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
-    dataset = store_dataset(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
-    session.commit()
-    response.headers["Location"] = f"/v1/datasets/{dataset.id}"
-    return dataset_out(dataset)
+    def run():
+        dataset = store_dataset(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
+        return 201, dataset_out(dataset), {"Location": f"/v1/datasets/{dataset.id}"}
+
+    digest = idempotency.request_digest("POST", "/v1/datasets", body)
+    return idempotency.respond(session, tenant, idempotency_key, digest, run)
 
 
 @router.get("", response_model=Page[DatasetOut])

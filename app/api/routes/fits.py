@@ -1,17 +1,17 @@
 """Fits: queued by the API, run by workers, read back here."""
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, Header, Query, status
 from sqlalchemy import delete, select
 
-from app.api import pagination
+from app.api import idempotency, pagination
 from app.api.deps import SessionDep, SettingsDep, TenantDep
 from app.api.problems import Problem
 from app.api.routes.datasets import owned_dataset, store_dataset
 from app.models import Fit, FitMetric, FitResult, now
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page, Progress
-from robustlqr.imitation import FitSpec
+from robustlqr.imitation import FitSpec, SpecError
 
 router = APIRouter(prefix="/v1/fits", tags=["fits"])
 FitState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -52,7 +52,10 @@ def queue_fit(session, tenant, body: FitCreate, settings, batch_id: str | None =
     else:
         dataset = store_dataset(session, tenant, "inline trajectories", body.trajectories, None, settings)
     spec = FitSpec(**body.model_dump(exclude=PLACEMENT_FIELDS))
-    spec.check_dimensions(dataset.n, dataset.m)
+    try:
+        spec.check_dimensions(dataset.n, dataset.m)
+    except SpecError as error:
+        raise Problem(422, "Invalid fit spec", str(error), error.field) from None
     fit = Fit(
         tenant_id=tenant.id,
         dataset_id=dataset.id,
@@ -70,12 +73,18 @@ def queue_fit(session, tenant, body: FitCreate, settings, batch_id: str | None =
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=FitOut)
 def create_fit(
-    body: FitCreate, session: SessionDep, tenant: TenantDep, settings: SettingsDep, response: Response
+    body: FitCreate,
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
-    fit = queue_fit(session, tenant, body, settings)
-    session.commit()
-    response.headers["Location"] = f"/v1/fits/{fit.id}"
-    return fit_out(fit)
+    def run():
+        fit = queue_fit(session, tenant, body, settings)
+        return 202, fit_out(fit), {"Location": f"/v1/fits/{fit.id}"}
+
+    digest = idempotency.request_digest("POST", "/v1/fits", body)
+    return idempotency.respond(session, tenant, idempotency_key, digest, run)
 
 
 @router.get("", response_model=Page[FitOut])

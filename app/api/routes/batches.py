@@ -1,0 +1,96 @@
+"""Batches: many fits submitted together (seeds, layers, settings), followed together."""
+
+import itertools
+from typing import Annotated
+
+from fastapi import APIRouter, Header, status
+from sqlalchemy import select
+
+from app.api import idempotency
+from app.api.deps import SessionDep, SettingsDep, TenantDep
+from app.api.problems import Problem
+from app.api.routes.fits import fit_out, queue_fit
+from app.models import FIT_STATES, Batch, Fit, now
+from app.schemas import BatchCreate, BatchCreated, BatchOut, FitCreate
+
+router = APIRouter(prefix="/v1/batches", tags=["batches"])
+
+
+def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
+    if (body.fits is None) == (body.spec is None):
+        raise Problem(422, "Invalid request", "give either fits, or spec with an optional sweep", "fits")
+    if body.fits is not None:
+        specs = body.fits
+    else:
+        sweep = body.sweep or {}
+        for name in sweep:
+            if name not in FitCreate.model_fields:
+                raise Problem(
+                    422, "Invalid request", f"sweep.{name}: not a field of a fit spec", f"sweep.{name}"
+                )
+        names = list(sweep)
+        specs = []
+        for values in itertools.product(*(sweep[name] for name in names)):
+            try:
+                specs.append(FitCreate(**(body.spec.model_dump() | dict(zip(names, values, strict=True)))))
+            except ValueError as error:
+                raise Problem(422, "Invalid request", f"sweep: {error}", "sweep") from None
+    if not 1 <= len(specs) <= limit:
+        raise Problem(422, "Invalid request", f"a batch has 1 to {limit} fits, this one {len(specs)}", "fits")
+    return specs
+
+
+def owned_batch(session, tenant, batch_id: str) -> Batch:
+    batch = session.get(Batch, batch_id)
+    if batch is None or batch.tenant_id != tenant.id:
+        raise Problem(404, "Not found", f"no batch {batch_id}")
+    return batch
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=BatchCreated)
+def create_batch(
+    body: BatchCreate,
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
+):
+    def run():
+        specs = expand(body, settings.max_batch_fits)
+        batch = Batch(tenant_id=tenant.id, request=body.model_dump(mode="json"))
+        session.add(batch)
+        session.flush()
+        fit_ids = []
+        for i, spec in enumerate(specs):
+            try:
+                fit_ids.append(queue_fit(session, tenant, spec, settings, batch_id=batch.id).id)
+            except Problem as problem:
+                field = f"fits[{i}].{problem.errors[0]['field']}" if problem.errors else f"fits[{i}]"
+                raise Problem(problem.status, problem.title, f"fit {i}: {problem.detail}", field) from None
+        return 202, BatchCreated(id=batch.id, fit_ids=fit_ids), {"Location": f"/v1/batches/{batch.id}"}
+
+    digest = idempotency.request_digest("POST", "/v1/batches", body)
+    return idempotency.respond(session, tenant, idempotency_key, digest, run)
+
+
+@router.get("/{batch_id}", response_model=BatchOut)
+def get_batch(batch_id: str, session: SessionDep, tenant: TenantDep):
+    batch = owned_batch(session, tenant, batch_id)
+    fits = session.scalars(select(Fit).where(Fit.batch_id == batch.id).order_by(Fit.created_at, Fit.id)).all()
+    counts = {state: sum(f.state == state for f in fits) for state in FIT_STATES}
+    return BatchOut(id=batch.id, created_at=batch.created_at, counts=counts, fits=[fit_out(f) for f in fits])
+
+
+@router.post("/{batch_id}/cancel", response_model=BatchOut)
+def cancel_batch(batch_id: str, session: SessionDep, tenant: TenantDep):
+    """Queued fits are cancelled at once, running ones stop within one iteration."""
+    batch = owned_batch(session, tenant, batch_id)
+    for fit in session.scalars(
+        select(Fit).where(Fit.batch_id == batch.id, Fit.state.in_(("queued", "running")))
+    ):
+        if fit.state == "queued":
+            fit.state, fit.finished_at = "cancelled", now()
+        else:
+            fit.cancel_requested = True
+    session.commit()
+    return get_batch(batch_id, session, tenant)
