@@ -63,6 +63,20 @@ def keys_create(args) -> None:
         print(create_key(session, args.tenant))
 
 
+def openapi(args) -> None:
+    print(openapi_yaml(), end="")
+
+
+def openapi_yaml() -> str:
+    """The API's OpenAPI document as YAML (what openapi.yaml at the repository root holds)."""
+    import yaml
+
+    from app.main import create_app
+
+    app = create_app(Settings(database_url="sqlite://"))
+    return yaml.safe_dump(app.openapi(), sort_keys=False, allow_unicode=True)
+
+
 def experiment(args) -> None:
     from robustlqr.experiments import adp, table1, table2
 
@@ -94,6 +108,9 @@ def main(argv=None) -> None:
     k = keys.add_parser("create", help="print a new key for a tenant (created if new)")
     k.add_argument("--tenant", required=True)
     k.set_defaults(run=keys_create)
+
+    p = commands.add_parser("openapi", help="print the OpenAPI document (YAML)")
+    p.set_defaults(run=openapi)
 
     p = commands.add_parser("experiment", help="run one of the paper's experiments")
     p.add_argument("name", choices=["table1", "table2", "adp"])

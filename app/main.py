@@ -3,6 +3,7 @@
 from fastapi import FastAPI
 
 from app.api import problems
+from app.api.limits import BodySizeLimit
 from app.api.routes import batches, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.db import Database
@@ -16,6 +17,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.settings = settings
     app.state.database = database or Database(settings.database_url)
     problems.install(app)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.include_router(datasets.router)
     app.include_router(fits.router)
     app.include_router(batches.router)

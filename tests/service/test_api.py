@@ -162,3 +162,16 @@ def test_cancel_a_queued_fit_and_spec_errors(client, alice, expert_payload):
     assert response.status_code == 422 and response.json()["errors"][0]["field"] == "layer"
     response = client.post("/v1/fits", json={"layer": "dare"}, headers=alice)
     assert response.status_code == 422 and response.json()["errors"][0]["field"] == "dataset_id"
+
+
+def test_a_body_beyond_the_limit_is_refused(settings, database, alice):
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+
+    small = settings.model_copy(update={"max_body_bytes": 1000})
+    with TestClient(create_app(small, database)) as client:
+        big = {"name": "x" * 2000, "trajectories": []}
+        response = client.post("/v1/datasets", json=big, headers=alice)
+        assert response.status_code == 413 and response.headers["content-type"] == "application/problem+json"
+        assert client.get("/v1/datasets", headers=alice).status_code == 200

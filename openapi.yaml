@@ -1,0 +1,1328 @@
+openapi: 3.1.0
+info:
+  title: rlqr
+  description: Learn robust linear controllers from demonstrations.
+  version: 0.1.0
+paths:
+  /v1/datasets:
+    post:
+      tags:
+      - datasets
+      summary: Create Dataset
+      operationId: create_dataset_v1_datasets_post
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Idempotency-Key
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/DatasetCreate'
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DatasetOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+    get:
+      tags:
+      - datasets
+      summary: List Datasets
+      operationId: list_datasets_v1_datasets_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: page_size
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          title: Page Size
+      - name: page_token
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Page Token
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Page_DatasetOut_'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/datasets/{dataset_id}:
+    get:
+      tags:
+      - datasets
+      summary: Get Dataset
+      operationId: get_dataset_v1_datasets__dataset_id__get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: dataset_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Dataset Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DatasetOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+    delete:
+      tags:
+      - datasets
+      summary: Delete Dataset
+      operationId: delete_dataset_v1_datasets__dataset_id__delete
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: dataset_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Dataset Id
+      responses:
+        '204':
+          description: Successful Response
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/datasets/{dataset_id}/trajectories:
+    get:
+      tags:
+      - datasets
+      summary: List Trajectories
+      operationId: list_trajectories_v1_datasets__dataset_id__trajectories_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: dataset_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Dataset Id
+      - name: page_size
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          title: Page Size
+      - name: page_token
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Page Token
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Page_TrajectoryIn_'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits:
+    post:
+      tags:
+      - fits
+      summary: Create Fit
+      operationId: create_fit_v1_fits_post
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Idempotency-Key
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/FitCreate'
+      responses:
+        '202':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FitOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+    get:
+      tags:
+      - fits
+      summary: List Fits
+      operationId: list_fits_v1_fits_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: state
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - enum:
+            - queued
+            - running
+            - succeeded
+            - failed
+            - cancelled
+            type: string
+          - type: 'null'
+          title: State
+      - name: layer
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Layer
+      - name: dataset_id
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Dataset Id
+      - name: batch_id
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Batch Id
+      - name: page_size
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          title: Page Size
+      - name: page_token
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Page Token
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Page_FitOut_'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits/{fit_id}:
+    get:
+      tags:
+      - fits
+      summary: Get Fit
+      operationId: get_fit_v1_fits__fit_id__get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FitOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+    delete:
+      tags:
+      - fits
+      summary: Delete Fit
+      operationId: delete_fit_v1_fits__fit_id__delete
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '204':
+          description: Successful Response
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits/{fit_id}/cancel:
+    post:
+      tags:
+      - fits
+      summary: Cancel Fit
+      description: A queued fit is cancelled at once; a running one stops within one
+        iteration.
+      operationId: cancel_fit_v1_fits__fit_id__cancel_post
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FitOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits/{fit_id}/controller:
+    get:
+      tags:
+      - fits
+      summary: Get Controller
+      operationId: get_controller_v1_fits__fit_id__controller_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ControllerOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits/{fit_id}/metrics:
+    get:
+      tags:
+      - fits
+      summary: Get Metrics
+      operationId: get_metrics_v1_fits__fit_id__metrics_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MetricsOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/batches:
+    post:
+      tags:
+      - batches
+      summary: Create Batch
+      operationId: create_batch_v1_batches_post
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Idempotency-Key
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/BatchCreate'
+      responses:
+        '202':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BatchCreated'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/batches/{batch_id}:
+    get:
+      tags:
+      - batches
+      summary: Get Batch
+      operationId: get_batch_v1_batches__batch_id__get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: batch_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Batch Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BatchOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/batches/{batch_id}/cancel:
+    post:
+      tags:
+      - batches
+      summary: Cancel Batch
+      description: Queued fits are cancelled at once, running ones stop within one
+        iteration.
+      operationId: cancel_batch_v1_batches__batch_id__cancel_post
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: batch_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Batch Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/BatchOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/evaluations:
+    post:
+      tags:
+      - evaluations
+      summary: Create Evaluation
+      operationId: create_evaluation_v1_evaluations_post
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/EvaluationCreate'
+        required: true
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/EvaluationOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+      security:
+      - HTTPBearer: []
+components:
+  schemas:
+    BatchCreate:
+      properties:
+        fits:
+          anyOf:
+          - items:
+              $ref: '#/components/schemas/FitCreate'
+            type: array
+          - type: 'null'
+          title: Fits
+        spec:
+          anyOf:
+          - $ref: '#/components/schemas/FitCreate'
+          - type: 'null'
+        sweep:
+          anyOf:
+          - additionalProperties:
+              items: {}
+              type: array
+              minItems: 1
+            type: object
+          - type: 'null'
+          title: Sweep
+      additionalProperties: false
+      type: object
+      title: BatchCreate
+      description: Either explicit fits, or one spec and a sweep whose cartesian product
+        gives the fits.
+    BatchCreated:
+      properties:
+        id:
+          type: string
+          title: Id
+        fit_ids:
+          items:
+            type: string
+          type: array
+          title: Fit Ids
+      type: object
+      required:
+      - id
+      - fit_ids
+      title: BatchCreated
+    BatchOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        created_at:
+          type: string
+          format: date-time
+          title: Created At
+        counts:
+          additionalProperties:
+            type: integer
+          type: object
+          title: Counts
+        fits:
+          items:
+            $ref: '#/components/schemas/FitOut'
+          type: array
+          title: Fits
+      type: object
+      required:
+      - id
+      - created_at
+      - counts
+      - fits
+      title: BatchOut
+    ControllerOut:
+      properties:
+        fit_id:
+          type: string
+          title: Fit Id
+        layer:
+          type: string
+          title: Layer
+        K:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: K
+        A_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: A Bar
+        B_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: B Bar
+        D:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: D
+        sigma:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Sigma
+        Q:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: Q
+        R:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: R
+        worst_case_cost:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Worst Case Cost
+        spectral_radius:
+          type: number
+          title: Spectral Radius
+        validation_cost:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Validation Cost
+      type: object
+      required:
+      - fit_id
+      - layer
+      - K
+      - A_bar
+      - B_bar
+      - D
+      - sigma
+      - Q
+      - R
+      - worst_case_cost
+      - spectral_radius
+      - validation_cost
+      title: ControllerOut
+    DatasetCreate:
+      properties:
+        name:
+          type: string
+          maxLength: 200
+          minLength: 1
+          title: Name
+        trajectories:
+          items:
+            $ref: '#/components/schemas/TrajectoryIn'
+          type: array
+          minItems: 1
+          title: Trajectories
+        ground_truth:
+          anyOf:
+          - $ref: '#/components/schemas/GroundTruth'
+          - type: 'null'
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      - trajectories
+      title: DatasetCreate
+    DatasetOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        name:
+          type: string
+          title: Name
+        n:
+          type: integer
+          title: N
+        m:
+          type: integer
+          title: M
+        trajectory_count:
+          type: integer
+          title: Trajectory Count
+        lengths:
+          items:
+            type: integer
+          type: array
+          title: Lengths
+        has_ground_truth:
+          type: boolean
+          title: Has Ground Truth
+        created_at:
+          type: string
+          format: date-time
+          title: Created At
+      type: object
+      required:
+      - id
+      - name
+      - n
+      - m
+      - trajectory_count
+      - lengths
+      - has_ground_truth
+      - created_at
+      title: DatasetOut
+    EvaluationCreate:
+      properties:
+        K:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: K
+        A:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: A
+        B:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: B
+        A_bar:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: A Bar
+        B_bar:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: B Bar
+        D:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: D
+        Q:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: Q
+        R:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: R
+        sigma:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Sigma
+          default: 1.0
+      additionalProperties: false
+      type: object
+      required:
+      - K
+      title: EvaluationCreate
+      description: 'A gain and a system: one model [A, B], or a nominal model with
+        its uncertainty D.'
+    EvaluationOut:
+      properties:
+        spectral_radius:
+          type: number
+          title: Spectral Radius
+        stable:
+          type: boolean
+          title: Stable
+        stationary_cost:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Stationary Cost
+          description: average cost per step on the nominal model; null if unstable
+        worst_case_bound:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Worst Case Bound
+          description: certified bound over the set (with D); null if no certificate
+            exists
+      type: object
+      required:
+      - spectral_radius
+      - stable
+      - stationary_cost
+      title: EvaluationOut
+    FitCreate:
+      properties:
+        layer:
+          type: string
+          enum:
+          - robust
+          - lmi
+          - dare
+          - finite_horizon
+          title: Layer
+          default: robust
+        learn:
+          items:
+            type: string
+            enum:
+            - A_bar
+            - B_bar
+            - D
+            - sigma
+            - Q
+            - R
+          type: array
+          title: Learn
+        known:
+          additionalProperties:
+            anyOf:
+            - items:
+                items:
+                  type: number
+                type: array
+              type: array
+            - type: number
+          propertyNames:
+            enum:
+            - A_bar
+            - B_bar
+            - D
+            - sigma
+            - Q
+            - R
+          type: object
+          title: Known
+        init:
+          additionalProperties:
+            anyOf:
+            - items:
+                items:
+                  type: number
+                type: array
+              type: array
+            - type: number
+          propertyNames:
+            enum:
+            - A_bar
+            - B_bar
+            - D
+            - sigma
+            - Q
+            - R
+          type: object
+          title: Init
+        D_structure:
+          type: string
+          enum:
+          - diagonal
+          - full
+          title: D Structure
+          default: diagonal
+        loss:
+          type: string
+          enum:
+          - trajectory
+          - action
+          title: Loss
+          default: trajectory
+        optimizer:
+          $ref: '#/components/schemas/OptimizerSpec'
+        batch_size:
+          type: integer
+          maximum: 4096.0
+          minimum: 1.0
+          title: Batch Size
+          default: 16
+        iterations:
+          type: integer
+          maximum: 10000.0
+          minimum: 0.0
+          title: Iterations
+          default: 200
+        seed:
+          type: integer
+          exclusiveMaximum: 9.223372036854776e+18
+          minimum: 0.0
+          title: Seed
+          default: 0
+        validation_fraction:
+          type: number
+          exclusiveMaximum: 1.0
+          minimum: 0.0
+          title: Validation Fraction
+          default: 0.2
+        horizon:
+          anyOf:
+          - type: integer
+            maximum: 10000.0
+            minimum: 1.0
+          - type: 'null'
+          title: Horizon
+        max_step_retries:
+          type: integer
+          maximum: 20.0
+          minimum: 0.0
+          title: Max Step Retries
+          default: 5
+        dataset_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Dataset Id
+        trajectories:
+          anyOf:
+          - items:
+              $ref: '#/components/schemas/TrajectoryIn'
+            type: array
+          - type: 'null'
+          title: Trajectories
+        priority:
+          type: integer
+          maximum: 100.0
+          minimum: -100.0
+          title: Priority
+          default: 0
+      additionalProperties: false
+      type: object
+      title: FitCreate
+      description: 'A fit spec plus where its data is: a stored dataset, or trajectories
+        inline.'
+    FitOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        state:
+          type: string
+          title: State
+        layer:
+          type: string
+          title: Layer
+        dataset_id:
+          type: string
+          title: Dataset Id
+        batch_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Batch Id
+        progress:
+          $ref: '#/components/schemas/Progress'
+        attempts:
+          type: integer
+          title: Attempts
+        max_attempts:
+          type: integer
+          title: Max Attempts
+        error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Error
+        spec:
+          additionalProperties: true
+          type: object
+          title: Spec
+        created_at:
+          type: string
+          format: date-time
+          title: Created At
+        started_at:
+          anyOf:
+          - type: string
+            format: date-time
+          - type: 'null'
+          title: Started At
+        finished_at:
+          anyOf:
+          - type: string
+            format: date-time
+          - type: 'null'
+          title: Finished At
+      type: object
+      required:
+      - id
+      - state
+      - layer
+      - dataset_id
+      - batch_id
+      - progress
+      - attempts
+      - max_attempts
+      - error
+      - spec
+      - created_at
+      - started_at
+      - finished_at
+      title: FitOut
+    GroundTruth:
+      properties:
+        A_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: A Bar
+        B_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: B Bar
+        D:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: D
+        sigma:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Sigma
+        Q:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: Q
+        R:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: R
+        K:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: K
+          description: the expert's gain, if known
+      additionalProperties: false
+      type: object
+      required:
+      - A_bar
+      - B_bar
+      - D
+      - sigma
+      title: GroundTruth
+      description: The true uncertain system, for synthetic benchmarks (validation
+        cost, model losses).
+    HTTPValidationError:
+      properties:
+        detail:
+          items:
+            $ref: '#/components/schemas/ValidationError'
+          type: array
+          title: Detail
+      type: object
+      title: HTTPValidationError
+    MetricOut:
+      properties:
+        iteration:
+          type: integer
+          title: Iteration
+        train_loss:
+          type: number
+          title: Train Loss
+        validation_loss:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Validation Loss
+        model_losses:
+          additionalProperties:
+            type: number
+          type: object
+          title: Model Losses
+      type: object
+      required:
+      - iteration
+      - train_loss
+      - validation_loss
+      - model_losses
+      title: MetricOut
+    MetricsOut:
+      properties:
+        fit_id:
+          type: string
+          title: Fit Id
+        items:
+          items:
+            $ref: '#/components/schemas/MetricOut'
+          type: array
+          title: Items
+      type: object
+      required:
+      - fit_id
+      - items
+      title: MetricsOut
+    OptimizerSpec:
+      properties:
+        name:
+          type: string
+          enum:
+          - rmsprop
+          - adam
+          - sgd
+          title: Name
+          default: rmsprop
+        lr:
+          type: number
+          maximum: 10.0
+          exclusiveMinimum: 0.0
+          title: Lr
+          default: 0.01
+        momentum:
+          type: number
+          exclusiveMaximum: 1.0
+          minimum: 0.0
+          title: Momentum
+          default: 0.5
+      additionalProperties: false
+      type: object
+      title: OptimizerSpec
+    Page_DatasetOut_:
+      properties:
+        items:
+          items:
+            $ref: '#/components/schemas/DatasetOut'
+          type: array
+          title: Items
+        next_page_token:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Next Page Token
+      type: object
+      required:
+      - items
+      title: Page[DatasetOut]
+    Page_FitOut_:
+      properties:
+        items:
+          items:
+            $ref: '#/components/schemas/FitOut'
+          type: array
+          title: Items
+        next_page_token:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Next Page Token
+      type: object
+      required:
+      - items
+      title: Page[FitOut]
+    Page_TrajectoryIn_:
+      properties:
+        items:
+          items:
+            $ref: '#/components/schemas/TrajectoryIn'
+          type: array
+          title: Items
+        next_page_token:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Next Page Token
+      type: object
+      required:
+      - items
+      title: Page[TrajectoryIn]
+    Progress:
+      properties:
+        iteration:
+          type: integer
+          title: Iteration
+        total:
+          type: integer
+          title: Total
+      type: object
+      required:
+      - iteration
+      - total
+      title: Progress
+    TrajectoryIn:
+      properties:
+        states:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: States
+          description: x_0..x_T, (T+1) rows of n numbers
+        actions:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: Actions
+          description: u_0..u_(T-1), T rows of m numbers
+      additionalProperties: false
+      type: object
+      required:
+      - states
+      - actions
+      title: TrajectoryIn
+    ValidationError:
+      properties:
+        loc:
+          items:
+            anyOf:
+            - type: string
+            - type: integer
+          type: array
+          title: Location
+        msg:
+          type: string
+          title: Message
+        type:
+          type: string
+          title: Error Type
+        input:
+          title: Input
+        ctx:
+          type: object
+          title: Context
+      type: object
+      required:
+      - loc
+      - msg
+      - type
+      title: ValidationError
+  securitySchemes:
+    HTTPBearer:
+      type: http
+      scheme: bearer
