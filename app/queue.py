@@ -10,7 +10,7 @@ it has had max_attempts.
 
 from datetime import timedelta
 
-from sqlalchemy import select, update
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
 
 from app.models import Fit, FitAttempt, FitMetric, FitResult, now
@@ -58,12 +58,15 @@ def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
             worker_id=worker_id,
             lease_expires_at=moment + timedelta(seconds=lease_seconds),
             started_at=moment,
+            iteration=0,
         )
         .returning(Fit.id)
     )
     if claimed is None:
         session.commit()
         return None
+    # A new attempt starts the fit afresh: an earlier attempt's progress is not its own.
+    session.execute(delete(FitMetric).where(FitMetric.fit_id == claimed))
     fit = session.get(Fit, claimed)
     session.add(FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment))
     session.commit()

@@ -130,5 +130,9 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
                 return
             time.sleep(poll_seconds)
             continue
-        outcome = run_one(database, settings, claimed.id, worker_id)
+        try:
+            outcome = run_one(database, settings, claimed.id, worker_id)
+        except Exception:  # e.g. the database went away: the lease runs out and the fit is retried
+            log.exception("fit %s: the worker could not finish it", claimed.id)
+            continue
         log.info("fit %s: %s", claimed.id, outcome)

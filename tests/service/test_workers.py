@@ -1,0 +1,131 @@
+"""Workers as real processes on one SQLite file: no double runs, cancellation, a killed worker."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from sqlalchemy import select
+
+from app.models import FitAttempt
+
+
+def start_worker(settings, lease_seconds: float = 30.0) -> subprocess.Popen:
+    environment = os.environ | {
+        "RLQR_DATABASE_URL": settings.database_url,
+        "RLQR_LEASE_SECONDS": str(lease_seconds),
+    }
+    return subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "worker"],
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def wait_for(condition, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def stop(*workers):
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        worker.wait(timeout=60)
+
+
+def long_robust_fit(client, headers, payload, iterations=2000) -> str:
+    dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
+    truth = payload["ground_truth"]
+    known = {k: truth[k] for k in ("A_bar", "B_bar", "sigma", "Q", "R")}
+    spec = {
+        "dataset_id": dataset,
+        "layer": "robust",
+        "learn": ["D"],
+        "known": known,
+        "iterations": iterations,
+        "loss": "action",
+    }
+    return client.post("/v1/fits", json=spec, headers=headers).json()["id"]
+
+
+def test_two_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 20}
+    batch = client.post(
+        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(6))}}, headers=alice
+    ).json()
+    workers = [start_worker(settings), start_worker(settings)]
+    try:
+        wait_for(
+            lambda: (
+                client.get(f"/v1/batches/{batch['id']}", headers=alice).json()["counts"]["succeeded"] == 6
+            ),
+            120,
+            "the batch",
+        )
+    finally:
+        stop(*workers)
+    with database.session() as session:
+        attempts = session.scalars(select(FitAttempt)).all()
+    assert sorted(a.fit_id for a in attempts) == sorted(batch["fit_ids"])
+    assert all(a.outcome == "succeeded" for a in attempts)
+
+
+def test_cancel_a_running_fit(client, alice, settings, expert_payload):
+    fit_id = long_robust_fit(client, alice, expert_payload)
+    worker = start_worker(settings)
+    try:
+        wait_for(
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] > 0,
+            60,
+            "progress",
+        )
+        assert client.post(f"/v1/fits/{fit_id}/cancel", headers=alice).json()["state"] == "running"
+        fit = wait_for(
+            lambda: (
+                (f := client.get(f"/v1/fits/{fit_id}", headers=alice).json())["state"] == "cancelled" and f
+            ),
+            30,
+            "the cancel",
+        )
+        assert fit["progress"]["iteration"] < 2000
+    finally:
+        stop(worker)
+
+
+def test_a_killed_workers_fit_is_finished_by_another(client, alice, settings, database, expert_payload):
+    fit_id = long_robust_fit(client, alice, expert_payload, iterations=40)
+    first = start_worker(settings, lease_seconds=2.0)
+    second = None
+    try:
+        wait_for(
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] > 0,
+            60,
+            "progress",
+        )
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=10)
+        second = start_worker(settings, lease_seconds=2.0)
+        fit = wait_for(
+            lambda: (
+                (f := client.get(f"/v1/fits/{fit_id}", headers=alice).json())["state"]
+                in ("succeeded", "failed")
+                and f
+            ),
+            120,
+            "the second worker",
+        )
+        assert fit["state"] == "succeeded" and fit["attempts"] == 2
+    finally:
+        stop(*(w for w in (second,) if w is not None))
+    with database.session() as session:
+        outcomes = [a.outcome for a in session.scalars(select(FitAttempt).order_by(FitAttempt.attempt))]
+    assert outcomes == ["lease expired", "succeeded"]
