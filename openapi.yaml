@@ -417,6 +417,64 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits/{fit_id}/events:
+    get:
+      tags:
+      - fits
+      summary: Fit Events
+      description: 'Server-sent events: `progress` (state, iteration and the new losses)
+        as the fit runs,
+
+        then one `end` event with the final state.'
+      operationId: fit_events_v1_fits__fit_id__events_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            text/event-stream: {}
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /v1/fits/{fit_id}/plot.png:
+    get:
+      tags:
+      - fits
+      summary: Fit Plot
+      description: 'The loss curves so far: training and validation imitation loss
+        per iteration.'
+      operationId: fit_plot_v1_fits__fit_id__plot_png_get
+      security:
+      - HTTPBearer: []
+      parameters:
+      - name: fit_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Fit Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            image/png: {}
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
   /v1/batches:
     post:
       tags:

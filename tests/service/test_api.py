@@ -175,3 +175,18 @@ def test_a_body_beyond_the_limit_is_refused(settings, database, alice):
         response = client.post("/v1/datasets", json=big, headers=alice)
         assert response.status_code == 413 and response.headers["content-type"] == "application/problem+json"
         assert client.get("/v1/datasets", headers=alice).status_code == 200
+
+
+def test_events_stream_until_the_end_and_the_plot_is_a_png(client, alice, settings, expert_payload):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()
+    spec = {"dataset_id": dataset["id"], "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
+    fit = client.post("/v1/fits", json=spec, headers=alice).json()
+    run_worker(settings, once=True)
+    with client.stream("GET", f"/v1/fits/{fit['id']}/events", headers=alice) as response:
+        assert response.headers["content-type"].startswith("text/event-stream")
+        text = "".join(response.iter_text())
+    events = [block for block in text.split("\n\n") if block]
+    assert events[-1].startswith("event: end") and '"state": "succeeded"' in events[-1]
+    assert '"iteration": 5' in events[0]
+    png = client.get(f"/v1/fits/{fit['id']}/plot.png", headers=alice)
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"

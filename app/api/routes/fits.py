@@ -1,15 +1,19 @@
 """Fits: queued by the API, run by workers, read back here."""
 
+import io
+import json
+import time
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Header, Query, status
+from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi.responses import StreamingResponse
 from sqlalchemy import delete, select
 
 from app.api import idempotency, pagination
 from app.api.deps import SessionDep, SettingsDep, TenantDep
 from app.api.problems import Problem
 from app.api.routes.datasets import owned_dataset, store_dataset
-from app.models import Fit, FitMetric, FitResult, now
+from app.models import TERMINAL_STATES, Fit, FitMetric, FitResult, now
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page, Progress
 from robustlqr.imitation import FitSpec, SpecError
 
@@ -180,3 +184,90 @@ def get_metrics(fit_id: str, session: SessionDep, tenant: TenantDep):
         for r in rows
     ]
     return MetricsOut(fit_id=fit_id, items=items)
+
+
+EVENT_POLL_SECONDS = 0.5
+
+
+@router.get(
+    "/{fit_id}/events",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/event-stream": {}}}},
+)
+def fit_events(fit_id: str, request: Request, session: SessionDep, tenant: TenantDep):
+    """Server-sent events: `progress` (state, iteration and the new losses) as the fit runs,
+    then one `end` event with the final state."""
+    owned_fit(session, tenant, fit_id)
+    database = request.app.state.database
+
+    def stream():
+        seen = 0
+        while True:
+            with database.session() as poll:
+                fit = poll.get(Fit, fit_id)
+                if fit is None:
+                    yield _event("end", {"state": "deleted"})
+                    return
+                rows = poll.scalars(
+                    select(FitMetric)
+                    .where(FitMetric.fit_id == fit_id, FitMetric.iteration > seen)
+                    .order_by(FitMetric.iteration)
+                ).all()
+                losses = [
+                    {
+                        "iteration": r.iteration,
+                        "train_loss": r.train_loss,
+                        "validation_loss": r.validation_loss,
+                    }
+                    for r in rows
+                ]
+                seen = rows[-1].iteration if rows else seen
+                state, iteration, total, error = fit.state, fit.iteration, fit.total, fit.error
+            if losses or state != "queued":
+                yield _event(
+                    "progress", {"state": state, "iteration": iteration, "total": total, "losses": losses}
+                )
+            if state in TERMINAL_STATES:
+                yield _event("end", {"state": state, "error": error})
+                return
+            time.sleep(EVENT_POLL_SECONDS)
+
+    return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
+
+
+def _event(name: str, data: dict) -> str:
+    return f"event: {name}\ndata: {json.dumps(data)}\n\n"
+
+
+@router.get("/{fit_id}/plot.png", response_class=Response, responses={200: {"content": {"image/png": {}}}})
+def fit_plot(fit_id: str, session: SessionDep, tenant: TenantDep):
+    """The loss curves so far: training and validation imitation loss per iteration."""
+    fit = owned_fit(session, tenant, fit_id)
+    rows = session.scalars(
+        select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
+    ).all()
+    return Response(loss_plot(fit, rows), media_type="image/png")
+
+
+def loss_plot(fit: Fit, rows) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(6, 3.5))
+    iterations = [r.iteration for r in rows]
+    axis.plot(iterations, [r.train_loss for r in rows], label="training loss")
+    validation = [(r.iteration, r.validation_loss) for r in rows if r.validation_loss is not None]
+    if validation:
+        axis.plot(*zip(*validation, strict=True), label="validation loss")
+    if rows and min(r.train_loss for r in rows) > 0:
+        axis.set_yscale("log")
+    axis.set_xlabel("iteration")
+    axis.set_title(f"{fit.id} ({fit.layer}, {fit.state})", fontsize=9)
+    axis.legend()
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=100)
+    plt.close(figure)
+    return buffer.getvalue()
