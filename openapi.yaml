@@ -76,6 +76,35 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/HTTPValidationError'
+  /v1/datasets/upload:
+    post:
+      tags:
+      - datasets
+      summary: Upload Dataset
+      description: 'A dataset from a NumPy .npz or a CSV file (multipart form: name,
+        file).'
+      operationId: upload_dataset_v1_datasets_upload_post
+      requestBody:
+        content:
+          multipart/form-data:
+            schema:
+              $ref: '#/components/schemas/Body_upload_dataset_v1_datasets_upload_post'
+        required: true
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DatasetOut'
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+      security:
+      - HTTPBearer: []
   /v1/datasets/{dataset_id}:
     get:
       tags:
@@ -666,6 +695,24 @@ components:
       - counts
       - fits
       title: BatchOut
+    Body_upload_dataset_v1_datasets_upload_post:
+      properties:
+        name:
+          type: string
+          maxLength: 200
+          minLength: 1
+          title: Name
+        file:
+          type: string
+          format: binary
+          contentMediaType: application/octet-stream
+          title: File
+          description: .npz or .csv (see the formats in the docs)
+      type: object
+      required:
+      - name
+      - file
+      title: Body_upload_dataset_v1_datasets_upload_post
     ControllerOut:
       properties:
         fit_id:

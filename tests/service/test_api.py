@@ -190,3 +190,42 @@ def test_events_stream_until_the_end_and_the_plot_is_a_png(client, alice, settin
     assert '"iteration": 5' in events[0]
     png = client.get(f"/v1/fits/{fit['id']}/plot.png", headers=alice)
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+
+
+def test_npz_and_csv_uploads(client, alice, database):
+    import io
+
+    import numpy as np
+
+    states = np.arange(2 * 4 * 2, dtype=float).reshape(2, 4, 2) / 10
+    actions = np.ones((2, 3, 1))
+    buffer = io.BytesIO()
+    np.savez(buffer, states=states, actions=actions)
+    response = client.post(
+        "/v1/datasets/upload",
+        data={"name": "npz"},
+        files={"file": ("demo.npz", buffer.getvalue())},
+        headers=alice,
+    )
+    assert response.status_code == 201, response.text
+    assert (response.json()["n"], response.json()["m"], response.json()["lengths"]) == (2, 1, [3, 3])
+    text = "trajectory,step,x1,x2,u1\na,0,1,0,-0.5\na,1,0.5,0,-0.2\na,2,0.3,0,\nb,0,0,1,0.1\nb,1,0,0.9,\n"
+    response = client.post(
+        "/v1/datasets/upload",
+        data={"name": "csv"},
+        files={"file": ("demo.csv", text.encode())},
+        headers=alice,
+    )
+    assert response.status_code == 201, response.text
+    assert response.json()["lengths"] == [2, 1]
+    before = counts(database)
+    for filename, content in (
+        ("bad.npz", b"not a zip"),
+        ("bad.csv", b"trajectory,step,x1,u1\na,0,1\n"),
+        ("bad.txt", b""),
+    ):
+        response = client.post(
+            "/v1/datasets/upload", data={"name": "bad"}, files={"file": (filename, content)}, headers=alice
+        )
+        assert response.status_code == 422 and response.json()["errors"][0]["field"] == "file", response.text
+    assert counts(database) == before

@@ -2,10 +2,12 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Query, status
+from fastapi import APIRouter, File, Form, Header, Query, UploadFile, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import JSONResponse
 from sqlalchemy import delete, select
 
-from app.api import idempotency, pagination, validation
+from app.api import idempotency, pagination, uploads, validation
 from app.api.deps import SessionDep, SettingsDep, TenantDep
 from app.api.problems import Problem
 from app.models import Dataset, DatasetTrajectory
@@ -71,6 +73,32 @@ def create_dataset(
 
     digest = idempotency.request_digest("POST", "/v1/datasets", body)
     return idempotency.respond(session, tenant, idempotency_key, digest, run)
+
+
+@router.post("/upload", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
+def upload_dataset(
+    session: SessionDep,
+    tenant: TenantDep,
+    settings: SettingsDep,
+    name: Annotated[str, Form(min_length=1, max_length=200)],
+    file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
+):
+    """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
+    content = file.file.read()
+    filename = (file.filename or "").lower()
+    if filename.endswith(".npz"):
+        trajectories = uploads.from_npz(content)
+    elif filename.endswith(".csv"):
+        trajectories = uploads.from_csv(content)
+    else:
+        raise Problem(422, "Invalid request", "file: the name must end in .npz or .csv", "file")
+    dataset = store_dataset(session, tenant, name, trajectories, None, settings)
+    session.commit()
+    return JSONResponse(
+        jsonable_encoder(dataset_out(dataset)),
+        status_code=201,
+        headers={"Location": f"/v1/datasets/{dataset.id}"},
+    )
 
 
 @router.get("", response_model=Page[DatasetOut])
