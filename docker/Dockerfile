@@ -1,0 +1,15 @@
+# rlqr: API and worker in one image (the command chooses which).
+# Untested here: this machine kind runs no Docker engine.
+FROM python:3.11-slim
+
+WORKDIR /srv/rlqr
+COPY pyproject.toml README.md ./
+COPY robustlqr ./robustlqr
+COPY app ./app
+COPY worker ./worker
+RUN pip install --no-cache-dir .
+
+ENV RLQR_DATABASE_URL=sqlite:////data/rlqr.db
+VOLUME /data
+EXPOSE 8000
+CMD ["rlqr", "serve", "--host", "0.0.0.0", "--port", "8000", "--key-file", "/data/rlqr-default.key"]
