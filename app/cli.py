@@ -63,6 +63,37 @@ def keys_create(args) -> None:
         print(create_key(session, args.tenant))
 
 
+def _client(args):
+    from app import client
+
+    return client, client.connect(args.url, args.key, args.key_file)
+
+
+def demo(args) -> None:
+    client, connection = _client(args)
+    client.demo(connection, args.seed, args.iterations)
+
+
+def fit_submit(args) -> None:
+    client, connection = _client(args)
+    fit = client.submit(connection, args.spec)
+    print(fit["id"])
+    if args.watch:
+        client.watch(connection, fit["id"])
+
+
+def fit_watch(args) -> None:
+    client, connection = _client(args)
+    print(client.watch(connection, args.fit_id)["state"])
+
+
+def fit_gain(args) -> None:
+    import json
+
+    client, connection = _client(args)
+    print(json.dumps(client.gain(connection, args.fit_id), indent=1))
+
+
 def openapi(args) -> None:
     print(openapi_yaml(), end="")
 
@@ -108,6 +139,33 @@ def main(argv=None) -> None:
     k = keys.add_parser("create", help="print a new key for a tenant (created if new)")
     k.add_argument("--tenant", required=True)
     k.set_defaults(run=keys_create)
+
+    def client_options(p):
+        p.add_argument("--url", default="http://127.0.0.1:8000")
+        p.add_argument("--key", help="API key (default: read from --key-file)")
+        p.add_argument("--key-file", type=Path, default=DEFAULT_KEY_FILE)
+
+    p = commands.add_parser("demo", help="fit a synthetic robust expert through the running API")
+    client_options(p)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--iterations", type=int, default=40)
+    p.set_defaults(run=demo)
+
+    p = commands.add_parser("fit", help="client: submit a spec file, watch a fit, fetch a gain")
+    fit_commands = p.add_subparsers(dest="fit_command", required=True)
+    f = fit_commands.add_parser("submit")
+    client_options(f)
+    f.add_argument("spec", type=Path, help="a JSON file with the fit spec (with dataset_id)")
+    f.add_argument("--watch", action="store_true")
+    f.set_defaults(run=fit_submit)
+    f = fit_commands.add_parser("watch")
+    client_options(f)
+    f.add_argument("fit_id")
+    f.set_defaults(run=fit_watch)
+    f = fit_commands.add_parser("gain")
+    client_options(f)
+    f.add_argument("fit_id")
+    f.set_defaults(run=fit_gain)
 
     p = commands.add_parser("openapi", help="print the OpenAPI document (YAML)")
     p.set_defaults(run=openapi)
