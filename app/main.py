@@ -4,7 +4,7 @@ from fastapi import FastAPI
 
 from app.api import problems
 from app.api.limits import BodySizeLimit
-from app.api.routes import batches, datasets, evaluations, fits
+from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.db import Database
 
@@ -22,4 +22,5 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.include_router(fits.router)
     app.include_router(batches.router)
     app.include_router(evaluations.router)
+    app.include_router(dashboard.router)
     return app

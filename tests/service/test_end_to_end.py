@@ -1,56 +1,11 @@
 """End to end over real HTTP: uvicorn and a worker as processes on a temporary SQLite file."""
 
-import os
-import socket
-import subprocess
-import sys
 import time
-from pathlib import Path
 
-import httpx
-import pytest
 import torch
 
 from robustlqr.imitation import demonstrations, synthetic_expert
 from robustlqr.layers import robust_lqr
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def service(tmp_path):
-    port = free_port()
-    environment = os.environ | {"RLQR_DATABASE_URL": f"sqlite:///{tmp_path / 'rlqr.db'}"}
-    key_file = tmp_path / "key"
-    command = [sys.executable, "-m", "app.cli"]
-    api = subprocess.Popen(
-        [*command, "serve", "--port", str(port), "--key-file", str(key_file)], env=environment, cwd=tmp_path
-    )
-    worker = None
-    try:
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if key_file.exists() and httpx.get(f"{base}/v1/fits").status_code == 401:
-                    break
-            except httpx.TransportError:
-                pass
-            time.sleep(0.2)
-        else:
-            pytest.fail("the API did not come up")
-        worker = subprocess.Popen([*command, "worker"], env=environment, cwd=tmp_path)
-        headers = {"Authorization": f"Bearer {Path(key_file).read_text().strip()}"}
-        yield httpx.Client(base_url=base, headers=headers, timeout=30)
-    finally:
-        for process in (worker, api):
-            if process is not None:
-                process.terminate()
-                process.wait(timeout=30)
 
 
 def test_a_robust_fit_over_http_moves_K_towards_the_experts(service):

@@ -1,0 +1,118 @@
+"""The dashboard: sign in with a key (kept in an HttpOnly cookie as a session token, never in a
+URL), see fits and batches, open a fit for its loss plot, gain and model."""
+
+import secrets
+from datetime import timedelta
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Cookie, Form, Request, Response
+from fastapi.responses import HTMLResponse, RedirectResponse
+from fastapi.templating import Jinja2Templates
+from sqlalchemy import delete, select
+
+from app.api.deps import SessionDep
+from app.api.problems import Problem
+from app.api.routes.fits import loss_plot
+from app.core.security import digest, tenant_for_key
+from app.models import FIT_STATES, Batch, DashboardSession, Fit, FitMetric, FitResult, Tenant, now
+
+router = APIRouter(include_in_schema=False)
+templates = Jinja2Templates(directory=Path(__file__).parents[2] / "templates")
+COOKIE = "rlqr_session"
+SESSION_LIFETIME = timedelta(hours=12)
+SECURITY_HEADERS = {
+    "Content-Security-Policy": "default-src 'self'; style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+    "Referrer-Policy": "no-referrer",
+}
+SessionCookie = Annotated[str | None, Cookie(alias=COOKIE)]
+
+
+def _tenant(session, token: str | None) -> Tenant | None:
+    if not token:
+        return None
+    signed_in = session.get(DashboardSession, digest(token))
+    if signed_in is None or signed_in.expires_at < now():
+        return None
+    return session.get(Tenant, signed_in.tenant_id)
+
+
+def _page(request: Request, template: str, **context) -> HTMLResponse:
+    return templates.TemplateResponse(request, template, context, headers=SECURITY_HEADERS)
+
+
+@router.get("/", response_class=HTMLResponse)
+def home(request: Request, session: SessionDep, token: SessionCookie = None):
+    tenant = _tenant(session, token)
+    if tenant is None:
+        return _page(request, "login.html", title="sign in", tenant=None)
+    fits = session.scalars(
+        select(Fit).where(Fit.tenant_id == tenant.id).order_by(Fit.created_at.desc()).limit(100)
+    ).all()
+    batches = []
+    for batch in session.scalars(
+        select(Batch).where(Batch.tenant_id == tenant.id).order_by(Batch.created_at.desc()).limit(20)
+    ):
+        states = session.scalars(select(Fit.state).where(Fit.batch_id == batch.id)).all()
+        batches.append((batch, {state: states.count(state) for state in FIT_STATES}))
+    return _page(request, "fits.html", title="fits", tenant=tenant, fits=fits, batches=batches)
+
+
+@router.post("/login")
+def login(request: Request, session: SessionDep, key: Annotated[str, Form()]):
+    tenant = tenant_for_key(session, key)
+    if tenant is None:
+        response = _page(request, "login.html", title="sign in", tenant=None, error="That key is not valid.")
+        response.status_code = 401
+        return response
+    token = secrets.token_urlsafe(32)
+    session.add(
+        DashboardSession(digest=digest(token), tenant_id=tenant.id, expires_at=now() + SESSION_LIFETIME)
+    )
+    session.commit()
+    response = RedirectResponse("/", status_code=303, headers=SECURITY_HEADERS)
+    response.set_cookie(
+        COOKIE, token, max_age=int(SESSION_LIFETIME.total_seconds()), httponly=True, samesite="strict"
+    )
+    return response
+
+
+@router.post("/logout")
+def logout(session: SessionDep, token: SessionCookie = None):
+    if token:
+        session.execute(delete(DashboardSession).where(DashboardSession.digest == digest(token)))
+        session.commit()
+    response = RedirectResponse("/", status_code=303, headers=SECURITY_HEADERS)
+    response.delete_cookie(COOKIE)
+    return response
+
+
+def _owned_fit(session, token, fit_id) -> tuple[Tenant, Fit]:
+    tenant = _tenant(session, token)
+    if tenant is None:
+        raise Problem(401, "Unauthorized", "sign in first")
+    fit = session.get(Fit, fit_id)
+    if fit is None or fit.tenant_id != tenant.id:
+        raise Problem(404, "Not found", f"no fit {fit_id}")
+    return tenant, fit
+
+
+@router.get("/fits/{fit_id}", response_class=HTMLResponse)
+def fit_page(fit_id: str, request: Request, session: SessionDep, token: SessionCookie = None):
+    if _tenant(session, token) is None:
+        return RedirectResponse("/", status_code=303)
+    tenant, fit = _owned_fit(session, token, fit_id)
+    return _page(
+        request, "fit.html", title=fit.id, tenant=tenant, fit=fit, result=session.get(FitResult, fit.id)
+    )
+
+
+@router.get("/fits/{fit_id}/plot.png")
+def fit_page_plot(fit_id: str, session: SessionDep, token: SessionCookie = None):
+    _, fit = _owned_fit(session, token, fit_id)
+    rows = session.scalars(
+        select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
+    ).all()
+    return Response(loss_plot(fit, rows), media_type="image/png", headers=SECURITY_HEADERS)
