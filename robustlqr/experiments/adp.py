@@ -296,22 +296,27 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
+    stem = f"adp_T{args.horizon}"
     results = {}
+    yardsticks = [references(seed, args) for seed in range(args.seeds)]
     for kind in args.policies:
         results[kind] = [run(kind, seed, args) for seed in range(args.seeds)]
         print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)
-    yardsticks = [references(seed, args) for seed in range(args.seeds)]
-    elapsed = time.perf_counter() - start
-    stem = f"adp_T{args.horizon}"
+        table = write(args, stem, results, yardsticks, time.perf_counter() - start)  # after each policy
+    print(table)
+    print(f"\n{args.seeds} seeds, T = {args.horizon}, sigma = {args.sigma}, {args.iterations} iterations")
+    print(f"{time.perf_counter() - start:.0f} s; wrote {stem}.json, {stem}.md, {stem}_cost.png to {args.out}")
+
+
+def write(args, stem: str, results: dict, yardsticks: list[dict], elapsed: float) -> str:
+    """JSON, table and plot of the policies done so far (a long run keeps what it finished)."""
     record = {"arguments": {k: str(v) for k, v in vars(args).items()}, "seconds": elapsed, "results": results}
     record["references"] = yardsticks
     (args.out / f"{stem}.json").write_text(json.dumps(record, indent=1).replace("Infinity", '"inf"'))
     table = summary(results, yardsticks)
     (args.out / f"{stem}.md").write_text(table + "\n")
     plot(results, args.out / f"{stem}_cost.png")
-    print(table)
-    print(f"\n{args.seeds} seeds, T = {args.horizon}, sigma = {args.sigma}, {args.iterations} iterations")
-    print(f"{elapsed:.0f} s; wrote {stem}.json, {stem}.md, {stem}_cost.png to {args.out}")
+    return table
 
 
 if __name__ == "__main__":
