@@ -10,7 +10,7 @@ import math
 from typing import Annotated, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from robustlqr import _checks
 from robustlqr.errors import RobustLQRError
@@ -80,15 +80,21 @@ class FitSpec(BaseModel):
                 raise ValueError(f"{name} contains NaN or infinity")
         return values
 
-    @model_validator(mode="after")
-    def _known_xor_learned(self) -> "FitSpec":
-        both = sorted(set(self.learn) & set(self.known))
+    @field_validator("known")
+    @classmethod
+    def _not_also_learned(cls, known: dict, info: ValidationInfo) -> dict:
+        both = sorted(set(info.data.get("learn", [])) & set(known))
         if both:
             raise ValueError(f"{', '.join(both)} both known and learned")
-        stray = sorted(set(self.init) - set(self.learn))
+        return known
+
+    @field_validator("init")
+    @classmethod
+    def _only_for_learned(cls, init: dict, info: ValidationInfo) -> dict:
+        stray = sorted(set(init) - set(info.data.get("learn", [])))
         if stray:
             raise ValueError(f"init given for {', '.join(stray)}, which is not learned")
-        return self
+        return init
 
     def check_dimensions(self, n: int, m: int) -> dict[str, torch.Tensor]:
         """Check the given values against the data's n and m and the layer's needs; returns

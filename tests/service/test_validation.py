@@ -48,7 +48,8 @@ def test_the_rules_each_named(small_client, alice, database):
         ),
         ("/v1/datasets", {"name": "", "trajectories": [trajectory()]}, "name"),
         ("/v1/fits", good_fit | {"learn": ["A_bar", "A_bar"]}, "learn"),
-        ("/v1/fits", good_fit | {"known": {"A_bar": identity}}, "body"),
+        ("/v1/fits", good_fit | {"known": {"A_bar": identity}}, "known"),
+        ("/v1/fits", good_fit | {"init": {"Q": identity}}, "init"),
         ("/v1/fits", good_fit | {"known": {"Q": [[1.0, 2.0], [2.0, 1.0]]}}, "known.Q"),
         ("/v1/fits", good_fit | {"known": {"R": [[-1.0]]}}, "known.R"),
         (
