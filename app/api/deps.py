@@ -43,3 +43,11 @@ def current_tenant(
 
 
 TenantDep = Annotated[Tenant, Depends(current_tenant)]
+
+
+def owned(session: Session, tenant: Tenant, model, object_id: str, label: str):
+    """The tenant's object of this id; another tenant's, or none, is a 404 alike."""
+    found = session.get(model, object_id)
+    if found is None or found.tenant_id != tenant.id:
+        raise Problem(404, "Not found", f"no {label} {object_id}")
+    return found

@@ -23,7 +23,9 @@ def decode(token: str | None) -> int:
     return offset
 
 
-def page(rows: list, offset: int, page_size: int) -> tuple[list, str | None]:
-    """rows were fetched with limit page_size + 1: the extra one says whether more follow."""
-    more = len(rows) > page_size
-    return rows[:page_size], encode(offset + page_size) if more else None
+def fetch(session, query, page_size: int | None, page_token: str | None, settings) -> tuple[list, str | None]:
+    """One page of an ordered query, and the token of the next page (None on the last)."""
+    size = min(page_size or settings.page_size_default, settings.page_size_max)
+    offset = decode(page_token)
+    rows = list(session.scalars(query.offset(offset).limit(size + 1)))  # one extra: do more follow?
+    return rows[:size], encode(offset + size) if len(rows) > size else None

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Header, status
 from sqlalchemy import select
 
 from app.api import idempotency
-from app.api.deps import SessionDep, SettingsDep, TenantDep
+from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.problems import Problem
 from app.api.routes.fits import fit_out, queue_fit
 from app.models import FIT_STATES, Batch, Fit, now
@@ -41,10 +41,7 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
 
 
 def owned_batch(session, tenant, batch_id: str) -> Batch:
-    batch = session.get(Batch, batch_id)
-    if batch is None or batch.tenant_id != tenant.id:
-        raise Problem(404, "Not found", f"no batch {batch_id}")
-    return batch
+    return owned(session, tenant, Batch, batch_id, "batch")
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=BatchCreated)

@@ -8,7 +8,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import delete, select
 
 from app.api import idempotency, pagination, uploads, validation
-from app.api.deps import SessionDep, SettingsDep, TenantDep
+from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.problems import Problem
 from app.models import Dataset, DatasetTrajectory
 from app.schemas import DatasetCreate, DatasetOut, Page, TrajectoryIn
@@ -30,10 +30,7 @@ def dataset_out(dataset: Dataset) -> DatasetOut:
 
 
 def owned_dataset(session, tenant, dataset_id: str) -> Dataset:
-    dataset = session.get(Dataset, dataset_id)
-    if dataset is None or dataset.tenant_id != tenant.id:
-        raise Problem(404, "Not found", f"no dataset {dataset_id}")
-    return dataset
+    return owned(session, tenant, Dataset, dataset_id, "dataset")
 
 
 def store_dataset(session, tenant, name: str, trajectories: list[TrajectoryIn], truth, settings) -> Dataset:
@@ -109,16 +106,8 @@ def list_datasets(
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ):
-    size = min(page_size or settings.page_size_default, settings.page_size_max)
-    offset = pagination.decode(page_token)
-    rows = session.scalars(
-        select(Dataset)
-        .where(Dataset.tenant_id == tenant.id)
-        .order_by(Dataset.created_at, Dataset.id)
-        .offset(offset)
-        .limit(size + 1)
-    ).all()
-    items, token = pagination.page(list(rows), offset, size)
+    query = select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
+    items, token = pagination.fetch(session, query, page_size, page_token, settings)
     return Page[DatasetOut](items=[dataset_out(d) for d in items], next_page_token=token)
 
 
@@ -137,16 +126,12 @@ def list_trajectories(
     page_token: str | None = None,
 ):
     owned_dataset(session, tenant, dataset_id)
-    size = min(page_size or settings.page_size_default, settings.page_size_max)
-    offset = pagination.decode(page_token)
-    rows = session.scalars(
+    query = (
         select(DatasetTrajectory)
         .where(DatasetTrajectory.dataset_id == dataset_id)
         .order_by(DatasetTrajectory.position)
-        .offset(offset)
-        .limit(size + 1)
-    ).all()
-    items, token = pagination.page(list(rows), offset, size)
+    )
+    items, token = pagination.fetch(session, query, page_size, page_token, settings)
     return Page[TrajectoryIn](
         items=[TrajectoryIn(states=t.states, actions=t.actions) for t in items], next_page_token=token
     )

@@ -10,7 +10,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy import delete, select
 
 from app.api import idempotency, pagination
-from app.api.deps import SessionDep, SettingsDep, TenantDep
+from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.problems import Problem
 from app.api.routes.datasets import owned_dataset, store_dataset
 from app.models import TERMINAL_STATES, Fit, FitMetric, FitResult, now
@@ -41,10 +41,7 @@ def fit_out(fit: Fit) -> FitOut:
 
 
 def owned_fit(session, tenant, fit_id: str) -> Fit:
-    fit = session.get(Fit, fit_id)
-    if fit is None or fit.tenant_id != tenant.id:
-        raise Problem(404, "Not found", f"no fit {fit_id}")
-    return fit
+    return owned(session, tenant, Fit, fit_id, "fit")
 
 
 def queue_fit(session, tenant, body: FitCreate, settings, batch_id: str | None = None) -> Fit:
@@ -103,8 +100,6 @@ def list_fits(
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ):
-    size = min(page_size or settings.page_size_default, settings.page_size_max)
-    offset = pagination.decode(page_token)
     query = select(Fit).where(Fit.tenant_id == tenant.id)
     for column, value in (
         (Fit.state, state),
@@ -114,8 +109,9 @@ def list_fits(
     ):
         if value is not None:
             query = query.where(column == value)
-    rows = session.scalars(query.order_by(Fit.created_at, Fit.id).offset(offset).limit(size + 1)).all()
-    items, token = pagination.page(list(rows), offset, size)
+    items, token = pagination.fetch(
+        session, query.order_by(Fit.created_at, Fit.id), page_size, page_token, settings
+    )
     return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
 
 
