@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from app.core.config import Settings
-from app.core.security import bootstrap, create_key
+from app.core.security import bootstrap, create_key, list_keys, revoke_key
 from app.db import Database
 from app.migrate import upgrade
 
@@ -94,6 +94,27 @@ def fit_gain(args) -> None:
     print(json.dumps(client.gain(connection, args.fit_id), indent=1))
 
 
+def keys_list(args) -> None:
+    settings = _settings(args)
+    upgrade(settings.database_url)
+    with Database(settings.database_url).session() as session:
+        for tenant, prefix, created, revoked in list_keys(session):
+            print(
+                f"{tenant}\t{prefix}...\tcreated {created}\t{'revoked ' + revoked if revoked else 'active'}"
+            )
+
+
+def keys_revoke(args) -> None:
+    settings = _settings(args)
+    upgrade(settings.database_url)
+    with Database(settings.database_url).session() as session:
+        try:
+            revoke_key(session, args.prefix)
+        except ValueError as error:
+            sys.exit(str(error))
+    print(f"revoked the key {args.prefix}...")
+
+
 def openapi(args) -> None:
     print(openapi_yaml(), end="")
 
@@ -139,6 +160,11 @@ def main(argv=None) -> None:
     k = keys.add_parser("create", help="print a new key for a tenant (created if new)")
     k.add_argument("--tenant", required=True)
     k.set_defaults(run=keys_create)
+    k = keys.add_parser("list", help="every key's tenant and prefix (never the key)")
+    k.set_defaults(run=keys_list)
+    k = keys.add_parser("revoke", help="revoke the key with this prefix (refused at once afterwards)")
+    k.add_argument("prefix")
+    k.set_defaults(run=keys_revoke)
 
     def client_options(p):
         p.add_argument("--url", default="http://127.0.0.1:8000")

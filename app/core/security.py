@@ -8,7 +8,7 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import ApiKey, Tenant
+from app.models import ApiKey, Tenant, now
 
 KEY_PREFIX = "rlqr_"
 DEFAULT_TENANT = "default"
@@ -29,6 +29,31 @@ def create_key(session: Session, tenant_name: str) -> str:
     session.add(ApiKey(tenant_id=tenant.id, prefix=token[:12], digest=digest(token)))
     session.commit()
     return token
+
+
+def list_keys(session: Session) -> list[tuple[str, str, str, str | None]]:
+    """(tenant, key prefix, created, revoked or None) for every key; never the key itself."""
+    rows = session.execute(
+        select(Tenant.name, ApiKey.prefix, ApiKey.created_at, ApiKey.revoked_at)
+        .join(Tenant, Tenant.id == ApiKey.tenant_id)
+        .order_by(Tenant.name, ApiKey.created_at)
+    )
+    return [
+        (name, prefix, created.isoformat(), revoked.isoformat() if revoked else None)
+        for name, prefix, created, revoked in rows
+    ]
+
+
+def revoke_key(session: Session, prefix: str) -> int:
+    """Revoke the (unrevoked) keys that start with `prefix`; refused unless it names exactly one."""
+    keys = session.scalars(
+        select(ApiKey).where(ApiKey.prefix.startswith(prefix), ApiKey.revoked_at.is_(None))
+    ).all()
+    if len(keys) != 1:
+        raise ValueError(f"{len(keys)} active keys start with {prefix!r}; give a prefix that names one")
+    keys[0].revoked_at = now()
+    session.commit()
+    return 1
 
 
 def tenant_for_key(session: Session, token: str) -> Tenant | None:

@@ -229,3 +229,16 @@ def test_npz_and_csv_uploads(client, alice, database):
         )
         assert response.status_code == 422 and response.json()["errors"][0]["field"] == "file", response.text
     assert counts(database) == before
+
+
+def test_keys_are_listed_by_prefix_and_a_revoked_key_is_refused_at_once(client, alice, database):
+    from app.core.security import list_keys, revoke_key
+
+    key = alice["Authorization"].removeprefix("Bearer ")
+    assert client.get("/v1/datasets", headers=alice).status_code == 200
+    with database.session() as session:
+        listed = list_keys(session)
+        assert [(tenant, prefix) for tenant, prefix, _, revoked in listed] == [("alice", key[:12])]
+        assert all(key not in " ".join(map(str, row)) for row in listed)
+        revoke_key(session, key[:12])
+    assert client.get("/v1/datasets", headers=alice).status_code == 401
