@@ -2,11 +2,13 @@
 
 import uuid
 from datetime import UTC, datetime
+from typing import Literal, get_args
 
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text, TypeDecorator
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-FIT_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+FitState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+FIT_STATES = get_args(FitState)
 TERMINAL_STATES = ("succeeded", "failed", "cancelled")
 
 

@@ -3,7 +3,7 @@
 import io
 import json
 import time
-from typing import Annotated, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
@@ -13,12 +13,11 @@ from app.api import idempotency, pagination
 from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.problems import Problem
 from app.api.routes.datasets import owned_dataset, store_dataset
-from app.models import TERMINAL_STATES, Fit, FitMetric, FitResult, now
+from app.models import TERMINAL_STATES, Fit, FitMetric, FitResult, FitState, now
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page, Progress
 from robustlqr.imitation import FitSpec, SpecError
 
 router = APIRouter(prefix="/v1/fits", tags=["fits"])
-FitState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 PLACEMENT_FIELDS = {"dataset_id", "trajectories", "priority"}
 
 
