@@ -300,16 +300,18 @@ def main(argv=None) -> None:
     results = {}
     yardsticks = [references(seed, args) for seed in range(args.seeds)]
     for kind in args.policies:
-        results[kind] = [run(kind, seed, args) for seed in range(args.seeds)]
+        results[kind] = []
+        for seed in range(args.seeds):
+            results[kind].append(run(kind, seed, args))
+            table = write(args, stem, results, yardsticks, time.perf_counter() - start)  # after each run
         print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)
-        table = write(args, stem, results, yardsticks, time.perf_counter() - start)  # after each policy
     print(table)
     print(f"\n{args.seeds} seeds, T = {args.horizon}, sigma = {args.sigma}, {args.iterations} iterations")
     print(f"{time.perf_counter() - start:.0f} s; wrote {stem}.json, {stem}.md, {stem}_cost.png to {args.out}")
 
 
 def write(args, stem: str, results: dict, yardsticks: list[dict], elapsed: float) -> str:
-    """JSON, table and plot of the policies done so far (a long run keeps what it finished)."""
+    """JSON, table and plot of the runs done so far (a long run keeps what it finished)."""
     record = {"arguments": {k: str(v) for k, v in vars(args).items()}, "seconds": elapsed, "results": results}
     record["references"] = yardsticks
     (args.out / f"{stem}.json").write_text(json.dumps(record, indent=1).replace("Infinity", '"inf"'))
