@@ -34,12 +34,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/DatasetOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
     get:
       tags:
       - datasets
@@ -70,12 +118,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Page_DatasetOut_'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/datasets/upload:
     post:
       tags:
@@ -97,12 +193,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/DatasetOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
       security:
       - HTTPBearer: []
   /v1/datasets/{dataset_id}:
@@ -127,12 +271,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/DatasetOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
     delete:
       tags:
       - datasets
@@ -150,12 +342,60 @@ paths:
       responses:
         '204':
           description: Successful Response
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/datasets/{dataset_id}/trajectories:
     get:
       tags:
@@ -193,12 +433,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Page_TrajectoryIn_'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits:
     post:
       tags:
@@ -229,12 +517,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/FitOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
     get:
       tags:
       - fits
@@ -303,12 +639,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Page_FitOut_'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits/{fit_id}:
     get:
       tags:
@@ -331,12 +715,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/FitOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
     delete:
       tags:
       - fits
@@ -354,12 +786,60 @@ paths:
       responses:
         '204':
           description: Successful Response
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits/{fit_id}/cancel:
     post:
       tags:
@@ -384,12 +864,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/FitOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits/{fit_id}/controller:
     get:
       tags:
@@ -412,12 +940,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ControllerOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits/{fit_id}/metrics:
     get:
       tags:
@@ -440,12 +1016,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MetricsOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits/{fit_id}/events:
     get:
       tags:
@@ -470,12 +1094,60 @@ paths:
           description: Successful Response
           content:
             text/event-stream: {}
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/fits/{fit_id}/plot.png:
     get:
       tags:
@@ -498,12 +1170,60 @@ paths:
           description: Successful Response
           content:
             image/png: {}
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/batches:
     post:
       tags:
@@ -534,12 +1254,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/BatchCreated'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/batches/{batch_id}:
     get:
       tags:
@@ -562,12 +1330,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/BatchOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/batches/{batch_id}/cancel:
     post:
       tags:
@@ -592,12 +1408,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/BatchOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
   /v1/evaluations:
     post:
       tags:
@@ -617,12 +1481,60 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/EvaluationOut'
-        '422':
-          description: Validation Error
+        '400':
+          description: The body could not be parsed
           content:
-            application/json:
+            application/problem+json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/ProblemDetail'
+        '401':
+          description: No key, or a key that is not valid
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '404':
+          description: No such object for this tenant
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '409':
+          description: The object is not in a state that allows this
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '413':
+          description: The body is larger than the limit
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '415':
+          description: The body is not application/json
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '422':
+          description: The request is not valid; `errors` names the fields
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '429':
+          description: Too many requests or queued fits for this tenant; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
+        '503':
+          description: The database is busy or unavailable; see Retry-After
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
       security:
       - HTTPBearer: []
 components:
@@ -634,6 +1546,7 @@ components:
           - items:
               $ref: '#/components/schemas/FitCreate'
             type: array
+            minItems: 1
           - type: 'null'
           title: Fits
         spec:
@@ -868,7 +1781,9 @@ components:
             items:
               type: number
             type: array
+            minItems: 1
           type: array
+          minItems: 1
           title: K
         A:
           anyOf:
@@ -876,7 +1791,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: A
         B:
@@ -885,7 +1802,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: B
         A_bar:
@@ -894,7 +1813,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: A Bar
         B_bar:
@@ -903,7 +1824,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: B Bar
         D:
@@ -912,7 +1835,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: D
         Q:
@@ -921,7 +1846,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: Q
         R:
@@ -930,7 +1857,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: R
         sigma:
@@ -972,6 +1901,19 @@ components:
       - stable
       - stationary_cost
       title: EvaluationOut
+    FieldError:
+      properties:
+        field:
+          type: string
+          title: Field
+        message:
+          type: string
+          title: Message
+      type: object
+      required:
+      - field
+      - message
+      title: FieldError
     FitCreate:
       properties:
         layer:
@@ -1096,6 +2038,7 @@ components:
           - items:
               $ref: '#/components/schemas/TrajectoryIn'
             type: array
+            minItems: 1
           - type: 'null'
           title: Trajectories
         priority:
@@ -1184,21 +2127,27 @@ components:
             items:
               type: number
             type: array
+            minItems: 1
           type: array
+          minItems: 1
           title: A Bar
         B_bar:
           items:
             items:
               type: number
             type: array
+            minItems: 1
           type: array
+          minItems: 1
           title: B Bar
         D:
           items:
             items:
               type: number
             type: array
+            minItems: 1
           type: array
+          minItems: 1
           title: D
         sigma:
           type: number
@@ -1210,7 +2159,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: Q
         R:
@@ -1219,7 +2170,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: R
         K:
@@ -1228,7 +2181,9 @@ components:
               items:
                 type: number
               type: array
+              minItems: 1
             type: array
+            minItems: 1
           - type: 'null'
           title: K
           description: the expert's gain, if known
@@ -1242,15 +2197,6 @@ components:
       title: GroundTruth
       description: The true uncertain system, for synthetic benchmarks (validation
         cost, model losses).
-    HTTPValidationError:
-      properties:
-        detail:
-          items:
-            $ref: '#/components/schemas/ValidationError'
-          type: array
-          title: Detail
-      type: object
-      title: HTTPValidationError
     MetricOut:
       properties:
         iteration:
@@ -1364,6 +2310,39 @@ components:
       required:
       - items
       title: Page[TrajectoryIn]
+    ProblemDetail:
+      properties:
+        type:
+          type: string
+          title: Type
+        title:
+          type: string
+          title: Title
+        status:
+          type: integer
+          title: Status
+        detail:
+          type: string
+          title: Detail
+        instance:
+          type: string
+          title: Instance
+        errors:
+          anyOf:
+          - items:
+              $ref: '#/components/schemas/FieldError'
+            type: array
+          - type: 'null'
+          title: Errors
+      type: object
+      required:
+      - type
+      - title
+      - status
+      - detail
+      - instance
+      title: ProblemDetail
+      description: The body of every error response.
     Progress:
       properties:
         iteration:
@@ -1384,7 +2363,9 @@ components:
             items:
               type: number
             type: array
+            minItems: 1
           type: array
+          minItems: 2
           title: States
           description: x_0..x_T, (T+1) rows of n numbers
         actions:
@@ -1392,7 +2373,9 @@ components:
             items:
               type: number
             type: array
+            minItems: 1
           type: array
+          minItems: 1
           title: Actions
           description: u_0..u_(T-1), T rows of m numbers
       additionalProperties: false
@@ -1401,32 +2384,6 @@ components:
       - states
       - actions
       title: TrajectoryIn
-    ValidationError:
-      properties:
-        loc:
-          items:
-            anyOf:
-            - type: string
-            - type: integer
-          type: array
-          title: Location
-        msg:
-          type: string
-          title: Message
-        type:
-          type: string
-          title: Error Type
-        input:
-          title: Input
-        ctx:
-          type: object
-          title: Context
-      type: object
-      required:
-      - loc
-      - msg
-      - type
-      title: ValidationError
   securitySchemes:
     HTTPBearer:
       type: http

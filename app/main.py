@@ -1,8 +1,9 @@
 """The FastAPI application."""
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
 from app.api import problems
+from app.api.deps import no_unknown_query_parameters
 from app.api.limits import BodySizeLimit
 from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
@@ -18,9 +19,11 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.database = database or Database(settings.database_url)
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
-    app.include_router(datasets.router)
-    app.include_router(fits.router)
-    app.include_router(batches.router)
-    app.include_router(evaluations.router)
+    for api in (datasets, fits, batches, evaluations):
+        app.include_router(
+            api.router,
+            responses=problems.PROBLEM_RESPONSES,
+            dependencies=[Depends(no_unknown_query_parameters)],
+        )
     app.include_router(dashboard.router)
     return app

@@ -8,7 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from robustlqr.imitation import FitSpec
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
-Matrix = list[list[Number]]
+Matrix = Annotated[list[Annotated[list[Number], Field(min_length=1)]], Field(min_length=1)]
 T = TypeVar("T")
 
 
@@ -17,7 +17,7 @@ class Strict(BaseModel):
 
 
 class TrajectoryIn(Strict):
-    states: Matrix = Field(description="x_0..x_T, (T+1) rows of n numbers")
+    states: Annotated[Matrix, Field(min_length=2)] = Field(description="x_0..x_T, (T+1) rows of n numbers")
     actions: Matrix = Field(description="u_0..u_(T-1), T rows of m numbers")
 
 
@@ -59,7 +59,7 @@ class FitCreate(FitSpec):
     """A fit spec plus where its data is: a stored dataset, or trajectories inline."""
 
     dataset_id: str | None = None
-    trajectories: list[TrajectoryIn] | None = None
+    trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)] | None = None
     priority: Annotated[int, Field(ge=-100, le=100)] = 0
 
 
@@ -114,7 +114,7 @@ class MetricsOut(BaseModel):
 class BatchCreate(Strict):
     """Either explicit fits, or one spec and a sweep whose cartesian product gives the fits."""
 
-    fits: list[FitCreate] | None = None
+    fits: Annotated[list[FitCreate], Field(min_length=1)] | None = None
     spec: FitCreate | None = None
     sweep: dict[str, Annotated[list, Field(min_length=1)]] | None = None
 

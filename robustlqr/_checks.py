@@ -25,16 +25,18 @@ def _first_bad_index(mask: torch.Tensor) -> str:
 
 def as_float64(name: str, value) -> torch.Tensor:
     """`value` as a finite float64 tensor."""
-    if value.is_complex() if isinstance(value, torch.Tensor) else np.iscomplexobj(value):
-        raise ShapeError(f"{name} must hold real numbers, got complex values")
     if isinstance(value, torch.Tensor):
+        if value.is_complex():
+            raise ShapeError(f"{name} must hold real numbers, got complex values")
         if not (value.is_floating_point() or value.dtype in (torch.int32, torch.int64)):
             raise ShapeError(f"{name} must hold real numbers, got dtype {value.dtype}")
         tensor = value.to(torch.float64)
     else:
         try:
+            if np.iscomplexobj(value):
+                raise ShapeError(f"{name} must hold real numbers, got complex values")
             tensor = torch.as_tensor(value, dtype=torch.float64)
-        except (TypeError, ValueError, RuntimeError) as error:
+        except (TypeError, ValueError, RuntimeError) as error:  # ragged lists, strings, objects
             raise ShapeError(f"{name} is not a numeric array: {error}") from None
     if not torch.isfinite(tensor).all():
         raise NonFiniteError(f"{name} contains NaN or infinity")

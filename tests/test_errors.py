@@ -147,6 +147,10 @@ def test_empty_batches_and_bad_horizons_and_counts():
         evaluate.spectral_radius(A.expand(3, 2, 2), B.expand(4, 2, 1), torch.zeros(1, 2, dtype=F64))
     with pytest.raises(errors.ShapeError, match="complex"):
         dare_lqr(A.to(torch.complex128), B, Q, R)
+    with pytest.raises(errors.ShapeError, match="K is not a numeric array"):
+        evaluate.spectral_radius(A, B, [[0.0], [0.0, 0.0]])  # ragged, found by the API fuzzer
+    with pytest.raises(errors.ShapeError, match="complex"):
+        evaluate.spectral_radius(A, B, [[1j, 0.0]])
     assert finite_horizon_lqr(A, B, Q, R, torch.zeros(2, dtype=F64), horizon=np.int64(3)).K.shape == (3, 1, 2)
 
 

@@ -4,6 +4,7 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.dependencies.models import Dependant
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -22,6 +23,22 @@ def get_session(request: Request) -> Iterator[Session]:
 
 def get_settings(request: Request) -> Settings:
     return request.app.state.settings
+
+
+def query_parameter_names(dependant: Dependant) -> set[str]:
+    names = {parameter.alias for parameter in dependant.query_params}
+    for dependency in dependant.dependencies:
+        names |= query_parameter_names(dependency)
+    return names
+
+
+def no_unknown_query_parameters(request: Request) -> None:
+    """A query parameter the operation does not declare is refused, as unknown body fields are:
+    a misspelt filter (`?stat=failed`) would otherwise silently return everything."""
+    declared = query_parameter_names(request.scope["route"].dependant)
+    for name in request.query_params:
+        if name not in declared:
+            raise Problem(422, "Invalid request", f"unknown query parameter {name!r}", name)
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -45,9 +62,10 @@ def current_tenant(
 TenantDep = Annotated[Tenant, Depends(current_tenant)]
 
 
-def owned(session: Session, tenant: Tenant, model, object_id: str, label: str):
-    """The tenant's object of this id; another tenant's, or none, is a 404 alike."""
+def owned(session: Session, tenant: Tenant, model, object_id: str, label: str, field: str | None = None):
+    """The tenant's object of this id; another tenant's, or none, is a 404 alike. `field` names
+    the body field the id came from, if it did not come from the path."""
     found = session.get(model, object_id)
     if found is None or found.tenant_id != tenant.id:
-        raise Problem(404, "Not found", f"no {label} {object_id}")
+        raise Problem(404, "Not found", f"no {label} {object_id}", field)
     return found

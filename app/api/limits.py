@@ -43,6 +43,7 @@ class BodySizeLimit:
                 "status": 413,
                 "detail": detail,
                 "instance": scope["path"],
+                "errors": [{"field": "body", "message": detail}],
             }
         ).encode()
         headers = [(b"content-type", PROBLEM_JSON.encode()), (b"content-length", str(len(body)).encode())]

@@ -2,12 +2,47 @@
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from robustlqr.errors import RobustLQRError
 
 PROBLEM_JSON = "application/problem+json"
+
+
+class FieldError(BaseModel):
+    field: str
+    message: str
+
+
+class ProblemDetail(BaseModel):
+    """The body of every error response."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str
+    errors: list[FieldError] | None = None
+
+
+PROBLEM_STATUSES = {
+    400: "The body could not be parsed",
+    401: "No key, or a key that is not valid",
+    404: "No such object for this tenant",
+    409: "The object is not in a state that allows this",
+    413: "The body is larger than the limit",
+    415: "The body is not application/json",
+    422: "The request is not valid; `errors` names the fields",
+    429: "Too many requests or queued fits for this tenant; see Retry-After",
+    503: "The database is busy or unavailable; see Retry-After",
+}
+PROBLEM_RESPONSES = {
+    status: {"model": ProblemDetail, "description": text} for status, text in PROBLEM_STATUSES.items()
+}
 
 
 class Problem(Exception):  # noqa: N818 (RFC 9457 calls it a problem)
@@ -16,7 +51,7 @@ class Problem(Exception):  # noqa: N818 (RFC 9457 calls it a problem)
     def __init__(self, status: int, title: str, detail: str, field: str | None = None, headers=None):
         super().__init__(detail)
         self.status, self.title, self.detail = status, title, detail
-        self.errors = [{"field": field, "message": detail}] if field else []
+        self.errors = [{"field": field, "message": detail}] if field is not None else []
         self.headers = headers or {}
 
 
@@ -27,12 +62,41 @@ def problem_response(status: int, title: str, detail: str, errors=(), instance: 
     return JSONResponse(body, status_code=status, media_type=PROBLEM_JSON, headers=headers)
 
 
-def _field(location) -> str:
-    parts = [str(part) for part in location if part not in ("body", "query", "path", "header")]
-    return ".".join(parts) or ".".join(str(part) for part in location)
+def _field(error: dict) -> str:
+    """pydantic's error location as the service names fields: trajectories[0].states[1][2]."""
+    if error["type"] == "json_invalid":
+        return "body"
+    location = list(error["loc"])
+    if location and location[0] in ("body", "query", "path", "header", "cookie"):
+        location = location[1:]
+    field = ""
+    for part in location:
+        field += f"[{part}]" if isinstance(part, int) else (f".{part}" if field else str(part))
+    return field or "body"
+
+
+def document(app: FastAPI) -> None:
+    """The OpenAPI document states the error bodies' media type: application/problem+json."""
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title, version=app.version, description=app.description, routes=app.routes
+            )
+            for operation in (op for path in schema["paths"].values() for op in path.values()):
+                for status, response in operation["responses"].items():
+                    content = response.get("content", {})
+                    if int(status) >= 400 and "application/json" in content:
+                        response["content"] = {PROBLEM_JSON: content["application/json"]}
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
 
 
 def install(app: FastAPI) -> None:
+    document(app)
+
     @app.exception_handler(Problem)
     async def _problem(request: Request, error: Problem):
         return problem_response(
@@ -41,7 +105,12 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, error: RequestValidationError):
-        errors = [{"field": _field(e["loc"]), "message": e["msg"]} for e in error.errors()]
+        media_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if any(e["loc"] == ("body",) for e in error.errors()) and not media_type.endswith("json"):
+            detail = f"the body must be application/json, not {media_type or 'unlabelled'}"
+            errors = [{"field": "Content-Type", "message": detail}]
+            return problem_response(415, "Unsupported media type", detail, errors, request.url.path)
+        errors = [{"field": _field(e), "message": e["msg"]} for e in error.errors()]
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors)
         return problem_response(422, "Invalid request", detail, errors, request.url.path)
 
@@ -51,11 +120,21 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, error: StarletteHTTPException):
+        headers, errors = getattr(error, "headers", None), ()
+        if error.status_code == 400:  # the body could not be parsed at all
+            errors = [{"field": "body", "message": str(error.detail)}]
+        if error.status_code == 405:
+            headers = {"Allow": ", ".join(allowed_methods(request))}
         return problem_response(
-            error.status_code,
-            str(error.detail),
-            str(error.detail),
-            (),
-            request.url.path,
-            getattr(error, "headers", None),
+            error.status_code, str(error.detail), str(error.detail), errors, request.url.path, headers
         )
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method of every route at this path (Starlette's own 405 names only the first route's)."""
+    methods = set()
+    for route in request.app.routes:
+        match, _ = route.matches(request.scope)
+        if match is not Match.NONE:
+            methods |= getattr(route, "methods", None) or set()
+    return sorted(methods)

@@ -15,8 +15,8 @@ def trajectories(
     items: list[TrajectoryIn], settings: Settings, field: str = "trajectories"
 ) -> tuple[int, int, list[int]]:
     """n, m and the lengths of consistent trajectories within the limits."""
-    if len(items) > settings.max_trajectories:
-        raise invalid(field, f"at most {settings.max_trajectories} trajectories, got {len(items)}")
+    if not 1 <= len(items) <= settings.max_trajectories:
+        raise invalid(field, f"1 to {settings.max_trajectories} trajectories, got {len(items)}")
     n = m = None
     lengths = []
     for i, t in enumerate(items):

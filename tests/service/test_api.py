@@ -61,7 +61,7 @@ def test_bad_datasets_are_refused_naming_the_field_and_store_nothing(client, ali
         ({"name": "x", "trajectories": []}, "trajectories"),
         (
             {"name": "x", "trajectories": [{"states": [["NaN"], [1.0]], "actions": [[0.0]]}]},
-            "trajectories.0.states.0.0",
+            "trajectories[0].states[0][0]",
         ),
         (expert_payload | {"colour": "blue"}, "colour"),
     ]

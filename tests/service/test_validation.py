@@ -1,93 +1,631 @@
-"""Every validation rule: a request that hits it gets a 4xx problem naming the field, and the
-database holds afterwards exactly what it held before."""
+"""The catalogue of bad input: each named request gets its 4xx problem+json naming the field at
+fault, and the database holds afterwards exactly what it held before."""
 
+import io
+import json
+
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from app.core.config import Settings
+from app.core.security import create_key
+from app.db import Database
 from app.main import create_app
-from app.models import Batch, Dataset, DatasetTrajectory, Fit, IdempotencyRecord
+from app.migrate import upgrade
+from app.models import ApiKey, Batch, Dataset, DatasetTrajectory, Fit, IdempotencyRecord, Tenant
+
+LIMITS = {
+    "max_trajectories": 3,
+    "max_trajectory_length": 4,
+    "max_state_dim": 3,
+    "max_action_dim": 2,
+    "max_batch_fits": 4,
+    "max_body_bytes": 64 * 1024,
+}
+I2 = [[1.0, 0.0], [0.0, 1.0]]
+
+
+def trajectory(n=2, m=1, steps=2, value=0.1):
+    return {"states": [[value] * n for _ in range(steps + 1)], "actions": [[0.0] * m for _ in range(steps)]}
+
+
+def dataset(**changes):
+    return {"name": "x", "trajectories": [trajectory()]} | changes
+
+
+def fit(**changes):
+    return {"dataset_id": "$DATASET", "layer": "dare", "learn": ["A_bar", "B_bar"]} | changes
+
+
+KNOWN_MODEL = {"A_bar": I2, "B_bar": [[1.0], [0.0]], "sigma": 0.1}
+
+
+def robust_fit(**changes):
+    return fit(layer="robust", learn=["D"], known=KNOWN_MODEL) | changes
+
+
+def npz(**arrays) -> bytes:
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+CSV_OK_HEADER = "trajectory,step,x1,x2,u1\n"
+
+# (name, method, path, request, expected status, field named in `errors`)
+CATALOGUE = [
+    # Datasets: shapes
+    (
+        "too many trajectories",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory()] * 4)},
+        422,
+        "trajectories",
+    ),
+    ("no trajectories", "POST", "/v1/datasets", {"json": dataset(trajectories=[])}, 422, "trajectories"),
+    (
+        "empty trajectory",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[{"states": [[0.1, 0.2]], "actions": []}])},
+        422,
+        "trajectories[0].actions",
+    ),
+    (
+        "trajectory beyond the length limit",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(steps=5)])},
+        422,
+        "trajectories[0].actions",
+    ),
+    (
+        "n beyond the limit",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(n=4)])},
+        422,
+        "trajectories[0].states",
+    ),
+    (
+        "m beyond the limit",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(m=3)])},
+        422,
+        "trajectories[0].actions",
+    ),
+    (
+        "n of 0",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(n=0)])},
+        422,
+        "trajectories[0].states[0]",
+    ),
+    (
+        "m of 0",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(m=0)])},
+        422,
+        "trajectories[0].actions[0]",
+    ),
+    (
+        "ragged states",
+        "POST",
+        "/v1/datasets",
+        {
+            "json": dataset(
+                trajectories=[{"states": [[0.1, 0.2], [0.1], [0.3, 0.4]], "actions": [[0.0], [0.0]]}]
+            )
+        },
+        422,
+        "trajectories[0].states",
+    ),
+    (
+        "ragged actions",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[{"states": [[0.1, 0.2]] * 3, "actions": [[0.0], [0.0, 1.0]]}])},
+        422,
+        "trajectories[0].actions",
+    ),
+    (
+        "one state too few",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[{"states": [[0.1, 0.2]] * 2, "actions": [[0.0], [0.0]]}])},
+        422,
+        "trajectories[0].states",
+    ),
+    (
+        "trajectories of different n",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(), trajectory(n=3)])},
+        422,
+        "trajectories[1].states",
+    ),
+    (
+        "a matrix that is a number",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[{"states": 1.0, "actions": [[0.0]]}])},
+        422,
+        "trajectories[0].states",
+    ),
+    # Datasets: numbers
+    (
+        "NaN as a JSON number",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(value=float("nan"))])},
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    (
+        "Infinity as a JSON number",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(value=float("inf"))])},
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    (
+        "-Infinity as a JSON number",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(value=float("-inf"))])},
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    (
+        "NaN as a string",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(value="NaN")])},
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    (
+        "infinity as a string",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(value="inf")])},
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    (
+        "a word for a number",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(value="one")])},
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    (
+        "a number beyond float64",
+        "POST",
+        "/v1/datasets",
+        {
+            "content": b'{"name": "x", "trajectories": [{"states": '
+            b'[[1e400, 0.1], [0.1, 0.1]], "actions": [[0.0]]}]}',
+            "headers": {"Content-Type": "application/json"},
+        },
+        422,
+        "trajectories[0].states[0][0]",
+    ),
+    # Datasets: other fields
+    ("empty name", "POST", "/v1/datasets", {"json": dataset(name="")}, 422, "name"),
+    ("name too long", "POST", "/v1/datasets", {"json": dataset(name="x" * 201)}, 422, "name"),
+    ("unknown field", "POST", "/v1/datasets", {"json": dataset(colour="blue")}, 422, "colour"),
+    (
+        "unknown field in a trajectory",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory() | {"rewards": [1.0, 1.0]}])},
+        422,
+        "trajectories[0].rewards",
+    ),
+    (
+        "ground truth A_bar of the wrong shape",
+        "POST",
+        "/v1/datasets",
+        {
+            "json": dataset(
+                ground_truth={
+                    "A_bar": [[1.0]],
+                    "B_bar": [[1.0], [0.0]],
+                    "D": np.eye(3).tolist(),
+                    "sigma": 0.1,
+                }
+            )
+        },
+        422,
+        "ground_truth.A_bar",
+    ),
+    (
+        "ground truth D not positive definite",
+        "POST",
+        "/v1/datasets",
+        {
+            "json": dataset(
+                ground_truth={"A_bar": I2, "B_bar": [[1.0], [0.0]], "D": (-np.eye(3)).tolist(), "sigma": 0.1}
+            )
+        },
+        422,
+        "ground_truth.D",
+    ),
+    (
+        "ground truth sigma of 0",
+        "POST",
+        "/v1/datasets",
+        {
+            "json": dataset(
+                ground_truth={"A_bar": I2, "B_bar": [[1.0], [0.0]], "D": np.eye(3).tolist(), "sigma": 0.0}
+            )
+        },
+        422,
+        "ground_truth.sigma",
+    ),
+    # Bodies that are not JSON objects
+    (
+        "truncated JSON",
+        "POST",
+        "/v1/datasets",
+        {"content": b'{"name": "x", "trajectories": [', "headers": {"Content-Type": "application/json"}},
+        422,
+        "body",
+    ),
+    ("a JSON array for an object", "POST", "/v1/datasets", {"json": [dataset()]}, 422, "body"),
+    (
+        "invalid UTF-8",
+        "POST",
+        "/v1/datasets",
+        {"content": b'{"name": "\xff"}', "headers": {"Content-Type": "application/json"}},
+        400,
+        "body",
+    ),
+    (
+        "wrong content type",
+        "POST",
+        "/v1/datasets",
+        {"content": json.dumps(dataset()).encode(), "headers": {"Content-Type": "text/plain"}},
+        415,
+        "Content-Type",
+    ),
+    ("form data for JSON", "POST", "/v1/fits", {"data": {"layer": "dare"}}, 415, "Content-Type"),
+    (
+        "a body beyond the size limit",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(name="x" * (LIMITS["max_body_bytes"] + 1))},
+        413,
+        "body",
+    ),
+    # Uploads
+    (
+        "an .npz that is not a zip",
+        "POST",
+        "/v1/datasets/upload",
+        {"data": {"name": "u"}, "files": {"file": ("d.npz", b"not a zip at all")}},
+        422,
+        "file",
+    ),
+    (
+        "an .npz without states",
+        "POST",
+        "/v1/datasets/upload",
+        {"data": {"name": "u"}, "files": {"file": ("d.npz", npz(actions=np.zeros((1, 2, 1))))}},
+        422,
+        "file",
+    ),
+    (
+        "an .npz of the wrong rank",
+        "POST",
+        "/v1/datasets/upload",
+        {"data": {"name": "u"}, "files": {"file": ("d.npz", npz(states=np.zeros(3), actions=np.zeros(2)))}},
+        422,
+        "file",
+    ),
+    (
+        "a CSV without the header",
+        "POST",
+        "/v1/datasets/upload",
+        {"data": {"name": "u"}, "files": {"file": ("d.csv", b"1,2,3\n4,5,6\n")}},
+        422,
+        "file",
+    ),
+    (
+        "a CSV with a short row",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": {"file": ("d.csv", (CSV_OK_HEADER + "0,0,0.1,0.2,0.0\n0,1,0.1\n").encode())},
+        },
+        422,
+        "file",
+    ),
+    (
+        "a CSV with a word for a number",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": {"file": ("d.csv", (CSV_OK_HEADER + "0,0,0.1,zero,0.0\n0,1,0.1,0.2,\n").encode())},
+        },
+        422,
+        "file",
+    ),
+    (
+        "a file neither npz nor CSV",
+        "POST",
+        "/v1/datasets/upload",
+        {"data": {"name": "u"}, "files": {"file": ("d.txt", b"hello")}},
+        422,
+        "file",
+    ),
+    ("an upload without a file", "POST", "/v1/datasets/upload", {"data": {"name": "u"}}, 422, "file"),
+    # Fit specs
+    ("a parameter learned twice", "POST", "/v1/fits", {"json": fit(learn=["A_bar", "A_bar"])}, 422, "learn"),
+    (
+        "a parameter both known and learned",
+        "POST",
+        "/v1/fits",
+        {"json": fit(known={"A_bar": I2})},
+        422,
+        "known",
+    ),
+    (
+        "an initial value for a known parameter",
+        "POST",
+        "/v1/fits",
+        {"json": fit(init={"Q": I2})},
+        422,
+        "init",
+    ),
+    (
+        "Q not symmetric",
+        "POST",
+        "/v1/fits",
+        {"json": fit(known={"Q": [[1.0, 2.0], [0.0, 1.0]]})},
+        422,
+        "known.Q",
+    ),
+    (
+        "Q symmetric, not positive definite",
+        "POST",
+        "/v1/fits",
+        {"json": fit(known={"Q": [[1.0, 2.0], [2.0, 1.0]]})},
+        422,
+        "known.Q",
+    ),
+    ("R not positive definite", "POST", "/v1/fits", {"json": fit(known={"R": [[-1.0]]})}, 422, "known.R"),
+    ("D of the wrong shape", "POST", "/v1/fits", {"json": robust_fit(init={"D": [[1.0]]})}, 422, "init.D"),
+    (
+        "D not symmetric",
+        "POST",
+        "/v1/fits",
+        {"json": robust_fit(init={"D": [[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]})},
+        422,
+        "init.D",
+    ),
+    (
+        "sigma negative",
+        "POST",
+        "/v1/fits",
+        {"json": robust_fit(known=KNOWN_MODEL | {"sigma": -1.0})},
+        422,
+        "known.sigma",
+    ),
+    (
+        "sigma of 0",
+        "POST",
+        "/v1/fits",
+        {"json": robust_fit(known=KNOWN_MODEL | {"sigma": 0.0})},
+        422,
+        "known.sigma",
+    ),
+    (
+        "NaN in a known matrix",
+        "POST",
+        "/v1/fits",
+        {"json": fit(known={"Q": [[float("nan"), 0.0], [0.0, 1.0]]})},
+        422,
+        "known",
+    ),
+    ("the robust layer without D", "POST", "/v1/fits", {"json": fit(layer="robust")}, 422, "known"),
+    ("unknown layer", "POST", "/v1/fits", {"json": fit(layer="ilqr")}, 422, "layer"),
+    ("unknown loss", "POST", "/v1/fits", {"json": fit(loss="huber")}, 422, "loss"),
+    ("unknown parameter", "POST", "/v1/fits", {"json": fit(learn=["C"])}, 422, "learn[0]"),
+    (
+        "unknown optimizer",
+        "POST",
+        "/v1/fits",
+        {"json": fit(optimizer={"name": "lbfgs"})},
+        422,
+        "optimizer.name",
+    ),
+    ("learning rate of 0", "POST", "/v1/fits", {"json": fit(optimizer={"lr": 0.0})}, 422, "optimizer.lr"),
+    ("iterations beyond the limit", "POST", "/v1/fits", {"json": fit(iterations=10**6)}, 422, "iterations"),
+    ("negative iterations", "POST", "/v1/fits", {"json": fit(iterations=-1)}, 422, "iterations"),
+    ("minibatch of 0", "POST", "/v1/fits", {"json": fit(batch_size=0)}, 422, "batch_size"),
+    (
+        "validation fraction of 1",
+        "POST",
+        "/v1/fits",
+        {"json": fit(validation_fraction=1.0)},
+        422,
+        "validation_fraction",
+    ),
+    ("horizon of 0", "POST", "/v1/fits", {"json": fit(horizon=0)}, 422, "horizon"),
+    ("priority beyond the range", "POST", "/v1/fits", {"json": fit(priority=1000)}, 422, "priority"),
+    ("unknown field in a spec", "POST", "/v1/fits", {"json": fit(epochs=3)}, 422, "epochs"),
+    (
+        "a dataset that does not exist",
+        "POST",
+        "/v1/fits",
+        {"json": fit(dataset_id="ds_missing")},
+        404,
+        "dataset_id",
+    ),
+    (
+        "a dataset of another tenant",
+        "POST",
+        "/v1/fits",
+        {"json": fit(dataset_id="$BOBS_DATASET")},
+        404,
+        "dataset_id",
+    ),
+    (
+        "both a dataset and trajectories",
+        "POST",
+        "/v1/fits",
+        {"json": fit(trajectories=[trajectory()])},
+        422,
+        "dataset_id",
+    ),
+    (
+        "neither a dataset nor trajectories",
+        "POST",
+        "/v1/fits",
+        {"json": fit(dataset_id=None)},
+        422,
+        "dataset_id",
+    ),
+    (
+        "inline trajectories, an empty list",
+        "POST",
+        "/v1/fits",
+        {"json": fit(dataset_id=None, trajectories=[])},
+        422,
+        "trajectories",
+    ),
+    # Batches
+    (
+        "a sweep over an unknown field",
+        "POST",
+        "/v1/batches",
+        {"json": {"spec": fit(), "sweep": {"colour": [1, 2]}}},
+        422,
+        "sweep.colour",
+    ),
+    ("both fits and a spec", "POST", "/v1/batches", {"json": {"spec": fit(), "fits": [fit()]}}, 422, "fits"),
+    ("a batch of no fits", "POST", "/v1/batches", {"json": {"fits": []}}, 422, "fits"),
+    (
+        "a sweep beyond the batch limit",
+        "POST",
+        "/v1/batches",
+        {"json": {"spec": fit(), "sweep": {"seed": [1, 2, 3], "iterations": [1, 2]}}},
+        422,
+        "sweep",
+    ),
+    (
+        "a bad fit inside a batch",
+        "POST",
+        "/v1/batches",
+        {"json": {"fits": [fit(), fit(layer="robust")]}},
+        422,
+        "fits[1].known",
+    ),
+    # Evaluations
+    (
+        "K of the wrong shape",
+        "POST",
+        "/v1/evaluations",
+        {"json": {"K": [[1.0, 0.0, 0.0]], "A": I2, "B": [[1.0], [0.0]]}},
+        422,
+        "K",
+    ),
+    (
+        "K ragged",
+        "POST",
+        "/v1/evaluations",
+        {"json": {"K": [[0.0], [0.0, 0.0]], "A": [[0.0]], "B": [[0.0]]}},
+        422,
+        "K",
+    ),
+    ("an unknown query parameter", "GET", "/v1/fits?colour=blue", {}, 422, "colour"),
+    ("a query parameter without a name", "GET", "/v1/datasets?=0", {}, 422, ""),
+    ("A without B", "POST", "/v1/evaluations", {"json": {"K": [[1.0, 0.0]], "A": I2}}, 422, "A"),
+    # Queries and headers
+    ("page size of 0", "GET", "/v1/fits?page_size=0", {}, 422, "page_size"),
+    ("a page token not issued here", "GET", "/v1/fits?page_token=abc", {}, 422, "page_token"),
+    ("an unknown state filter", "GET", "/v1/fits?state=sleeping", {}, 422, "state"),
+    (
+        "an idempotency key reused for another body",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(name="y"), "headers": {"Idempotency-Key": "$USED_KEY"}},
+        422,
+        "Idempotency-Key",
+    ),
+]
+
+
+@pytest.fixture(scope="module")
+def environment(tmp_path_factory):
+    url = f"sqlite:///{tmp_path_factory.mktemp('catalogue') / 'rlqr.db'}"
+    upgrade(url)
+    database = Database(url)
+    with database.session() as session:
+        alice = {"Authorization": f"Bearer {create_key(session, 'alice')}"}
+        bob = {"Authorization": f"Bearer {create_key(session, 'bob')}"}
+    settings = Settings(database_url=url, **LIMITS)
+    with TestClient(create_app(settings, database)) as client:
+        ours = client.post("/v1/datasets", json=dataset(), headers=alice | {"Idempotency-Key": "used"}).json()
+        theirs = client.post("/v1/datasets", json=dataset(), headers=bob).json()
+        client.post("/v1/fits", json=fit(dataset_id=ours["id"]), headers=alice)
+        placeholders = {"$DATASET": ours["id"], "$BOBS_DATASET": theirs["id"], "$USED_KEY": "used"}
+        yield client, database, alice, placeholders, snapshot(database)
 
 
 def snapshot(database) -> tuple:
+    """Every row of every table, for an exact before / after comparison."""
+    tables = (Tenant, ApiKey, Dataset, DatasetTrajectory, Fit, Batch, IdempotencyRecord)
     with database.session() as session:
         return tuple(
-            session.scalar(select(func.count()).select_from(t))
-            for t in (Dataset, DatasetTrajectory, Fit, Batch, IdempotencyRecord)
-        )
+            tuple(sorted(str(columns(row)) for row in session.scalars(select(table)))) for table in tables
+        ) + tuple(session.scalar(select(func.count()).select_from(t)) for t in tables)
 
 
-@pytest.fixture
-def small_client(settings, database):
-    limits = {"max_trajectories": 3, "max_trajectory_length": 4, "max_state_dim": 3, "max_action_dim": 2}
-    with TestClient(create_app(settings.model_copy(update=limits), database)) as client:
-        yield client
+def columns(row) -> list:
+    return sorted((name, value) for name, value in vars(row).items() if not name.startswith("_"))
 
 
-def trajectory(n=2, m=1, steps=2):
-    return {"states": [[0.1] * n for _ in range(steps + 1)], "actions": [[0.0] * m for _ in range(steps)]}
+def substitute(value, placeholders):
+    text = json.dumps(value)
+    for placeholder, actual in placeholders.items():
+        text = text.replace(placeholder, actual)
+    return json.loads(text)
 
 
-def test_the_rules_each_named(small_client, alice, database):
-    client = small_client
-    dataset = client.post(
-        "/v1/datasets", json={"name": "ok", "trajectories": [trajectory()]}, headers=alice
-    ).json()["id"]
-    identity = [[1.0, 0.0], [0.0, 1.0]]
-    good_fit = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"]}
-    before = snapshot(database)
-    cases = [
-        ("/v1/datasets", {"name": "x", "trajectories": [trajectory()] * 4}, "trajectories"),
-        ("/v1/datasets", {"name": "x", "trajectories": [trajectory(steps=5)]}, "trajectories[0].actions"),
-        ("/v1/datasets", {"name": "x", "trajectories": [trajectory(n=4)]}, "trajectories[0].states"),
-        ("/v1/datasets", {"name": "x", "trajectories": [trajectory(m=3)]}, "trajectories[0].actions"),
-        (
-            "/v1/datasets",
-            {"name": "x", "trajectories": [{"states": [[0.1, 0.2]], "actions": []}]},
-            "trajectories[0].actions",
-        ),
-        ("/v1/datasets", {"name": "", "trajectories": [trajectory()]}, "name"),
-        ("/v1/fits", good_fit | {"learn": ["A_bar", "A_bar"]}, "learn"),
-        ("/v1/fits", good_fit | {"known": {"A_bar": identity}}, "known"),
-        ("/v1/fits", good_fit | {"init": {"Q": identity}}, "init"),
-        ("/v1/fits", good_fit | {"known": {"Q": [[1.0, 2.0], [2.0, 1.0]]}}, "known.Q"),
-        ("/v1/fits", good_fit | {"known": {"R": [[-1.0]]}}, "known.R"),
-        (
-            "/v1/fits",
-            good_fit
-            | {
-                "learn": ["D", "A_bar", "B_bar"],
-                "layer": "robust",
-                "init": {"D": [[1.0]]},
-                "known": {"sigma": 0.1},
-            },
-            "init.D",
-        ),
-        ("/v1/fits", good_fit | {"known": {"sigma": -1.0}}, "known.sigma"),
-        ("/v1/fits", good_fit | {"layer": "robust", "learn": ["A_bar", "B_bar"]}, "known"),
-        ("/v1/fits", good_fit | {"loss": "huber"}, "loss"),
-        ("/v1/fits", good_fit | {"iterations": 10**6}, "iterations"),
-        ("/v1/fits", good_fit | {"optimizer": {"name": "lbfgs"}}, "optimizer.name"),
-        ("/v1/fits", good_fit | {"dataset_id": "ds_missing"}, None),
-        ("/v1/fits", good_fit | {"trajectories": [trajectory()]}, "dataset_id"),
-        ("/v1/batches", {"spec": good_fit, "sweep": {"colour": [1, 2]}}, "sweep.colour"),
-        ("/v1/batches", {"spec": good_fit, "fits": [good_fit]}, "fits"),
-        ("/v1/evaluations", {"K": [[1.0, 0.0]], "A": identity}, "A"),
-    ]
-    for path, body, field in cases:
-        response = client.post(path, json=body, headers=alice)
-        assert 400 <= response.status_code < 500, (path, body, response.text)
-        assert response.headers["content-type"].startswith("application/problem+json")
-        if field is not None:
-            assert field in [e["field"] for e in response.json().get("errors", [])], (field, response.json())
-    malformed = client.post(
-        "/v1/datasets",
-        content=b'{"name": "x", "trajectories": [',
-        headers=alice | {"Content-Type": "application/json"},
-    )
-    assert malformed.status_code == 422
-    wrong_type = client.post(
-        "/v1/datasets", content=b"name=x", headers=alice | {"Content-Type": "text/plain"}
-    )
-    assert wrong_type.status_code == 422
+def test_the_catalogue_has_at_least_forty_named_cases():
+    names = [case[0] for case in CATALOGUE]
+    assert len(names) >= 40 and len(set(names)) == len(names)
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "request_", "status", "field"),
+    [c[1:] for c in CATALOGUE],
+    ids=[c[0] for c in CATALOGUE],
+)
+def test_bad_input_is_refused_naming_the_field(environment, method, path, request_, status, field):
+    client, database, alice, placeholders, before = environment
+    request_ = dict(request_)
+    headers = alice | substitute(request_.pop("headers", {}), placeholders)
+    if "json" in request_:  # serialised here: NaN and Infinity go out as the JSON numbers Python writes
+        request_["content"] = json.dumps(substitute(request_.pop("json"), placeholders)).encode()
+        headers["Content-Type"] = "application/json"
+    response = client.request(method, path, headers=headers, **request_)
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith("application/problem+json")
+    problem = response.json()
+    assert problem["status"] == status and problem["detail"]
+    assert field in [e["field"] for e in problem.get("errors", [])], problem
     assert snapshot(database) == before

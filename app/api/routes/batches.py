@@ -1,6 +1,7 @@
 """Batches: many fits submitted together (seeds, layers, settings), followed together."""
 
 import itertools
+import math
 from typing import Annotated
 
 from fastapi import APIRouter, Header, status
@@ -20,7 +21,7 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
     if (body.fits is None) == (body.spec is None):
         raise Problem(422, "Invalid request", "give either fits, or spec with an optional sweep", "fits")
     if body.fits is not None:
-        specs = body.fits
+        count, field = len(body.fits), "fits"
     else:
         sweep = body.sweep or {}
         for name in sweep:
@@ -28,15 +29,18 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
                 raise Problem(
                     422, "Invalid request", f"sweep.{name}: not a field of a fit spec", f"sweep.{name}"
                 )
-        names = list(sweep)
-        specs = []
-        for values in itertools.product(*(sweep[name] for name in names)):
-            try:
-                specs.append(FitCreate(**(body.spec.model_dump() | dict(zip(names, values, strict=True)))))
-            except ValueError as error:
-                raise Problem(422, "Invalid request", f"sweep: {error}", "sweep") from None
-    if not 1 <= len(specs) <= limit:
-        raise Problem(422, "Invalid request", f"a batch has 1 to {limit} fits, this one {len(specs)}", "fits")
+        count, field = math.prod(len(values) for values in sweep.values()), "sweep"
+    # Counted before expanding: a sweep's product can be astronomically large.
+    if not 1 <= count <= limit:
+        raise Problem(422, "Invalid request", f"a batch has 1 to {limit} fits, this one {count}", field)
+    if body.fits is not None:
+        return body.fits
+    names, specs = list(sweep), []
+    for values in itertools.product(*(sweep[name] for name in names)):
+        try:
+            specs.append(FitCreate(**(body.spec.model_dump() | dict(zip(names, values, strict=True)))))
+        except ValueError as error:
+            raise Problem(422, "Invalid request", f"sweep: {error}", "sweep") from None
     return specs
 
 

@@ -12,8 +12,8 @@ from sqlalchemy import delete, select
 from app.api import idempotency, pagination
 from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.problems import Problem
-from app.api.routes.datasets import owned_dataset, store_dataset
-from app.models import TERMINAL_STATES, Fit, FitMetric, FitResult, FitState, now
+from app.api.routes.datasets import store_dataset
+from app.models import TERMINAL_STATES, Dataset, Fit, FitMetric, FitResult, FitState, now
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page, Progress
 from robustlqr.imitation import FitSpec, SpecError
 
@@ -48,7 +48,7 @@ def queue_fit(session, tenant, body: FitCreate, settings, batch_id: str | None =
     if (body.dataset_id is None) == (body.trajectories is None):
         raise Problem(422, "Invalid request", "give exactly one of dataset_id and trajectories", "dataset_id")
     if body.dataset_id is not None:
-        dataset = owned_dataset(session, tenant, body.dataset_id)
+        dataset = owned(session, tenant, Dataset, body.dataset_id, "dataset", field="dataset_id")
     else:
         dataset = store_dataset(session, tenant, "inline trajectories", body.trajectories, None, settings)
     spec = FitSpec(**body.model_dump(exclude=PLACEMENT_FIELDS))
