@@ -226,7 +226,10 @@ def fit(
 
 def _require_finite(tensor: torch.Tensor, what: str) -> None:
     if not bool(torch.isfinite(tensor).all()):
-        raise FitError(f"the {what} is not finite")
+        raise FitError(
+            f"the {what} is not finite: the demonstrations or the learned model's rollouts overflow"
+            " float64 (demonstrations that diverge cannot be imitated by a stabilising gain)"
+        )
 
 
 def _retake_previous_step(module, optimizer, previous, lr_factor: float) -> None:

@@ -1,0 +1,78 @@
+"""Numerically hostile but valid input: each fit fails with a message that says why, and the
+worker goes on to the next fit."""
+
+import signal
+
+import numpy as np
+import pytest
+
+from worker.main import run_worker
+
+
+@pytest.fixture
+def restored_signals():
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    yield
+    for number, handler in handlers.items():
+        signal.signal(number, handler)
+
+
+def dataset(client, headers, states, actions) -> str:
+    body = {"name": "hostile", "trajectories": [{"states": s, "actions": a} for s, a in zip(states, actions)]}
+    response = client.post("/v1/datasets", json=body, headers=headers)
+    assert response.status_code == 201, response.text
+    return response.json()["id"]
+
+
+def test_hostile_fits_fail_with_their_reason_and_the_worker_goes_on(
+    client, alice, settings, expert_payload, restored_signals
+):
+    rng = np.random.default_rng(0)
+    ordinary = dataset(
+        client,
+        alice,
+        [rng.normal(size=(6, 2)).tolist() for _ in range(8)],
+        [rng.normal(size=(5, 1)).tolist() for _ in range(8)],
+    )
+    growth = [[[10.0 ** (150 + 30 * t), 0.0] for t in range(6)] for _ in range(8)]
+    diverging = dataset(client, alice, growth, [[[row[0]] for row in s[:-1]] for s in growth])
+    unstable_and_uncontrollable = {"A_bar": [[2.0, 0.0], [0.0, 0.5]], "B_bar": [[0.0], [1.0]]}
+    cases = {
+        "not stabilisable": {
+            "dataset_id": ordinary,
+            "layer": "dare",
+            "learn": ["Q"],
+            "known": unstable_and_uncontrollable,
+        },
+        "infeasible": {
+            "dataset_id": ordinary,
+            "layer": "robust",
+            "learn": ["Q"],
+            "known": {
+                "A_bar": [[1.2, 0.3], [0.0, 0.9]],
+                "B_bar": [[0.0], [1.0]],
+                "D": (1e-3 * np.eye(3)).tolist(),
+                "sigma": 0.1,
+            },
+        },
+        "overflow": {"dataset_id": diverging, "layer": "dare", "learn": ["A_bar", "B_bar"]},
+    }
+    ids = {}
+    for reason, spec in cases.items():
+        response = client.post("/v1/fits", json=spec | {"iterations": 3}, headers=alice)
+        assert response.status_code == 202, response.text
+        ids[reason] = response.json()["id"]
+    expert = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    good = client.post(
+        "/v1/fits",
+        json={"dataset_id": expert, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 3},
+        headers=alice,
+    ).json()["id"]
+
+    run_worker(settings, poll_seconds=0.0, once=True)
+
+    for reason, fit_id in ids.items():
+        fit = client.get(f"/v1/fits/{fit_id}", headers=alice).json()
+        assert fit["state"] == "failed", fit
+        assert reason in fit["error"], fit["error"]
+    assert client.get(f"/v1/fits/{good}", headers=alice).json()["state"] == "succeeded"
