@@ -24,8 +24,10 @@ as diverged (inf) from that iteration on, as the paper reports for its baselines
 """
 
 import argparse
+import concurrent.futures
 import json
 import math
+import multiprocessing
 import statistics
 import time
 from pathlib import Path
@@ -293,18 +295,22 @@ def main(argv=None) -> None:
     parser.add_argument("--lr", type=float, default=0.01)
     parser.add_argument("--policies", nargs="+", choices=POLICIES, default=list(POLICIES))
     parser.add_argument("--out", type=Path, default=Path("results/adp"))
+    parser.add_argument("--jobs", type=int, default=1, help="processes running seeds side by side")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     stem = f"adp_T{args.horizon}"
     results = {}
     yardsticks = [references(seed, args) for seed in range(args.seeds)]
-    for kind in args.policies:
-        results[kind] = []
-        for seed in range(args.seeds):
-            results[kind].append(run(kind, seed, args))
-            table = write(args, stem, results, yardsticks, time.perf_counter() - start)  # after each run
-        print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)
+    # Seeds are independent: with --jobs > 1 they run in that many processes (same numbers).
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context) as pool:
+        for kind in args.policies:
+            results[kind] = []
+            for outcome in pool.map(run, [kind] * args.seeds, range(args.seeds), [args] * args.seeds):
+                results[kind].append(outcome)
+                table = write(args, stem, results, yardsticks, time.perf_counter() - start)  # after each run
+            print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)
     print(table)
     print(f"\n{args.seeds} seeds, T = {args.horizon}, sigma = {args.sigma}, {args.iterations} iterations")
     print(f"{time.perf_counter() - start:.0f} s; wrote {stem}.json, {stem}.md, {stem}_cost.png to {args.out}")
