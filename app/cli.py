@@ -27,7 +27,7 @@ def serve(args) -> None:
 
     settings = _settings(args)
     upgrade(settings.database_url)
-    database = Database(settings.database_url)
+    database = Database(settings.database_url, settings.database_busy_timeout_seconds)
     with database.session() as session:
         written = bootstrap(session, args.key_file)
     if written:

@@ -10,14 +10,17 @@ it has had max_attempts.
 
 from datetime import timedelta
 
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from app.models import Fit, FitAttempt, FitMetric, FitResult, now
 
+LEASE_EXPIRED = "lease expired"
+
 
 def requeue_expired(session: Session) -> int:
-    """Fits whose worker stopped renewing: back to the queue, or failed after the last attempt."""
+    """Fits whose worker stopped renewing: back to the queue, or failed once max_attempts
+    attempts were lost this way (attempts released by a stopping worker do not count)."""
     moment = now()
     expired = session.scalars(
         select(Fit)
@@ -25,12 +28,17 @@ def requeue_expired(session: Session) -> int:
         .with_for_update(skip_locked=True)
     ).all()
     for fit in expired:
-        _end_attempt(session, fit, "lease expired")
+        _end_attempt(session, fit, LEASE_EXPIRED)
+        lost = session.scalar(
+            select(func.count())
+            .select_from(FitAttempt)
+            .where(FitAttempt.fit_id == fit.id, FitAttempt.outcome == LEASE_EXPIRED)
+        )
         if fit.cancel_requested:
             fit.state, fit.finished_at = "cancelled", moment
-        elif fit.attempts >= fit.max_attempts:
+        elif lost >= fit.max_attempts:
             fit.state, fit.finished_at = "failed", moment
-            fit.error = f"the worker stopped reporting (lease expired) on each of {fit.attempts} attempts"
+            fit.error = f"the worker stopped reporting (lease expired) on each of {lost} attempts"
         else:
             fit.state = "queued"
         fit.worker_id, fit.lease_expires_at = None, None
@@ -115,6 +123,18 @@ def finish(
     _end_attempt(session, fit, state)
     fit.state, fit.error, fit.finished_at = state, error, now()
     fit.worker_id, fit.lease_expires_at = None, None
+    session.commit()
+    return True
+
+
+def release(session: Session, fit_id: str, worker_id: str) -> bool:
+    """A stopping worker gives its fit back: queued again at once, for any worker to start afresh."""
+    fit = session.get(Fit, fit_id, with_for_update=True)
+    if fit is None or fit.worker_id != worker_id or fit.state != "running":
+        session.rollback()
+        return False
+    _end_attempt(session, fit, "released")
+    fit.state, fit.worker_id, fit.lease_expires_at = "queued", None, None
     session.commit()
     return True
 

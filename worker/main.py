@@ -1,16 +1,19 @@
 """The worker loop: claim, run `robustlqr.imitation.fit` with a callback that reports progress
 (at most about once a second), renews the lease and honours cancellation; store the result."""
 
+import itertools
 import logging
 import math
 import os
 import signal
 import socket
+import threading
 import time
 import uuid
 
 import torch
 from sqlalchemy import select
+from sqlalchemy.exc import OperationalError
 
 from app import queue
 from app.core.config import Settings
@@ -19,6 +22,7 @@ from app.models import Dataset, DatasetTrajectory, Fit
 from robustlqr.imitation import FitSpec, Trajectory, UncertainSystem, fit
 
 log = logging.getLogger("rlqr.worker")
+MAX_BACKOFF_SECONDS = 10.0
 F64 = torch.float64
 
 
@@ -59,8 +63,23 @@ def load(database: Database, fit_id: str):
     return spec, trajectories, system
 
 
-def run_one(database: Database, settings: Settings, fit_id: str, worker_id: str) -> str:
-    """Run one claimed fit to its end; returns the state it ended in (or "lost")."""
+def retrying(operation, stopping: threading.Event, what: str):
+    """`operation()`, retried with growing pauses while the database is busy or unreachable."""
+    for attempt in itertools.count():
+        try:
+            return operation()
+        except OperationalError as error:
+            delay = min(MAX_BACKOFF_SECONDS, 0.25 * 2**attempt)
+            log.warning("%s: database unavailable (%s); retrying in %.2f s", what, error.orig, delay)
+            if stopping.wait(delay) and attempt >= 3:
+                raise
+
+
+def run_one(
+    database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
+) -> str:
+    """Run one claimed fit to its end; returns the state it ended in, "released" (the worker is
+    stopping: the fit goes back to the queue at once) or "lost" (no longer this worker's)."""
     spec, trajectories, system = load(database, fit_id)
     pending: list[dict] = []
     last_report = [time.monotonic()]
@@ -76,63 +95,82 @@ def run_one(database: Database, settings: Settings, fit_id: str, worker_id: str)
             }
         )
         if time.monotonic() - last_report[0] >= settings.progress_interval_seconds:
-            with database.session() as session:
-                verdict[0] = queue.report_progress(
-                    session, fit_id, worker_id, settings.lease_seconds, report.iteration, pending
-                )
-            pending.clear()
+            try:
+                with database.session() as session:
+                    verdict[0] = queue.report_progress(
+                        session, fit_id, worker_id, settings.lease_seconds, report.iteration, pending
+                    )
+                pending.clear()
+            except OperationalError as error:  # kept for the next report; the fit goes on
+                log.warning("fit %s: progress not saved (%s)", fit_id, error.orig)
             last_report[0] = time.monotonic()
-        return verdict[0] != "continue"
+        return verdict[0] != "continue" or stopping.is_set()
+
+    def end(state: str, **outcome) -> bool:
+        def write():
+            with database.session() as session:
+                return queue.finish(session, fit_id, worker_id, state, metrics=pending, **outcome)
+
+        return retrying(write, stopping, f"fit {fit_id}")
 
     try:
         result = fit(spec, trajectories, ground_truth=system, callback=callback)
     except Exception as error:  # the fit's failure, recorded for the user; the worker goes on
         log.warning("fit %s failed: %s", fit_id, error)
-        with database.session() as session:
-            queue.finish(session, fit_id, worker_id, "failed", error=str(error), metrics=pending)
+        end("failed", error=str(error))
         return "failed"
     if verdict[0] == "lost":
         return "lost"
-    with database.session() as session:
-        if verdict[0] == "cancel":
-            queue.finish(session, fit_id, worker_id, "cancelled", metrics=pending)
-            return "cancelled"
-        stored = {
-            "K": result.K.tolist(),
-            "parameters": {k: v.tolist() for k, v in result.parameters.items()},
-            "worst_case_cost": _finite(result.worst_case_cost),
-            "spectral_radius": result.spectral_radius,
-            "validation_cost": _finite(result.validation_cost),
-            "iterations": result.iterations,
-        }
-        done = queue.finish(session, fit_id, worker_id, "succeeded", result=stored, metrics=pending)
-    return "succeeded" if done else "lost"
+    if verdict[0] == "cancel":
+        end("cancelled")
+        return "cancelled"
+    if stopping.is_set() and result.iterations < spec.iterations:
+
+        def release():
+            with database.session() as session:
+                return queue.release(session, fit_id, worker_id)
+
+        retrying(release, stopping, f"fit {fit_id}")
+        return "released"
+    stored = {
+        "K": result.K.tolist(),
+        "parameters": {k: v.tolist() for k, v in result.parameters.items()},
+        "worst_case_cost": _finite(result.worst_case_cost),
+        "spectral_radius": result.spectral_radius,
+        "validation_cost": _finite(result.validation_cost),
+        "iterations": result.iterations,
+    }
+    return "succeeded" if end("succeeded", result=stored) else "lost"
 
 
 def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False) -> None:
-    """Claim and run fits until SIGTERM / SIGINT (or, with once, until the queue is empty)."""
-    database = Database(settings.database_url)
+    """Claim and run fits until SIGTERM / SIGINT (or, with once, until the queue is empty). On
+    SIGTERM a running fit stops within one iteration and goes back to the queue."""
+    database = Database(settings.database_url, settings.database_busy_timeout_seconds)
     worker_id = worker_name()
-    stopping = [False]
-
-    def stop(_signal, _frame):
-        stopping[0] = True
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stopping = threading.Event()
+    signal.signal(signal.SIGTERM, lambda _signal, _frame: stopping.set())
+    signal.signal(signal.SIGINT, lambda _signal, _frame: stopping.set())
     log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
-    while not stopping[0]:
-        with database.session() as session:
-            queue.requeue_expired(session)
-            claimed = queue.claim(session, worker_id, settings.lease_seconds)
+    while not stopping.is_set():
+
+        def next_fit():
+            with database.session() as session:
+                queue.requeue_expired(session)
+                return queue.claim(session, worker_id, settings.lease_seconds)
+
+        try:
+            claimed = retrying(next_fit, stopping, "claim")
+        except OperationalError:
+            break  # stopping while the database is away
         if claimed is None:
             if once:
                 return
-            time.sleep(poll_seconds)
+            stopping.wait(poll_seconds)
             continue
         try:
-            outcome = run_one(database, settings, claimed.id, worker_id)
-        except Exception:  # e.g. the database went away: the lease runs out and the fit is retried
+            outcome = run_one(database, settings, claimed.id, worker_id, stopping)
+        except Exception:  # e.g. the database went away for good: the lease runs out, the fit is retried
             log.exception("fit %s: the worker could not finish it", claimed.id)
             continue
         log.info("fit %s: %s", claimed.id, outcome)

@@ -1,16 +1,21 @@
 """Errors as RFC 9457 problem details (application/problem+json), naming the field at fault."""
 
+import logging
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from robustlqr.errors import RobustLQRError
 
 PROBLEM_JSON = "application/problem+json"
+RETRY_AFTER_SECONDS = 1
+log = logging.getLogger("rlqr.api")
 
 
 class FieldError(BaseModel):
@@ -117,6 +122,15 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(RobustLQRError)
     async def _numerics(request: Request, error: RobustLQRError):
         return problem_response(422, "Invalid numbers", str(error), (), request.url.path)
+
+    @app.exception_handler(OperationalError)
+    async def _database_unavailable(request: Request, error: OperationalError):
+        # SQLite's lock held past the busy timeout, or PostgreSQL unreachable: nothing was written
+        # (the session rolls back), so the client may simply retry.
+        log.warning("database unavailable: %s", error.orig)
+        detail = "the database is busy or unavailable; retry after the time in Retry-After"
+        headers = {"Retry-After": str(RETRY_AFTER_SECONDS)}
+        return problem_response(503, "Service unavailable", detail, (), request.url.path, headers)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, error: StarletteHTTPException):

@@ -9,6 +9,7 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="RLQR_")
 
     database_url: str = "sqlite:///./rlqr.db"
+    database_busy_timeout_seconds: float = 5.0
     # Limits on what one request may ask for.
     max_body_bytes: int = 20 * 1024 * 1024
     max_trajectories: int = 10_000

@@ -18,7 +18,10 @@ def restored_signals():
 
 
 def dataset(client, headers, states, actions) -> str:
-    body = {"name": "hostile", "trajectories": [{"states": s, "actions": a} for s, a in zip(states, actions)]}
+    body = {
+        "name": "hostile",
+        "trajectories": [{"states": s, "actions": a} for s, a in zip(states, actions, strict=True)],
+    }
     response = client.post("/v1/datasets", json=body, headers=headers)
     assert response.status_code == 201, response.text
     return response.json()["id"]

@@ -1,59 +1,11 @@
 """Workers as real processes on one SQLite file: no double runs, cancellation, a killed worker."""
 
-import os
 import signal
-import subprocess
-import sys
-import time
 
 from sqlalchemy import select
 
 from app.models import FitAttempt
-
-
-def start_worker(settings, lease_seconds: float = 30.0) -> subprocess.Popen:
-    environment = os.environ | {
-        "RLQR_DATABASE_URL": settings.database_url,
-        "RLQR_LEASE_SECONDS": str(lease_seconds),
-    }
-    return subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "worker"],
-        env=environment,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-
-
-def wait_for(condition, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def stop(*workers):
-    for worker in workers:
-        worker.terminate()
-    for worker in workers:
-        worker.wait(timeout=60)
-
-
-def long_robust_fit(client, headers, payload, iterations=2000) -> str:
-    dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
-    truth = payload["ground_truth"]
-    known = {k: truth[k] for k in ("A_bar", "B_bar", "sigma", "Q", "R")}
-    spec = {
-        "dataset_id": dataset,
-        "layer": "robust",
-        "learn": ["D"],
-        "known": known,
-        "iterations": iterations,
-        "loss": "action",
-    }
-    return client.post("/v1/fits", json=spec, headers=headers).json()["id"]
+from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
 
 
 def test_two_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):

@@ -1,0 +1,204 @@
+"""Faults, with real processes and a real SQLite file: workers killed at random moments, the
+API killed while clients post, the database locked, graceful shutdown."""
+
+import random
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+
+import httpx
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select
+
+from app.main import create_app
+from app.models import Dataset, DatasetTrajectory, Fit, FitAttempt
+from tests.service.conftest import free_port
+from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
+
+KILL_TRIALS = 20
+
+
+@contextmanager
+def write_lock(settings):
+    """Another process's write transaction on the SQLite file, held until the block ends."""
+    connection = sqlite3.connect(settings.database_url.removeprefix("sqlite:///"), isolation_level=None)
+    connection.execute("BEGIN IMMEDIATE")
+    try:
+        yield
+    finally:
+        connection.execute("ROLLBACK")
+        connection.close()
+
+
+def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, database, expert_payload):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 150}
+    batch = client.post(
+        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(8))}}, headers=alice
+    ).json()
+    with database.session() as session:  # room for every kill: each fit must end succeeded here
+        session.execute(Fit.__table__.update().values(max_attempts=KILL_TRIALS + 1))
+        session.commit()
+    moments = random.Random(0)
+    kills_mid_fit = 0
+    for _ in range(KILL_TRIALS):
+        worker = start_worker(settings, lease_seconds=1.0, RLQR_PROGRESS_INTERVAL_SECONDS="0.2")
+        time.sleep(moments.uniform(1.0, 6.0))  # start-up takes about 2 s: some kills land before a claim
+        with database.session() as session:
+            kills_mid_fit += session.scalar(select(func.count()).where(Fit.state == "running")) > 0
+        worker.send_signal(signal.SIGKILL)
+        worker.wait(timeout=10)
+    last = start_worker(settings, lease_seconds=1.0)
+    try:
+        counts = wait_for(
+            lambda: (
+                (c := client.get(f"/v1/batches/{batch['id']}", headers=alice).json()["counts"])["succeeded"]
+                == 8
+                and c
+            ),
+            240,
+            "the queue to drain",
+        )
+    finally:
+        stop(last)
+    assert counts["running"] == counts["queued"] == counts["failed"] == 0
+    assert kills_mid_fit >= KILL_TRIALS // 2, kills_mid_fit
+    with database.session() as session:
+        for fit_id in batch["fit_ids"]:
+            attempts = session.scalars(
+                select(FitAttempt).where(FitAttempt.fit_id == fit_id).order_by(FitAttempt.attempt)
+            ).all()
+            assert [a.outcome for a in attempts][-1] == "succeeded"
+            assert all(a.outcome in ("lease expired", "released") for a in attempts[:-1])
+
+
+def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, expert_payload):
+    url = f"sqlite:///{tmp_path / 'rlqr.db'}"
+    key_file = tmp_path / "key"
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    command = [sys.executable, "-m", "app.cli", "--database-url", url, "serve", "--port", str(port)]
+
+    def start_api() -> subprocess.Popen:
+        api = subprocess.Popen(
+            [*command, "--key-file", str(key_file)], cwd=tmp_path, stderr=subprocess.DEVNULL
+        )
+        wait_for(lambda: _up(base) and key_file.exists(), 60, "the API")
+        return api
+
+    acknowledged: list[str] = []
+    for _round in range(3):
+        api = start_api()
+        headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
+        stop_posting = threading.Event()
+
+        def post(headers=headers, stop_posting=stop_posting):
+            with httpx.Client(base_url=base, headers=headers, timeout=10) as http:
+                while not stop_posting.is_set():
+                    try:
+                        response = http.post("/v1/datasets", json=expert_payload)
+                    except httpx.TransportError:
+                        continue
+                    if response.is_success:
+                        acknowledged.append(response.json()["id"])
+
+        clients = [threading.Thread(target=post) for _ in range(4)]
+        for thread in clients:
+            thread.start()
+        time.sleep(2.0)
+        api.send_signal(signal.SIGKILL)
+        api.wait(timeout=10)
+        stop_posting.set()
+        for thread in clients:
+            thread.join(timeout=30)
+    assert len(acknowledged) > 10
+    api = start_api()
+    try:
+        headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
+        for dataset_id in acknowledged:
+            assert httpx.get(f"{base}/v1/datasets/{dataset_id}", headers=headers).status_code == 200
+    finally:
+        api.terminate()
+        api.wait(timeout=30)
+    from app.db import Database
+
+    with Database(url).session() as session:  # nothing half-written: every dataset whole
+        for dataset in session.scalars(select(Dataset)):
+            stored = session.scalar(select(func.count()).where(DatasetTrajectory.dataset_id == dataset.id))
+            assert stored == dataset.trajectory_count == len(expert_payload["trajectories"])
+
+
+def _up(base: str) -> bool:
+    try:
+        return httpx.get(f"{base}/v1/fits", timeout=2).status_code == 401
+    except httpx.TransportError:
+        return False
+
+
+def test_a_locked_database_is_a_503_with_retry_after(settings, database, alice, expert_payload):
+    app = create_app(settings.model_copy(update={"database_busy_timeout_seconds": 0.2}))
+    with TestClient(app) as client:
+        with write_lock(settings):
+            refused = client.post("/v1/datasets", json=expert_payload, headers=alice)
+        assert refused.status_code == 503, refused.text
+        assert refused.headers["retry-after"] == "1"
+        assert refused.headers["content-type"].startswith("application/problem+json")
+        assert client.get("/v1/datasets", headers=alice).json()["items"] == []  # nothing half-written
+        assert client.post("/v1/datasets", json=expert_payload, headers=alice).status_code == 201
+
+
+def test_a_worker_backs_off_while_the_database_is_locked_then_resumes(
+    client, alice, settings, expert_payload, tmp_path
+):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
+    fit_id = client.post("/v1/fits", json=spec, headers=alice).json()["id"]
+    log_path = tmp_path / "worker.log"
+    with open(log_path, "w") as log, write_lock(settings):
+        worker = start_worker(settings, log=log, RLQR_DATABASE_BUSY_TIMEOUT_SECONDS="0.1")
+        try:
+            wait_for(lambda: "database unavailable" in log_path.read_text(), 60, "the worker to back off")
+        except AssertionError:
+            stop(worker)
+            raise
+    try:
+        wait_for(
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["state"] == "succeeded",
+            60,
+            "the fit after the lock",
+        )
+        assert worker.poll() is None  # the worker lived through it
+    finally:
+        stop(worker)
+
+
+def test_sigterm_releases_the_running_fit_at_once(client, alice, settings, database, expert_payload):
+    fit_id = long_robust_fit(client, alice, expert_payload)
+    worker = start_worker(settings, lease_seconds=600.0)  # a lease that would keep the fit for long
+    try:
+        wait_for(
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] > 0,
+            60,
+            "progress",
+        )
+    finally:
+        worker.terminate()
+        assert worker.wait(timeout=30) == 0
+    fit = client.get(f"/v1/fits/{fit_id}", headers=alice).json()
+    assert fit["state"] == "queued"
+    with database.session() as session:
+        assert session.scalars(select(FitAttempt.outcome)).all() == ["released"]
+    second = start_worker(settings)
+    try:
+        wait_for(
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["state"] == "running",
+            30,
+            "another worker to take it",
+        )
+    finally:
+        second.terminate()
+        second.wait(timeout=30)
