@@ -4,7 +4,7 @@ from fastapi import Depends, FastAPI
 
 from app.api import problems
 from app.api.deps import no_unknown_query_parameters
-from app.api.limits import BodySizeLimit
+from app.api.limits import BodySizeLimit, RequestRate
 from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.db import Database
@@ -17,6 +17,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     )
     app.state.settings = settings
     app.state.database = database or Database(settings.database_url, settings.database_busy_timeout_seconds)
+    app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     for api in (datasets, fits, batches, evaluations):

@@ -46,7 +46,9 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
 def current_tenant(
-    session: SessionDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+    request: Request,
+    session: SessionDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Tenant:
     challenge = {"WWW-Authenticate": "Bearer"}
     if credentials is None:
@@ -56,6 +58,7 @@ def current_tenant(
     tenant = tenant_for_key(session, credentials.credentials)
     if tenant is None:
         raise Problem(401, "Unauthorized", "the key is not valid", headers=challenge)
+    request.app.state.request_rate.check(tenant)
     return tenant
 
 

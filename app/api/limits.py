@@ -1,8 +1,17 @@
-"""A cap on request body size, checked before the body is parsed (413 problem+json)."""
+"""Limits on what clients may ask of the service: body size (413, checked before the body is
+parsed), requests per second and fits waiting in the queue, per tenant (429 with Retry-After)."""
 
 import json
+import math
+import time
 
-from app.api.problems import PROBLEM_JSON
+import limits
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.api.problems import PROBLEM_JSON, Problem
+from app.core.config import Settings
+from app.models import Fit, Tenant
 
 
 class BodySizeLimit:
@@ -53,3 +62,38 @@ class BodySizeLimit:
 
 class _BodyTooLargeError(Exception):
     pass
+
+
+class RequestRate:
+    """Requests per tenant in a moving window, counted in this API process (each process of a
+    scaled-out API counts its own share)."""
+
+    def __init__(self, rate: str):
+        self.rate = limits.parse(rate)
+        self.limiter = limits.strategies.MovingWindowRateLimiter(limits.storage.MemoryStorage())
+
+    def check(self, tenant: Tenant) -> None:
+        if self.limiter.hit(self.rate, tenant.id):
+            return
+        reset = self.limiter.get_window_stats(self.rate, tenant.id).reset_time
+        wait = max(1, math.ceil(reset - time.time()))
+        raise Problem(
+            429,
+            "Too many requests",
+            f"more than {self.rate} for this tenant",
+            headers={"Retry-After": str(wait)},
+        )
+
+
+def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, adding: int) -> None:
+    """Refuse fits beyond the tenant's cap on fits queued or running at once."""
+    active = session.scalar(
+        select(func.count()).where(Fit.tenant_id == tenant.id, Fit.state.in_(("queued", "running")))
+    )
+    cap = settings.max_active_fits_per_tenant
+    if active + adding > cap:
+        detail = (
+            f"{active} fits are queued or running and {adding} more would pass this tenant's cap of {cap}"
+        )
+        retry = {"Retry-After": str(settings.queue_full_retry_after_seconds)}
+        raise Problem(429, "Too many queued fits", detail, headers=retry)

@@ -17,6 +17,10 @@ class Settings(BaseSettings):
     max_state_dim: int = 20
     max_action_dim: int = 20
     max_batch_fits: int = 1_000
+    # Per tenant: requests in a moving window (a `limits` rate string), fits queued or running.
+    rate_limit: str = "100/second"
+    max_active_fits_per_tenant: int = 10_000
+    queue_full_retry_after_seconds: int = 30
     page_size_default: int = 50
     page_size_max: int = 500
     # The queue.

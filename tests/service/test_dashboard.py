@@ -52,8 +52,9 @@ def test_sign_in_see_fits_and_open_one(service, browser, expert_payload):
     table = browser.find_element(By.ID, "fits")
     assert fit["id"] in table.text and "succeeded" in table.text
     assert key not in browser.current_url
-    (cookie,) = browser.get_cookies()
-    assert cookie["httpOnly"] and cookie["sameSite"] == "Strict" and cookie["value"] != key
+    cookies = {cookie["name"]: cookie for cookie in browser.get_cookies()}
+    assert set(cookies) == {"rlqr_session", "rlqr_csrf"}
+    assert all(c["httpOnly"] and c["sameSite"] == "Strict" and c["value"] != key for c in cookies.values())
 
     browser.find_element(By.LINK_TEXT, fit["id"]).click()
     assert browser.find_element(By.ID, "state").text == "succeeded"

@@ -9,6 +9,7 @@ from sqlalchemy import select
 
 from app.api import idempotency
 from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
+from app.api.limits import ensure_queue_room
 from app.api.problems import Problem
 from app.api.routes.fits import fit_out, queue_fit
 from app.models import FIT_STATES, Batch, Fit, now
@@ -58,6 +59,7 @@ def create_batch(
 ):
     def run():
         specs = expand(body, settings.max_batch_fits)
+        ensure_queue_room(session, tenant, settings, adding=len(specs))
         batch = Batch(tenant_id=tenant.id, request=body.model_dump(mode="json"))
         session.add(batch)
         session.flush()
@@ -67,7 +69,8 @@ def create_batch(
                 fit_ids.append(queue_fit(session, tenant, spec, settings, batch_id=batch.id).id)
             except Problem as problem:
                 field = f"fits[{i}].{problem.errors[0]['field']}" if problem.errors else f"fits[{i}]"
-                raise Problem(problem.status, problem.title, f"fit {i}: {problem.detail}", field) from None
+                detail = f"fit {i}: {problem.detail}"
+                raise Problem(problem.status, problem.title, detail, field, problem.headers) from None
         return 202, BatchCreated(id=batch.id, fit_ids=fit_ids), {"Location": f"/v1/batches/{batch.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/batches", body)

@@ -20,6 +20,9 @@ from app.models import FIT_STATES, Batch, DashboardSession, Fit, FitMetric, FitR
 router = APIRouter(include_in_schema=False)
 templates = Jinja2Templates(directory=Path(__file__).parents[2] / "templates")
 COOKIE = "rlqr_session"
+# Cross-site request forgery: every form carries the value of this cookie, which another site
+# can neither read nor set; a POST whose form value does not match it is refused.
+CSRF_COOKIE = "rlqr_csrf"
 SESSION_LIFETIME = timedelta(hours=12)
 SECURITY_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; style-src 'self' 'unsafe-inline'; frame-ancestors 'none'",
@@ -28,6 +31,8 @@ SECURITY_HEADERS = {
     "Referrer-Policy": "no-referrer",
 }
 SessionCookie = Annotated[str | None, Cookie(alias=COOKIE)]
+CsrfCookie = Annotated[str | None, Cookie(alias=CSRF_COOKIE)]
+CsrfField = Annotated[str, Form(alias="csrf")]
 
 
 def _tenant(session, token: str | None) -> Tenant | None:
@@ -40,7 +45,23 @@ def _tenant(session, token: str | None) -> Tenant | None:
 
 
 def _page(request: Request, template: str, **context) -> HTMLResponse:
-    return templates.TemplateResponse(request, template, context, headers=SECURITY_HEADERS)
+    csrf = request.cookies.get(CSRF_COOKIE) or secrets.token_urlsafe(32)
+    response = templates.TemplateResponse(
+        request, template, context | {"csrf": csrf}, headers=SECURITY_HEADERS
+    )
+    _set_cookie(request, response, CSRF_COOKIE, csrf)
+    return response
+
+
+def _set_cookie(request: Request, response: Response, name: str, value: str) -> None:
+    lifetime = int(SESSION_LIFETIME.total_seconds())
+    secure = request.url.scheme == "https"
+    response.set_cookie(name, value, max_age=lifetime, httponly=True, samesite="strict", secure=secure)
+
+
+def _require_csrf(cookie: str | None, field: str) -> None:
+    if not cookie or not field or not secrets.compare_digest(cookie, field):
+        raise Problem(403, "Forbidden", "the form's CSRF token is missing or stale: reload the page", "csrf")
 
 
 @router.get("/", response_class=HTMLResponse)
@@ -61,7 +82,14 @@ def home(request: Request, session: SessionDep, token: SessionCookie = None):
 
 
 @router.post("/login")
-def login(request: Request, session: SessionDep, key: Annotated[str, Form()]):
+def login(
+    request: Request,
+    session: SessionDep,
+    key: Annotated[str, Form()],
+    csrf: CsrfField = "",
+    csrf_cookie: CsrfCookie = None,
+):
+    _require_csrf(csrf_cookie, csrf)
     tenant = tenant_for_key(session, key)
     if tenant is None:
         response = _page(request, "login.html", title="sign in", tenant=None, error="That key is not valid.")
@@ -73,14 +101,15 @@ def login(request: Request, session: SessionDep, key: Annotated[str, Form()]):
     )
     session.commit()
     response = RedirectResponse("/", status_code=303, headers=SECURITY_HEADERS)
-    response.set_cookie(
-        COOKIE, token, max_age=int(SESSION_LIFETIME.total_seconds()), httponly=True, samesite="strict"
-    )
+    _set_cookie(request, response, COOKIE, token)
     return response
 
 
 @router.post("/logout")
-def logout(session: SessionDep, token: SessionCookie = None):
+def logout(
+    session: SessionDep, token: SessionCookie = None, csrf: CsrfField = "", csrf_cookie: CsrfCookie = None
+):
+    _require_csrf(csrf_cookie, csrf)
     if token:
         session.execute(delete(DashboardSession).where(DashboardSession.digest == digest(token)))
         session.commit()

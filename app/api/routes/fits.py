@@ -11,6 +11,7 @@ from sqlalchemy import delete, select
 
 from app.api import idempotency, pagination
 from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
+from app.api.limits import ensure_queue_room
 from app.api.problems import Problem
 from app.api.routes.datasets import store_dataset
 from app.models import TERMINAL_STATES, Dataset, Fit, FitMetric, FitResult, FitState, now
@@ -80,6 +81,7 @@ def create_fit(
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
     def run():
+        ensure_queue_room(session, tenant, settings, adding=1)
         fit = queue_fit(session, tenant, body, settings)
         return 202, fit_out(fit), {"Location": f"/v1/fits/{fit.id}"}
 
