@@ -1,18 +1,19 @@
 """The `rlqr` command: the service, its workers, keys, and the paper's experiments."""
 
 import argparse
-import logging
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 from app.core.config import Settings
+from app.core.logging import configure as configure_logging
 from app.core.security import bootstrap, create_key, list_keys, revoke_key
 from app.db import Database
 from app.migrate import upgrade
 
 DEFAULT_KEY_FILE = Path("rlqr-default.key")
+GRACEFUL_SHUTDOWN_SECONDS = 30  # requests in flight at SIGTERM get this long to finish
 
 
 def _settings(args) -> Settings:
@@ -25,6 +26,7 @@ def serve(args) -> None:
 
     from app.main import create_app
 
+    configure_logging()
     settings = _settings(args)
     upgrade(settings.database_url)
     database = Database(settings.database_url, settings.database_busy_timeout_seconds)
@@ -40,7 +42,15 @@ def serve(args) -> None:
         environment = os.environ | {"RLQR_DATABASE_URL": settings.database_url}
         worker = subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=environment)
     try:
-        uvicorn.run(create_app(settings, database), host=args.host, port=args.port, log_level="info")
+        # Our JSON-lines logging, uvicorn's own access log off (RequestLog writes one line per request).
+        uvicorn.run(
+            create_app(settings, database),
+            host=args.host,
+            port=args.port,
+            log_config=None,
+            access_log=False,
+            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_SECONDS,
+        )
     finally:
         if worker is not None:
             worker.terminate()
@@ -50,9 +60,9 @@ def serve(args) -> None:
 def worker(args) -> None:
     from worker.main import run_worker
 
+    configure_logging()
     settings = _settings(args)
     upgrade(settings.database_url)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     run_worker(settings, once=args.once)
 
 

@@ -5,6 +5,7 @@ from fastapi import Depends, FastAPI
 from app.api import problems
 from app.api.deps import no_unknown_query_parameters
 from app.api.limits import BodySizeLimit, RequestRate
+from app.api.request_log import RequestLog
 from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.db import Database
@@ -20,6 +21,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestLog)  # outermost: every response, a 413 included, is logged
     for api in (datasets, fits, batches, evaluations):
         app.include_router(
             api.router,
