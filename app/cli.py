@@ -58,10 +58,14 @@ def serve(args) -> None:
 
 
 def worker(args) -> None:
+    import torch
+
     from worker.main import run_worker
 
     configure_logging()
     settings = _settings(args)
+    os.nice(settings.worker_niceness)
+    torch.set_num_threads(settings.worker_threads)
     upgrade(settings.database_url)
     run_worker(settings, once=args.once)
 

@@ -27,6 +27,10 @@ class Settings(BaseSettings):
     lease_seconds: float = 30.0
     max_attempts: int = 3
     progress_interval_seconds: float = 1.0
+    # Workers: below the API in CPU priority (on a shared machine the API's latency comes first),
+    # one torch thread each (the layers' matrices are small; run more workers instead).
+    worker_niceness: int = 10
+    worker_threads: int = 1
 
 
 @lru_cache

@@ -1,0 +1,1 @@
+"""Benchmarks: scripts that start the service for real and print tables (never run by the tests)."""

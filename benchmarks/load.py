@@ -1,0 +1,109 @@
+"""Load: latency (p50 / p99) and throughput of three requests at 1, 10 and 50 concurrent
+clients, against `rlqr serve` (uvicorn) on a SQLite file while two workers run fits.
+
+    .venv/bin/python -m benchmarks.load [--seconds 10] [--clients 1 10 50]
+
+The clients are one asyncio process of httpx clients on the same machine. The tenant's rate
+limit is lifted for the run (RLQR_RATE_LIMIT), since the point is the service's own capacity.
+"""
+
+import argparse
+import asyncio
+import os
+import platform
+import statistics
+import time
+
+import httpx
+
+from benchmarks.service import expert_dataset, running_service
+
+
+async def hammer(base_url: str, headers: dict, request, clients: int, seconds: float):
+    """`clients` clients sending `request(http)` back to back for `seconds`: latencies in ms,
+    error count, wall time."""
+    latencies, errors = [], 0
+    deadline = time.perf_counter() + seconds
+
+    async def one_client():
+        nonlocal errors
+        async with httpx.AsyncClient(base_url=base_url, headers=headers, timeout=60) as http:
+            while time.perf_counter() < deadline:
+                start = time.perf_counter()
+                try:
+                    response = await request(http)
+                    failed = response.status_code >= 400
+                except httpx.HTTPError:
+                    failed = True
+                latencies.append(1000 * (time.perf_counter() - start))
+                errors += failed
+
+    start = time.perf_counter()
+    await asyncio.gather(*(one_client() for _ in range(clients)))
+    return latencies, errors, time.perf_counter() - start
+
+
+def percentile(values: list[float], q: float) -> float:
+    return statistics.quantiles(values, n=100, method="inclusive")[q - 1] if len(values) > 1 else values[0]
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--clients", type=int, nargs="+", default=[1, 10, 50])
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args(argv)
+    with running_service(None, args.workers, RLQR_RATE_LIMIT="1000000/second") as service:
+        http = httpx.Client(base_url=service.base_url, headers=service.headers, timeout=60)
+        dataset = http.post("/v1/datasets", json=expert_dataset()).json()["id"]
+        small = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
+        done = http.post("/v1/fits", json=small | {"priority": 100}).json()["id"]
+        while http.get(f"/v1/fits/{done}").json()["state"] != "succeeded":
+            time.sleep(0.2)
+        # Work for the workers during the whole run: long fits, ahead of the posted ones.
+        background = {
+            "spec": small | {"iterations": 3000, "priority": 50},
+            "sweep": {"seed": list(range(50))},
+        }
+        http.post("/v1/batches", json=background).raise_for_status()
+        requests = {
+            "GET /v1/fits/{id}/controller": lambda c: c.get(f"/v1/fits/{done}/controller"),
+            "GET /v1/fits": lambda c: c.get("/v1/fits"),
+            "POST /v1/fits": lambda c: c.post("/v1/fits", json=small | {"priority": -100}),
+        }
+        rows = []
+        for name, request in requests.items():
+            for clients in args.clients:
+                latencies, errors, elapsed = asyncio.run(
+                    hammer(service.base_url, service.headers, request, clients, args.seconds)
+                )
+                rows.append(
+                    (
+                        name,
+                        clients,
+                        len(latencies),
+                        errors,
+                        len(latencies) / elapsed,
+                        percentile(latencies, 50),
+                        percentile(latencies, 99),
+                    )
+                )
+                print(f"  {name} x {clients}: {len(latencies)} requests", flush=True)
+        running = http.get("/v1/fits", params={"state": "running"}).json()["items"]
+        locked = service.log_text().count("database is locked")
+    print(
+        f"\nMachine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
+        f"{args.workers} workers running fits throughout ({len(running)} running at the end); "
+        f"{args.seconds:.0f} s per row.\n"
+    )
+    print("| request | clients | requests | errors | throughput (req/s) | p50 (ms) | p99 (ms) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name, clients, count, errors, rate, p50, p99 in rows:
+        print(f"| `{name}` | {clients} | {count} | {errors} | {rate:.0f} | {p50:.1f} | {p99:.1f} |")
+    print(f"\n'database is locked' in the logs: {locked} times")
+
+
+if __name__ == "__main__":
+    main()
