@@ -70,6 +70,20 @@ def worker(args) -> None:
     run_worker(settings, once=args.once)
 
 
+def copy_database(args) -> None:
+    from app.copy import TargetNotEmptyError
+    from app.copy import copy_database as copy
+
+    source = _settings(args).database_url
+    try:
+        counts = copy(source, args.to)
+    except TargetNotEmptyError as error:
+        sys.exit(f"rlqr: {error}; copy into an empty database")
+    for table, count in counts.items():
+        print(f"{table}: {count} rows")
+    print(f"copied {source.split('@')[-1]} into {args.to.split('@')[-1]}")
+
+
 def keys_create(args) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
@@ -168,6 +182,13 @@ def main(argv=None) -> None:
     p = commands.add_parser("worker", help="claim and run queued fits")
     p.add_argument("--once", action="store_true", help="stop when the queue is empty")
     p.set_defaults(run=worker)
+
+    p = commands.add_parser(
+        "copy-database",
+        help="copy every row of this database (--database-url) into another, empty one, e.g. PostgreSQL",
+    )
+    p.add_argument("--to", required=True, help="the target's SQLAlchemy URL, e.g. postgresql+psycopg://...")
+    p.set_defaults(run=copy_database)
 
     p = commands.add_parser("keys", help="API keys")
     keys = p.add_subparsers(dest="keys_command", required=True)

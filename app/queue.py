@@ -2,15 +2,17 @@
 
 A worker claims the best queued fit (highest priority, then oldest) with one atomic UPDATE,
 holds it under a lease that its progress reports renew, and finishes it in one transaction.
-On PostgreSQL the claim's inner SELECT takes the row FOR UPDATE SKIP LOCKED, so concurrent
-workers pass each other instead of waiting; on SQLite the UPDATE itself takes the database's
-write lock. A fit whose lease ran out (its worker died) goes back to the queue, or fails once
-it has had max_attempts.
+Each of these is a write transaction whose reads must see the state it writes over: on
+PostgreSQL the rows are taken FOR UPDATE (the claim's with SKIP LOCKED, so concurrent workers
+pass each other instead of waiting); on SQLite, which has one writer at a time, the transaction
+takes the write lock at its start (BEGIN IMMEDIATE). That is the only difference between the
+two. A fit whose lease ran out (its worker died) goes back to the queue, or fails once it has
+lost max_attempts attempts this way.
 """
 
 from datetime import timedelta
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, select, text, update
 from sqlalchemy.orm import Session
 
 from app.models import Fit, FitAttempt, FitMetric, FitResult, now
@@ -18,9 +20,16 @@ from app.models import Fit, FitAttempt, FitMetric, FitResult, now
 LEASE_EXPIRED = "lease expired"
 
 
+def write_transaction(session: Session) -> None:
+    """Start the session's transaction as a write transaction (see the module docstring)."""
+    if session.get_bind().dialect.name == "sqlite":
+        session.execute(text("BEGIN IMMEDIATE"))
+
+
 def requeue_expired(session: Session) -> int:
     """Fits whose worker stopped renewing: back to the queue, or failed once max_attempts
     attempts were lost this way (attempts released by a stopping worker do not count)."""
+    write_transaction(session)
     moment = now()
     expired = session.scalars(
         select(Fit)
@@ -48,6 +57,7 @@ def requeue_expired(session: Session) -> int:
 
 def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
     """Take the next queued fit for `worker_id`, or None if the queue is empty."""
+    write_transaction(session)
     moment = now()
     candidate = (
         select(Fit.id)
@@ -86,6 +96,7 @@ def report_progress(
 ) -> str:
     """Write progress and new metrics and renew the lease. Returns "continue", "cancel" (asked
     for) or "lost" (the fit is no longer this worker's: its lease expired and it moved on)."""
+    write_transaction(session)
     moment = now()
     renewed = session.execute(
         update(Fit)
@@ -112,6 +123,7 @@ def finish(
 ) -> bool:
     """End this worker's attempt: succeeded (with the result), failed or cancelled, in one
     transaction. False if the fit was no longer this worker's."""
+    write_transaction(session)
     fit = session.get(Fit, fit_id, with_for_update=True)
     if fit is None or fit.worker_id != worker_id or fit.state != "running":
         session.rollback()
@@ -129,6 +141,7 @@ def finish(
 
 def release(session: Session, fit_id: str, worker_id: str) -> bool:
     """A stopping worker gives its fit back: queued again at once, for any worker to start afresh."""
+    write_transaction(session)
     fit = session.get(Fit, fit_id, with_for_update=True)
     if fit is None or fit.worker_id != worker_id or fit.state != "running":
         session.rollback()

@@ -3,12 +3,16 @@ import socket
 import subprocess
 import sys
 import time
+import uuid
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import pytest
 import torch
 from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, make_url, text
+from sqlalchemy.exc import OperationalError
 
 from app.core.config import Settings
 from app.core.security import create_key
@@ -17,17 +21,77 @@ from app.main import create_app
 from app.migrate import upgrade
 from robustlqr.imitation import demonstrations, synthetic_expert
 
+# The server the PostgreSQL runs use (each test gets a fresh database on it). `.ci/run` starts
+# it and sets RLQR_REQUIRE_POSTGRES=1, so that there a missing server fails instead of skipping.
+POSTGRES_SERVER = os.environ.get(
+    "RLQR_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"
+)
+
+
+def postgres_url(name: str) -> str:
+    return make_url(POSTGRES_SERVER).set(database=name).render_as_string(hide_password=False)
+
+
+@contextmanager
+def postgres_server():
+    engine = create_engine(POSTGRES_SERVER, isolation_level="AUTOCOMMIT")
+    try:
+        with engine.connect() as connection:
+            yield connection
+    finally:
+        engine.dispose()
+
+
+@pytest.fixture(scope="session")
+def postgres_template():
+    """A migrated database on the server: each test's fresh database is a copy of it."""
+    name = f"rlqr_template_{os.getpid()}"
+    try:
+        with postgres_server() as server:
+            server.execute(text(f"DROP DATABASE IF EXISTS {name}"))
+            server.execute(text(f"CREATE DATABASE {name}"))
+    except OperationalError as error:
+        if os.environ.get("RLQR_REQUIRE_POSTGRES"):
+            raise
+        pytest.skip(f"no PostgreSQL server at {make_url(POSTGRES_SERVER).host}: {error.orig}")
+    upgrade(postgres_url(name))
+    yield name
+    with postgres_server() as server:
+        server.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def database_url(request, tmp_path):
+    """Each service test runs on both databases: a fresh SQLite file, a fresh PostgreSQL database."""
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path / 'rlqr.db'}"
+        upgrade(url)
+        yield url
+        return
+    yield request.getfixturevalue("fresh_postgres_url")
+
 
 @pytest.fixture
-def settings(tmp_path):
-    url = f"sqlite:///{tmp_path / 'rlqr.db'}"
-    upgrade(url)
-    return Settings(database_url=url, progress_interval_seconds=0.0)
+def fresh_postgres_url(postgres_template):
+    """A new, migrated, empty database on the PostgreSQL server, dropped after the test."""
+    name = f"rlqr_test_{uuid.uuid4().hex[:12]}"
+    with postgres_server() as server:
+        server.execute(text(f"CREATE DATABASE {name} TEMPLATE {postgres_template}"))
+    yield postgres_url(name)
+    with postgres_server() as server:
+        server.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+
+
+@pytest.fixture
+def settings(database_url):
+    return Settings(database_url=database_url, progress_interval_seconds=0.0)
 
 
 @pytest.fixture
 def database(settings):
-    return Database(settings.database_url)
+    database = Database(settings.database_url)
+    yield database
+    database.engine.dispose()  # PostgreSQL: no connection left open on the database to drop
 
 
 @pytest.fixture
@@ -70,9 +134,9 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def service(tmp_path):
+def service(tmp_path, database_url):
     port = free_port()
-    environment = os.environ | {"RLQR_DATABASE_URL": f"sqlite:///{tmp_path / 'rlqr.db'}"}
+    environment = os.environ | {"RLQR_DATABASE_URL": database_url}
     key_file = tmp_path / "key"
     command = [sys.executable, "-m", "app.cli"]
     api = subprocess.Popen(

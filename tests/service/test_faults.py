@@ -11,9 +11,11 @@ import time
 from contextlib import contextmanager
 
 import httpx
+import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from app.db import Database
 from app.main import create_app
 from app.models import Dataset, DatasetTrajectory, Fit, FitAttempt
 from tests.service.conftest import free_port
@@ -76,8 +78,8 @@ def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, d
             assert all(a.outcome in ("lease expired", "released") for a in attempts[:-1])
 
 
-def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, expert_payload):
-    url = f"sqlite:///{tmp_path / 'rlqr.db'}"
+def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, database_url, expert_payload):
+    url = database_url
     key_file = tmp_path / "key"
     port = free_port()
     base = f"http://127.0.0.1:{port}"
@@ -124,8 +126,6 @@ def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, 
     finally:
         api.terminate()
         api.wait(timeout=30)
-    from app.db import Database
-
     with Database(url).session() as session:  # nothing half-written: every dataset whole
         for dataset in session.scalars(select(Dataset)):
             stored = session.scalar(select(func.count()).where(DatasetTrajectory.dataset_id == dataset.id))
@@ -139,6 +139,10 @@ def _up(base: str) -> bool:
         return False
 
 
+SQLITE_ONLY = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+
+
+@SQLITE_ONLY
 def test_a_locked_database_is_a_503_with_retry_after(settings, database, alice, expert_payload):
     app = create_app(settings.model_copy(update={"database_busy_timeout_seconds": 0.2}))
     with TestClient(app) as client:
@@ -151,6 +155,7 @@ def test_a_locked_database_is_a_503_with_retry_after(settings, database, alice, 
         assert client.post("/v1/datasets", json=expert_payload, headers=alice).status_code == 201
 
 
+@SQLITE_ONLY
 def test_a_worker_backs_off_while_the_database_is_locked_then_resumes(
     client, alice, settings, expert_payload, tmp_path
 ):
