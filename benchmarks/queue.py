@@ -2,13 +2,16 @@
 minute, and whether any fit ran twice or any log line says the database was locked.
 
     .venv/bin/python -m benchmarks.queue --fits 500 --workers 1 2
-    .venv/bin/python -m benchmarks.queue --fits 200 --workers 1 2 4 8 --database-url postgresql+psycopg://...
+    .venv/bin/python -m benchmarks.queue --fits 200 --workers 1 2 4 8 \
+        --postgres-server postgresql+psycopg://postgres@127.0.0.1:5432/postgres
 
-Each worker count gets a fresh service and database. A small fit: the dare layer learning
+Each worker count gets a fresh service and database (a new SQLite file, or a new database on
+the PostgreSQL server, dropped afterwards). A small fit: the dare layer learning
 A_bar and B_bar of the n = 2, m = 1 expert from 16 demonstrations, 20 iterations.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -16,11 +19,13 @@ import time
 
 import httpx
 
-from benchmarks.service import expert_dataset, running_service
+from benchmarks.service import expert_dataset, fresh_postgres_database, running_service
 
 
-def drain(database_url: str | None, workers: int, fits: int, iterations: int) -> dict:
-    with running_service(database_url, workers, RLQR_RATE_LIMIT="1000000/second") as service:
+def drain(postgres_server: str | None, workers: int, fits: int, iterations: int) -> dict:
+    with contextlib.ExitStack() as stack:
+        url = stack.enter_context(fresh_postgres_database(postgres_server)) if postgres_server else None
+        service = stack.enter_context(running_service(url, workers, RLQR_RATE_LIMIT="1000000/second"))
         http = httpx.Client(base_url=service.base_url, headers=service.headers, timeout=120)
         dataset = http.post("/v1/datasets", json=expert_dataset()).json()["id"]
         spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": iterations}
@@ -55,13 +60,13 @@ def main(argv=None) -> None:
     parser.add_argument("--fits", type=int, default=500)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--iterations", type=int, default=20)
-    parser.add_argument("--database-url", help="default: a fresh SQLite file per run")
+    parser.add_argument("--postgres-server", help="a PostgreSQL server's URL (default: SQLite files)")
     args = parser.parse_args(argv)
     rows = []
     for workers in args.workers:
-        rows.append(drain(args.database_url, workers, args.fits, args.iterations))
+        rows.append(drain(args.postgres_server, workers, args.fits, args.iterations))
         print(f"  {workers} workers: {rows[-1]['seconds']:.1f} s", flush=True)
-    database = "PostgreSQL" if args.database_url else "SQLite"
+    database = "PostgreSQL" if args.postgres_server else "SQLite"
     print(
         f"\n{database}; machine: {platform.machine()}, {os.cpu_count()} cores; {args.fits} fits of "
         f"{args.iterations} iterations per run.\n"

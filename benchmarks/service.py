@@ -7,11 +7,13 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+from sqlalchemy import create_engine, make_url, text
 
 
 @dataclass
@@ -53,6 +55,7 @@ def running_service(database_url: str | None, workers: int, **settings):
             base = f"http://127.0.0.1:{port}"
             _wait_until_up(base, key_file)
             pool = [start(f"worker-{i}", "worker") for i in range(workers)]
+            _wait_until_polling(directory, workers)
             headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
             yield Service(base, headers, directory, pool)
         finally:
@@ -60,6 +63,33 @@ def running_service(database_url: str | None, workers: int, **settings):
                 process.terminate()
             for process in processes:
                 process.wait(timeout=60)
+
+
+@contextmanager
+def fresh_postgres_database(server_url: str):
+    """A new database on the PostgreSQL server at `server_url` (its URL yielded), dropped after."""
+    name = f"rlqr_bench_{uuid.uuid4().hex[:12]}"
+    server = create_engine(server_url, isolation_level="AUTOCOMMIT")
+    with server.connect() as connection:
+        connection.execute(text(f"CREATE DATABASE {name}"))
+    try:
+        yield make_url(server_url).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with server.connect() as connection:
+            connection.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+        server.dispose()
+
+
+def _wait_until_polling(directory: Path, workers: int) -> None:
+    """Until every worker has started (imports done, logged its first line), so that a timing
+    that follows measures work, not start-up."""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        logs = [(directory / f"worker-{i}.log").read_text() for i in range(workers)]
+        if all('"rlqr.worker"' in log for log in logs):
+            return
+        time.sleep(0.2)
+    raise RuntimeError("the workers did not start")
 
 
 def _wait_until_up(base: str, key_file: Path) -> None:
