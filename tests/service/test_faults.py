@@ -38,7 +38,7 @@ def write_lock(settings):
 
 def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, database, expert_payload):
     dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
-    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 150}
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 400}
     batch = client.post(
         "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(8))}}, headers=alice
     ).json()
@@ -47,14 +47,22 @@ def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, d
         session.commit()
     moments = random.Random(0)
     kills_mid_fit = 0
+
+    def running_on(worker) -> int:
+        """Fits this worker process is running (worker ids are host:pid:suffix)."""
+        with database.session() as session:
+            mine = Fit.worker_id.like(f"%:{worker.pid}:%")
+            return session.scalar(select(func.count()).where(Fit.state == "running", mine))
+
     for _ in range(KILL_TRIALS):
         worker = start_worker(settings, lease_seconds=1.0, RLQR_PROGRESS_INTERVAL_SECONDS="0.2")
-        time.sleep(moments.uniform(1.0, 6.0))  # start-up takes about 2 s: some kills land before a claim
-        with database.session() as session:
-            kills_mid_fit += session.scalar(select(func.count()).where(Fit.state == "running")) > 0
+        wait_for(lambda worker=worker: running_on(worker), 120, "the worker to claim a fit")
+        time.sleep(moments.uniform(0.0, 1.0))  # a random moment of the fit
+        kills_mid_fit += running_on(worker) > 0
         worker.send_signal(signal.SIGKILL)
         worker.wait(timeout=10)
-    last = start_worker(settings, lease_seconds=1.0)
+        time.sleep(1.0)  # the lease runs out: the next worker requeues the fit
+    last = start_worker(settings, lease_seconds=1.0, RLQR_PROGRESS_INTERVAL_SECONDS="0.2")
     try:
         counts = wait_for(
             lambda: (
@@ -68,7 +76,7 @@ def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, d
     finally:
         stop(last)
     assert counts["running"] == counts["queued"] == counts["failed"] == 0
-    assert kills_mid_fit >= KILL_TRIALS // 2, kills_mid_fit
+    assert kills_mid_fit >= KILL_TRIALS - 2, kills_mid_fit
     with database.session() as session:
         for fit_id in batch["fit_ids"]:
             attempts = session.scalars(
