@@ -215,3 +215,29 @@ def test_sigterm_releases_the_running_fit_at_once(client, alice, settings, datab
     finally:
         second.terminate()
         second.wait(timeout=30)
+
+
+def test_sigterm_lets_the_api_finish_the_request_in_flight(tmp_path, database_url):
+    port, key_file = free_port(), tmp_path / "key"
+    base = f"http://127.0.0.1:{port}"
+    command = [sys.executable, "-m", "app.cli", "--database-url", database_url, "serve", "--port", str(port)]
+    api = subprocess.Popen([*command, "--key-file", str(key_file)], stderr=subprocess.DEVNULL)
+    wait_for(lambda: _up(base) and key_file.exists(), 60, "the API")
+    headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
+    steps = 20
+    trajectory = {"states": [[0.1, 0.2]] * (steps + 1), "actions": [[0.0]] * steps}
+    large = {"name": "large", "trajectories": [trajectory] * 10_000}  # about 2 s to validate and store
+    answer = []
+    posting = threading.Thread(
+        target=lambda: answer.append(
+            httpx.post(f"{base}/v1/datasets", json=large, headers=headers, timeout=120)
+        )
+    )
+    posting.start()
+    time.sleep(0.5)
+    api.send_signal(signal.SIGTERM)
+    posting.join(timeout=120)
+    assert answer and answer[0].status_code == 201, answer
+    assert api.wait(timeout=60) == -signal.SIGTERM  # uvicorn re-raises the signal once it has drained
+    with Database(database_url).session() as session:
+        assert session.scalar(select(func.count()).select_from(DatasetTrajectory)) == 10_000

@@ -552,6 +552,7 @@ CATALOGUE = [
     ),
     ("an unknown query parameter", "GET", "/v1/fits?colour=blue", {}, 422, "colour"),
     ("a query parameter without a name", "GET", "/v1/datasets?=0", {}, 422, ""),
+    ("a query parameter given twice", "GET", "/v1/fits?state=queued&state=failed", {}, 422, "state"),
     ("A without B", "POST", "/v1/evaluations", {"json": {"K": [[1.0, 0.0]], "A": I2}}, 422, "A"),
     # Queries and headers
     ("page size of 0", "GET", "/v1/fits?page_size=0", {}, 422, "page_size"),
