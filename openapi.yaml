@@ -1614,6 +1614,7 @@ components:
           type: string
           maxLength: 200
           minLength: 1
+          pattern: ^[^\x00]*$
           title: Name
         file:
           type: string
@@ -1717,6 +1718,7 @@ components:
           type: string
           maxLength: 200
           minLength: 1
+          pattern: ^[^\x00]*$
           title: Name
         trajectories:
           items:
@@ -2031,6 +2033,8 @@ components:
         dataset_id:
           anyOf:
           - type: string
+            maxLength: 100
+            pattern: ^[^\x00]*$
           - type: 'null'
           title: Dataset Id
         trajectories:

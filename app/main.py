@@ -3,7 +3,7 @@
 from fastapi import Depends, FastAPI
 
 from app.api import problems
-from app.api.deps import no_unknown_query_parameters
+from app.api.deps import checked_parameters
 from app.api.limits import BodySizeLimit, RequestRate
 from app.api.request_log import RequestLog
 from app.api.routes import batches, dashboard, datasets, evaluations, fits
@@ -26,7 +26,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         app.include_router(
             api.router,
             responses=problems.PROBLEM_RESPONSES,
-            dependencies=[Depends(no_unknown_query_parameters)],
+            dependencies=[Depends(checked_parameters)],
         )
     app.include_router(dashboard.router)
     return app

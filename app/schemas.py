@@ -8,6 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from robustlqr.imitation import FitSpec
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
+# Text stored in the database: PostgreSQL's text cannot hold NUL characters.
+NO_NUL = r"^[^\x00]*$"
 Matrix = Annotated[list[Annotated[list[Number], Field(min_length=1)]], Field(min_length=1)]
 T = TypeVar("T")
 
@@ -34,7 +36,7 @@ class GroundTruth(Strict):
 
 
 class DatasetCreate(Strict):
-    name: Annotated[str, Field(min_length=1, max_length=200)]
+    name: Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL)]
     trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)]
     ground_truth: GroundTruth | None = None
 
@@ -58,7 +60,7 @@ class Page(BaseModel, Generic[T]):
 class FitCreate(FitSpec):
     """A fit spec plus where its data is: a stored dataset, or trajectories inline."""
 
-    dataset_id: str | None = None
+    dataset_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = None
     trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)] | None = None
     priority: Annotated[int, Field(ge=-100, le=100)] = 0
 

@@ -32,16 +32,20 @@ def query_parameter_names(dependant: Dependant) -> set[str]:
     return names
 
 
-def no_unknown_query_parameters(request: Request) -> None:
+def checked_parameters(request: Request) -> None:
     """A query parameter the operation does not declare is refused, as unknown body fields are:
     a misspelt filter (`?stat=failed`) would otherwise silently return everything. So is one
-    given twice (`?state=queued&state=failed` would otherwise mean only the last)."""
+    given twice (`?state=queued&state=failed` would otherwise mean only the last), and a NUL
+    character in a path or query value (PostgreSQL's text cannot hold one)."""
     declared = query_parameter_names(request.scope["route"].dependant)
     for name in request.query_params:
         if name not in declared:
             raise Problem(422, "Invalid request", f"unknown query parameter {name!r}", name)
         if len(given := request.query_params.getlist(name)) > 1:  # every parameter here is one value
             raise Problem(422, "Invalid request", f"query parameter {name!r} given {len(given)} times", name)
+    for name, value in [*request.query_params.items(), *request.path_params.items()]:
+        if "\x00" in str(value):
+            raise Problem(422, "Invalid request", f"{name} contains a NUL character", name)
 
 
 SessionDep = Annotated[Session, Depends(get_session)]

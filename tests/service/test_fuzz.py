@@ -16,7 +16,8 @@ from app.core.config import Settings
 from app.main import create_app
 
 EXAMPLES = int(os.environ.get("RLQR_FUZZ_EXAMPLES", "10"))
-APP = create_app(Settings(database_url="sqlite://"))
+# The rate limit is lifted so that every generated request reaches the operation under test.
+APP = create_app(Settings(database_url="sqlite://", rate_limit="1000000/second"))
 schema = schemathesis.openapi.from_path(Path(__file__).parents[2] / "openapi.yaml")
 schema.app = APP  # the operations take the app when they are collected
 

@@ -11,7 +11,7 @@ from app.api import idempotency, pagination, uploads, validation
 from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.problems import Problem
 from app.models import Dataset, DatasetTrajectory
-from app.schemas import DatasetCreate, DatasetOut, Page, TrajectoryIn
+from app.schemas import NO_NUL, DatasetCreate, DatasetOut, Page, TrajectoryIn
 
 router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
 
@@ -77,7 +77,7 @@ def upload_dataset(
     session: SessionDep,
     tenant: TenantDep,
     settings: SettingsDep,
-    name: Annotated[str, Form(min_length=1, max_length=200)],
+    name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL)],
     file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
 ):
     """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
