@@ -598,7 +598,12 @@ paths:
         required: false
         schema:
           anyOf:
-          - type: string
+          - enum:
+            - robust
+            - lmi
+            - dare
+            - finite_horizon
+            type: string
           - type: 'null'
           title: Layer
       - name: dataset_id
@@ -607,6 +612,7 @@ paths:
         schema:
           anyOf:
           - type: string
+            pattern: ^ds_[0-9a-f]{32}$
           - type: 'null'
           title: Dataset Id
       - name: batch_id
@@ -615,6 +621,7 @@ paths:
         schema:
           anyOf:
           - type: string
+            pattern: ^bat_[0-9a-f]{32}$
           - type: 'null'
           title: Batch Id
       - name: page_size

@@ -20,6 +20,11 @@ def new_id(prefix: str) -> str:
     return f"{prefix}_{uuid.uuid4().hex}"
 
 
+def id_pattern(prefix: str) -> str:
+    """What `new_id(prefix)` makes, as a regular expression (for filters in queries)."""
+    return f"^{prefix}_[0-9a-f]{{32}}$"
+
+
 class UTCDateTime(TypeDecorator):
     """Timestamps in UTC, aware on the way out on every database (SQLite keeps no zone)."""
 

@@ -553,6 +553,8 @@ CATALOGUE = [
     ("an unknown query parameter", "GET", "/v1/fits?colour=blue", {}, 422, "colour"),
     ("a query parameter without a name", "GET", "/v1/datasets?=0", {}, 422, ""),
     ("a NUL in a query value", "GET", "/v1/fits?batch_id=%00", {}, 422, "batch_id"),
+    ("a filter by an id of the wrong form", "GET", "/v1/fits?dataset_id=0.0", {}, 422, "dataset_id"),
+    ("a filter by an unknown layer", "GET", "/v1/fits?layer=ilqr", {}, 422, "layer"),
     ("a NUL in a path", "GET", "/v1/fits/fit%00", {}, 422, "fit_id"),
     ("a NUL in a name", "POST", "/v1/datasets", {"json": dataset(name="a\u0000b")}, 422, "name"),
     ("a query parameter given twice", "GET", "/v1/fits?state=queued&state=failed", {}, 422, "state"),

@@ -14,9 +14,10 @@ from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
 from app.api.limits import ensure_queue_room
 from app.api.problems import Problem
 from app.api.routes.datasets import store_dataset
-from app.models import TERMINAL_STATES, Dataset, Fit, FitMetric, FitResult, FitState, now
+from app.models import TERMINAL_STATES, Dataset, Fit, FitMetric, FitResult, FitState, id_pattern, now
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page, Progress
 from robustlqr.imitation import FitSpec, SpecError
+from robustlqr.imitation.spec import Layer
 
 router = APIRouter(prefix="/v1/fits", tags=["fits"])
 PLACEMENT_FIELDS = {"dataset_id", "trajectories", "priority"}
@@ -95,9 +96,9 @@ def list_fits(
     tenant: TenantDep,
     settings: SettingsDep,
     state: FitState | None = None,
-    layer: str | None = None,
-    dataset_id: str | None = None,
-    batch_id: str | None = None,
+    layer: Layer | None = None,
+    dataset_id: Annotated[str | None, Query(pattern=id_pattern("ds"))] = None,
+    batch_id: Annotated[str | None, Query(pattern=id_pattern("bat"))] = None,
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ):
