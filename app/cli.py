@@ -21,13 +21,20 @@ def _settings(args) -> Settings:
     return Settings(**overrides)
 
 
-def serve(args) -> None:
-    import uvicorn
-
+def served_app():
+    """The app as `rlqr serve` runs it in each of its processes (settings from the environment)."""
     from app.main import create_app
 
     configure_logging()
+    return create_app()
+
+
+def serve(args) -> None:
+    import uvicorn
+
+    configure_logging()
     settings = _settings(args)
+    os.environ["RLQR_DATABASE_URL"] = settings.database_url  # for the API processes
     upgrade(settings.database_url)
     database = Database(settings.database_url, settings.database_busy_timeout_seconds)
     with database.session() as session:
@@ -44,7 +51,9 @@ def serve(args) -> None:
     try:
         # Our JSON-lines logging, uvicorn's own access log off (RequestLog writes one line per request).
         uvicorn.run(
-            create_app(settings, database),
+            "app.cli:served_app",
+            factory=True,
+            workers=args.processes,
             host=args.host,
             port=args.port,
             log_config=None,
@@ -174,6 +183,9 @@ def main(argv=None) -> None:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--with-worker", action="store_true")
+    p.add_argument(
+        "--processes", type=int, default=1, help="API processes sharing the port (uvicorn's workers)"
+    )
     p.add_argument(
         "--key-file", type=Path, default=DEFAULT_KEY_FILE, help="where the first tenant's key goes"
     )

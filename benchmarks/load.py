@@ -54,8 +54,9 @@ def main(argv=None) -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--clients", type=int, nargs="+", default=[1, 10, 50])
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--processes", type=int, default=1, help="API processes (rlqr serve --processes)")
     args = parser.parse_args(argv)
-    with running_service(None, args.workers, RLQR_RATE_LIMIT="1000000/second") as service:
+    with running_service(None, args.workers, args.processes, RLQR_RATE_LIMIT="1000000/second") as service:
         http = httpx.Client(base_url=service.base_url, headers=service.headers, timeout=60)
         dataset = http.post("/v1/datasets", json=expert_dataset()).json()["id"]
         small = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
@@ -95,7 +96,8 @@ def main(argv=None) -> None:
         locked = service.log_text().count("database is locked")
     print(
         f"\nMachine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
-        f"{args.workers} workers running fits throughout ({len(running)} running at the end); "
+        f"{args.processes} API process(es), {args.workers} workers running fits throughout "
+        f"({len(running)} running at the end); "
         f"{args.seconds:.0f} s per row.\n"
     )
     print("| request | clients | requests | errors | throughput (req/s) | p50 (ms) | p99 (ms) |")

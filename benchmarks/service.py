@@ -34,7 +34,7 @@ def free_port() -> int:
 
 
 @contextmanager
-def running_service(database_url: str | None, workers: int, **settings):
+def running_service(database_url: str | None, workers: int, api_processes: int = 1, **settings):
     """`settings`: RLQR_* values for every process (e.g. RLQR_RATE_LIMIT="100000/second")."""
     with tempfile.TemporaryDirectory(prefix="rlqr-bench-") as directory:
         directory = Path(directory)
@@ -51,7 +51,16 @@ def running_service(database_url: str | None, workers: int, **settings):
             return process
 
         try:
-            start("api", "serve", "--port", str(port), "--key-file", str(key_file))
+            start(
+                "api",
+                "serve",
+                "--port",
+                str(port),
+                "--key-file",
+                str(key_file),
+                "--processes",
+                str(api_processes),
+            )
             base = f"http://127.0.0.1:{port}"
             _wait_until_up(base, key_file)
             pool = [start(f"worker-{i}", "worker") for i in range(workers)]

@@ -21,7 +21,9 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_settings(request: Request) -> Settings:
+# Dependencies that do no I/O are `async def`: FastAPI runs them on the event loop instead of
+# sending each to the thread pool (a thread hop per dependency per request, measurable under load).
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
@@ -32,7 +34,7 @@ def query_parameter_names(dependant: Dependant) -> set[str]:
     return names
 
 
-def checked_parameters(request: Request) -> None:
+async def checked_parameters(request: Request) -> None:
     """A query parameter the operation does not declare is refused, as unknown body fields are:
     a misspelt filter (`?stat=failed`) would otherwise silently return everything. So is one
     given twice (`?state=queued&state=failed` would otherwise mean only the last), and a NUL
