@@ -3,12 +3,15 @@ clients, against `rlqr serve` (uvicorn) on a SQLite file while two workers run f
 
     .venv/bin/python -m benchmarks.load [--seconds 10] [--clients 1 10 50]
 
-The clients are one asyncio process of httpx clients on the same machine. The tenant's rate
+The clients are one asyncio process of httpx clients on the same machine. Latency is the
+clients' (send to last byte); "in the API" is the server's own time per request, from its
+access log (from the first byte in to the response sent). The tenant's rate
 limit is lifted for the run (RLQR_RATE_LIMIT), since the point is the service's own capacity.
 """
 
 import argparse
 import asyncio
+import json
 import os
 import platform
 import statistics
@@ -43,6 +46,14 @@ async def hammer(base_url: str, headers: dict, request, clients: int, seconds: f
     return latencies, errors, time.perf_counter() - start
 
 
+def server_durations(access_log, offset: int) -> list[float]:
+    """The API's own time per request (its access lines' duration_ms) since `offset` bytes."""
+    with open(access_log) as log:
+        log.seek(offset)
+        lines = [json.loads(line) for line in log if '"rlqr.access"' in line]
+    return [line["duration_ms"] for line in lines]
+
+
 def percentile(values: list[float], q: float) -> float:
     return statistics.quantiles(values, n=100, method="inclusive")[q - 1] if len(values) > 1 else values[0]
 
@@ -75,11 +86,14 @@ def main(argv=None) -> None:
             "POST /v1/fits": lambda c: c.post("/v1/fits", json=small | {"priority": -100}),
         }
         rows = []
+        access_log = service.logs / "api.log"
         for name, request in requests.items():
             for clients in args.clients:
+                logged_before = access_log.stat().st_size
                 latencies, errors, elapsed = asyncio.run(
                     hammer(service.base_url, service.headers, request, clients, args.seconds)
                 )
+                inside = server_durations(access_log, logged_before)
                 rows.append(
                     (
                         name,
@@ -89,6 +103,8 @@ def main(argv=None) -> None:
                         len(latencies) / elapsed,
                         percentile(latencies, 50),
                         percentile(latencies, 99),
+                        percentile(inside, 50),
+                        percentile(inside, 99),
                     )
                 )
                 print(f"  {name} x {clients}: {len(latencies)} requests", flush=True)
@@ -100,10 +116,17 @@ def main(argv=None) -> None:
         f"({len(running)} running at the end); "
         f"{args.seconds:.0f} s per row.\n"
     )
-    print("| request | clients | requests | errors | throughput (req/s) | p50 (ms) | p99 (ms) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for name, clients, count, errors, rate, p50, p99 in rows:
-        print(f"| `{name}` | {clients} | {count} | {errors} | {rate:.0f} | {p50:.1f} | {p99:.1f} |")
+    print(
+        "| request | clients | requests | errors | throughput (req/s) | p50 (ms) | p99 (ms) "
+        "| in the API: p50 (ms) | p99 (ms) |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, clients, count, errors, rate, *times in rows:
+        print(
+            f"| `{name}` | {clients} | {count} | {errors} | {rate:.0f} | "
+            + " | ".join(f"{t:.1f}" for t in times)
+            + " |"
+        )
     print(f"\n'database is locked' in the logs: {locked} times")
 
 

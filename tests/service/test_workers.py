@@ -54,7 +54,7 @@ def test_cancel_a_running_fit(client, alice, settings, expert_payload):
 
 
 def test_a_killed_workers_fit_is_finished_by_another(client, alice, settings, database, expert_payload):
-    fit_id = long_robust_fit(client, alice, expert_payload, iterations=40)
+    fit_id = long_robust_fit(client, alice, expert_payload, iterations=300)
     first = start_worker(settings, lease_seconds=2.0)
     second = None
     try:
