@@ -57,8 +57,11 @@ def revoke_key(session: Session, prefix: str) -> int:
 
 
 def tenant_for_key(session: Session, token: str) -> Tenant | None:
-    key = session.scalar(select(ApiKey).where(ApiKey.digest == digest(token), ApiKey.revoked_at.is_(None)))
-    return session.get(Tenant, key.tenant_id) if key else None
+    return session.scalar(
+        select(Tenant)
+        .join(ApiKey, ApiKey.tenant_id == Tenant.id)
+        .where(ApiKey.digest == digest(token), ApiKey.revoked_at.is_(None))
+    )
 
 
 def bootstrap(session: Session, key_file: Path) -> Path | None:

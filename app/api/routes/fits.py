@@ -145,8 +145,13 @@ def delete_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
 
 @router.get("/{fit_id}/controller", response_model=ControllerOut)
 def get_controller(fit_id: str, session: SessionDep, tenant: TenantDep):
-    fit = owned_fit(session, tenant, fit_id)
-    result = session.get(FitResult, fit_id)
+    # One query for the fit and its result: this is the route clients poll hardest.
+    row = session.execute(
+        select(Fit, FitResult).outerjoin(FitResult).where(Fit.id == fit_id, Fit.tenant_id == tenant.id)
+    ).first()
+    if row is None:
+        raise Problem(404, "Not found", f"no fit {fit_id}")
+    fit, result = row
     if fit.state != "succeeded" or result is None:
         raise Problem(409, "Conflict", f"the fit is {fit.state}: a controller exists once it has succeeded")
     p = result.parameters
