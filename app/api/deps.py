@@ -1,28 +1,74 @@
-"""Request dependencies: a database session, and the tenant behind the bearer key."""
+"""Request dependencies: the caller (bearer key and database), a database session, the settings.
 
-from collections.abc import Iterator
-from typing import Annotated
+An API route is `async def` and does its database work in one call, `caller.run(work)`, which
+runs `work(session, tenant)` in the thread pool after authenticating the key. One trip to the
+thread pool per request: FastAPI runs each sync dependency, each sync route and the validation
+of a sync route's response in a thread of its own, and on this service's hot read routes those
+trips cost more than the queries (measured: benchmarks/load.py, README "Reliability")."""
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Annotated, TypeVar
 
 from fastapi import Depends, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.dependencies.models import Dependant
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
+from app.api.limits import RequestRate
 from app.api.problems import Problem
 from app.core.config import Settings
 from app.core.security import tenant_for_key
+from app.db import Database
 from app.models import Tenant
 
 bearer = HTTPBearer(auto_error=False)
+CHALLENGE = {"WWW-Authenticate": "Bearer"}
+Result = TypeVar("Result")
+
+
+@dataclass(frozen=True)
+class Caller:
+    """Whoever sent the request: their bearer key, checked only when `run` is called."""
+
+    key: str
+    database: Database
+    request_rate: RequestRate
+
+    async def run(self, work: Callable[[Session, Tenant], Result]) -> Result:
+        """`work(session, tenant)` in the thread pool, with a new session and the key's tenant
+        (401 if the key is not valid, 429 past the tenant's request rate). The session is
+        closed afterwards; `work` commits what it writes."""
+        return await run_in_threadpool(self._authenticated, work)
+
+    def _authenticated(self, work: Callable[[Session, Tenant], Result]) -> Result:
+        with self.database.session() as session:
+            tenant = tenant_for_key(session, self.key)
+            if tenant is None:
+                raise Problem(401, "Unauthorized", "the key is not valid", headers=CHALLENGE)
+            self.request_rate.check(tenant)
+            return work(session, tenant)
+
+
+async def current_caller(
+    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+) -> Caller:
+    if credentials is None:
+        raise Problem(
+            401, "Unauthorized", "an Authorization: Bearer <key> header is required", headers=CHALLENGE
+        )
+    state = request.app.state
+    return Caller(credentials.credentials, state.database, state.request_rate)
 
 
 def get_session(request: Request) -> Iterator[Session]:
+    """A session for the dashboard's pages (their sign-in is a cookie, not a bearer key)."""
     with request.app.state.database.session() as session:
         yield session
 
 
-# Dependencies that do no I/O are `async def`: FastAPI runs them on the event loop instead of
-# sending each to the thread pool (a thread hop per dependency per request, measurable under load).
+# Dependencies that do no I/O are `async def`: FastAPI runs them on the event loop.
 async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
@@ -50,28 +96,9 @@ async def checked_parameters(request: Request) -> None:
             raise Problem(422, "Invalid request", f"{name} contains a NUL character", name)
 
 
+CallerDep = Annotated[Caller, Depends(current_caller)]
 SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-
-
-def current_tenant(
-    request: Request,
-    session: SessionDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-) -> Tenant:
-    challenge = {"WWW-Authenticate": "Bearer"}
-    if credentials is None:
-        raise Problem(
-            401, "Unauthorized", "an Authorization: Bearer <key> header is required", headers=challenge
-        )
-    tenant = tenant_for_key(session, credentials.credentials)
-    if tenant is None:
-        raise Problem(401, "Unauthorized", "the key is not valid", headers=challenge)
-    request.app.state.request_rate.check(tenant)
-    return tenant
-
-
-TenantDep = Annotated[Tenant, Depends(current_tenant)]
 
 
 def owned(session: Session, tenant: Tenant, model, object_id: str, label: str, field: str | None = None):

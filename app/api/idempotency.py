@@ -24,40 +24,43 @@ def request_digest(method: str, path: str, body) -> str:
     return hashlib.sha256(f"{method} {path} {canonical}".encode()).hexdigest()
 
 
-def respond(
-    session: Session,
-    tenant: Tenant,
-    key: str | None,
-    digest: str,
-    run: Callable[[], tuple[int, object, dict]],
-) -> JSONResponse:
-    """run() does the request's work without committing and returns (status, body, headers)."""
-    if key is not None and not 1 <= len(key) <= MAX_KEY_LENGTH:
-        raise Problem(422, "Invalid request", f"{HEADER} must have 1 to {MAX_KEY_LENGTH} characters", HEADER)
-    if key is not None and (earlier := session.get(IdempotencyRecord, (tenant.id, key))) is not None:
-        return _replay(earlier, digest)
-    status, body, headers = run()
-    content = jsonable_encoder(body)
-    if key is not None:
-        session.add(
-            IdempotencyRecord(
-                tenant_id=tenant.id,
-                key=key,
-                request_digest=digest,
-                status_code=status,
-                body=content,
-                headers=headers,
+def once(
+    key: str | None, digest: str, create: Callable[[Session, Tenant], tuple[int, object, dict]]
+) -> Callable[[Session, Tenant], JSONResponse]:
+    """The work (for `Caller.run`) of a POST under `key`: `create(session, tenant)` does the
+    request's work without committing and returns (status, body, headers); a retry replays it."""
+
+    def work(session: Session, tenant: Tenant) -> JSONResponse:
+        if key is not None and not 1 <= len(key) <= MAX_KEY_LENGTH:
+            raise Problem(
+                422, "Invalid request", f"{HEADER} must have 1 to {MAX_KEY_LENGTH} characters", HEADER
             )
-        )
-    try:
-        session.commit()
-    except IntegrityError:  # the same key raced in from another request: answer as it did
-        session.rollback()
-        earlier = session.get(IdempotencyRecord, (tenant.id, key))
-        if earlier is None:
-            raise
-        return _replay(earlier, digest)
-    return JSONResponse(content, status_code=status, headers=headers)
+        if key is not None and (earlier := session.get(IdempotencyRecord, (tenant.id, key))) is not None:
+            return _replay(earlier, digest)
+        status, body, headers = create(session, tenant)
+        content = jsonable_encoder(body)
+        if key is not None:
+            session.add(
+                IdempotencyRecord(
+                    tenant_id=tenant.id,
+                    key=key,
+                    request_digest=digest,
+                    status_code=status,
+                    body=content,
+                    headers=headers,
+                )
+            )
+        try:
+            session.commit()
+        except IntegrityError:  # the same key raced in from another request: answer as it did
+            session.rollback()
+            earlier = session.get(IdempotencyRecord, (tenant.id, key))
+            if earlier is None:
+                raise
+            return _replay(earlier, digest)
+        return JSONResponse(content, status_code=status, headers=headers)
+
+    return work
 
 
 def _replay(record: IdempotencyRecord, digest: str) -> JSONResponse:

@@ -5,7 +5,7 @@ import os
 import secrets
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from app.models import ApiKey, Tenant, now
@@ -56,12 +56,16 @@ def revoke_key(session: Session, prefix: str) -> int:
     return 1
 
 
+# Built once: every request runs it, and building the statement costs more than running it.
+TENANT_OF_DIGEST = (
+    select(Tenant)
+    .join(ApiKey, ApiKey.tenant_id == Tenant.id)
+    .where(ApiKey.digest == bindparam("digest"), ApiKey.revoked_at.is_(None))
+)
+
+
 def tenant_for_key(session: Session, token: str) -> Tenant | None:
-    return session.scalar(
-        select(Tenant)
-        .join(ApiKey, ApiKey.tenant_id == Tenant.id)
-        .where(ApiKey.digest == digest(token), ApiKey.revoked_at.is_(None))
-    )
+    return session.scalar(TENANT_OF_DIGEST, {"digest": digest(token)})
 
 
 def bootstrap(session: Session, key_file: Path) -> Path | None:

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Header, status
 from sqlalchemy import select
 
 from app.api import idempotency
-from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
+from app.api.deps import CallerDep, SettingsDep, owned
 from app.api.limits import ensure_queue_room
 from app.api.problems import Problem
 from app.api.routes.fits import fit_out, queue_fit
@@ -50,14 +50,13 @@ def owned_batch(session, tenant, batch_id: str) -> Batch:
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=BatchCreated)
-def create_batch(
+async def create_batch(
     body: BatchCreate,
-    session: SessionDep,
-    tenant: TenantDep,
+    caller: CallerDep,
     settings: SettingsDep,
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
-    def run():
+    def create(session, tenant):
         specs = expand(body, settings.max_batch_fits)
         ensure_queue_room(session, tenant, settings, adding=len(specs))
         batch = Batch(tenant_id=tenant.id, request=body.model_dump(mode="json"))
@@ -74,27 +73,35 @@ def create_batch(
         return 202, BatchCreated(id=batch.id, fit_ids=fit_ids), {"Location": f"/v1/batches/{batch.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/batches", body)
-    return idempotency.respond(session, tenant, idempotency_key, digest, run)
+    return await caller.run(idempotency.once(idempotency_key, digest, create))
 
 
-@router.get("/{batch_id}", response_model=BatchOut)
-def get_batch(batch_id: str, session: SessionDep, tenant: TenantDep):
+def batch_out(session, tenant, batch_id: str) -> BatchOut:
     batch = owned_batch(session, tenant, batch_id)
     fits = session.scalars(select(Fit).where(Fit.batch_id == batch.id).order_by(Fit.created_at, Fit.id)).all()
     counts = {state: sum(f.state == state for f in fits) for state in FIT_STATES}
     return BatchOut(id=batch.id, created_at=batch.created_at, counts=counts, fits=[fit_out(f) for f in fits])
 
 
+@router.get("/{batch_id}", response_model=BatchOut)
+async def get_batch(batch_id: str, caller: CallerDep):
+    return await caller.run(lambda session, tenant: batch_out(session, tenant, batch_id))
+
+
 @router.post("/{batch_id}/cancel", response_model=BatchOut)
-def cancel_batch(batch_id: str, session: SessionDep, tenant: TenantDep):
+async def cancel_batch(batch_id: str, caller: CallerDep):
     """Queued fits are cancelled at once, running ones stop within one iteration."""
-    batch = owned_batch(session, tenant, batch_id)
-    for fit in session.scalars(
-        select(Fit).where(Fit.batch_id == batch.id, Fit.state.in_(("queued", "running")))
-    ):
-        if fit.state == "queued":
-            fit.state, fit.finished_at = "cancelled", now()
-        else:
-            fit.cancel_requested = True
-    session.commit()
-    return get_batch(batch_id, session, tenant)
+
+    def cancel(session, tenant):
+        batch = owned_batch(session, tenant, batch_id)
+        for fit in session.scalars(
+            select(Fit).where(Fit.batch_id == batch.id, Fit.state.in_(("queued", "running")))
+        ):
+            if fit.state == "queued":
+                fit.state, fit.finished_at = "cancelled", now()
+            else:
+                fit.cancel_requested = True
+        session.commit()
+        return batch_out(session, tenant, batch_id)
+
+    return await caller.run(cancel)

@@ -8,7 +8,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import delete, select
 
 from app.api import idempotency, pagination, uploads, validation
-from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
+from app.api.deps import CallerDep, SettingsDep, owned
 from app.api.problems import Problem
 from app.models import Dataset, DatasetTrajectory
 from app.schemas import NO_NUL, DatasetCreate, DatasetOut, Page, TrajectoryIn
@@ -57,88 +57,96 @@ def store_dataset(session, tenant, name: str, trajectories: list[TrajectoryIn], 
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
-def create_dataset(
+async def create_dataset(
     body: DatasetCreate,
-    session: SessionDep,
-    tenant: TenantDep,
+    caller: CallerDep,
     settings: SettingsDep,
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
-    def run():
+    def create(session, tenant):
         dataset = store_dataset(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
         return 201, dataset_out(dataset), {"Location": f"/v1/datasets/{dataset.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/datasets", body)
-    return idempotency.respond(session, tenant, idempotency_key, digest, run)
+    return await caller.run(idempotency.once(idempotency_key, digest, create))
 
 
 @router.post("/upload", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
-def upload_dataset(
-    session: SessionDep,
-    tenant: TenantDep,
+async def upload_dataset(
+    caller: CallerDep,
     settings: SettingsDep,
     name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL)],
     file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
 ):
     """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
-    content = file.file.read()
+    content = await file.read()
     filename = (file.filename or "").lower()
-    if filename.endswith(".npz"):
-        trajectories = uploads.from_npz(content)
-    elif filename.endswith(".csv"):
-        trajectories = uploads.from_csv(content)
-    else:
-        raise Problem(422, "Invalid request", "file: the name must end in .npz or .csv", "file")
-    dataset = store_dataset(session, tenant, name, trajectories, None, settings)
-    session.commit()
+
+    def store(session, tenant):
+        if filename.endswith(".npz"):
+            trajectories = uploads.from_npz(content)
+        elif filename.endswith(".csv"):
+            trajectories = uploads.from_csv(content)
+        else:
+            raise Problem(422, "Invalid request", "file: the name must end in .npz or .csv", "file")
+        dataset = store_dataset(session, tenant, name, trajectories, None, settings)
+        session.commit()
+        return dataset_out(dataset)
+
+    created = await caller.run(store)
     return JSONResponse(
-        jsonable_encoder(dataset_out(dataset)),
-        status_code=201,
-        headers={"Location": f"/v1/datasets/{dataset.id}"},
+        jsonable_encoder(created), status_code=201, headers={"Location": f"/v1/datasets/{created.id}"}
     )
 
 
 @router.get("", response_model=Page[DatasetOut])
-def list_datasets(
-    session: SessionDep,
-    tenant: TenantDep,
+async def list_datasets(
+    caller: CallerDep,
     settings: SettingsDep,
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ):
-    query = select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
-    items, token = pagination.fetch(session, query, page_size, page_token, settings)
-    return Page[DatasetOut](items=[dataset_out(d) for d in items], next_page_token=token)
+    def page(session, tenant):
+        query = select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
+        items, token = pagination.fetch(session, query, page_size, page_token, settings)
+        return Page[DatasetOut](items=[dataset_out(d) for d in items], next_page_token=token)
+
+    return await caller.run(page)
 
 
 @router.get("/{dataset_id}", response_model=DatasetOut)
-def get_dataset(dataset_id: str, session: SessionDep, tenant: TenantDep):
-    return dataset_out(owned_dataset(session, tenant, dataset_id))
+async def get_dataset(dataset_id: str, caller: CallerDep):
+    return await caller.run(lambda session, tenant: dataset_out(owned_dataset(session, tenant, dataset_id)))
 
 
 @router.get("/{dataset_id}/trajectories", response_model=Page[TrajectoryIn])
-def list_trajectories(
+async def list_trajectories(
     dataset_id: str,
-    session: SessionDep,
-    tenant: TenantDep,
+    caller: CallerDep,
     settings: SettingsDep,
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ):
-    owned_dataset(session, tenant, dataset_id)
-    query = (
-        select(DatasetTrajectory)
-        .where(DatasetTrajectory.dataset_id == dataset_id)
-        .order_by(DatasetTrajectory.position)
-    )
-    items, token = pagination.fetch(session, query, page_size, page_token, settings)
-    return Page[TrajectoryIn](
-        items=[TrajectoryIn(states=t.states, actions=t.actions) for t in items], next_page_token=token
-    )
+    def page(session, tenant):
+        owned_dataset(session, tenant, dataset_id)
+        query = (
+            select(DatasetTrajectory)
+            .where(DatasetTrajectory.dataset_id == dataset_id)
+            .order_by(DatasetTrajectory.position)
+        )
+        items, token = pagination.fetch(session, query, page_size, page_token, settings)
+        return Page[TrajectoryIn](
+            items=[TrajectoryIn(states=t.states, actions=t.actions) for t in items], next_page_token=token
+        )
+
+    return await caller.run(page)
 
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_dataset(dataset_id: str, session: SessionDep, tenant: TenantDep):
-    owned_dataset(session, tenant, dataset_id)
-    session.execute(delete(Dataset).where(Dataset.id == dataset_id))
-    session.commit()
+async def delete_dataset(dataset_id: str, caller: CallerDep):
+    def remove(session, tenant):
+        owned_dataset(session, tenant, dataset_id)
+        session.execute(delete(Dataset).where(Dataset.id == dataset_id))
+        session.commit()
+
+    await caller.run(remove)

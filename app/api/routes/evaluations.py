@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter
 
-from app.api.deps import TenantDep
+from app.api.deps import CallerDep
 from app.api.problems import Problem
 from app.schemas import EvaluationCreate, EvaluationOut
 from robustlqr import evaluate
@@ -13,7 +13,13 @@ FIELDS = ("K", "A", "B", "A_bar", "B_bar", "D", "Q", "R", "sigma")
 
 
 @router.post("", response_model=EvaluationOut)
-def create_evaluation(body: EvaluationCreate, tenant: TenantDep):
+async def create_evaluation(body: EvaluationCreate, caller: CallerDep):
+    # The evaluation reads no table: the session only authenticates, the thread keeps the
+    # numerics off the event loop.
+    return await caller.run(lambda session, tenant: evaluation(body))
+
+
+def evaluation(body: EvaluationCreate) -> EvaluationOut:
     single = body.A is not None or body.B is not None
     if single == (body.A_bar is not None or body.B_bar is not None) or (
         single and (body.A is None or body.B is None)

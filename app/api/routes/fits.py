@@ -7,10 +7,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
-from sqlalchemy import delete, select
+from sqlalchemy import bindparam, delete, select
 
 from app.api import idempotency, pagination
-from app.api.deps import SessionDep, SettingsDep, TenantDep, owned
+from app.api.deps import CallerDep, SettingsDep, owned
 from app.api.limits import ensure_queue_room
 from app.api.problems import Problem
 from app.api.routes.datasets import store_dataset
@@ -74,26 +74,24 @@ def queue_fit(session, tenant, body: FitCreate, settings, batch_id: str | None =
 
 
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=FitOut)
-def create_fit(
+async def create_fit(
     body: FitCreate,
-    session: SessionDep,
-    tenant: TenantDep,
+    caller: CallerDep,
     settings: SettingsDep,
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
-    def run():
+    def create(session, tenant):
         ensure_queue_room(session, tenant, settings, adding=1)
         fit = queue_fit(session, tenant, body, settings)
         return 202, fit_out(fit), {"Location": f"/v1/fits/{fit.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/fits", body)
-    return idempotency.respond(session, tenant, idempotency_key, digest, run)
+    return await caller.run(idempotency.once(idempotency_key, digest, create))
 
 
 @router.get("", response_model=Page[FitOut])
-def list_fits(
-    session: SessionDep,
-    tenant: TenantDep,
+async def list_fits(
+    caller: CallerDep,
     settings: SettingsDep,
     state: FitState | None = None,
     layer: Layer | None = None,
@@ -102,91 +100,128 @@ def list_fits(
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ):
-    query = select(Fit).where(Fit.tenant_id == tenant.id)
-    for column, value in (
-        (Fit.state, state),
-        (Fit.layer, layer),
-        (Fit.dataset_id, dataset_id),
-        (Fit.batch_id, batch_id),
-    ):
-        if value is not None:
-            query = query.where(column == value)
-    items, token = pagination.fetch(
-        session, query.order_by(Fit.created_at, Fit.id), page_size, page_token, settings
-    )
-    return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
+    def page(session, tenant):
+        query = select(Fit).where(Fit.tenant_id == tenant.id)
+        for column, value in (
+            (Fit.state, state),
+            (Fit.layer, layer),
+            (Fit.dataset_id, dataset_id),
+            (Fit.batch_id, batch_id),
+        ):
+            if value is not None:
+                query = query.where(column == value)
+        items, token = pagination.fetch(
+            session, query.order_by(Fit.created_at, Fit.id), page_size, page_token, settings
+        )
+        return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
+
+    return await caller.run(page)
 
 
 @router.get("/{fit_id}", response_model=FitOut)
-def get_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
-    return fit_out(owned_fit(session, tenant, fit_id))
+async def get_fit(fit_id: str, caller: CallerDep):
+    return await caller.run(lambda session, tenant: fit_out(owned_fit(session, tenant, fit_id)))
 
 
 @router.post("/{fit_id}/cancel", response_model=FitOut)
-def cancel_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
+async def cancel_fit(fit_id: str, caller: CallerDep):
     """A queued fit is cancelled at once; a running one stops within one iteration."""
-    fit = owned_fit(session, tenant, fit_id)
-    if fit.state == "queued":
-        fit.state, fit.finished_at = "cancelled", now()
-    elif fit.state == "running":
-        fit.cancel_requested = True
-    session.commit()
-    return fit_out(fit)
+
+    def cancel(session, tenant):
+        fit = owned_fit(session, tenant, fit_id)
+        if fit.state == "queued":
+            fit.state, fit.finished_at = "cancelled", now()
+        elif fit.state == "running":
+            fit.cancel_requested = True
+        session.commit()
+        return fit_out(fit)
+
+    return await caller.run(cancel)
 
 
 @router.delete("/{fit_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_fit(fit_id: str, session: SessionDep, tenant: TenantDep):
-    fit = owned_fit(session, tenant, fit_id)
-    if fit.state == "running":
-        raise Problem(409, "Conflict", "the fit is running: cancel it first")
-    session.execute(delete(Fit).where(Fit.id == fit_id))
-    session.commit()
+async def delete_fit(fit_id: str, caller: CallerDep):
+    def remove(session, tenant):
+        fit = owned_fit(session, tenant, fit_id)
+        if fit.state == "running":
+            raise Problem(409, "Conflict", "the fit is running: cancel it first")
+        session.execute(delete(Fit).where(Fit.id == fit_id))
+        session.commit()
+
+    await caller.run(remove)
+
+
+# Built once (the route clients poll hardest): the fit's state and its result, in one query
+# that reads columns, not objects.
+_fits, _results = Fit.__table__, FitResult.__table__
+CONTROLLER_OF_FIT = (
+    select(
+        _fits.c.state,
+        _fits.c.layer,
+        _results.c.fit_id.label("result_id"),
+        _results.c.K,
+        _results.c.parameters,
+        _results.c.worst_case_cost,
+        _results.c.spectral_radius,
+        _results.c.validation_cost,
+    )
+    .select_from(_fits.outerjoin(_results))
+    .where(_fits.c.id == bindparam("fit_id"), _fits.c.tenant_id == bindparam("tenant_id"))
+)
 
 
 @router.get("/{fit_id}/controller", response_model=ControllerOut)
-def get_controller(fit_id: str, session: SessionDep, tenant: TenantDep):
-    # One query for the fit and its result: this is the route clients poll hardest.
-    row = session.execute(
-        select(Fit, FitResult).outerjoin(FitResult).where(Fit.id == fit_id, Fit.tenant_id == tenant.id)
-    ).first()
-    if row is None:
-        raise Problem(404, "Not found", f"no fit {fit_id}")
-    fit, result = row
-    if fit.state != "succeeded" or result is None:
-        raise Problem(409, "Conflict", f"the fit is {fit.state}: a controller exists once it has succeeded")
-    p = result.parameters
-    return ControllerOut(
-        fit_id=fit.id,
-        layer=fit.layer,
-        K=result.K,
-        A_bar=p["A_bar"],
-        B_bar=p["B_bar"],
-        D=p.get("D"),
-        sigma=p.get("sigma"),
-        Q=p["Q"],
-        R=p["R"],
-        worst_case_cost=result.worst_case_cost,
-        spectral_radius=result.spectral_radius,
-        validation_cost=result.validation_cost,
-    )
+async def get_controller(fit_id: str, caller: CallerDep):
+    def controller(session, tenant):
+        row = (
+            session.connection()
+            .execute(CONTROLLER_OF_FIT, {"fit_id": fit_id, "tenant_id": tenant.id})
+            .first()
+        )
+        if row is None:
+            raise Problem(404, "Not found", f"no fit {fit_id}")
+        if row.state != "succeeded" or row.result_id is None:
+            raise Problem(
+                409, "Conflict", f"the fit is {row.state}: a controller exists once it has succeeded"
+            )
+        p = row.parameters
+        return ControllerOut(
+            fit_id=fit_id,
+            layer=row.layer,
+            K=row.K,
+            A_bar=p["A_bar"],
+            B_bar=p["B_bar"],
+            D=p.get("D"),
+            sigma=p.get("sigma"),
+            Q=p["Q"],
+            R=p["R"],
+            worst_case_cost=row.worst_case_cost,
+            spectral_radius=row.spectral_radius,
+            validation_cost=row.validation_cost,
+        )
+
+    return await caller.run(controller)
 
 
 @router.get("/{fit_id}/metrics", response_model=MetricsOut)
-def get_metrics(fit_id: str, session: SessionDep, tenant: TenantDep):
-    owned_fit(session, tenant, fit_id)
-    rows = session.scalars(
-        select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
-    ).all()
-    items = [
-        MetricOut(
-            iteration=r.iteration,
-            train_loss=r.train_loss,
-            validation_loss=r.validation_loss,
-            model_losses=r.model_losses,
-        )
-        for r in rows
-    ]
-    return MetricsOut(fit_id=fit_id, items=items)
+async def get_metrics(fit_id: str, caller: CallerDep):
+    def metrics(session, tenant):
+        owned_fit(session, tenant, fit_id)
+        rows = session.scalars(
+            select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
+        ).all()
+        items = [
+            MetricOut(
+                iteration=r.iteration,
+                train_loss=r.train_loss,
+                validation_loss=r.validation_loss,
+                model_losses=r.model_losses,
+            )
+            for r in rows
+        ]
+        return MetricsOut(fit_id=fit_id, items=items)
+
+    return await caller.run(metrics)
 
 
 EVENT_POLL_SECONDS = 0.5
@@ -197,10 +232,10 @@ EVENT_POLL_SECONDS = 0.5
     response_class=StreamingResponse,
     responses={200: {"content": {"text/event-stream": {}}}},
 )
-def fit_events(fit_id: str, request: Request, session: SessionDep, tenant: TenantDep):
+async def fit_events(fit_id: str, request: Request, caller: CallerDep):
     """Server-sent events: `progress` (state, iteration and the new losses) as the fit runs,
     then one `end` event with the final state."""
-    owned_fit(session, tenant, fit_id)
+    await caller.run(lambda session, tenant: owned_fit(session, tenant, fit_id))
     database = request.app.state.database
 
     def stream():
@@ -243,13 +278,17 @@ def _event(name: str, data: dict) -> str:
 
 
 @router.get("/{fit_id}/plot.png", response_class=Response, responses={200: {"content": {"image/png": {}}}})
-def fit_plot(fit_id: str, session: SessionDep, tenant: TenantDep):
+async def fit_plot(fit_id: str, caller: CallerDep):
     """The loss curves so far: training and validation imitation loss per iteration."""
-    fit = owned_fit(session, tenant, fit_id)
-    rows = session.scalars(
-        select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
-    ).all()
-    return Response(loss_plot(fit, rows), media_type="image/png")
+
+    def plot(session, tenant):
+        fit = owned_fit(session, tenant, fit_id)
+        rows = session.scalars(
+            select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
+        ).all()
+        return loss_plot(fit, rows)
+
+    return Response(await caller.run(plot), media_type="image/png")
 
 
 def loss_plot(fit: Fit, rows) -> bytes:
