@@ -3,17 +3,20 @@
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from sqlalchemy import create_engine, event
+from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 
-def make_engine(url: str, busy_timeout_seconds: float = 5.0) -> Engine:
+def make_engine(url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5) -> Engine:
     """`busy_timeout_seconds`: how long a statement waits for SQLite's write lock before the
-    database counts as busy (the API answers 503, a worker backs off)."""
+    database counts as busy (the API answers 503, a worker backs off). `pool_size`: connections
+    kept open for reuse."""
     if url.startswith("sqlite"):
         engine = create_engine(
-            url, connect_args={"check_same_thread": False, "timeout": busy_timeout_seconds}
+            url,
+            pool_size=pool_size,
+            connect_args={"check_same_thread": False, "timeout": busy_timeout_seconds},
         )
 
         @event.listens_for(engine, "connect")
@@ -25,18 +28,28 @@ def make_engine(url: str, busy_timeout_seconds: float = 5.0) -> Engine:
             cursor.close()
 
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_size=pool_size, pool_pre_ping=True)
 
 
 class Database:
     """An engine and its session factory."""
 
-    def __init__(self, url: str, busy_timeout_seconds: float = 5.0):
+    def __init__(self, url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5):
         self.url = url
-        self.engine = make_engine(url, busy_timeout_seconds)
+        self.engine = make_engine(url, busy_timeout_seconds, pool_size)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     @contextmanager
     def session(self) -> Iterator[Session]:
         with self.sessions() as session:
             yield session
+
+
+def write_transaction(session: Session) -> None:
+    """Start the session's transaction as a write transaction. On SQLite it takes the write lock
+    at once (BEGIN IMMEDIATE, waiting up to the busy timeout): a transaction that read first and
+    wrote later could not take the lock if another writer committed in between (SQLite answers
+    "database is locked" at once, without waiting), and its reads would not see what it writes
+    over. PostgreSQL needs nothing here (its writers lock rows: FOR UPDATE)."""
+    if session.get_bind().dialect.name == "sqlite":
+        session.execute(text("BEGIN IMMEDIATE"))

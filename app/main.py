@@ -17,7 +17,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         title="rlqr", version="0.1.0", description="Learn robust linear controllers from demonstrations."
     )
     app.state.settings = settings
-    app.state.database = database or Database(settings.database_url, settings.database_busy_timeout_seconds)
+    app.state.database = database or Database(
+        settings.database_url, settings.database_busy_timeout_seconds, settings.database_pool_size
+    )
     app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

@@ -12,18 +12,13 @@ lost max_attempts attempts this way.
 
 from datetime import timedelta
 
-from sqlalchemy import delete, func, select, text, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
+from app.db import write_transaction
 from app.models import Fit, FitAttempt, FitMetric, FitResult, now
 
 LEASE_EXPIRED = "lease expired"
-
-
-def write_transaction(session: Session) -> None:
-    """Start the session's transaction as a write transaction (see the module docstring)."""
-    if session.get_bind().dialect.name == "sqlite":
-        session.execute(text("BEGIN IMMEDIATE"))
 
 
 def requeue_expired(session: Session) -> int:

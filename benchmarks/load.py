@@ -3,10 +3,13 @@ clients, against `rlqr serve` (uvicorn) on a SQLite file while two workers run f
 
     .venv/bin/python -m benchmarks.load [--seconds 10] [--clients 1 10 50]
 
-The clients are one asyncio process of httpx clients on the same machine. Latency is the
-clients' (send to last byte); "in the API" is the server's own time per request, from its
-access log (from the first byte in to the response sent). The tenant's rate
-limit is lifted for the run (RLQR_RATE_LIMIT), since the point is the service's own capacity.
+The clients are coroutines in one asyncio process on the same machine, sharing its cores with
+the service: aiohttp, since it costs the clients about a fifth of the CPU per request that
+httpx does (0.27 against 1.25 ms measured here), and what the clients spend is taken from the
+service and adds to the latency they see. Latency is the clients' (send to last byte); "in the
+API" is the server's own time per request, from its access log (from the first byte in to the
+response sent). The tenant's rate limit is lifted for the run (RLQR_RATE_LIMIT), since the
+point is the service's own capacity.
 """
 
 import argparse
@@ -17,6 +20,7 @@ import platform
 import statistics
 import time
 
+import aiohttp
 import httpx
 
 from benchmarks.service import expert_dataset, running_service
@@ -27,23 +31,25 @@ async def hammer(base_url: str, headers: dict, request, clients: int, seconds: f
     error count, wall time."""
     latencies, errors = [], 0
     deadline = time.perf_counter() + seconds
+    options = {"connector": aiohttp.TCPConnector(limit=clients), "timeout": aiohttp.ClientTimeout(total=60)}
+    async with aiohttp.ClientSession(base_url, headers=headers, **options) as http:
 
-    async def one_client():
-        nonlocal errors
-        async with httpx.AsyncClient(base_url=base_url, headers=headers, timeout=60) as http:
+        async def one_client():
+            nonlocal errors
             while time.perf_counter() < deadline:
                 start = time.perf_counter()
                 try:
-                    response = await request(http)
-                    failed = response.status_code >= 400
-                except httpx.HTTPError:
+                    async with request(http) as response:
+                        await response.read()
+                        failed = response.status >= 400
+                except aiohttp.ClientError:
                     failed = True
                 latencies.append(1000 * (time.perf_counter() - start))
                 errors += failed
 
-    start = time.perf_counter()
-    await asyncio.gather(*(one_client() for _ in range(clients)))
-    return latencies, errors, time.perf_counter() - start
+        start = time.perf_counter()
+        await asyncio.gather(*(one_client() for _ in range(clients)))
+        return latencies, errors, time.perf_counter() - start
 
 
 def server_durations(access_log, offset: int) -> list[float]:

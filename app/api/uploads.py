@@ -16,6 +16,15 @@ from app.api.validation import invalid
 from app.schemas import TrajectoryIn
 
 
+def parse(filename: str, content: bytes) -> list[TrajectoryIn]:
+    """The trajectories of an uploaded file, by its name's extension."""
+    if filename.lower().endswith(".npz"):
+        return from_npz(content)
+    if filename.lower().endswith(".csv"):
+        return from_csv(content)
+    raise invalid("file", "the name must end in .npz or .csv")
+
+
 def _trajectory(states, actions, where: str) -> TrajectoryIn:
     try:
         return TrajectoryIn(

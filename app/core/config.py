@@ -10,6 +10,10 @@ class Settings(BaseSettings):
 
     database_url: str = "sqlite:///./rlqr.db"
     database_busy_timeout_seconds: float = 5.0
+    # Connections an API process keeps open. Requests past it open and close one each (a
+    # quarter of the API's thread time at 10 clients when it was 5), up to 10 more; past that
+    # they wait for one.
+    database_pool_size: int = 20
     # Limits on what one request may ask for.
     max_body_bytes: int = 20 * 1024 * 1024
     max_trajectories: int = 10_000

@@ -1,11 +1,15 @@
 """End to end over real HTTP: uvicorn and a worker as processes on a temporary SQLite file."""
 
+import asyncio
+import contextlib
 import time
 
+import httpx
 import torch
 
 from robustlqr.imitation import demonstrations, synthetic_expert
 from robustlqr.layers import robust_lqr
+from tests.service.processes import long_robust_fit
 
 
 def test_a_robust_fit_over_http_moves_K_towards_the_experts(service):
@@ -50,3 +54,25 @@ def test_a_robust_fit_over_http_moves_K_towards_the_experts(service):
         f"\nend to end: fit took {elapsed:.1f} s; |K - K*| = {error:.4f} (initial guess {initial_error:.4f})"
     )
     assert error < 0.5 * initial_error
+
+
+def test_open_event_streams_leave_the_api_answering(service, expert_payload):
+    """More streams than the API's thread pool has threads (AnyIO's 40), each following a fit
+    that waits in the queue (the one worker is busy): the API still answers at once."""
+    headers = dict(service.headers)
+    running = long_robust_fit(service, headers, expert_payload, iterations=10_000)
+    waiting = long_robust_fit(service, headers, expert_payload)
+
+    async def streams_then_a_request():
+        async with (
+            httpx.AsyncClient(base_url=service.base_url, headers=headers, timeout=30) as http,
+            contextlib.AsyncExitStack() as streams,
+        ):
+            for _ in range(45):
+                response = await streams.enter_async_context(http.stream("GET", f"/v1/fits/{waiting}/events"))
+                assert response.status_code == 200
+            return await http.get("/v1/fits", timeout=5)
+
+    assert asyncio.run(streams_then_a_request()).status_code == 200
+    assert service.get(f"/v1/fits/{waiting}").json()["state"] == "queued"
+    service.post(f"/v1/fits/{running}/cancel")

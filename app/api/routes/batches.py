@@ -73,7 +73,7 @@ async def create_batch(
         return 202, BatchCreated(id=batch.id, fit_ids=fit_ids), {"Location": f"/v1/batches/{batch.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/batches", body)
-    return await caller.run(idempotency.once(idempotency_key, digest, create))
+    return await caller.run(idempotency.once(idempotency_key, digest, create), writes=True)
 
 
 def batch_out(session, tenant, batch_id: str) -> BatchOut:
@@ -104,4 +104,4 @@ async def cancel_batch(batch_id: str, caller: CallerDep):
         session.commit()
         return batch_out(session, tenant, batch_id)
 
-    return await caller.run(cancel)
+    return await caller.run(cancel, writes=True)

@@ -3,13 +3,13 @@
 from typing import Annotated
 
 from fastapi import APIRouter, File, Form, Header, Query, UploadFile, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
 from sqlalchemy import delete, select
 
 from app.api import idempotency, pagination, uploads, validation
 from app.api.deps import CallerDep, SettingsDep, owned
-from app.api.problems import Problem
 from app.models import Dataset, DatasetTrajectory
 from app.schemas import NO_NUL, DatasetCreate, DatasetOut, Page, TrajectoryIn
 
@@ -68,7 +68,7 @@ async def create_dataset(
         return 201, dataset_out(dataset), {"Location": f"/v1/datasets/{dataset.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/datasets", body)
-    return await caller.run(idempotency.once(idempotency_key, digest, create))
+    return await caller.run(idempotency.once(idempotency_key, digest, create), writes=True)
 
 
 @router.post("/upload", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
@@ -80,20 +80,15 @@ async def upload_dataset(
 ):
     """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
     content = await file.read()
-    filename = (file.filename or "").lower()
+    # Parsed before the write transaction starts: SQLite's write lock is not held meanwhile.
+    trajectories = await run_in_threadpool(uploads.parse, file.filename or "", content)
 
     def store(session, tenant):
-        if filename.endswith(".npz"):
-            trajectories = uploads.from_npz(content)
-        elif filename.endswith(".csv"):
-            trajectories = uploads.from_csv(content)
-        else:
-            raise Problem(422, "Invalid request", "file: the name must end in .npz or .csv", "file")
         dataset = store_dataset(session, tenant, name, trajectories, None, settings)
         session.commit()
         return dataset_out(dataset)
 
-    created = await caller.run(store)
+    created = await caller.run(store, writes=True)
     return JSONResponse(
         jsonable_encoder(created), status_code=201, headers={"Location": f"/v1/datasets/{created.id}"}
     )
@@ -149,4 +144,4 @@ async def delete_dataset(dataset_id: str, caller: CallerDep):
         session.execute(delete(Dataset).where(Dataset.id == dataset_id))
         session.commit()
 
-    await caller.run(remove)
+    await caller.run(remove, writes=True)

@@ -1,11 +1,12 @@
 """Fits: queued by the API, run by workers, read back here."""
 
+import asyncio
 import io
 import json
-import time
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
 from sqlalchemy import bindparam, delete, select
 
@@ -86,7 +87,7 @@ async def create_fit(
         return 202, fit_out(fit), {"Location": f"/v1/fits/{fit.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/fits", body)
-    return await caller.run(idempotency.once(idempotency_key, digest, create))
+    return await caller.run(idempotency.once(idempotency_key, digest, create), writes=True)
 
 
 @router.get("", response_model=Page[FitOut])
@@ -136,7 +137,7 @@ async def cancel_fit(fit_id: str, caller: CallerDep):
         session.commit()
         return fit_out(fit)
 
-    return await caller.run(cancel)
+    return await caller.run(cancel, writes=True)
 
 
 @router.delete("/{fit_id}", status_code=status.HTTP_204_NO_CONTENT)
@@ -148,7 +149,7 @@ async def delete_fit(fit_id: str, caller: CallerDep):
         session.execute(delete(Fit).where(Fit.id == fit_id))
         session.commit()
 
-    await caller.run(remove)
+    await caller.run(remove, writes=True)
 
 
 # Built once (the route clients poll hardest): the fit's state and its result, in one query
@@ -227,6 +228,25 @@ async def get_metrics(fit_id: str, caller: CallerDep):
 EVENT_POLL_SECONDS = 0.5
 
 
+def progress_since(database, fit_id: str, seen: int) -> tuple[dict, list[dict]]:
+    """The fit's state now ({"state": "deleted"} if it is gone) and its losses after iteration `seen`."""
+    with database.session() as session:
+        fit = session.get(Fit, fit_id)
+        if fit is None:
+            return {"state": "deleted"}, []
+        rows = session.scalars(
+            select(FitMetric)
+            .where(FitMetric.fit_id == fit_id, FitMetric.iteration > seen)
+            .order_by(FitMetric.iteration)
+        ).all()
+        losses = [
+            {"iteration": r.iteration, "train_loss": r.train_loss, "validation_loss": r.validation_loss}
+            for r in rows
+        ]
+        state = {"state": fit.state, "iteration": fit.iteration, "total": fit.total, "error": fit.error}
+        return state, losses
+
+
 @router.get(
     "/{fit_id}/events",
     response_class=StreamingResponse,
@@ -238,37 +258,23 @@ async def fit_events(fit_id: str, request: Request, caller: CallerDep):
     await caller.run(lambda session, tenant: owned_fit(session, tenant, fit_id))
     database = request.app.state.database
 
-    def stream():
+    # Asynchronous, so that a stream waits between polls on the event loop, not in one of the
+    # thread pool's threads (which every request shares).
+    async def stream():
         seen = 0
         while True:
-            with database.session() as poll:
-                fit = poll.get(Fit, fit_id)
-                if fit is None:
-                    yield _event("end", {"state": "deleted"})
-                    return
-                rows = poll.scalars(
-                    select(FitMetric)
-                    .where(FitMetric.fit_id == fit_id, FitMetric.iteration > seen)
-                    .order_by(FitMetric.iteration)
-                ).all()
-                losses = [
-                    {
-                        "iteration": r.iteration,
-                        "train_loss": r.train_loss,
-                        "validation_loss": r.validation_loss,
-                    }
-                    for r in rows
-                ]
-                seen = rows[-1].iteration if rows else seen
-                state, iteration, total, error = fit.state, fit.iteration, fit.total, fit.error
-            if losses or state != "queued":
-                yield _event(
-                    "progress", {"state": state, "iteration": iteration, "total": total, "losses": losses}
-                )
-            if state in TERMINAL_STATES:
-                yield _event("end", {"state": state, "error": error})
+            fit, losses = await run_in_threadpool(progress_since, database, fit_id, seen)
+            if fit["state"] == "deleted":
+                yield _event("end", {"state": "deleted"})
                 return
-            time.sleep(EVENT_POLL_SECONDS)
+            seen = losses[-1]["iteration"] if losses else seen
+            if losses or fit["state"] != "queued":
+                progress = {name: fit[name] for name in ("state", "iteration", "total")}
+                yield _event("progress", progress | {"losses": losses})
+            if fit["state"] in TERMINAL_STATES:
+                yield _event("end", {"state": fit["state"], "error": fit["error"]})
+                return
+            await asyncio.sleep(EVENT_POLL_SECONDS)
 
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
