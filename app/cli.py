@@ -1,6 +1,7 @@
 """The `rlqr` command: the service, its workers, keys, and the paper's experiments."""
 
 import argparse
+import gc
 import os
 import subprocess
 import sys
@@ -26,7 +27,13 @@ def served_app():
     from app.main import create_app
 
     configure_logging()
-    return create_app()
+    app = create_app()
+    # What start-up built (some 300,000 objects: torch, SQLAlchemy, FastAPI, the app) lives as
+    # long as the process. Frozen, the garbage collector no longer walks it: a full collection
+    # took 150 ms here, a pause that every request in flight waited through (the p99 under load).
+    gc.collect()
+    gc.freeze()
+    return app
 
 
 def serve(args) -> None:

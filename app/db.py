@@ -1,5 +1,6 @@
 """The database: engine and sessions. SQLite (a file, WAL) by default; any SQLAlchemy URL works."""
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -31,6 +32,10 @@ def make_engine(url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5)
     return create_engine(url, pool_size=pool_size, pool_pre_ping=True)
 
 
+class DatabaseBusyError(Exception):
+    """SQLite's write lock was not had within the busy timeout."""
+
+
 class Database:
     """An engine and its session factory."""
 
@@ -38,11 +43,36 @@ class Database:
         self.url = url
         self.engine = make_engine(url, busy_timeout_seconds, pool_size)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self.busy_timeout_seconds = busy_timeout_seconds
+        # SQLite has one writer at a time. This process's threads take turns here, where a waiting
+        # thread wakes as soon as the turn is free; in SQLite's busy handler, which polls with
+        # sleeps growing to 100 ms, 30 threads at once left some waiting past the busy timeout.
+        self._writer_turn = threading.Lock() if url.startswith("sqlite") else None
 
     @contextmanager
     def session(self) -> Iterator[Session]:
         with self.sessions() as session:
             yield session
+
+    @contextmanager
+    def write_session(self) -> Iterator[Session]:
+        """A session whose transaction is a write transaction from the start (`write_transaction`);
+        on SQLite, one of this process's at a time."""
+        with self._turn_to_write(), self.session() as session:
+            write_transaction(session)
+            yield session
+
+    @contextmanager
+    def _turn_to_write(self) -> Iterator[None]:
+        if self._writer_turn is None:
+            yield
+            return
+        if not self._writer_turn.acquire(timeout=self.busy_timeout_seconds):
+            raise DatabaseBusyError(f"no turn to write within {self.busy_timeout_seconds} s")
+        try:
+            yield
+        finally:
+            self._writer_turn.release()
 
 
 def write_transaction(session: Session) -> None:

@@ -20,7 +20,7 @@ from app.api.limits import RequestRate
 from app.api.problems import Problem
 from app.core.config import Settings
 from app.core.security import tenant_for_key
-from app.db import Database, write_transaction
+from app.db import Database
 from app.models import Tenant
 
 bearer = HTTPBearer(auto_error=False)
@@ -40,13 +40,11 @@ class Caller:
         """`work(session, tenant)` in the thread pool, with a new session and the key's tenant
         (401 if the key is not valid, 429 past the tenant's request rate). The session is
         closed afterwards; `work` commits what it writes, and if it `writes`, its transaction
-        is a write transaction from the start (`app.db.write_transaction`)."""
+        is a write transaction from the start (`Database.write_session`)."""
         return await run_in_threadpool(self._authenticated, work, writes)
 
     def _authenticated(self, work: Callable[[Session, Tenant], Result], writes: bool) -> Result:
-        with self.database.session() as session:
-            if writes:
-                write_transaction(session)
+        with self.database.write_session() if writes else self.database.session() as session:
             tenant = tenant_for_key(session, self.key)
             if tenant is None:
                 raise Problem(401, "Unauthorized", "the key is not valid", headers=CHALLENGE)

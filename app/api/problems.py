@@ -11,6 +11,7 @@ from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
+from app.db import DatabaseBusyError
 from robustlqr.errors import RobustLQRError
 
 PROBLEM_JSON = "application/problem+json"
@@ -124,10 +125,11 @@ def install(app: FastAPI) -> None:
         return problem_response(422, "Invalid numbers", str(error), (), request.url.path)
 
     @app.exception_handler(OperationalError)
-    async def _database_unavailable(request: Request, error: OperationalError):
+    @app.exception_handler(DatabaseBusyError)
+    async def _database_unavailable(request: Request, error: OperationalError | DatabaseBusyError):
         # SQLite's lock held past the busy timeout, or PostgreSQL unreachable: nothing was written
         # (the session rolls back), so the client may simply retry.
-        log.warning("database unavailable: %s", error.orig)
+        log.warning("database unavailable: %s", getattr(error, "orig", error))
         detail = "the database is busy or unavailable; retry after the time in Retry-After"
         headers = {"Retry-After": str(RETRY_AFTER_SECONDS)}
         return problem_response(503, "Service unavailable", detail, (), request.url.path, headers)

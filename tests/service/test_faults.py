@@ -164,6 +164,19 @@ def test_a_locked_database_is_a_503_with_retry_after(settings, database, alice, 
 
 
 @SQLITE_ONLY
+def test_writers_of_one_process_take_turns_and_one_kept_waiting_is_a_503(settings, alice, expert_payload):
+    database = Database(settings.database_url, busy_timeout_seconds=0.2)
+    with TestClient(create_app(settings, database)) as client:
+        with database.write_session():  # this process's turn to write, held
+            refused = client.post("/v1/datasets", json=expert_payload, headers=alice)
+            assert client.get("/v1/datasets", headers=alice).status_code == 200  # readers need no turn
+        assert refused.status_code == 503, refused.text
+        assert refused.headers["retry-after"] == "1"
+        assert client.get("/v1/datasets", headers=alice).json()["items"] == []
+        assert client.post("/v1/datasets", json=expert_payload, headers=alice).status_code == 201
+
+
+@SQLITE_ONLY
 def test_a_worker_backs_off_while_the_database_is_locked_then_resumes(
     client, alice, settings, expert_payload, tmp_path
 ):
