@@ -174,9 +174,10 @@ def openapi_yaml() -> str:
 
 
 def experiment(args) -> None:
-    from robustlqr.experiments import adp, table1, table2
+    from robustlqr.experiments import adp, systems, table1, table2
 
-    {"table1": table1.main, "table2": table2.main, "adp": adp.main}[args.name](args.options)
+    experiments = {"table1": table1, "table2": table2, "adp": adp, "systems": systems}
+    experiments[args.name].main(args.options)
 
 
 def main(argv=None) -> None:
@@ -251,7 +252,7 @@ def main(argv=None) -> None:
     p.set_defaults(run=openapi)
 
     p = commands.add_parser("experiment", help="run one of the paper's experiments")
-    p.add_argument("name", choices=["table1", "table2", "adp"])
+    p.add_argument("name", choices=["table1", "table2", "adp", "systems"])
     p.add_argument("options", nargs=argparse.REMAINDER, help="options of the experiment (see --help)")
     p.set_defaults(run=experiment)
 

@@ -7,7 +7,7 @@ B_bar* Gaussian, diagonal D* uniform in [8, 20], sigma = 0.1, Q = R = I, K* from
 layer), 128 demonstrations of horizon 20 (each on its own model from the set, with noise), 32 of
 them held out for validation.
 
-- S1: A_bar, B_bar known; the robust learner learns D (start 50 I). The finite-horizon
+- S1: A_bar, B_bar known; the robust learner learns a diagonal D (start 50 I). The finite-horizon
   (mpc.pytorch-style, horizon 20) and LMI-LQR learners have nothing to learn: their gains are
   the nominal solutions, as in the paper.
 - S2: D known; every learner learns A_bar, B_bar from the same seeded random stable start.
@@ -45,6 +45,8 @@ PAPER = {
     "S2": {"finite_horizon": "124.5 ± 10.2", "lmi": "67.4 ± 18.7", "robust": "11.8 ± 2.3"},
 }
 HORIZON = 20
+INITIAL_D_SCALE = 50.0
+INITIAL_SPECTRAL_RADIUS = 0.8
 
 
 def specs(scenario: str, layer: str, system, seed: int, iterations: int) -> FitSpec:
@@ -53,20 +55,35 @@ def specs(scenario: str, layer: str, system, seed: int, iterations: int) -> FitS
     common = {
         "layer": layer,
         "loss": "trajectory",
+        "optimizer": {"name": "rmsprop", "lr": 0.01, "momentum": 0.5},
         "iterations": iterations,
         "seed": seed,
         "validation_fraction": 0.25,
+        "D_structure": "diagonal",
     }
     common |= {"horizon": HORIZON} if layer == "finite_horizon" else {}
     if scenario == "S1":
         known = {k: as_list[k] for k in ("A_bar", "B_bar", "Q", "R")}
         if layer == "robust":
-            return FitSpec(**common, learn=["D"], known=known | {"sigma": system.sigma})
+            n, m = system.B_bar.shape
+            init = {"D": (INITIAL_D_SCALE * torch.eye(n + m, dtype=torch.float64)).tolist()}
+            return FitSpec(**common, learn=["D"], known=known | {"sigma": system.sigma}, init=init)
         return FitSpec(**common, learn=[], known=known)
     known = {k: as_list[k] for k in ("Q", "R")} | {"D": as_list["D"], "sigma": system.sigma}
     if layer != "robust":
         known.pop("D")
-    return FitSpec(**common, learn=["A_bar", "B_bar"], known=known)
+    return FitSpec(**common, learn=["A_bar", "B_bar"], known=known, init=random_stable_start(system, seed))
+
+
+def random_stable_start(system, seed: int) -> dict:
+    """The paper's S2 start: A_bar Gaussian scaled to spectral radius 0.8, B_bar Gaussian /
+    sqrt(n), seeded (not the identified model, which would start the learners at the answer)."""
+    n, m = system.B_bar.shape
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(n, n, dtype=torch.float64, generator=g)
+    A = INITIAL_SPECTRAL_RADIUS * A / torch.linalg.eigvals(A).abs().max()
+    B = torch.randn(n, m, dtype=torch.float64, generator=g) / math.sqrt(n)
+    return {"A_bar": A.tolist(), "B_bar": B.tolist()}
 
 
 def run_seed(seed: int, iterations: int) -> dict:

@@ -2,42 +2,63 @@
 
     result = fit(spec, trajectories, ground_truth=None, callback=None)
 
-Per iteration: the layer turns the current parameters into gains, the loss compares them with
-a minibatch of demonstrations, backward, one optimizer step, and a report to the callback (which
-may stop the fit). A step whose next parameters make the layer fail (an infeasible SDP, a
-non-finite loss) is taken again from the previous parameters with half the learning rate, up to
-`spec.max_step_retries` times; then the fit fails with `FitError` carrying the layer's message.
-Parameters are never left NaN. The same spec, data and seed give the same result.
+1. The demonstrations are put in internal units (`scaling`: states and actions divided by their
+   RMS, an exact change of coordinates, so the units of the data do not change K).
+2. A model is identified from the training demonstrations by least squares (`identify`):
+   A_hat, B_hat, sigma_hat and the confidence set D_hat. Every parameter that is not given
+   starts there (Q and R: the identity). For the robust layer, a D_hat so large that no gain
+   is robustly stabilising is shrunk (multiplied by 4 until the program solves) and the result
+   says so.
+3. Per iteration: the layer turns the current parameters into gains, the loss compares them
+   with a minibatch of demonstrations, backward, one optimizer step, and a report to the
+   callback (which may stop the fit). A step whose next parameters make the layer fail (an
+   infeasible SDP, a non-finite loss) is taken again from the previous parameters with half the
+   learning rate, up to `spec.max_step_retries` times; then it is rejected: the fit stays at the
+   previous parameters, which the layer solved, with the optimizer's momentum reset. So a fit
+   that started never dies of a step, and parameters are never left NaN.
+4. The result has the gain and parameters in the user's units, the identification, two
+   baselines (behaviour cloning by least squares, and the LQR gain of the identified model)
+   with their validation action errors beside the learned gain's, and `warnings` for a gain
+   that is worse than both, destabilises the identified model, or never moved.
+
+The same spec, data and seed give the same result.
 """
 
 import copy
-import math
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
 
-from robustlqr.errors import RobustLQRError
+from robustlqr.errors import InfeasibleError, NotStabilizableError, RobustLQRError, SolverError
 from robustlqr.evaluate import spectral_radius, worst_case_bound
-from robustlqr.imitation.data import Batch, check_demonstrations, split
+from robustlqr.imitation.data import Batch, Trajectory, check_demonstrations, split
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
+from robustlqr.imitation.identify import Identification, identify, regression
 from robustlqr.imitation.losses import action_loss, trajectory_loss
+from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
+from robustlqr.layers import dare_lqr
 from robustlqr.params import LQRParameters
 
 F64 = torch.float64
-INITIAL_D_SCALE = 50.0
-INITIAL_SIGMA = 0.1
-INITIAL_SPECTRAL_RADIUS = 0.8
+SHRINK_FACTOR = 4.0
+MAX_SHRINKS = 12
+UNMOVED_TOLERANCE = 1e-9
+# A learned gain is "worse than every baseline" past this relative margin: action errors that
+# close differ by the demonstrations' noise, not by the method.
+BASELINE_MARGIN = 0.05
 
 
 class FitError(RobustLQRError):
-    """The fit could not go on (the layer failed at the start, or again after the retries)."""
+    """The fit could not go on (the layer failed at the start, or at the last good parameters)."""
 
 
 @dataclass(frozen=True)
 class IterationReport:
-    """What the callback hears after each iteration (losses at the iteration's parameters)."""
+    """What the callback hears after each iteration (losses at the iteration's parameters, in
+    the engine's internal units: the data divided by its RMS)."""
 
     iteration: int
     total: int
@@ -56,12 +77,36 @@ class IterationReport:
 
 
 @dataclass(frozen=True)
+class Baseline:
+    """A gain from a simple method, and its action error (as `FitResult.action_error`); K is
+    None when the method has no gain for these data (an identified model that is not
+    stabilisable)."""
+
+    K: torch.Tensor | None
+    action_error: float | None
+
+    def as_dict(self) -> dict:
+        return {"K": None if self.K is None else self.K.tolist(), "action_error": self.action_error}
+
+
+@dataclass(frozen=True)
 class FitResult:
     """The learned gain K (u = K x; a plan's first gain for the finite-horizon layer), every
     parameter's final value, the history, and how the gain behaves: `worst_case_cost` (the
-    robust layer's bound, or for another layer the certificate of its gain over the learned or
-    known set, when there is a D; +inf if none exists), the nominal closed loop's spectral
-    radius, and `validation_cost` on the true system when one is given."""
+    robust layer's bound, or for another layer the certificate of its gain over the set D; +inf
+    if none exists), the nominal closed loop's spectral radius, `validation_cost` on the true
+    system when one is given. All in the user's units.
+
+    `action_error`: sqrt(sum |u - K x|^2 / sum |u|^2) over the validation demonstrations (the
+    training ones when none are held out: `action_error_on`), beside the same for each of
+    `baselines` ("behaviour_cloning", "identified_lqr"). `identification`: the model identified
+    from the training demonstrations. `uncertainty_radius`: the largest spectral norm of
+    [A, B] - [A_bar, B_bar] over the final set D (user units; None without D), and
+    `relative_uncertainty_radius` the same in internal units over |[A_bar, B_bar]|.
+    `D_shrink_factor`: what the identified D was multiplied by before the fit to make the robust
+    program solvable (1: not at all). `steps_shortened`, `steps_rejected`: iterations whose step
+    was taken again smaller, and those whose step was given up. `warnings`: what the user must
+    know about the gain (empty: nothing)."""
 
     K: torch.Tensor
     parameters: dict[str, torch.Tensor]
@@ -71,6 +116,41 @@ class FitResult:
     validation_cost: float | None
     iterations: int
     stopped: bool
+    identification: Identification
+    action_error: float
+    action_error_on: str
+    baselines: dict[str, Baseline]
+    uncertainty_radius: float | None
+    relative_uncertainty_radius: float | None
+    D_shrink_factor: float
+    steps_shortened: int
+    steps_rejected: int
+    warnings: list[str]
+
+    def diagnostics(self) -> dict:
+        """Everything about the fit beyond the gain, parameters and history, JSON-ready."""
+        i = self.identification
+        return {
+            "identification": {
+                "A_hat": i.A_hat.tolist(),
+                "B_hat": i.B_hat.tolist(),
+                "sigma_hat": float(i.sigma_hat),
+                "D_hat": i.D_hat.tolist(),
+                "D_condition": i.D_condition,
+                "confidence": i.confidence,
+                "samples": i.samples,
+                "rank": i.rank,
+                "identifiable": i.identifiable,
+            },
+            "action_error": self.action_error,
+            "action_error_on": self.action_error_on,
+            "baselines": {name: b.as_dict() for name, b in self.baselines.items()},
+            "uncertainty_radius": self.uncertainty_radius,
+            "relative_uncertainty_radius": self.relative_uncertainty_radius,
+            "D_shrink_factor": self.D_shrink_factor,
+            "steps_shortened": self.steps_shortened,
+            "steps_rejected": self.steps_rejected,
+        }
 
     def as_dict(self) -> dict:
         return {
@@ -82,33 +162,42 @@ class FitResult:
             "validation_cost": self.validation_cost,
             "iterations": self.iterations,
             "stopped": self.stopped,
+            "warnings": self.warnings,
+            **self.diagnostics(),
         }
 
 
 Callback = Callable[[IterationReport], bool | None]
 
 
-def initial_values(spec: FitSpec, given: dict[str, torch.Tensor], n: int, m: int) -> dict[str, torch.Tensor]:
-    """Known values, given initial values, and for the rest of the learned ones a seeded
-    random start: A_bar Gaussian scaled to spectral radius 0.8 (stable), B_bar Gaussian / sqrt(n),
-    D = 50 I, sigma = 0.1; Q = R = I where neither known nor learned."""
-    g = torch.Generator().manual_seed(spec.seed)
-    A = torch.randn(n, n, dtype=F64, generator=g)
-    defaults = {
-        "A_bar": INITIAL_SPECTRAL_RADIUS * A / torch.linalg.eigvals(A).abs().max(),
-        "B_bar": torch.randn(n, m, dtype=F64, generator=g) / math.sqrt(n),
-        "Q": torch.eye(n, dtype=F64),
-        "R": torch.eye(m, dtype=F64),
-        "D": INITIAL_D_SCALE * torch.eye(n + m, dtype=F64),
-        "sigma": torch.tensor(INITIAL_SIGMA, dtype=F64),
+def starting_values(
+    spec: FitSpec, given: dict[str, torch.Tensor], identification: Identification, scaling: Scaling, n: int
+) -> dict[str, torch.Tensor]:
+    """Internal-unit values of every parameter: the given ones (known, init), else the
+    identified ones (A_bar, B_bar, sigma, D), else Q = R = I in the user's units. A learned
+    diagonal D that starts from the identified (full) D_hat starts from the largest multiple of
+    diag(D_hat) below D_hat, so its set still contains the confidence set."""
+    m = identification.B_hat.shape[1]
+    identified = {
+        "A_bar": identification.A_hat,
+        "B_bar": identification.B_hat,
+        "D": identification.D_hat,
+        "sigma": identification.sigma_hat,
     }
-    values = {}
-    for name, default in defaults.items():
-        if name in given:
-            values[name] = given[name]
-        elif name in spec.learn or name in ("A_bar", "B_bar", "Q", "R"):
-            values[name] = default
-    return values
+    if "D" in spec.learn and spec.D_structure == "diagonal":
+        identified["D"] = _diagonal_inside(identification.D_hat)
+    values = {
+        "Q": scaling.to_internal("Q", torch.eye(n, dtype=F64), n),
+        "R": scaling.to_internal("R", torch.eye(m, dtype=F64), n),
+    } | identified
+    return values | {name: scaling.to_internal(name, value, n) for name, value in given.items()}
+
+
+def _diagonal_inside(D: torch.Tensor) -> torch.Tensor:
+    """lambda_min(S^-1 D S^-1) S^2 with S^2 = diag(D): a diagonal matrix below D."""
+    scale = D.diagonal().rsqrt()
+    correlation = scale[:, None] * D * scale[None, :]
+    return torch.linalg.eigvalsh(correlation)[0] * torch.diag(D.diagonal())
 
 
 def _optimizer(spec: FitSpec, parameters) -> torch.optim.Optimizer:
@@ -133,6 +222,11 @@ class _Objective:
             return self.module("finite_horizon", x0=torch.zeros(n, dtype=F64), horizon=self.horizon).K
         return self.module(self.spec.layer).K
 
+    def gain(self) -> torch.Tensor:
+        """The policy's gain: K, or a plan's first gain."""
+        gains = self.gains()
+        return gains if gains.ndim == 2 else gains[0]
+
     def loss(self, gains: torch.Tensor, batch: Batch) -> torch.Tensor:
         if self.spec.loss == "action":
             return action_loss(gains, batch)
@@ -141,7 +235,7 @@ class _Objective:
 
 
 def _model_losses(values: dict[str, torch.Tensor], truth: UncertainSystem | None, K: torch.Tensor) -> dict:
-    """Relative Frobenius distances of A_bar, B_bar, D and K to the truth."""
+    """Relative Frobenius distances of A_bar, B_bar, D and K (user units) to the truth."""
     if truth is None:
         return {}
     pairs = {"A_bar": truth.A_bar, "B_bar": truth.B_bar, "D": truth.D}
@@ -163,25 +257,33 @@ def fit(
 ) -> FitResult:
     trajectories, n, m = check_demonstrations(trajectories)
     given = spec.check_dimensions(n, m)
+    scaling = Scaling.of(trajectories)
+    training, validation = split(scaling.trajectories(trajectories), spec.validation_fraction, spec.seed)
+    identification = identify(training, spec.confidence)
     module = LQRParameters(
-        **initial_values(spec, given, n, m), learn=spec.learn, D_structure=spec.D_structure
+        **starting_values(spec, given, identification, scaling, n),
+        learn=spec.learn,
+        D_structure=spec.D_structure,
     )
-    training, validation = split(trajectories, spec.validation_fraction, spec.seed)
-    validation_batch = Batch.of(validation) if validation else None
     objective = _Objective(spec, module, max(t.length for t in trajectories))
+    shrink = _shrink_until_solvable(spec, module, objective) if _D_from_data(spec) else 1.0
+    with torch.no_grad():
+        K_start = _first_gain(objective)
+    validation_batch = Batch.of(validation) if validation else None
     parameters = list(module.parameters())
     optimizer = _optimizer(spec, parameters) if parameters else None
     sampler = torch.Generator().manual_seed(spec.seed + 1)
     history: list[IterationReport] = []
     previous = None  # (module state, optimizer state, gradients) before the last step
     stopped = False
+    shortened = rejected = 0
 
     iterations = spec.iterations if parameters else 0
     iteration = 0
     while iteration < iterations:
         chosen = torch.randperm(len(training), generator=sampler)[: spec.batch_size].tolist()
         batch = Batch.of([training[i] for i in chosen])
-        for attempt in range(spec.max_step_retries + 1):
+        for attempt in range(spec.max_step_retries + 2):
             try:
                 optimizer.zero_grad()
                 gains = objective.gains()
@@ -193,12 +295,16 @@ def fit(
                         _require_finite(p.grad, "gradient")
                 break
             except (RobustLQRError, torch.linalg.LinAlgError) as error:
-                if previous is None or attempt == spec.max_step_retries:
-                    raise FitError(
-                        f"iteration {iteration + 1}: {error}"
-                        + (f" (after {attempt} retries with smaller steps)" if previous else "")
-                    ) from error
-                _retake_previous_step(module, optimizer, previous, lr_factor=0.5 ** (attempt + 1))
+                if previous is None or attempt > spec.max_step_retries:
+                    where = " (at the last parameters the layer solved)" if previous else ""
+                    raise FitError(f"iteration {iteration + 1}: {error}{where}") from error
+                if attempt < spec.max_step_retries:
+                    shortened += attempt == 0
+                    _retake_previous_step(module, optimizer, previous, lr_factor=0.5 ** (attempt + 1))
+                else:  # give the step up: back to the parameters the layer solved, no momentum
+                    rejected += 1
+                    module.load_state_dict(previous[0])
+                    optimizer = _optimizer(spec, parameters)
         with torch.no_grad():
             validation_loss = float(objective.loss(gains, validation_batch)) if validation_batch else None
         K = gains if gains.ndim == 2 else gains[0]
@@ -207,7 +313,9 @@ def fit(
             total=iterations,
             train_loss=float(loss.detach()),
             validation_loss=validation_loss,
-            model_losses=_model_losses(module.values(), ground_truth, K),
+            model_losses=_model_losses(
+                _user_values(module, scaling, n), ground_truth, scaling.to_user("K", K, n)
+            ),
         )
         history.append(report)
         previous = (
@@ -221,7 +329,61 @@ def fit(
             stopped = True
             break
 
-    return _result(spec, objective, module, previous, history, ground_truth, iteration, stopped)
+    outcome = _Outcome(
+        spec,
+        objective,
+        module,
+        scaling,
+        identification,
+        training,
+        validation,
+        K_start,
+        shrink,
+        shortened,
+        rejected,
+    )
+    return outcome.result(previous, history, ground_truth, iteration, stopped)
+
+
+def _D_from_data(spec: FitSpec) -> bool:
+    return spec.layer == "robust" and "D" not in spec.known and "D" not in spec.init
+
+
+def _first_gain(objective: _Objective) -> torch.Tensor:
+    try:
+        return objective.gain()
+    except (RobustLQRError, torch.linalg.LinAlgError) as error:
+        raise FitError(f"iteration 1: {error}") from error
+
+
+def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Objective) -> float:
+    """Multiply the identified D by SHRINK_FACTOR until the robust program is feasible; the
+    total factor (1 if it was at once). Past MAX_SHRINKS times the layer's error stands."""
+    D = module.parameters_by_name["D"]
+    original = D().detach().clone()
+    for shrinks in range(MAX_SHRINKS + 1):
+        factor = SHRINK_FACTOR**shrinks
+        D.load_state_dict(type(D)(factor * original, *_structure_of(D)).state_dict())
+        try:
+            with torch.no_grad():
+                objective.gains()
+            return factor
+        except (InfeasibleError, SolverError) as error:
+            if shrinks == MAX_SHRINKS:
+                raise FitError(
+                    f"no gain is robustly stabilising even over the data's confidence set made"
+                    f" {factor:g} times smaller (D multiplied by that): {error}"
+                ) from error
+    raise AssertionError("unreachable")
+
+
+def _structure_of(parameter) -> tuple:
+    """The extra constructor arguments that rebuild a parameter of the same kind."""
+    return (parameter.structure,) if hasattr(parameter, "structure") else ()
+
+
+def _user_values(module: LQRParameters, scaling: Scaling, n: int) -> dict[str, torch.Tensor]:
+    return {name: scaling.to_user(name, value, n) for name, value in module.values().items()}
 
 
 def _require_finite(tensor: torch.Tensor, what: str) -> None:
@@ -247,47 +409,177 @@ def _retake_previous_step(module, optimizer, previous, lr_factor: float) -> None
         group["lr"] = lr
 
 
-def _final_gains(objective, module, previous) -> torch.Tensor:
-    """Gains at the final parameters; if the layer fails there, at the last good ones."""
-    with torch.no_grad():
+def action_error(K: torch.Tensor, trajectories: list[Trajectory]) -> float:
+    """sqrt(sum |u - K x|^2 / sum |u|^2) over every step: 0 for the gain that made the
+    actions, 1 for K = 0."""
+    Z, _ = regression(trajectories)
+    n = K.shape[1]
+    X, U = Z[:, :n], Z[:, n:]
+    return float(((U - X @ K.mT).square().sum() / U.square().sum()).sqrt())
+
+
+def behaviour_cloning(trajectories: list[Trajectory]) -> torch.Tensor:
+    """argmin_K sum |u - K x|^2 (minimum-norm least squares)."""
+    Z, _ = regression(trajectories)
+    n = trajectories[0].states.shape[1]
+    return torch.linalg.lstsq(Z[:, :n], Z[:, n:], driver="gelsd").solution.mT
+
+
+@dataclass
+class _Outcome:
+    """What the fit ends with: the final gain and parameters mapped to the user's units, the
+    baselines and the warnings."""
+
+    spec: FitSpec
+    objective: _Objective
+    module: LQRParameters
+    scaling: Scaling
+    identification: Identification
+    training: list[Trajectory]
+    validation: list[Trajectory]
+    K_start: torch.Tensor
+    shrink: float
+    shortened: int
+    rejected: int
+
+    def result(self, previous, history, truth, iterations: int, stopped: bool) -> FitResult:
+        n = self.identification.A_hat.shape[0]
+        to_user = self.scaling.to_user
+        K_internal = self._final_gain(previous).detach()
+        held_out = self.validation or self.training
+        with torch.no_grad():
+            internal = {name: value.detach().clone() for name, value in self.module.values().items()}
+            worst = self._worst_case(internal, K_internal)
+            radius = float(spectral_radius(internal["A_bar"], internal["B_bar"], K_internal))
+        baselines = self._baselines(internal, held_out)
+        error = action_error(K_internal, held_out)
+        K = to_user("K", K_internal, n)
+        radius_user, radius_relative = _radii(internal, self.scaling, n)
+        result = FitResult(
+            K=K,
+            parameters={name: to_user(name, value, n) for name, value in internal.items()},
+            history=history,
+            worst_case_cost=None if worst is None else self.scaling.cost_to_user(worst),
+            spectral_radius=radius,
+            validation_cost=validation_cost(K, truth) if truth is not None else None,
+            iterations=iterations,
+            stopped=stopped,
+            identification=self._identification_in_user_units(),
+            action_error=error,
+            action_error_on="validation" if self.validation else "training",
+            baselines=baselines,
+            uncertainty_radius=radius_user,
+            relative_uncertainty_radius=radius_relative,
+            D_shrink_factor=self.shrink,
+            steps_shortened=self.shortened,
+            steps_rejected=self.rejected,
+            warnings=[],
+        )
+        return dataclasses.replace(result, warnings=self._warnings(result, K_internal, iterations))
+
+    def _final_gain(self, previous) -> torch.Tensor:
+        """The gain at the final parameters; if the layer fails there, at the last good ones."""
+        with torch.no_grad():
+            try:
+                return self.objective.gain()
+            except RobustLQRError:
+                if previous is None:
+                    raise
+                self.module.load_state_dict(previous[0])
+                return self.objective.gain()
+
+    def _worst_case(self, values: dict[str, torch.Tensor], K: torch.Tensor) -> float | None:
+        """The robust layer's bound, or the certificate of K over the set D (internal units)."""
+        if self.spec.layer == "robust":
+            return float(self.module("robust").cost)
+        if "D" not in values:
+            return None
+        v = values
+        return float(worst_case_bound(v["A_bar"], v["B_bar"], K, v["Q"], v["R"], v["D"], v["sigma"]))
+
+    def _baselines(self, values: dict[str, torch.Tensor], held_out: list[Trajectory]) -> dict[str, Baseline]:
+        n = self.identification.A_hat.shape[0]
+        cloned = behaviour_cloning(self.training)
         try:
-            return objective.gains()
-        except RobustLQRError:
-            if previous is None:
-                raise
-            module.load_state_dict(previous[0])
-            return objective.gains()
+            identified = dare_lqr(
+                self.identification.A_hat, self.identification.B_hat, values["Q"], values["R"]
+            ).K
+        except NotStabilizableError:
+            identified = None
+        return {
+            "behaviour_cloning": Baseline(
+                self.scaling.to_user("K", cloned, n), action_error(cloned, held_out)
+            ),
+            "identified_lqr": Baseline(
+                None if identified is None else self.scaling.to_user("K", identified, n),
+                None if identified is None else action_error(identified, held_out),
+            ),
+        }
 
+    def _identification_in_user_units(self) -> Identification:
+        i, n = self.identification, self.identification.A_hat.shape[0]
+        to_user = self.scaling.to_user
+        return dataclasses.replace(
+            i,
+            B_hat=to_user("B_bar", i.B_hat, n),
+            sigma_hat=to_user("sigma", i.sigma_hat, n),
+            D_hat=to_user("D", i.D_hat, n),
+        )
 
-def _result(spec, objective, module, previous, history, truth, iterations, stopped) -> FitResult:
-    gains = _final_gains(objective, module, previous)
-    K = (gains if gains.ndim == 2 else gains[0]).detach()
-    with torch.no_grad():
-        values = {name: value.detach().clone() for name, value in module.values().items()}
-        if spec.layer == "robust":
-            worst = float(module("robust").cost)
-        elif "D" in values and ("sigma" in spec.learn or "sigma" in spec.known):
-            worst = float(
-                worst_case_bound(
-                    values["A_bar"],
-                    values["B_bar"],
-                    K,
-                    values["Q"],
-                    values["R"],
-                    values["D"],
-                    values["sigma"],
-                )
+    def _warnings(self, result: FitResult, K_internal: torch.Tensor, iterations: int) -> list[str]:
+        i = self.identification
+        k = i.D_hat.shape[0]
+        warnings = []
+        if not i.identifiable:
+            warnings.append(
+                f"the demonstrations do not identify [A, B]: the regressor [x; u] has rank {i.rank} of"
+                f" {k} (actions that are a fixed linear function of the states, or too few steps);"
+                " the fit started from the minimum-norm least-squares model, and D_hat is"
+                " regularised along the directions the data do not excite"
             )
-        else:
-            worst = None
-        radius = float(spectral_radius(values["A_bar"], values["B_bar"], K))
-    return FitResult(
-        K=K,
-        parameters=values,
-        history=history,
-        worst_case_cost=worst,
-        spectral_radius=radius,
-        validation_cost=validation_cost(K, truth) if truth is not None else None,
-        iterations=iterations,
-        stopped=stopped,
-    )
+        if self.shrink > 1:
+            warnings.append(
+                f"no gain is robustly stabilising over the data's {i.confidence:.0%} confidence set:"
+                f" D was multiplied by {self.shrink:g} before the fit, so the set is smaller than the"
+                " data support"
+            )
+        baselines = [b.action_error for b in result.baselines.values() if b.action_error is not None]
+        if baselines and result.action_error > (1 + BASELINE_MARGIN) * max(baselines):
+            named = ", ".join(
+                f"{name.replace('_', ' ')} {b.action_error:.4g}"
+                for name, b in result.baselines.items()
+                if b.action_error is not None
+            )
+            warnings.append(
+                f"the learned gain's {result.action_error_on} action error ({result.action_error:.4g})"
+                f" is worse than every baseline's ({named})"
+            )
+        identified_radius = float(spectral_radius(i.A_hat, i.B_hat, K_internal))
+        if not identified_radius < 1:
+            warnings.append(
+                "the learned gain destabilises the model identified from the demonstrations"
+                f" (closed-loop spectral radius {identified_radius:.4g})"
+            )
+        if not result.spectral_radius < 1:
+            warnings.append(
+                "the learned gain destabilises the fit's own model [A_bar, B_bar]"
+                f" (closed-loop spectral radius {result.spectral_radius:.4g})"
+            )
+        moved = float((K_internal - self.K_start).norm())
+        if iterations > 0 and moved <= UNMOVED_TOLERANCE * max(float(self.K_start.norm()), 1e-300):
+            warnings.append(
+                f"the gain did not move from its initial value in {iterations} iterations"
+                f" ({self.rejected} steps rejected)"
+            )
+        return warnings
+
+
+def _radii(values: dict[str, torch.Tensor], scaling: Scaling, n: int) -> tuple[float | None, float | None]:
+    """The set's largest deviation |[A, B] - [A_bar, B_bar]|_2 = lambda_min(D)^(-1/2), in user
+    units, and in internal units relative to |[A_bar, B_bar]|_2."""
+    if "D" not in values:
+        return None, None
+    internal = float(torch.linalg.eigvalsh(values["D"])[0].rsqrt())
+    user = float(torch.linalg.eigvalsh(scaling.to_user("D", values["D"], n))[0].rsqrt())
+    nominal = float(torch.linalg.matrix_norm(torch.cat([values["A_bar"], values["B_bar"]], -1), ord=2))
+    return user, internal / nominal

@@ -10,7 +10,7 @@ import math
 from typing import Annotated, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from robustlqr import _checks
 from robustlqr.errors import RobustLQRError
@@ -22,10 +22,18 @@ Matrix = list[list[float]]
 Value = Matrix | float
 
 MAX_ITERATIONS = 10_000
-LAYER_NEEDS = {"robust": {"D", "sigma"}, "lmi": set(), "dare": set(), "finite_horizon": set()}
-# Used when a parameter is neither known nor learned: identity costs; for the nominal layers
-# sigma only scales the reported cost. (The robust layer needs sigma given.)
-DEFAULTS = {"Q": "identity", "R": "identity"}
+# What `learn` is when not given: the model, and for the robust layer its uncertainty set, less
+# what is known. (sigma is identified from the data, not learned: no gain depends on it.)
+LAYER_LEARNS = {
+    "robust": ("A_bar", "B_bar", "D"),
+    "lmi": ("A_bar", "B_bar"),
+    "dare": ("A_bar", "B_bar"),
+    "finite_horizon": ("A_bar", "B_bar"),
+}
+
+
+def default_learn(layer: str, known: dict) -> list[str]:
+    return [name for name in LAYER_LEARNS[layer] if name not in known]
 
 
 class SpecError(RobustLQRError, ValueError):
@@ -37,25 +45,39 @@ class SpecError(RobustLQRError, ValueError):
 
 
 class OptimizerSpec(BaseModel):
+    """Adam by default: RMSprop (the paper's) has no bias correction, so its first steps are
+    about ten times lr, which threw robust fits that start from an identified model far off."""
+
     model_config = ConfigDict(extra="forbid")
 
-    name: Literal["rmsprop", "adam", "sgd"] = "rmsprop"
+    name: Literal["rmsprop", "adam", "sgd"] = "adam"
     lr: Annotated[float, Field(gt=0, le=10)] = 0.01
     momentum: Annotated[float, Field(ge=0, lt=1)] = 0.5
 
 
 class FitSpec(BaseModel):
-    """One imitation-learning fit. Defaults follow the paper (RMSprop, lr 0.01, momentum 0.5,
-    minibatch 16, 200 iterations)."""
+    """One imitation-learning fit. Every parameter is known (given, fixed), learned (from `init`
+    if given), or neither; a learned one without `init` and one that is neither start from the
+    model identified from the demonstrations (A_bar, B_bar, sigma, and D its confidence set at
+    `confidence`), Q and R from the identity. Minibatch 16 and 200 iterations as in the paper;
+    the optimiser is Adam (lr 0.01) and the loss the action loss, which measured better than the
+    paper's RMSprop and trajectory loss on textbook systems (`rlqr experiment systems`)."""
 
     model_config = ConfigDict(extra="forbid")
 
     layer: Layer = "robust"
-    learn: list[ParameterName] = Field(default_factory=lambda: ["D"])
+    learn: list[ParameterName] | None = Field(
+        default=None,
+        description="the learned parameters; default: A_bar, B_bar (and D for the robust layer), less the"
+        " known ones",
+    )
     known: dict[ParameterName, Value] = Field(default_factory=dict)
     init: dict[ParameterName, Value] = Field(default_factory=dict)
-    D_structure: Literal["diagonal", "full"] = "diagonal"
-    loss: Loss = "trajectory"
+    D_structure: Literal["diagonal", "full"] = "full"
+    loss: Loss = "action"
+    confidence: Annotated[float, Field(gt=0, lt=1)] = Field(
+        default=0.95, description="the probability of the identified confidence set D_hat"
+    )
     optimizer: OptimizerSpec = Field(default_factory=OptimizerSpec)
     batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
     iterations: Annotated[int, Field(ge=0, le=MAX_ITERATIONS)] = 200
@@ -66,8 +88,8 @@ class FitSpec(BaseModel):
 
     @field_validator("learn")
     @classmethod
-    def _unique(cls, learn: list[str]) -> list[str]:
-        if len(set(learn)) != len(learn):
+    def _unique(cls, learn: list[str] | None) -> list[str] | None:
+        if learn is not None and len(set(learn)) != len(learn):
             raise ValueError("lists a parameter twice")
         return learn
 
@@ -83,7 +105,7 @@ class FitSpec(BaseModel):
     @field_validator("known")
     @classmethod
     def _not_also_learned(cls, known: dict, info: ValidationInfo) -> dict:
-        both = sorted(set(info.data.get("learn", [])) & set(known))
+        both = sorted(set(info.data.get("learn") or []) & set(known))
         if both:
             raise ValueError(f"{', '.join(both)} both known and learned")
         return known
@@ -91,18 +113,24 @@ class FitSpec(BaseModel):
     @field_validator("init")
     @classmethod
     def _only_for_learned(cls, init: dict, info: ValidationInfo) -> dict:
-        stray = sorted(set(init) - set(info.data.get("learn", [])))
+        learn = info.data.get("learn")
+        if learn is None:
+            learn = default_learn(info.data.get("layer", "robust"), info.data.get("known", {}))
+        stray = sorted(set(init) - set(learn))
         if stray:
             raise ValueError(f"init given for {', '.join(stray)}, which is not learned")
         return init
 
+    @model_validator(mode="after")
+    def _default_learn(self) -> "FitSpec":
+        if self.learn is None:
+            self.learn = default_learn(self.layer, self.known)
+        return self
+
     def check_dimensions(self, n: int, m: int) -> dict[str, torch.Tensor]:
-        """Check the given values against the data's n and m and the layer's needs; returns
-        them (known and init) as checked float64 tensors."""
+        """Check the given values against the data's n and m; returns them (known and init) as
+        checked float64 tensors."""
         expected = {"A_bar": (n, n), "B_bar": (n, m), "Q": (n, n), "R": (m, m), "D": (n + m, n + m)}
-        needed = {"A_bar", "B_bar", "Q", "R"} | LAYER_NEEDS[self.layer]
-        for name in sorted(needed - set(self.known) - set(self.learn) - set(DEFAULTS)):
-            raise SpecError("known", f"the {self.layer} layer needs {name}: give it in known or learn it")
         values = {}
         for group, given in (("known", self.known), ("init", self.init)):
             for name, value in given.items():
