@@ -123,12 +123,12 @@ def fit_submit(args) -> None:
     fit = client.submit(connection, args.spec)
     print(fit["id"])
     if args.watch:
-        client.watch(connection, fit["id"])
+        client.watch_to_end(connection, fit["id"])
 
 
 def fit_watch(args) -> None:
     client, connection = _client(args)
-    print(client.watch(connection, args.fit_id)["state"])
+    print(client.watch_to_end(connection, args.fit_id)["state"])
 
 
 def fit_gain(args) -> None:

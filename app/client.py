@@ -38,6 +38,17 @@ def watch(client: httpx.Client, fit_id: str, out=sys.stderr) -> dict:
         time.sleep(0.5)
 
 
+def watch_to_end(client: httpx.Client, fit_id: str, out=sys.stderr) -> dict:
+    """`watch`, then say how it ended: a failed or cancelled fit exits non-zero with its error;
+    a succeeded one's warnings are printed."""
+    fit = watch(client, fit_id, out)
+    if fit["state"] != "succeeded":
+        sys.exit(f"the fit {fit['state']}" + (f": {fit['error']}" if fit["error"] else ""))
+    for warning in gain(client, fit_id)["warnings"]:
+        out.write(f"warning: {warning}\n")
+    return fit
+
+
 def submit(client: httpx.Client, spec_file: Path) -> dict:
     return checked(client.post("/v1/fits", json=json.loads(spec_file.read_text())))
 

@@ -166,6 +166,10 @@ class FitResult(Base):
     spectral_radius: Mapped[float] = mapped_column(Float)
     validation_cost: Mapped[float | None] = mapped_column(Float, default=None)
     iterations: Mapped[int] = mapped_column(Integer)
+    # What the user must know about the gain, and the identification and baselines beside it
+    # (robustlqr's FitResult.diagnostics()); None for results stored before they existed.
+    warnings: Mapped[list] = mapped_column(JSON, default=list, server_default="[]")
+    diagnostics: Mapped[dict | None] = mapped_column(JSON, default=None)
 
 
 class IdempotencyRecord(Base):

@@ -86,6 +86,34 @@ class FitOut(BaseModel):
     finished_at: datetime | None
 
 
+class IdentificationOut(BaseModel):
+    """The least-squares model of the training demonstrations and its confidence set: with
+    probability `confidence` (under x' = A x + B u + sigma w, w ~ N(0, I)), [A, B] lies in
+    {X : (X - [A_hat, B_hat]) D_hat (X - [A_hat, B_hat])^T <= I}."""
+
+    A_hat: list[list[float]]
+    B_hat: list[list[float]]
+    sigma_hat: float
+    D_hat: list[list[float]]
+    D_condition: float | None = Field(description="condition number of D_hat")
+    confidence: float
+    samples: int = Field(description="steps x_t -> x_(t+1) used")
+    rank: int = Field(description="rank of the regressor [x_t; u_t]; n + m when the data identify [A, B]")
+    identifiable: bool
+
+
+class BaselineOut(BaseModel):
+    K: list[list[float]] | None = Field(description="null when the method has no gain for these data")
+    action_error: float | None
+
+
+class BaselinesOut(BaseModel):
+    behaviour_cloning: BaselineOut = Field(description="K = argmin sum |u - K x|^2 (least squares)")
+    identified_lqr: BaselineOut = Field(
+        description="the LQR gain of the identified model (A_hat, B_hat, Q, R)"
+    )
+
+
 class ControllerOut(BaseModel):
     fit_id: str
     layer: str
@@ -99,6 +127,25 @@ class ControllerOut(BaseModel):
     worst_case_cost: float | None
     spectral_radius: float
     validation_cost: float | None
+    warnings: list[str] = Field(
+        description="what to know about the gain: worse than both baselines, destabilising the identified"
+        " model, never moved, data that do not identify [A, B], a confidence set shrunk to be solvable"
+    )
+    action_error: float | None = Field(
+        description="sqrt(sum |u - K x|^2 / sum |u|^2) over the held-out demonstrations (see action_error_on)"
+    )
+    action_error_on: str | None = Field(description="validation, or training when none were held out")
+    baselines: BaselinesOut | None
+    identification: IdentificationOut | None
+    uncertainty_radius: float | None = Field(
+        description="largest spectral norm of [A, B] - [A_bar, B_bar] over the set D (null without D)"
+    )
+    relative_uncertainty_radius: float | None = Field(
+        description="the same in the fit's normalised units, relative to |[A_bar, B_bar]|"
+    )
+    D_shrink_factor: float | None = Field(
+        description="what the identified D was multiplied by to make the robust program solvable (1: not)"
+    )
 
 
 class MetricOut(BaseModel):

@@ -56,9 +56,10 @@ def test_learning_D_alone_moves_it_towards_the_truth():
         learn=["D"],
         known=known_of(system, "A_bar", "B_bar", "sigma", "Q", "R"),
         init={"D": (50.0 * torch.eye(6, dtype=torch.float64)).tolist()},
+        D_structure="diagonal",
         loss="action",
         iterations=20,
-        optimizer={"lr": 0.05},
+        optimizer={"name": "rmsprop", "lr": 0.05},
     )
     result = fit(spec, trajectories, ground_truth=system)
     first, last = result.history[0].model_losses, result.history[-1].model_losses
@@ -90,23 +91,44 @@ def test_the_callback_stops_the_fit_within_one_iteration(expert):
     assert seen == [1, 2, 3] and result.stopped and result.iterations == 3 and len(result.history) == 3
 
 
-def test_a_failing_step_is_retaken_smaller(expert, monkeypatch):
-    system, trajectories = expert
+def _failing_steps(monkeypatch, failing):
+    """Make the layer raise InfeasibleError on the training forward passes (those with
+    gradients) whose 1-based count is in `failing`."""
     calls = {"count": 0}
     solve = LQRParameters.forward
 
-    def fail_third_call(self, *args, **kwargs):
-        calls["count"] += 1
-        if calls["count"] == 3:
-            raise InfeasibleError("simulated infeasible step")
+    def fail_some(self, *args, **kwargs):
+        if torch.is_grad_enabled():
+            calls["count"] += 1
+            if failing(calls["count"]):
+                raise InfeasibleError("simulated infeasible step")
         return solve(self, *args, **kwargs)
 
-    monkeypatch.setattr(LQRParameters, "forward", fail_third_call)
+    monkeypatch.setattr(LQRParameters, "forward", fail_some)
+
+
+def test_a_failing_step_is_retaken_smaller(expert, monkeypatch):
+    system, trajectories = expert
+    _failing_steps(monkeypatch, lambda count: count == 2)
     spec = FitSpec(
         layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar", "sigma", "Q", "R"), iterations=4
     )
     result = fit(spec, trajectories)
     assert len(result.history) == 4 and all(torch.isfinite(v).all() for v in result.parameters.values())
+    assert (result.steps_shortened, result.steps_rejected) == (1, 0)
+
+
+def test_a_step_that_keeps_failing_is_rejected_and_the_fit_goes_on(expert, monkeypatch):
+    """After max_step_retries smaller tries, the fit stays at the last parameters the layer
+    solved: it ends, with every iteration reported, instead of failing."""
+    system, trajectories = expert
+    retries = 2
+    # Iteration 2's forward pass and its retries fail; the pass at the last good parameters works.
+    _failing_steps(monkeypatch, lambda count: 2 <= count <= 2 + retries)
+    spec = FitSpec(layer="dare", iterations=5, max_step_retries=retries)
+    result = fit(spec, trajectories)
+    assert len(result.history) == 5 and result.steps_rejected == 1 and result.steps_shortened == 1
+    assert all(torch.isfinite(v).all() for v in result.parameters.values())
 
 
 def test_an_infeasible_start_fails_with_the_layers_message(expert):
@@ -136,6 +158,7 @@ def test_spec_validation(expert):
     with pytest.raises(SpecError, match="known.A_bar") as error:
         fit(spec, trajectories)
     assert error.value.field == "known.A_bar"
-    missing = FitSpec(layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar"))
-    with pytest.raises(SpecError, match="needs sigma"):
-        fit(missing, trajectories)
+    # What is neither known nor learned comes from the identification (sigma here).
+    identified = FitSpec(layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar"), iterations=1)
+    result = fit(identified, trajectories)
+    assert float(result.parameters["sigma"]) == pytest.approx(float(result.identification.sigma_hat))

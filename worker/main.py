@@ -34,6 +34,17 @@ def _finite(value):
     return value if value is None or math.isfinite(value) else None
 
 
+def _json_finite(value):
+    """Non-finite numbers as None (JSON, and PostgreSQL's json, have no infinity)."""
+    if isinstance(value, float):
+        return _finite(value)
+    if isinstance(value, dict):
+        return {k: _json_finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_finite(v) for v in value]
+    return value
+
+
 def load(database: Database, fit_id: str):
     with database.session() as session:
         row = session.get(Fit, fit_id)
@@ -139,6 +150,8 @@ def run_one(
         "spectral_radius": result.spectral_radius,
         "validation_cost": _finite(result.validation_cost),
         "iterations": result.iterations,
+        "warnings": result.warnings,
+        "diagnostics": _json_finite(result.diagnostics()),
     }
     return "succeeded" if end("succeeded", result=stored) else "lost"
 

@@ -15,7 +15,8 @@
    infeasible SDP, a non-finite loss) is taken again from the previous parameters with half the
    learning rate, up to `spec.max_step_retries` times; then it is rejected: the fit stays at the
    previous parameters, which the layer solved, with the optimizer's momentum reset. So a fit
-   that started never dies of a step, and parameters are never left NaN.
+   that started never dies of a step, and parameters are never left NaN. The fit keeps the
+   iterate with the lowest validation loss (training loss without validation data).
 4. The result has the gain and parameters in the user's units, the identification, two
    baselines (behaviour cloning by least squares, and the LQR gain of the identified model)
    with their validation action errors beside the learned gain's, and `warnings` for a gain
@@ -39,6 +40,7 @@ from robustlqr.imitation.identify import Identification, identify, regression
 from robustlqr.imitation.losses import action_loss, trajectory_loss
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
+from robustlqr.implicit import stein
 from robustlqr.layers import dare_lqr
 from robustlqr.params import LQRParameters
 
@@ -95,7 +97,10 @@ class FitResult:
     parameter's final value, the history, and how the gain behaves: `worst_case_cost` (the
     robust layer's bound, or for another layer the certificate of its gain over the set D; +inf
     if none exists), the nominal closed loop's spectral radius, `validation_cost` on the true
-    system when one is given. All in the user's units.
+    system when one is given. All in the user's units. The gain and parameters are those of the
+    iteration with the lowest loss on the validation demonstrations (on all the training ones
+    when none are held out), `best_iteration`, not necessarily the last: a fit never ends worse
+    than it started.
 
     `action_error`: sqrt(sum |u - K x|^2 / sum |u|^2) over the validation demonstrations (the
     training ones when none are held out: `action_error_on`), beside the same for each of
@@ -115,6 +120,7 @@ class FitResult:
     spectral_radius: float
     validation_cost: float | None
     iterations: int
+    best_iteration: int | None
     stopped: bool
     identification: Identification
     action_error: float
@@ -150,6 +156,7 @@ class FitResult:
             "D_shrink_factor": self.D_shrink_factor,
             "steps_shortened": self.steps_shortened,
             "steps_rejected": self.steps_rejected,
+            "best_iteration": self.best_iteration,
         }
 
     def as_dict(self) -> dict:
@@ -171,12 +178,19 @@ Callback = Callable[[IterationReport], bool | None]
 
 
 def starting_values(
-    spec: FitSpec, given: dict[str, torch.Tensor], identification: Identification, scaling: Scaling, n: int
+    spec: FitSpec,
+    given: dict[str, torch.Tensor],
+    identification: Identification,
+    K_cloned: torch.Tensor,
+    scaling: Scaling,
+    n: int,
 ) -> dict[str, torch.Tensor]:
     """Internal-unit values of every parameter: the given ones (known, init), else the
     identified ones (A_bar, B_bar, sigma, D), else Q = R = I in the user's units. A learned
     diagonal D that starts from the identified (full) D_hat starts from the largest multiple of
-    diag(D_hat) below D_hat, so its set still contains the confidence set."""
+    diag(D_hat) below D_hat, so its set still contains the confidence set. Data that do not
+    identify [A, B] start A_bar, B_bar from the model that makes the behaviour-cloned gain
+    K_cloned optimal (`_model_of_the_cloned_gain`)."""
     m = identification.B_hat.shape[1]
     identified = {
         "A_bar": identification.A_hat,
@@ -190,7 +204,30 @@ def starting_values(
         "Q": scaling.to_internal("Q", torch.eye(n, dtype=F64), n),
         "R": scaling.to_internal("R", torch.eye(m, dtype=F64), n),
     } | identified
-    return values | {name: scaling.to_internal(name, value, n) for name, value in given.items()}
+    values |= {name: scaling.to_internal(name, value, n) for name, value in given.items()}
+    if not identification.identifiable and not {"A_bar", "B_bar"} & set(given):
+        values |= _model_of_the_cloned_gain(identification, K_cloned, values["Q"], values["R"])
+    return values
+
+
+def _model_of_the_cloned_gain(identification: Identification, K, Q, R) -> dict[str, torch.Tensor]:
+    """Among the models the data cannot tell apart (those with the identified closed loop
+    A_cl = A_hat + B_hat K), the one whose LQR gain for (Q, R) is K, when it exists.
+
+    With P = A_cl^T P A_cl + Q + K^T R K (the closed loop's cost-to-go), K is the LQR gain of
+    (A, B) = (A_cl - B K, B) exactly when R K = -B^T P A_cl, so B = -(P A_cl)^-T K^T R. For the
+    data of a noiseless LQR expert with these Q and R this is the true model. Nothing (the
+    minimum-norm model stays) if A_cl is unstable or P A_cl singular."""
+    A_cl = identification.A_hat + identification.B_hat @ K
+    try:
+        P = stein(A_cl.mT, Q + K.mT @ R @ K)
+        B = -torch.linalg.solve((P @ A_cl).mT, K.mT @ R)
+    except (RobustLQRError, torch.linalg.LinAlgError):
+        return {}
+    A = A_cl - B @ K
+    if not (bool(torch.isfinite(A).all()) and bool(torch.isfinite(B).all())):
+        return {}
+    return {"A_bar": A, "B_bar": B}
 
 
 def _diagonal_inside(D: torch.Tensor) -> torch.Tensor:
@@ -260,8 +297,9 @@ def fit(
     scaling = Scaling.of(trajectories)
     training, validation = split(scaling.trajectories(trajectories), spec.validation_fraction, spec.seed)
     identification = identify(training, spec.confidence)
+    K_cloned = behaviour_cloning(training)
     module = LQRParameters(
-        **starting_values(spec, given, identification, scaling, n),
+        **starting_values(spec, given, identification, K_cloned, scaling, n),
         learn=spec.learn,
         D_structure=spec.D_structure,
     )
@@ -270,11 +308,13 @@ def fit(
     with torch.no_grad():
         K_start = _first_gain(objective)
     validation_batch = Batch.of(validation) if validation else None
+    selection_batch = validation_batch or Batch.of(training)
     parameters = list(module.parameters())
     optimizer = _optimizer(spec, parameters) if parameters else None
     sampler = torch.Generator().manual_seed(spec.seed + 1)
     history: list[IterationReport] = []
     previous = None  # (module state, optimizer state, gradients) before the last step
+    best = None  # (loss on selection_batch, iteration, module state) of the best iterate so far
     stopped = False
     shortened = rejected = 0
 
@@ -307,6 +347,9 @@ def fit(
                     optimizer = _optimizer(spec, parameters)
         with torch.no_grad():
             validation_loss = float(objective.loss(gains, validation_batch)) if validation_batch else None
+            selection_loss = float(objective.loss(gains, selection_batch))
+        if best is None or selection_loss < best[0]:
+            best = (selection_loss, iteration + 1, copy.deepcopy(module.state_dict()))
         K = gains if gains.ndim == 2 else gains[0]
         report = IterationReport(
             iteration=iteration + 1,
@@ -329,6 +372,8 @@ def fit(
             stopped = True
             break
 
+    if best is not None:
+        module.load_state_dict(best[2])
     outcome = _Outcome(
         spec,
         objective,
@@ -342,7 +387,7 @@ def fit(
         shortened,
         rejected,
     )
-    return outcome.result(previous, history, ground_truth, iteration, stopped)
+    return outcome.result(history, ground_truth, iteration, best[1] if best else None, stopped)
 
 
 def _D_from_data(spec: FitSpec) -> bool:
@@ -441,11 +486,13 @@ class _Outcome:
     shrink: float
     shortened: int
     rejected: int
+    notes: list[str] = field(default_factory=list)  # warnings found while the result is made
 
-    def result(self, previous, history, truth, iterations: int, stopped: bool) -> FitResult:
+    def result(self, history, truth, iterations: int, best_iteration: int | None, stopped: bool) -> FitResult:
         n = self.identification.A_hat.shape[0]
         to_user = self.scaling.to_user
-        K_internal = self._final_gain(previous).detach()
+        with torch.no_grad():
+            K_internal = self.objective.gain().detach()
         held_out = self.validation or self.training
         with torch.no_grad():
             internal = {name: value.detach().clone() for name, value in self.module.values().items()}
@@ -463,6 +510,7 @@ class _Outcome:
             spectral_radius=radius,
             validation_cost=validation_cost(K, truth) if truth is not None else None,
             iterations=iterations,
+            best_iteration=best_iteration,
             stopped=stopped,
             identification=self._identification_in_user_units(),
             action_error=error,
@@ -477,17 +525,6 @@ class _Outcome:
         )
         return dataclasses.replace(result, warnings=self._warnings(result, K_internal, iterations))
 
-    def _final_gain(self, previous) -> torch.Tensor:
-        """The gain at the final parameters; if the layer fails there, at the last good ones."""
-        with torch.no_grad():
-            try:
-                return self.objective.gain()
-            except RobustLQRError:
-                if previous is None:
-                    raise
-                self.module.load_state_dict(previous[0])
-                return self.objective.gain()
-
     def _worst_case(self, values: dict[str, torch.Tensor], K: torch.Tensor) -> float | None:
         """The robust layer's bound, or the certificate of K over the set D (internal units)."""
         if self.spec.layer == "robust":
@@ -495,7 +532,11 @@ class _Outcome:
         if "D" not in values:
             return None
         v = values
-        return float(worst_case_bound(v["A_bar"], v["B_bar"], K, v["Q"], v["R"], v["D"], v["sigma"]))
+        try:
+            return float(worst_case_bound(v["A_bar"], v["B_bar"], K, v["Q"], v["R"], v["D"], v["sigma"]))
+        except SolverError as error:  # the certificate is a report on the gain, not the fit
+            self.notes.append(f"the certificate of the gain over D could not be computed ({error})")
+            return None
 
     def _baselines(self, values: dict[str, torch.Tensor], held_out: list[Trajectory]) -> dict[str, Baseline]:
         n = self.identification.A_hat.shape[0]
@@ -529,13 +570,14 @@ class _Outcome:
     def _warnings(self, result: FitResult, K_internal: torch.Tensor, iterations: int) -> list[str]:
         i = self.identification
         k = i.D_hat.shape[0]
-        warnings = []
+        warnings = list(self.notes)
         if not i.identifiable:
             warnings.append(
                 f"the demonstrations do not identify [A, B]: the regressor [x; u] has rank {i.rank} of"
                 f" {k} (actions that are a fixed linear function of the states, or too few steps);"
-                " the fit started from the minimum-norm least-squares model, and D_hat is"
-                " regularised along the directions the data do not excite"
+                " the fit started from the model among those the data allow whose LQR gain is the"
+                " behaviour-cloned one (or the minimum-norm least-squares model if there is none),"
+                " and D_hat is regularised along the directions the data do not excite"
             )
         if self.shrink > 1:
             warnings.append(
@@ -568,7 +610,7 @@ class _Outcome:
         moved = float((K_internal - self.K_start).norm())
         if iterations > 0 and moved <= UNMOVED_TOLERANCE * max(float(self.K_start.norm()), 1e-300):
             warnings.append(
-                f"the gain did not move from its initial value in {iterations} iterations"
+                f"the gain is its initial value: none of the {iterations} iterations improved on it"
                 f" ({self.rejected} steps rejected)"
             )
         return warnings

@@ -117,6 +117,15 @@ def test_a_fit_is_queued_run_by_a_worker_and_read_back(client, alice, settings, 
     assert len(controller["K"]) == 1 and len(controller["K"][0]) == 2
     assert controller["worst_case_cost"] > 0 and controller["validation_cost"] > 0
     assert controller["spectral_radius"] < 1
+    # The identification and the baselines are stored and served beside the gain.
+    identification = controller["identification"]
+    assert (
+        identification["samples"] > 0 and identification["identifiable"] and identification["sigma_hat"] > 0
+    )
+    assert len(identification["D_hat"]) == 3 and controller["D_shrink_factor"] >= 1
+    cloning = controller["baselines"]["behaviour_cloning"]
+    assert len(cloning["K"][0]) == 2 and 0 <= cloning["action_error"] <= controller["action_error"] + 1
+    assert isinstance(controller["warnings"], list) and controller["action_error_on"] == "validation"
     metrics = client.get(f"/v1/fits/{fit['id']}/metrics", headers=alice).json()["items"]
     assert [m["iteration"] for m in metrics] == list(range(1, 7))
     assert client.get("/v1/fits?state=succeeded", headers=alice).json()["items"][0]["id"] == fit["id"]
@@ -148,8 +157,12 @@ def test_cancel_a_queued_fit_and_spec_errors(client, alice, expert_payload):
     spec = {"dataset_id": dataset["id"], "layer": "dare", "learn": ["A_bar", "B_bar"]}
     fit = client.post("/v1/fits", json=spec, headers=alice).json()
     assert client.post(f"/v1/fits/{fit['id']}/cancel", headers=alice).json()["state"] == "cancelled"
+    # The minimal spec runs: it learns what the layer needs, with the documented defaults.
     response = client.post("/v1/fits", json={"dataset_id": dataset["id"], "layer": "dare"}, headers=alice)
-    assert response.status_code == 422 and "needs A_bar" in response.json()["detail"]
+    assert response.status_code == 202
+    stored = response.json()["spec"]
+    assert stored["learn"] == ["A_bar", "B_bar"] and stored["loss"] == "action"
+    assert stored["optimizer"]["name"] == "adam" and stored["confidence"] == 0.95
     wrong_shape = {
         "dataset_id": dataset["id"],
         "layer": "robust",

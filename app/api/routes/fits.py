@@ -165,6 +165,8 @@ CONTROLLER_OF_FIT = (
         _results.c.worst_case_cost,
         _results.c.spectral_radius,
         _results.c.validation_cost,
+        _results.c.warnings,
+        _results.c.diagnostics,
     )
     .select_from(_fits.outerjoin(_results))
     .where(_fits.c.id == bindparam("fit_id"), _fits.c.tenant_id == bindparam("tenant_id"))
@@ -199,9 +201,27 @@ async def get_controller(fit_id: str, caller: CallerDep):
             worst_case_cost=row.worst_case_cost,
             spectral_radius=row.spectral_radius,
             validation_cost=row.validation_cost,
+            warnings=row.warnings,
+            **_diagnostics(row.diagnostics),
         )
 
     return await caller.run(controller)
+
+
+DIAGNOSTIC_FIELDS = (
+    "action_error",
+    "action_error_on",
+    "baselines",
+    "identification",
+    "uncertainty_radius",
+    "relative_uncertainty_radius",
+    "D_shrink_factor",
+)
+
+
+def _diagnostics(stored: dict | None) -> dict:
+    """The controller's diagnostic fields (all null for a result stored before they existed)."""
+    return {name: (stored or {}).get(name) for name in DIAGNOSTIC_FIELDS}
 
 
 @router.get("/{fit_id}/metrics", response_model=MetricsOut)
