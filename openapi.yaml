@@ -1546,6 +1546,41 @@ paths:
       - HTTPBearer: []
 components:
   schemas:
+    BaselineOut:
+      properties:
+        K:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: K
+          description: null when the method has no gain for these data
+        action_error:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Action Error
+      type: object
+      required:
+      - K
+      - action_error
+      title: BaselineOut
+    BaselinesOut:
+      properties:
+        behaviour_cloning:
+          $ref: '#/components/schemas/BaselineOut'
+          description: K = argmin sum |u - K x|^2 (least squares)
+        identified_lqr:
+          $ref: '#/components/schemas/BaselineOut'
+          description: the LQR gain of the identified model (A_hat, B_hat, Q, R)
+      type: object
+      required:
+      - behaviour_cloning
+      - identified_lqr
+      title: BaselinesOut
     BatchCreate:
       properties:
         fits:
@@ -1704,6 +1739,56 @@ components:
           - type: number
           - type: 'null'
           title: Validation Cost
+        warnings:
+          items:
+            type: string
+          type: array
+          title: Warnings
+          description: 'what to know about the gain: worse than both baselines, destabilising
+            the identified model, never moved, data that do not identify [A, B], a
+            confidence set shrunk to be solvable'
+        action_error:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Action Error
+          description: sqrt(sum |u - K x|^2 / sum |u|^2) over the held-out demonstrations
+            (see action_error_on)
+        action_error_on:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Action Error On
+          description: validation, or training when none were held out
+        baselines:
+          anyOf:
+          - $ref: '#/components/schemas/BaselinesOut'
+          - type: 'null'
+        identification:
+          anyOf:
+          - $ref: '#/components/schemas/IdentificationOut'
+          - type: 'null'
+        uncertainty_radius:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Uncertainty Radius
+          description: largest spectral norm of [A, B] - [A_bar, B_bar] over the set
+            D (null without D)
+        relative_uncertainty_radius:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Relative Uncertainty Radius
+          description: the same in the fit's normalised units, relative to |[A_bar,
+            B_bar]|
+        D_shrink_factor:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: D Shrink Factor
+          description: 'what the identified D was multiplied by to make the robust
+            program solvable (1: not)'
       type: object
       required:
       - fit_id
@@ -1718,6 +1803,14 @@ components:
       - worst_case_cost
       - spectral_radius
       - validation_cost
+      - warnings
+      - action_error
+      - action_error_on
+      - baselines
+      - identification
+      - uncertainty_radius
+      - relative_uncertainty_radius
+      - D_shrink_factor
       title: ControllerOut
     DatasetCreate:
       properties:
@@ -1933,19 +2026,25 @@ components:
           - dare
           - finite_horizon
           title: Layer
+          description: robust (LMI-Robust-LQR), lmi (LMI-LQR), dare (exact Riccati
+            LQR), finite_horizon
           default: robust
         learn:
-          items:
-            type: string
-            enum:
-            - A_bar
-            - B_bar
-            - D
-            - sigma
-            - Q
-            - R
-          type: array
+          anyOf:
+          - items:
+              type: string
+              enum:
+              - A_bar
+              - B_bar
+              - D
+              - sigma
+              - Q
+              - R
+            type: array
+          - type: 'null'
           title: Learn
+          description: 'the learned parameters; default: A_bar, B_bar (and D for the
+            robust layer), less the known ones'
         known:
           additionalProperties:
             anyOf:
@@ -1965,6 +2064,8 @@ components:
             - R
           type: object
           title: Known
+          description: fixed values; a parameter neither known nor learned is identified
+            from the data (A_bar, B_bar, sigma, D) or the identity (Q, R)
         init:
           additionalProperties:
             anyOf:
@@ -1984,20 +2085,32 @@ components:
             - R
           type: object
           title: Init
+          description: 'initial values of learned parameters; default: the identified
+            model and confidence set'
         D_structure:
           type: string
           enum:
           - diagonal
           - full
           title: D Structure
-          default: diagonal
+          description: 'a learned D: full (Cholesky) or diagonal'
+          default: full
         loss:
           type: string
           enum:
           - trajectory
           - action
           title: Loss
-          default: trajectory
+          description: 'action: the gain''s actions on the demonstrated states; trajectory:
+            the paper''s rollouts of the learned model against the demonstrations'
+          default: action
+        confidence:
+          type: number
+          exclusiveMaximum: 1.0
+          exclusiveMinimum: 0.0
+          title: Confidence
+          description: the probability of the identified confidence set D_hat
+          default: 0.95
         optimizer:
           $ref: '#/components/schemas/OptimizerSpec'
         batch_size:
@@ -2208,6 +2321,72 @@ components:
       title: GroundTruth
       description: The true uncertain system, for synthetic benchmarks (validation
         cost, model losses).
+    IdentificationOut:
+      properties:
+        A_hat:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: A Hat
+        B_hat:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: B Hat
+        sigma_hat:
+          type: number
+          title: Sigma Hat
+        D_hat:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: D Hat
+        D_condition:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: D Condition
+          description: condition number of D_hat
+        confidence:
+          type: number
+          title: Confidence
+        samples:
+          type: integer
+          title: Samples
+          description: steps x_t -> x_(t+1) used
+        rank:
+          type: integer
+          title: Rank
+          description: rank of the regressor [x_t; u_t]; n + m when the data identify
+            [A, B]
+        identifiable:
+          type: boolean
+          title: Identifiable
+      type: object
+      required:
+      - A_hat
+      - B_hat
+      - sigma_hat
+      - D_hat
+      - D_condition
+      - confidence
+      - samples
+      - rank
+      - identifiable
+      title: IdentificationOut
+      description: 'The least-squares model of the training demonstrations and its
+        confidence set: with
+
+        probability `confidence` (under x'' = A x + B u + sigma w, w ~ N(0, I)), [A,
+        B] lies in
+
+        {X : (X - [A_hat, B_hat]) D_hat (X - [A_hat, B_hat])^T <= I}.'
     MetricOut:
       properties:
         iteration:
@@ -2257,7 +2436,7 @@ components:
           - adam
           - sgd
           title: Name
-          default: rmsprop
+          default: adam
         lr:
           type: number
           maximum: 10.0
@@ -2273,6 +2452,11 @@ components:
       additionalProperties: false
       type: object
       title: OptimizerSpec
+      description: 'Adam by default: RMSprop (the paper''s) has no bias correction,
+        so its first steps are
+
+        about ten times lr, which threw robust fits that start from an identified
+        model far off.'
     Page_DatasetOut_:
       properties:
         items:

@@ -137,7 +137,7 @@ def test_a_useless_gain_is_not_a_silent_success():
     assert any("worse than every baseline" in warning for warning in result.warnings)
     assert any("destabilises the model identified" in warning for warning in result.warnings)
     stuck = fit(FitSpec(layer="dare", iterations=3, optimizer={"lr": 1e-13}), trajectories)
-    assert any("initial value" in warning for warning in stuck.warnings)
+    assert any("the gain is the initial one" in warning for warning in stuck.warnings)
     good = fit(FitSpec(layer="dare"), trajectories)
     assert (
         good.warnings == [] and good.action_error <= 1.05 * good.baselines["behaviour_cloning"].action_error

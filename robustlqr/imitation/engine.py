@@ -607,11 +607,18 @@ class _Outcome:
                 "the learned gain destabilises the fit's own model [A_bar, B_bar]"
                 f" (closed-loop spectral radius {result.spectral_radius:.4g})"
             )
+        if result.worst_case_cost == float("inf"):
+            warnings.append(
+                "the gain has no certificate over the set D (the identified confidence set unless D"
+                " was given or learned): some model in it may not be stabilised by the gain"
+            )
         moved = float((K_internal - self.K_start).norm())
         if iterations > 0 and moved <= UNMOVED_TOLERANCE * max(float(self.K_start.norm()), 1e-300):
+            start = "the given init" if {"A_bar", "B_bar"} & set(self.spec.init) else "the identified model"
+            judged = "validation" if self.validation else "training"
             warnings.append(
-                f"the gain is its initial value: none of the {iterations} iterations improved on it"
-                f" ({self.rejected} steps rejected)"
+                f"the gain is the initial one (from {start}): none of the {iterations} iterations"
+                f" lowered the {judged} loss ({self.rejected} steps rejected)"
             )
         return warnings
 

@@ -65,16 +65,32 @@ class FitSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    layer: Layer = "robust"
+    layer: Layer = Field(
+        default="robust",
+        description="robust (LMI-Robust-LQR), lmi (LMI-LQR), dare (exact Riccati LQR), finite_horizon",
+    )
     learn: list[ParameterName] | None = Field(
         default=None,
         description="the learned parameters; default: A_bar, B_bar (and D for the robust layer), less the"
         " known ones",
     )
-    known: dict[ParameterName, Value] = Field(default_factory=dict)
-    init: dict[ParameterName, Value] = Field(default_factory=dict)
-    D_structure: Literal["diagonal", "full"] = "full"
-    loss: Loss = "action"
+    known: dict[ParameterName, Value] = Field(
+        default_factory=dict,
+        description="fixed values; a parameter neither known nor learned is identified from the data"
+        " (A_bar, B_bar, sigma, D) or the identity (Q, R)",
+    )
+    init: dict[ParameterName, Value] = Field(
+        default_factory=dict,
+        description="initial values of learned parameters; default: the identified model and confidence set",
+    )
+    D_structure: Literal["diagonal", "full"] = Field(
+        default="full", description="a learned D: full (Cholesky) or diagonal"
+    )
+    loss: Loss = Field(
+        default="action",
+        description="action: the gain's actions on the demonstrated states; trajectory: the paper's"
+        " rollouts of the learned model against the demonstrations",
+    )
     confidence: Annotated[float, Field(gt=0, lt=1)] = Field(
         default=0.95, description="the probability of the identified confidence set D_hat"
     )

@@ -45,7 +45,7 @@ def test_a_bad_fit_in_a_batch_rejects_the_batch_naming_it(client, alice, databas
     body = {
         "fits": [
             {"dataset_id": ds, "layer": "dare", "learn": ["A_bar", "B_bar"]},
-            {"dataset_id": ds, "layer": "dare"},
+            {"dataset_id": ds, "layer": "dare", "known": {"A_bar": [[0.5]]}},
         ]
     }
     response = client.post("/v1/batches", json=body, headers=alice)

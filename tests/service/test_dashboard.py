@@ -59,6 +59,9 @@ def test_sign_in_see_fits_and_open_one(service, browser, expert_payload):
     browser.find_element(By.LINK_TEXT, fit["id"]).click()
     assert browser.find_element(By.ID, "state").text == "succeeded"
     assert len(browser.find_elements(By.CSS_SELECTOR, "#gain td")) == 2  # K is 1 x 2
+    # The learned gain beside the two baselines, and the identified model.
+    assert len(browser.find_elements(By.CSS_SELECTOR, "#baselines tr")) == 4
+    assert "behaviour cloning" in browser.find_element(By.ID, "baselines").text
     plot = browser.find_element(By.ID, "plot")
     assert browser.execute_script("return arguments[0].complete && arguments[0].naturalWidth", plot) > 0
     browser.save_screenshot(str(service.screenshot_path))

@@ -2,6 +2,8 @@
 
 import asyncio
 import contextlib
+import subprocess
+import sys
 import time
 
 import httpx
@@ -76,3 +78,34 @@ def test_open_event_streams_leave_the_api_answering(service, expert_payload):
     assert asyncio.run(streams_then_a_request()).status_code == 200
     assert service.get(f"/v1/fits/{waiting}").json()["state"] == "queued"
     service.post(f"/v1/fits/{running}/cancel")
+
+
+def _finished(service, body: dict) -> str:
+    fit = service.post("/v1/fits", json=body)
+    assert fit.status_code == 202, fit.text
+    deadline = time.monotonic() + 90
+    while service.get(f"/v1/fits/{fit.json()['id']}").json()["state"] in ("queued", "running"):
+        assert time.monotonic() < deadline, "the fit did not finish in 90 s"
+        time.sleep(0.3)
+    return fit.json()["id"]
+
+
+def test_the_cli_prints_a_fits_warnings_and_fails_on_a_failed_fit(service, expert_payload):
+    """`rlqr fit watch` against the running API: a gain worse than both baselines succeeds with
+    its warnings on stderr; a failed fit exits non-zero with its error."""
+    dataset = service.post("/v1/datasets", json=expert_payload).json()["id"]
+    truth = expert_payload["ground_truth"]
+    wrong_model = {"A_bar": truth["A_bar"], "B_bar": [[-b for b in row] for row in truth["B_bar"]]}
+    warned = _finished(service, {"dataset_id": dataset, "layer": "dare", "known": wrong_model})
+    infeasible = {"D": [[0.01 if i == j else 0.0 for j in range(3)] for i in range(3)]}
+    failed = _finished(service, {"dataset_id": dataset, "init": infeasible, "iterations": 2})
+    key = service.headers["Authorization"].removeprefix("Bearer ")
+    command = [sys.executable, "-m", "app.cli", "fit", "watch", "--url", str(service.base_url), "--key", key]
+
+    shown = subprocess.run([*command, warned], capture_output=True, text=True, timeout=60)
+    assert shown.returncode == 0 and shown.stdout.strip() == "succeeded"
+    assert "warning: the learned gain's validation action error" in shown.stderr
+
+    shown = subprocess.run([*command, failed], capture_output=True, text=True, timeout=60)
+    assert shown.returncode != 0 and "the fit failed: iteration 1" in shown.stderr
+    assert "infeasible" in shown.stderr

@@ -439,7 +439,7 @@ CATALOGUE = [
         422,
         "known",
     ),
-    ("the robust layer without D", "POST", "/v1/fits", {"json": fit(layer="robust")}, 422, "known"),
+    ("a confidence of 1", "POST", "/v1/fits", {"json": fit(confidence=1.0)}, 422, "confidence"),
     ("unknown layer", "POST", "/v1/fits", {"json": fit(layer="ilqr")}, 422, "layer"),
     ("unknown loss", "POST", "/v1/fits", {"json": fit(loss="huber")}, 422, "loss"),
     ("unknown parameter", "POST", "/v1/fits", {"json": fit(learn=["C"])}, 422, "learn[0]"),
@@ -529,9 +529,9 @@ CATALOGUE = [
         "a bad fit inside a batch",
         "POST",
         "/v1/batches",
-        {"json": {"fits": [fit(), fit(layer="robust")]}},
+        {"json": {"fits": [fit(), fit(layer="robust", learn=["D"], known={"A_bar": [[0.5]]})]}},
         422,
-        "fits[1].known",
+        "fits[1].known.A_bar",
     ),
     # Evaluations
     (
