@@ -45,3 +45,16 @@ def test_adp_reduced_run_writes_json_table_and_plot(tmp_path):
         assert len(runs) == 2 and len(runs[0]["curve"]) in (1, 2, 3)
     assert (tmp_path / "adp_T3.md").read_text().count("|") > 30
     assert (tmp_path / "adp_T3_cost.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_systems_reduced_run_writes_json_and_table(tmp_path, capsys):
+    from robustlqr.experiments import systems
+
+    systems.main(
+        ["--systems", "double integrator", "--layers", "dare", "--iterations", "3", "--out", str(tmp_path)]
+    )
+    rows = json.loads((tmp_path / "systems.json").read_text())["rows"]
+    assert [row["variant"] for row in rows] == ["minimal", "trajectory loss", "RMSprop"]
+    assert all(row["stable"] and row["cost_ratio"] < 1.1 for row in rows)
+    assert (tmp_path / "systems.md").read_text().count("| double integrator |") == 3
+    assert "3 fits" in capsys.readouterr().out

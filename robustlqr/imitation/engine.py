@@ -574,7 +574,8 @@ class _Outcome:
         if not i.identifiable:
             warnings.append(
                 f"the demonstrations do not identify [A, B]: the regressor [x; u] has rank {i.rank} of"
-                f" {k} (actions that are a fixed linear function of the states, or too few steps);"
+                f" {k}: some direction of [x; u] is never excited (actions that are an exact linear"
+                " function of the states, a state that never varies, or fewer steps than n + m);"
                 " the fit started from the model among those the data allow whose LQR gain is the"
                 " behaviour-cloned one (or the minimum-norm least-squares model if there is none),"
                 " and D_hat is regularised along the directions the data do not excite"
