@@ -1789,6 +1789,13 @@ components:
           title: D Shrink Factor
           description: 'what the identified D was multiplied by to make the robust
             program solvable (1: not)'
+        started_from:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Started From
+          description: 'where A_bar, B_bar started: the identified model, the model
+            whose LQR gain is the behaviour-cloned one, or the given values'
       type: object
       required:
       - fit_id
@@ -1811,6 +1818,7 @@ components:
       - uncertainty_radius
       - relative_uncertainty_radius
       - D_shrink_factor
+      - started_from
       title: ControllerOut
     DatasetCreate:
       properties:

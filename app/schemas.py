@@ -146,6 +146,10 @@ class ControllerOut(BaseModel):
     D_shrink_factor: float | None = Field(
         description="what the identified D was multiplied by to make the robust program solvable (1: not)"
     )
+    started_from: str | None = Field(
+        description="where A_bar, B_bar started: the identified model, the model whose LQR gain is the"
+        " behaviour-cloned one, or the given values"
+    )
 
 
 class MetricOut(BaseModel):

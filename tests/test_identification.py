@@ -110,6 +110,18 @@ def test_the_units_of_the_data_do_not_change_the_gain(layer):
         )
 
 
+@pytest.mark.parametrize("layer, ceiling", [("dare", 1.10), ("robust", 1.25)])
+def test_a_cart_pole_in_millimetres_and_degrees(layer, ceiling):
+    """Units that differ between coordinates: Q = I in them is not the expert's cost, so the
+    identified model's LQR gain is far from the expert's; the fit still learns the expert's."""
+    system = cart_pole()
+    unit = torch.tensor([1000.0, 1000.0, 57.2958, 57.2958], dtype=F64)  # mm, mm/s, deg, deg/s
+    odd = [Trajectory(t.states * unit, t.actions) for t in expert_demonstrations(system)]
+    result = fit(FitSpec(layer=layer), odd)
+    assert result.baselines["identified_lqr"].action_error > 1
+    assert stationary_cost_ratio(system, result.K * unit) <= ceiling
+
+
 def test_noiseless_closed_loop_data_give_the_experts_gain_and_say_what_was_not_identified():
     system = cart_pole()
     result = fit(FitSpec(layer="dare"), expert_demonstrations(system, action_noise=0.0))

@@ -108,6 +108,7 @@ class FitResult:
     from the training demonstrations. `uncertainty_radius`: the largest spectral norm of
     [A, B] - [A_bar, B_bar] over the final set D (user units; None without D), and
     `relative_uncertainty_radius` the same in internal units over |[A_bar, B_bar]|.
+    `started_from`: where A_bar, B_bar started (`starting_values`), in words.
     `D_shrink_factor`: what the identified D was multiplied by before the fit to make the robust
     program solvable (1: not at all). `steps_shortened`, `steps_rejected`: iterations whose step
     was taken again smaller, and those whose step was given up. `warnings`: what the user must
@@ -128,6 +129,7 @@ class FitResult:
     baselines: dict[str, Baseline]
     uncertainty_radius: float | None
     relative_uncertainty_radius: float | None
+    started_from: str
     D_shrink_factor: float
     steps_shortened: int
     steps_rejected: int
@@ -153,6 +155,7 @@ class FitResult:
             "baselines": {name: b.as_dict() for name, b in self.baselines.items()},
             "uncertainty_radius": self.uncertainty_radius,
             "relative_uncertainty_radius": self.relative_uncertainty_radius,
+            "started_from": self.started_from,
             "D_shrink_factor": self.D_shrink_factor,
             "steps_shortened": self.steps_shortened,
             "steps_rejected": self.steps_rejected,
@@ -182,15 +185,23 @@ def starting_values(
     given: dict[str, torch.Tensor],
     identification: Identification,
     K_cloned: torch.Tensor,
+    held_out: list[Trajectory],
     scaling: Scaling,
     n: int,
-) -> dict[str, torch.Tensor]:
+) -> tuple[dict[str, torch.Tensor], str]:
     """Internal-unit values of every parameter: the given ones (known, init), else the
     identified ones (A_bar, B_bar, sigma, D), else Q = R = I in the user's units. A learned
     diagonal D that starts from the identified (full) D_hat starts from the largest multiple of
-    diag(D_hat) below D_hat, so its set still contains the confidence set. Data that do not
-    identify [A, B] start A_bar, B_bar from the model that makes the behaviour-cloned gain
-    K_cloned optimal (`_model_of_the_cloned_gain`)."""
+    diag(D_hat) below D_hat, so its set still contains the confidence set.
+
+    A_bar, B_bar (when neither is given) may start instead from the model that makes the
+    behaviour-cloned gain K_cloned optimal (`_model_of_the_cloned_gain`): always when the data do
+    not identify [A, B]; for the nominal layers also when its LQR gain has the lower action error
+    on `held_out` than the identified model's. (Q = I in the data's units need not be the
+    expert's cost: in millimetres and degrees the identified model's LQR gain is far from the
+    expert's, while the cloned gain's model reproduces the expert's gain and the identified
+    closed loop. The robust layer keeps the identified model, the centre of the data's set.)
+    Also returns where A_bar, B_bar started, in words."""
     m = identification.B_hat.shape[1]
     identified = {
         "A_bar": identification.A_hat,
@@ -205,9 +216,24 @@ def starting_values(
         "R": scaling.to_internal("R", torch.eye(m, dtype=F64), n),
     } | identified
     values |= {name: scaling.to_internal(name, value, n) for name, value in given.items()}
-    if not identification.identifiable and not {"A_bar", "B_bar"} & set(given):
-        values |= _model_of_the_cloned_gain(identification, K_cloned, values["Q"], values["R"])
-    return values
+    if {"A_bar", "B_bar"} & set(given):
+        return values, "the given values"
+    cloned = _model_of_the_cloned_gain(identification, K_cloned, values["Q"], values["R"])
+    if cloned and (not identification.identifiable or _fits_better(spec, K_cloned, values, held_out)):
+        return values | cloned, "the model whose LQR gain is the behaviour-cloned one"
+    return values, "the identified model"
+
+
+def _fits_better(spec: FitSpec, K_cloned: torch.Tensor, values: dict, held_out: list[Trajectory]) -> bool:
+    """Whether, for a nominal layer, the cloned gain (the LQR gain of its model) has a lower
+    action error on `held_out` than the LQR gain of the identified model in `values`."""
+    if spec.layer == "robust":
+        return False
+    try:
+        identified = dare_lqr(values["A_bar"], values["B_bar"], values["Q"], values["R"]).K
+    except RobustLQRError:
+        return True
+    return action_error(K_cloned, held_out) < action_error(identified, held_out)
 
 
 def _model_of_the_cloned_gain(identification: Identification, K, Q, R) -> dict[str, torch.Tensor]:
@@ -298,11 +324,10 @@ def fit(
     training, validation = split(scaling.trajectories(trajectories), spec.validation_fraction, spec.seed)
     identification = identify(training, spec.confidence)
     K_cloned = behaviour_cloning(training)
-    module = LQRParameters(
-        **starting_values(spec, given, identification, K_cloned, scaling, n),
-        learn=spec.learn,
-        D_structure=spec.D_structure,
+    start, started_from = starting_values(
+        spec, given, identification, K_cloned, validation or training, scaling, n
     )
+    module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
     objective = _Objective(spec, module, max(t.length for t in trajectories))
     shrink = _shrink_until_solvable(spec, module, objective) if _D_from_data(spec) else 1.0
     with torch.no_grad():
@@ -383,6 +408,7 @@ def fit(
         training,
         validation,
         K_start,
+        started_from,
         shrink,
         shortened,
         rejected,
@@ -483,6 +509,7 @@ class _Outcome:
     training: list[Trajectory]
     validation: list[Trajectory]
     K_start: torch.Tensor
+    started_from: str
     shrink: float
     shortened: int
     rejected: int
@@ -518,6 +545,7 @@ class _Outcome:
             baselines=baselines,
             uncertainty_radius=radius_user,
             relative_uncertainty_radius=radius_relative,
+            started_from=self.started_from,
             D_shrink_factor=self.shrink,
             steps_shortened=self.shortened,
             steps_rejected=self.rejected,
@@ -576,9 +604,8 @@ class _Outcome:
                 f"the demonstrations do not identify [A, B]: the regressor [x; u] has rank {i.rank} of"
                 f" {k}: some direction of [x; u] is never excited (actions that are an exact linear"
                 " function of the states, a state that never varies, or fewer steps than n + m);"
-                " the fit started from the model among those the data allow whose LQR gain is the"
-                " behaviour-cloned one (or the minimum-norm least-squares model if there is none),"
-                " and D_hat is regularised along the directions the data do not excite"
+                f" the fit started from {self.started_from} (among the models the data allow), and"
+                " D_hat is regularised along the directions the data do not excite"
             )
         if self.shrink > 1:
             warnings.append(
@@ -615,10 +642,9 @@ class _Outcome:
             )
         moved = float((K_internal - self.K_start).norm())
         if iterations > 0 and moved <= UNMOVED_TOLERANCE * max(float(self.K_start.norm()), 1e-300):
-            start = "the given init" if {"A_bar", "B_bar"} & set(self.spec.init) else "the identified model"
             judged = "validation" if self.validation else "training"
             warnings.append(
-                f"the gain is the initial one (from {start}): none of the {iterations} iterations"
+                f"the gain is the initial one (from {self.started_from}): none of the {iterations} iterations"
                 f" lowered the {judged} loss ({self.rejected} steps rejected)"
             )
         return warnings

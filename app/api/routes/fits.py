@@ -216,6 +216,7 @@ DIAGNOSTIC_FIELDS = (
     "uncertainty_radius",
     "relative_uncertainty_radius",
     "D_shrink_factor",
+    "started_from",
 )
 
 
