@@ -69,14 +69,17 @@ def demo(client: httpx.Client, seed: int, iterations: int) -> None:
     dataset = checked(client.post("/v1/datasets", json=body))
     print(f"dataset {dataset['id']}: {dataset['trajectory_count']} demonstrations of the expert")
     known = {k: v for k, v in system.as_dict().items() if k in ("A_bar", "B_bar", "sigma", "Q", "R")}
+    # The paper's S1 setting: the model known, a diagonal D learned from 50 I.
     spec = {
         "dataset_id": dataset["id"],
         "layer": "robust",
         "learn": ["D"],
         "known": known,
+        "init": {"D": (50.0 * torch.eye(system.D.shape[0], dtype=torch.float64)).tolist()},
+        "D_structure": "diagonal",
         "loss": "action",
         "iterations": iterations,
-        "optimizer": {"lr": 0.05},
+        "optimizer": {"name": "rmsprop", "lr": 0.05},
     }
     fit = checked(client.post("/v1/fits", json=spec))
     print(f"fit {fit['id']} queued")

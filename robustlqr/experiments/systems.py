@@ -272,6 +272,37 @@ def _line(row: dict) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def summary(rows: list[dict]) -> str:
+    """One line per system: each layer and spec's cost ratio (or how it failed), and the
+    minimal spec's fit times."""
+    columns = list(dict.fromkeys((row["layer"], row["variant"]) for row in rows))
+    systems_seen = list(dict.fromkeys((row["system"], f"{row['n']}/{row['m']}") for row in rows))
+    cell = {(row["system"], row["layer"], row["variant"]): row for row in rows}
+    names = [f"{layer}, {variant}" for layer, variant in columns]
+    layers = list(dict.fromkeys(layer for layer, _ in columns))
+    lines = [
+        "| system | n/m | "
+        + " | ".join(names)
+        + " | "
+        + " | ".join(f"{x} minimal (s)" for x in layers)
+        + " |",
+        "|---|---|" + "---:|" * (len(names) + len(layers)),
+    ]
+    for system, size in systems_seen:
+        ratios = []
+        for layer, variant in columns:
+            row = cell[(system, layer, variant)]
+            if "error" in row:
+                ratios.append("failed")
+            elif not row["stable"]:
+                ratios.append("unstable")
+            else:
+                ratios.append(f"{row['cost_ratio']:.3f}")
+        times = [f"{cell[(system, layer, 'minimal')]['seconds']:.1f}" for layer in layers]
+        lines.append(f"| {system} | {size} | " + " | ".join(ratios + times) + " |")
+    return "\n".join(lines)
+
+
 HEADER = (
     "| system | n/m | layer | spec | cost / expert's | stable | seconds | failure or warnings |\n"
     "|---|---|---|---|---:|---|---:|---|"
@@ -307,7 +338,10 @@ def main(argv=None) -> None:
     )
     elapsed = time.perf_counter() - start
     (args.out / "systems.json").write_text(json.dumps({"seconds": elapsed, "rows": rows}, indent=1))
-    (args.out / "systems.md").write_text(HEADER + "\n" + "\n".join(_line(r) for r in rows) + "\n")
+    (args.out / "systems.md").write_text(
+        summary(rows) + "\n\n" + HEADER + "\n" + "\n".join(_line(r) for r in rows) + "\n"
+    )
+    print("\n" + summary(rows))
     print(f"\n{len(rows)} fits, {elapsed:.0f} s; wrote systems.json and systems.md to {args.out}")
 
 
