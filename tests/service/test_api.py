@@ -117,11 +117,12 @@ def test_a_fit_is_queued_run_by_a_worker_and_read_back(client, alice, settings, 
     assert len(controller["K"]) == 1 and len(controller["K"][0]) == 2
     assert controller["worst_case_cost"] > 0 and controller["validation_cost"] > 0
     assert controller["spectral_radius"] < 1
-    # The identification and the baselines are stored and served beside the gain.
+    # The identification and the baselines are stored and served beside the gain. The synthetic
+    # expert's actions are exactly K x: the data do not identify [A, B], and the result says so.
     identification = controller["identification"]
-    assert (
-        identification["samples"] > 0 and identification["identifiable"] and identification["sigma_hat"] > 0
-    )
+    assert identification["samples"] > 0 and identification["sigma_hat"] > 0
+    assert identification["rank"] == 2 and not identification["identifiable"]
+    assert any("do not identify [A, B]" in warning for warning in controller["warnings"])
     assert len(identification["D_hat"]) == 3 and controller["D_shrink_factor"] >= 1
     cloning = controller["baselines"]["behaviour_cloning"]
     assert len(cloning["K"][0]) == 2 and 0 <= cloning["action_error"] <= controller["action_error"] + 1
