@@ -56,5 +56,6 @@ def test_systems_reduced_run_writes_json_and_table(tmp_path, capsys):
     rows = json.loads((tmp_path / "systems.json").read_text())["rows"]
     assert [row["variant"] for row in rows] == ["minimal", "trajectory loss", "RMSprop"]
     assert all(row["stable"] and row["cost_ratio"] < 1.1 for row in rows)
-    assert (tmp_path / "systems.md").read_text().count("| double integrator |") == 3
+    # One summary row for the system, then one row per fit.
+    assert (tmp_path / "systems.md").read_text().count("| double integrator |") == 1 + 3
     assert "3 fits" in capsys.readouterr().out
