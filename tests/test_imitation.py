@@ -158,6 +158,10 @@ def test_spec_validation(expert):
     with pytest.raises(SpecError, match="known.A_bar") as error:
         fit(spec, trajectories)
     assert error.value.field == "known.A_bar"
+    for layer, learn in (("robust", ["sigma"]), ("dare", ["D"]), ("dare", ["D", "sigma"])):
+        with pytest.raises(SpecError, match="depends on none of") as error:
+            fit(FitSpec(layer=layer, learn=learn), trajectories)
+        assert error.value.field == "learn"
     # What is neither known nor learned comes from the identification (sigma here).
     identified = FitSpec(layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar"), iterations=1)
     result = fit(identified, trajectories)

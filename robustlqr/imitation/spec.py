@@ -32,6 +32,15 @@ LAYER_LEARNS = {
 }
 
 
+# What each layer's gain is a function of (sigma only scales costs; D enters the robust layer only).
+GAIN_DEPENDS_ON = {
+    "robust": {"A_bar", "B_bar", "Q", "R", "D"},
+    "lmi": {"A_bar", "B_bar", "Q", "R"},
+    "dare": {"A_bar", "B_bar", "Q", "R"},
+    "finite_horizon": {"A_bar", "B_bar", "Q", "R"},
+}
+
+
 def default_learn(layer: str, known: dict) -> list[str]:
     return [name for name in LAYER_LEARNS[layer] if name not in known]
 
@@ -147,6 +156,12 @@ class FitSpec(BaseModel):
         """Check the given values against the data's n and m; returns them (known and init) as
         checked float64 tensors."""
         expected = {"A_bar": (n, n), "B_bar": (n, m), "Q": (n, n), "R": (m, m), "D": (n + m, n + m)}
+        if self.learn and not set(self.learn) & GAIN_DEPENDS_ON[self.layer]:
+            raise SpecError(
+                "learn",
+                f"the {self.layer} layer's gain depends on none of {', '.join(self.learn)}, so imitation"
+                f" cannot learn them; learn some of {', '.join(sorted(GAIN_DEPENDS_ON[self.layer]))}",
+            )
         values = {}
         for group, given in (("known", self.known), ("init", self.init)):
             for name, value in given.items():

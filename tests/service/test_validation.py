@@ -440,6 +440,7 @@ CATALOGUE = [
         "known",
     ),
     ("a confidence of 1", "POST", "/v1/fits", {"json": fit(confidence=1.0)}, 422, "confidence"),
+    ("learning only what the gain ignores", "POST", "/v1/fits", {"json": fit(learn=["sigma"])}, 422, "learn"),
     ("unknown layer", "POST", "/v1/fits", {"json": fit(layer="ilqr")}, 422, "layer"),
     ("unknown loss", "POST", "/v1/fits", {"json": fit(loss="huber")}, 422, "loss"),
     ("unknown parameter", "POST", "/v1/fits", {"json": fit(learn=["C"])}, 422, "learn[0]"),
