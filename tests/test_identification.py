@@ -154,3 +154,18 @@ def test_a_useless_gain_is_not_a_silent_success():
     assert (
         good.warnings == [] and good.action_error <= 1.05 * good.baselines["behaviour_cloning"].action_error
     )
+
+
+@pytest.mark.parametrize("layer", ["dare", "robust"])
+def test_data_too_thin_to_identify_anything_still_give_a_gain_and_say_so(layer):
+    """One step (fewer steps than n + m), and a state that never varies."""
+    one_step = [
+        Trajectory(torch.tensor([[1.0, 0.0], [0.9, 0.1]], dtype=F64), torch.tensor([[0.5]], dtype=F64))
+    ]
+    states = torch.stack([torch.tensor([float(i), 0.0], dtype=F64) for i in range(6)])
+    constant = [Trajectory(states, torch.ones(5, 1, dtype=F64))]
+    for trajectories in (one_step, constant):
+        result = fit(FitSpec(layer=layer, iterations=5), trajectories)
+        assert torch.isfinite(result.K).all() and result.spectral_radius < 1
+        assert not result.identification.identifiable
+        assert any("never excited" in warning for warning in result.warnings)
