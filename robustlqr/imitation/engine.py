@@ -600,12 +600,16 @@ class _Outcome:
         k = i.D_hat.shape[0]
         warnings = list(self.notes)
         if not i.identifiable:
+            start = (
+                ""
+                if self.started_from == "the given values"
+                else f" the fit started from {self.started_from} (among the models the data allow), and"
+            )
             warnings.append(
                 f"the demonstrations do not identify [A, B]: the regressor [x; u] has rank {i.rank} of"
                 f" {k}: some direction of [x; u] is never excited (actions that are an exact linear"
                 " function of the states, a state that never varies, or fewer steps than n + m);"
-                f" the fit started from {self.started_from} (among the models the data allow), and"
-                " D_hat is regularised along the directions the data do not excite"
+                f"{start} D_hat is regularised along the directions the data do not excite"
             )
         if self.shrink > 1:
             warnings.append(
