@@ -99,8 +99,8 @@ class FitResult:
     if none exists), the nominal closed loop's spectral radius, `validation_cost` on the true
     system when one is given. All in the user's units. The gain and parameters are those of the
     iteration with the lowest loss on the validation demonstrations (on all the training ones
-    when none are held out), `best_iteration`, not necessarily the last: a fit never ends worse
-    than it started.
+    when none are held out), `best_iteration`, not necessarily the last: a fit never ends with a
+    higher held-out loss than it started with.
 
     `action_error`: sqrt(sum |u - K x|^2 / sum |u|^2) over the validation demonstrations (the
     training ones when none are held out: `action_error_on`), beside the same for each of

@@ -21,7 +21,7 @@ are set to its smallest identified one: a regularisation, not a confidence, and 
 (`identifiable` False, `rank`). Two more guards keep D_hat usable by the robust program: sigma_hat
 is at least `SIGMA_FLOOR` times the RMS of x_{t+1} (noiseless data), and D_hat's eigenvalues
 are at most `MAX_D_EIGENVALUE` (a set of radius 1e-3 in the engine's normalised units, where
-the robust gain differs from the nominal one by about 0.1 %).
+the robust cost bound exceeds the nominal cost by about 0.2 %).
 """
 
 from dataclasses import dataclass
