@@ -27,6 +27,7 @@ The same spec, data and seed give the same result.
 
 import copy
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -429,7 +430,7 @@ def _first_gain(objective: _Objective) -> torch.Tensor:
 
 def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Objective) -> float:
     """Multiply the identified D by SHRINK_FACTOR until the robust program is feasible; the
-    total factor (1 if it was at once). Past MAX_SHRINKS times the layer's error stands."""
+    total factor (1 if it was at once). Past MAX_SHRINKS times, a FitError with the layer's."""
     D = module.parameters_by_name["D"]
     original = D().detach().clone()
     for shrinks in range(MAX_SHRINKS + 1):
@@ -482,11 +483,14 @@ def _retake_previous_step(module, optimizer, previous, lr_factor: float) -> None
 
 def action_error(K: torch.Tensor, trajectories: list[Trajectory]) -> float:
     """sqrt(sum |u - K x|^2 / sum |u|^2) over every step: 0 for the gain that made the
-    actions, 1 for K = 0."""
+    actions, 1 for K = 0 (+inf for actions all zero that K does not reproduce)."""
     Z, _ = regression(trajectories)
     n = K.shape[1]
     X, U = Z[:, :n], Z[:, n:]
-    return float(((U - X @ K.mT).square().sum() / U.square().sum()).sqrt())
+    error, scale = float((U - X @ K.mT).square().sum()), float(U.square().sum())
+    if scale == 0:
+        return 0.0 if error == 0 else float("inf")
+    return math.sqrt(error / scale)
 
 
 def behaviour_cloning(trajectories: list[Trajectory]) -> torch.Tensor:
