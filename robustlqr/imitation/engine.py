@@ -298,10 +298,15 @@ class _Objective:
         return trajectory_loss(v["A_bar"], v["B_bar"], gains, batch)
 
 
-def _model_losses(values: dict[str, torch.Tensor], truth: UncertainSystem | None, K: torch.Tensor) -> dict:
+def _model_losses(
+    module: LQRParameters, scaling: Scaling, truth: UncertainSystem | None, K: torch.Tensor
+) -> dict:
     """Relative Frobenius distances of A_bar, B_bar, D and K (user units) to the truth."""
     if truth is None:
         return {}
+    n = K.shape[1]
+    values = {name: scaling.to_user(name, value, n) for name, value in module.values().items()}
+    K = scaling.to_user("K", K, n)
     pairs = {"A_bar": truth.A_bar, "B_bar": truth.B_bar, "D": truth.D}
     if truth.K is not None:
         pairs["K"] = truth.K
@@ -334,7 +339,7 @@ def fit(
     with torch.no_grad():
         K_start = _first_gain(objective)
     validation_batch = Batch.of(validation) if validation else None
-    selection_batch = validation_batch or Batch.of(training)
+    training_batch = None if validation else Batch.of(training)  # chooses the best iterate then
     parameters = list(module.parameters())
     optimizer = _optimizer(spec, parameters) if parameters else None
     sampler = torch.Generator().manual_seed(spec.seed + 1)
@@ -373,7 +378,9 @@ def fit(
                     optimizer = _optimizer(spec, parameters)
         with torch.no_grad():
             validation_loss = float(objective.loss(gains, validation_batch)) if validation_batch else None
-            selection_loss = float(objective.loss(gains, selection_batch))
+            selection_loss = (
+                validation_loss if validation_batch else float(objective.loss(gains, training_batch))
+            )
         if best is None or selection_loss < best[0]:
             best = (selection_loss, iteration + 1, copy.deepcopy(module.state_dict()))
         K = gains if gains.ndim == 2 else gains[0]
@@ -382,9 +389,7 @@ def fit(
             total=iterations,
             train_loss=float(loss.detach()),
             validation_loss=validation_loss,
-            model_losses=_model_losses(
-                _user_values(module, scaling, n), ground_truth, scaling.to_user("K", K, n)
-            ),
+            model_losses=_model_losses(module, scaling, ground_truth, K),
         )
         history.append(report)
         previous = (
@@ -409,6 +414,7 @@ def fit(
         training,
         validation,
         K_start,
+        K_cloned,
         started_from,
         shrink,
         shortened,
@@ -452,10 +458,6 @@ def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Obj
 def _structure_of(parameter) -> tuple:
     """The extra constructor arguments that rebuild a parameter of the same kind."""
     return (parameter.structure,) if hasattr(parameter, "structure") else ()
-
-
-def _user_values(module: LQRParameters, scaling: Scaling, n: int) -> dict[str, torch.Tensor]:
-    return {name: scaling.to_user(name, value, n) for name, value in module.values().items()}
 
 
 def _require_finite(tensor: torch.Tensor, what: str) -> None:
@@ -513,6 +515,7 @@ class _Outcome:
     training: list[Trajectory]
     validation: list[Trajectory]
     K_start: torch.Tensor
+    K_cloned: torch.Tensor
     started_from: str
     shrink: float
     shortened: int
@@ -572,7 +575,7 @@ class _Outcome:
 
     def _baselines(self, values: dict[str, torch.Tensor], held_out: list[Trajectory]) -> dict[str, Baseline]:
         n = self.identification.A_hat.shape[0]
-        cloned = behaviour_cloning(self.training)
+        cloned = self.K_cloned
         try:
             identified = dare_lqr(
                 self.identification.A_hat, self.identification.B_hat, values["Q"], values["R"]
