@@ -37,7 +37,7 @@ def test_refinement_drives_the_residual_to_rounding_level(monkeypatch):
     monkeypatch.setattr(_refinement, "refine", recording)
     A, B = stable_system(3, 3, seed=1)
     with torch.no_grad():
-        robust_lqr(A, B, eye(3), eye(3), 40 * eye(6), 0.1)
+        robust_lqr(A, B, eye(3), eye(3), 40 * eye(6), 0.1, method="sdp")
     ((before, after),) = seen
     assert after <= 1e-12 and after <= before
 

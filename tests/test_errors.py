@@ -8,7 +8,7 @@ import torch
 
 from robustlqr import errors, evaluate
 from robustlqr.implicit import stein
-from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr, sdp
+from robustlqr.layers import _robust_newton, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr, sdp
 from tests.systems import F64, eye, stable_system
 
 A, B = stable_system(2, 1, seed=0)
@@ -92,21 +92,27 @@ def test_unstabilisable_system(layer):
         layer(*UNSTABILISABLE, Q, R)
 
 
-def test_unstabilisable_nominal_model_in_the_robust_program():
+@pytest.mark.parametrize("method", ["kkt", "sdp"])
+def test_unstabilisable_nominal_model_in_the_robust_program(method):
     with pytest.raises(errors.NotStabilizableError):
-        robust(A_bar=UNSTABILISABLE[0], B_bar=UNSTABILISABLE[1])
+        robust(A_bar=UNSTABILISABLE[0], B_bar=UNSTABILISABLE[1], method=method)
 
 
-def test_infeasible_robust_problem():
-    with pytest.raises(errors.InfeasibleError, match="infeasible"):
-        robust(D=0.05 * eye(3))
+@pytest.mark.parametrize("method", ["kkt", "sdp"])
+def test_infeasible_robust_problem(method):
+    with pytest.raises(errors.InfeasibleError, match=r"the SDP is infeasible at batch index \(1,\)"):
+        robust(D=torch.stack([D, 0.05 * eye(3)]), method=method)
 
 
-def test_solver_stopped_early_is_an_inaccurate_solution(monkeypatch):
+@pytest.mark.parametrize("method", ["kkt", "sdp"])
+def test_solver_stopped_early_is_an_inaccurate_solution(monkeypatch, method):
+    """For "kkt": Newton given no iterations certifies nothing, so the SDP fallback runs (and,
+    stopped early too, fails its checks)."""
+    monkeypatch.setattr(_robust_newton, "MAX_ITERATIONS", {1: 0, 2: 0})
     monkeypatch.setitem(sdp.SOLVER_ARGS, "max_iter", 2)
     monkeypatch.setattr(sdp._refinement, "MAX_NEWTON_STEPS", 0)
     with pytest.raises(errors.InaccurateSolutionError, match="failed its checks"):
-        robust()
+        robust(method=method)
     with pytest.raises(errors.InaccurateSolutionError, match="failed its checks"):
         lmi_lqr(A, B, Q, R)
 

@@ -9,7 +9,7 @@ from robustlqr.evaluate import stationary_cost
 from robustlqr.layers import _clarabel_fix, _refinement, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
 from robustlqr.layers.sdp import robust_program, robust_program_inputs
 from tests.gradcheck import assert_gradients_match, directional_errors
-from tests.systems import F64, random_system, spd, stable_system
+from tests.systems import F64, paper_setting_problem, random_system, spd, stable_system
 
 TOLERANCE = 1e-4
 SIZES = [(2, 1), (3, 3), (4, 2)]
@@ -34,9 +34,15 @@ def lqr_outputs(layer):
     return fn
 
 
-def robust_outputs(A_bar, B_bar, Q, R, D, sigma):
-    solution = robust_lqr(A_bar, B_bar, Q, R, D, sigma)
-    return {"cost": solution.cost, "K": solution.K, "W": solution.W}
+def robust_outputs_by(method):
+    def fn(A_bar, B_bar, Q, R, D, sigma):
+        solution = robust_lqr(A_bar, B_bar, Q, R, D, sigma, method=method)
+        return {"cost": solution.cost, "K": solution.K, "W": solution.W, "lam": solution.lam}
+
+    return fn
+
+
+robust_outputs = robust_outputs_by("sdp")
 
 
 def nominal_problem(n, m, seed):
@@ -84,11 +90,23 @@ def test_lmi_lqr_gradients(n, m):
     )
 
 
+@pytest.mark.parametrize("method", ["kkt", "sdp"])
 @pytest.mark.parametrize("n,m,full_D", [(2, 1, False), (3, 3, False), (4, 2, False), (3, 3, True)])
-def test_robust_lqr_gradients(n, m, full_D):
+def test_robust_lqr_gradients(n, m, full_D, method):
     inputs = robust_problem(n, m, seed=10 * n + m, full_D=full_D)
-    label = f"robust_lqr n={n} m={m} {'full' if full_D else 'diagonal'} D"
-    assert_gradients_match(label, robust_outputs, inputs, directions_for(inputs, 3), 1e-3, TOLERANCE)
+    label = f"robust_lqr ({method}) n={n} m={m} {'full' if full_D else 'diagonal'} D"
+    fn = robust_outputs_by(method)
+    assert_gradients_match(label, fn, inputs, directions_for(inputs, 3), 1e-3, TOLERANCE)
+
+
+@pytest.mark.parametrize("regime", [1, 2])
+def test_robust_lqr_kkt_gradients_in_each_regime(regime):
+    """Problems of the paper's setting (D diagonal in [8, 20]) whose optimum is in each regime;
+    the step stays small enough that no perturbed problem changes regime."""
+    inputs = paper_setting_problem(regime)
+    label = f"robust_lqr (kkt) regime {regime}"
+    fn = robust_outputs_by("kkt")
+    assert_gradients_match(label, fn, inputs, directions_for(inputs, 4), 1e-5, TOLERANCE)
 
 
 @pytest.mark.parametrize("n,m", [(3, 3), (4, 2)])
@@ -134,11 +152,11 @@ def _robust_outputs_through(solver_args):
         n, m = B_bar.shape[-2:]
         layer, _ = robust_program(n, m)
         inputs = robust_program_inputs(torch.cat([A_bar, B_bar], dim=-1), D, Q, R)
-        Xi, _ = layer(*inputs, solver_args=solver_args)
+        Xi, lam = layer(*inputs, solver_args=solver_args)
         Xi = sigma[..., None, None] ** 2 * (Xi + Xi.mT) / 2
         W, Z = Xi[..., :n, :n], Xi[..., :n, n:]
         cost = (Q * W).sum((-2, -1)) + (R * Xi[..., n:, n:]).sum((-2, -1))
-        return {"cost": cost, "K": torch.linalg.solve(W, Z).mT, "W": W}
+        return {"cost": cost, "K": torch.linalg.solve(W, Z).mT, "W": W, "lam": sigma**2 * lam}
 
     return fn
 

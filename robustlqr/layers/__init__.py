@@ -2,13 +2,15 @@
 
 - `dare_lqr`: exact infinite-horizon LQR (Riccati, implicit gradients), the fast default.
 - `lmi_lqr`: the paper's LMI-LQR layer, the same P from an SDP through cvxpylayers.
-- `robust_lqr`: the paper's LMI-Robust-LQR layer (with the erratum's - lambda I term).
+- `robust_lqr`: the paper's LMI-Robust-LQR layer (with the erratum's - lambda I term), solved
+  exactly by Newton on its optimality conditions with a certificate, the SDP as fallback.
 - `finite_horizon_lqr`: finite-horizon LQR as in differentiable MPC.
 """
 
 from robustlqr.layers.dare import LQRSolution, dare_lqr
 from robustlqr.layers.finite_horizon import FiniteHorizonSolution, finite_horizon_lqr
-from robustlqr.layers.sdp import RobustLQRSolution, lmi_lqr, robust_lqr
+from robustlqr.layers.robust import RobustLQRSolution, robust_lqr
+from robustlqr.layers.sdp import lmi_lqr
 
 __all__ = [
     "FiniteHorizonSolution",

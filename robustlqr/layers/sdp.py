@@ -36,7 +36,7 @@ sigma; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
 """
 
 import functools
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import cvxpy as cp
 import numpy as np
@@ -44,9 +44,10 @@ import torch
 from cvxpylayers.torch import CvxpyLayer
 
 from robustlqr import _checks
-from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NonFiniteError, NotStabilizableError
+from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NotStabilizableError
 from robustlqr.layers import _clarabel_fix, _refinement
 from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, is_stabilisable, lqr_gain
+from robustlqr.layers.robust_kkt import lmi_matrix, min_eigenvalue_relative
 
 CLARABEL_FIX_APPLIED = _clarabel_fix.apply()
 _refinement.install()
@@ -62,23 +63,6 @@ GRADIENT_ARGS = {"mode": "dense"}
 LMI_LQR_RESIDUAL_TOLERANCE = 1e-6
 ROBUST_FEASIBILITY_TOLERANCE = 1e-7
 NOMINAL_BOUND_TOLERANCE = 1e-6
-
-
-@dataclass(frozen=True)
-class RobustLQRSolution:
-    """LMI-Robust-LQR solution, u = K x.
-
-    K (..., m, n); W (..., n, n) the worst-case stationary state covariance bound; Xi
-    (..., n+m, n+m) = [[W, W K^T], [K W, K W K^T]]; lam (...) the S-lemma multiplier;
-    cost (...) = trace(blkdiag(Q, R) Xi), the bound on the stationary average cost per step
-    that holds for every [A, B] in the uncertainty set.
-    """
-
-    K: torch.Tensor
-    W: torch.Tensor
-    Xi: torch.Tensor
-    lam: torch.Tensor
-    cost: torch.Tensor
 
 
 def _solve_args(inputs: list[torch.Tensor]) -> dict:
@@ -161,7 +145,9 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
                 f"(A, B) is not stabilisable (batch element {index}): no LQR gain exists"
             )
         values = {name: t[index].detach().numpy() for name, t in zip("ABQR", inputs, strict=True)}
-        _raise_for(problem, values, index, f"LMI-LQR (DARE residual {float(residual[index]):.1e})")
+        _raise_for(
+            problem, values, _where(index, batch), f"LMI-LQR (DARE residual {float(residual[index]):.1e})"
+        )
     A_, B_, _, R_ = inputs
     P = P.reshape(*batch, n, n)
     K = lqr_gain(P, A_.reshape(*batch, n, n), B_.reshape(*batch, n, m), R_.reshape(*batch, m, m))
@@ -231,67 +217,25 @@ def robust_program_inputs(mu, D, Q, R) -> list[torch.Tensor]:
     return [D, muD, muD @ mu.mT, Q, R]
 
 
-def robust_lmi_matrix(mu, D, Xi, lam, sigma) -> torch.Tensor:
-    """The robust LMI's matrix (after the Schur complement), PSD at a feasible point."""
-    n = mu.shape[-2]
-    eye = torch.eye(n, dtype=mu.dtype)
-    W = Xi[..., :n, :n]
-    shift = (lam + sigma**2)[..., None, None] * eye
-    top = torch.cat([W - mu @ Xi @ mu.mT - shift, mu @ Xi], dim=-1)
-    bottom = torch.cat([Xi @ mu.mT, lam[..., None, None] * D - Xi], dim=-1)
-    return torch.cat([top, bottom], dim=-2)
-
-
-def _min_eigenvalue_relative(M: torch.Tensor) -> torch.Tensor:
-    M = (M + M.mT) / 2
-    return torch.linalg.eigvalsh(M)[..., 0] / M.abs().amax(dim=(-2, -1)).clamp_min(1e-300)
-
-
-def robust_lqr(A_bar, B_bar, Q, R, D, sigma) -> RobustLQRSolution:
-    """The LMI-Robust-LQR layer for the set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I}.
-
-    A_bar (..., n, n), B_bar (..., n, m), Q (..., n, n) > 0, R (..., m, m) > 0,
-    D (..., n+m, n+m) > 0, sigma (...) > 0, broadcast over leading batch dimensions and
-    differentiable in all of them.
-    """
-    A_bar, B_bar, n, m = _checks.system(A_bar, B_bar)
-    Q = _checks.positive_definite("Q", Q, n)
-    R = _checks.positive_definite("R", R, m)
-    D = _checks.positive_definite("D", D, n + m)
-    sigma = _checks.positive_scalar("sigma", sigma)
-    batch = _checks.batch_shape(
-        A_bar=(A_bar, 2), B_bar=(B_bar, 2), Q=(Q, 2), R=(R, 2), D=(D, 2), sigma=(sigma, 0)
-    )
+def robust_sdp(mu, D, Q, R, positions: Callable[[int], str]) -> tuple[torch.Tensor, ...]:
+    """The robust program for sigma = 1 on a flat batch, solved by Clarabel through cvxpylayers
+    and checked: (K, W, Xi, lambda, cost), differentiable in mu = [A_bar, B_bar], D, Q, R.
+    `positions(i)` words where element i sits in the caller's batch, for error messages."""
+    n, m = Q.shape[-1], R.shape[-1]
     with torch.no_grad():
-        nominal_cost = dare_lqr(A_bar, B_bar, Q, R, 1.0).cost.expand(batch).reshape(-1)
-    mu = _flat(torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1), batch, 2)
-    D, Q, R = _flat(D, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)
+        nominal_cost = dare_lqr(mu[..., :n], mu[..., n:], Q, R, 1.0).cost
     inputs = robust_program_inputs(mu, D, Q, R)
     layer, problem = robust_program(n, m)
     Xi, lam = layer(*inputs, solver_args=_solve_args(inputs))
     Xi = (Xi + Xi.mT) / 2
-    unit_cost = (Q * Xi[:, :n, :n]).sum((-2, -1)) + (R * Xi[:, n:, n:]).sum((-2, -1))
+    cost = (Q * Xi[:, :n, :n]).sum((-2, -1)) + (R * Xi[:, n:, n:]).sum((-2, -1))
     with torch.no_grad():
-        _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost, batch)
-
+        _check_robust_solution(problem, mu, inputs, Xi, lam, cost, nominal_cost, positions)
     K = torch.linalg.solve(Xi[:, :n, :n], Xi[:, :n, n:]).mT
-    sigma2 = (sigma**2).expand(batch).reshape(-1)
-    Xi = sigma2[:, None, None] * Xi
-    lam = sigma2 * lam
-    W = Xi[:, :n, :n]
-    cost = sigma2 * unit_cost
-    if not (bool(torch.isfinite(Xi).all()) and bool(torch.isfinite(cost).all())):
-        raise NonFiniteError("sigma^2 times the robust solution overflows or underflows: rescale sigma")
-    return RobustLQRSolution(
-        K=K.reshape(*batch, m, n),
-        W=W.reshape(*batch, n, n),
-        Xi=Xi.reshape(*batch, n + m, n + m),
-        lam=lam.reshape(batch),
-        cost=cost.reshape(batch),
-    )
+    return K, Xi[:, :n, :n], Xi, lam, cost
 
 
-def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost, batch):
+def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost, positions):
     """Feasibility (the LMI in the notes' form, Xi, lambda, W > 0) and the nominal lower bound,
     per batch element."""
     D = inputs[0]
@@ -302,11 +246,10 @@ def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost
     tol = ROBUST_FEASIBILITY_TOLERANCE
     checks = {
         "finite solution": finite,
-        "LMI residual": _min_eigenvalue_relative(robust_lmi_matrix(mu, D, Xi, lam, torch.ones_like(lam)))
-        >= -tol,
-        "Xi >= 0": _min_eigenvalue_relative(Xi) >= -tol,
+        "LMI residual": min_eigenvalue_relative(lmi_matrix(mu, D, Xi, lam)) >= -tol,
+        "Xi >= 0": min_eigenvalue_relative(Xi) >= -tol,
         "lambda >= 0": lam >= -tol,
-        "W > 0": _min_eigenvalue_relative(Xi[:, :n, :n]) > tol,
+        "W > 0": min_eigenvalue_relative(Xi[:, :n, :n]) > tol,
         "bound >= nominal LQR cost": unit_cost >= nominal_cost * (1 - NOMINAL_BOUND_TOLERANCE),
     }
     for what, ok in checks.items():
@@ -315,4 +258,4 @@ def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost
             values = {
                 name: t[index].detach().numpy() for name, t in zip(ROBUST_PARAMETERS, inputs, strict=True)
             }
-            _raise_for(problem, values, _where(index, batch), f"LMI-Robust-LQR ({what} failed)")
+            _raise_for(problem, values, positions(index), f"LMI-Robust-LQR ({what} failed)")

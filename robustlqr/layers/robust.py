@@ -1,0 +1,221 @@
+"""The LMI-Robust-LQR layer: the paper's robust program (with the erratum's - lambda I term), solved
+exactly by Newton on its optimality conditions, with the SDP as reference and fallback.
+
+Two methods, one answer:
+
+- `method="kkt"` (default): batched Newton on the program's reduced KKT system (`robust_kkt`,
+  both regimes; starts and regime switch in `_robust_newton`). Every element returned passes the
+  certificate of `robust_kkt.certify`, a proof of global optimality; an element that does not
+  is solved by the SDP path instead, and the solution says which (`fell_back`). Backward: the
+  implicit function theorem on the same system, reusing the LU factors of its Jacobian from the
+  forward pass (one solve with the transpose, then one vector-Jacobian product of the residual);
+  the bound's gradient needs no solve at all (envelope theorem, `robust_kkt.cost_gradients`).
+- `method="sdp"`: the SDP through cvxpylayers and Clarabel (`sdp.robust_sdp`), checked.
+
+Where the optimum changes regime (lambda D - Xi becomes singular) the solution is continuous but
+not differentiable; on either side the gradients are exact.
+
+sigma is factored out exactly: Xi and lambda scale with sigma^2 and K does not depend on sigma,
+so the program is solved for sigma = 1 and Xi, lambda and the cost are scaled after
+(dK/dsigma = 0; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from robustlqr import _checks
+from robustlqr.errors import NonFiniteError, ShapeError
+from robustlqr.layers import _robust_newton, robust_kkt
+from robustlqr.layers.sdp import robust_sdp
+
+METHODS = ("kkt", "sdp")
+SOLVED_BY_SDP = 0
+"""`RobustLQRSolution.regime` of an element the SDP solved (its regime is not determined)."""
+
+
+@dataclass(frozen=True)
+class RobustLQRSolution:
+    """LMI-Robust-LQR solution, u = K x.
+
+    K (..., m, n); W (..., n, n) the worst-case stationary state covariance bound; Xi
+    (..., n+m, n+m) = [[W, W K^T], [K W, K W K^T]]; lam (...) the S-lemma multiplier;
+    cost (...) = trace(blkdiag(Q, R) Xi), the bound on the stationary average cost per step
+    that holds for every [A, B] in the uncertainty set.
+
+    regime (...): 1 where lambda D - Xi > 0 at the optimum, 2 where it is singular, 0 where the
+    SDP solved the element; fell_back (...): True where Newton's answer was not certified and
+    the SDP solved it instead. kkt_point: the solver's state, to pass as `warm_start`.
+    """
+
+    K: torch.Tensor
+    W: torch.Tensor
+    Xi: torch.Tensor
+    lam: torch.Tensor
+    cost: torch.Tensor
+    regime: torch.Tensor
+    fell_back: torch.Tensor
+    kkt_point: _robust_newton.KKTPoint | None = None
+
+
+class _CertifiedOptimum(torch.autograd.Function):
+    """(K, W, lambda, cost) at a certified optimum of the unit-noise program, differentiable in
+    (mu, D, Q, R) by the implicit function theorem on robust_kkt.residual(z, mu, D, Q, R) == 0.
+    Elements without a certificate (regime 0) give zeros and no gradient."""
+
+    @staticmethod
+    def forward(ctx, point: _robust_newton.KKTPoint, mu, D, Q, R):
+        n, m = Q.shape[-1], R.shape[-1]
+        K, W = mu.new_zeros(len(mu), m, n), mu.new_zeros(len(mu), n, n)
+        lam, cost = mu.new_zeros(len(mu)), mu.new_zeros(len(mu))
+        for regime, elements in _elements_by_regime(point):
+            u = robust_kkt.unpack(point.z[regime][elements], n, m, regime)
+            K[elements], W[elements], lam[elements] = u.K, u.W, u.lam
+            cost[elements] = u.P.diagonal(dim1=-2, dim2=-1).sum(-1)  # trace(P) = trace(Qb Xi)
+        ctx.point = point
+        ctx.save_for_backward(mu, D, Q, R)
+        return K, W, lam, cost
+
+    @staticmethod
+    def backward(ctx, K_bar, W_bar, lam_bar, cost_bar):
+        if torch.is_grad_enabled():
+            raise NotImplementedError("the robust layer gives first derivatives only")
+        point = ctx.point
+        mu, D, Q, R = ctx.saved_tensors
+        n, m = Q.shape[-1], R.shape[-1]
+        grads = [torch.zeros_like(t) for t in (mu, D, Q, R)]
+        for regime, elements in _elements_by_regime(point):
+            theta = [t[elements] for t in (mu, D, Q, R)]
+            z = point.z[regime][elements]
+            envelope = robust_kkt.cost_gradients(z, *theta, regime)
+            for grad, part in zip(grads, envelope, strict=True):
+                grad[elements] += cost_bar[elements, None, None] * part
+            z_bar = _packed_cotangent(K_bar[elements], W_bar[elements], lam_bar[elements], z, n, m, regime)
+            if not bool(z_bar.any()):
+                continue
+            lu, pivots = (factor[elements] for factor in point.lu[regime])
+            y = torch.linalg.lu_solve(lu, pivots, -z_bar[..., None], adjoint=True)[..., 0]
+            with torch.enable_grad():
+                theta = [t.detach().requires_grad_() for t in theta]
+                F = robust_kkt.residual(z, *theta, regime)
+                implicit = torch.autograd.grad(F, theta, y)
+            for grad, part in zip(grads, implicit, strict=True):
+                grad[elements] += part
+        mu_bar, D_bar, Q_bar, R_bar = grads
+        return None, mu_bar, _symmetric(D_bar), _symmetric(Q_bar), _symmetric(R_bar)
+
+
+def _elements_by_regime(point: _robust_newton.KKTPoint):
+    for regime in (robust_kkt.REGULAR, robust_kkt.SINGULAR):
+        elements = torch.nonzero(point.regime == regime)[:, 0]
+        if len(elements):
+            yield regime, elements
+
+
+def _packed_cotangent(K_bar, W_bar, lam_bar, z, n, m, regime) -> torch.Tensor:
+    """The cotangent of z from those of K, W, lambda (W symmetric: unpack is linear, so its
+    transpose maps W_bar to packed coordinates)."""
+    expand, _ = robust_kkt._symmetric_packing(n, z.dtype, z.device)
+    t = n * (n + 1) // 2
+    z_bar = torch.zeros_like(z)
+    z_bar[:, : m * n] = K_bar.flatten(-2)
+    z_bar[:, m * n : m * n + t] = W_bar.flatten(-2) @ expand.T
+    z_bar[:, m * n + 2 * t] = lam_bar
+    return z_bar
+
+
+def _symmetric(M: torch.Tensor) -> torch.Tensor:
+    return (M + M.mT) / 2
+
+
+def _flat(tensor: torch.Tensor, batch: torch.Size, core: int) -> torch.Tensor:
+    """Broadcast to the batch and flatten the batch into one dimension."""
+    shape = tensor.shape[tensor.ndim - core :]
+    return tensor.expand(*batch, *shape).reshape(-1, *shape)
+
+
+def _positions(batch: torch.Size, flat_indices: torch.Tensor):
+    """positions(i) for `robust_sdp`: where element i of a subset sits in the caller's batch."""
+
+    def where(i: int) -> str:
+        if len(batch) == 0:
+            return ""
+        index = np.unravel_index(int(flat_indices[i]), tuple(batch))
+        return f" at batch index {tuple(int(j) for j in index)}"
+
+    return where
+
+
+def robust_lqr(
+    A_bar, B_bar, Q, R, D, sigma, method: str = "kkt", warm_start: RobustLQRSolution | None = None
+) -> RobustLQRSolution:
+    """The LMI-Robust-LQR layer for the set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I}.
+
+    A_bar (..., n, n), B_bar (..., n, m), Q (..., n, n) > 0, R (..., m, m) > 0,
+    D (..., n+m, n+m) > 0, sigma (...) > 0, broadcast over leading batch dimensions and
+    differentiable in all of them. `method`: "kkt" (default) or "sdp" (module docstring).
+    `warm_start`: a previous solution of the same batch shape (e.g. last training iteration's);
+    Newton starts there, where it is still admissible.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    A_bar, B_bar, n, m = _checks.system(A_bar, B_bar)
+    Q = _checks.positive_definite("Q", Q, n)
+    R = _checks.positive_definite("R", R, m)
+    D = _checks.positive_definite("D", D, n + m)
+    sigma = _checks.positive_scalar("sigma", sigma)
+    batch = _checks.batch_shape(
+        A_bar=(A_bar, 2), B_bar=(B_bar, 2), Q=(Q, 2), R=(R, 2), D=(D, 2), sigma=(sigma, 0)
+    )
+    mu = _flat(torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1), batch, 2)
+    D, Q, R = _flat(D, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)
+    size = len(mu)
+    if method == "sdp":
+        K, W, Xi, lam, cost = robust_sdp(mu, D, Q, R, _positions(batch, torch.arange(size)))
+        regime = torch.full((size,), SOLVED_BY_SDP, dtype=torch.int64, device=mu.device)
+        fell_back, point = torch.zeros(size, dtype=torch.bool, device=mu.device), None
+    else:
+        warm = _warm_point(warm_start, batch)
+        with torch.no_grad():
+            point = _robust_newton.solve(mu.detach(), D.detach(), Q.detach(), R.detach(), warm)
+        K, W, lam, cost = _CertifiedOptimum.apply(point, mu, D, Q, R)
+        eye = torch.eye(n, dtype=mu.dtype, device=mu.device).expand(size, n, n)
+        L = torch.cat([eye, K], dim=-2)
+        Xi = L @ W @ L.mT
+        regime = point.regime.clone()
+        fell_back = regime == SOLVED_BY_SDP
+        if bool(fell_back.any()):
+            rest = torch.nonzero(fell_back)[:, 0]
+            solved = robust_sdp(mu[rest], D[rest], Q[rest], R[rest], _positions(batch, rest))
+            K, W, Xi, lam, cost = (
+                t.index_put((rest,), s) for t, s in zip((K, W, Xi, lam, cost), solved, strict=True)
+            )
+
+    sigma2 = (sigma**2).expand(batch).reshape(-1)
+    Xi = sigma2[:, None, None] * Xi
+    lam = sigma2 * lam
+    cost = sigma2 * cost
+    W = sigma2[:, None, None] * W
+    if not (bool(torch.isfinite(Xi).all()) and bool(torch.isfinite(cost).all())):
+        raise NonFiniteError("sigma^2 times the robust solution overflows or underflows: rescale sigma")
+    return RobustLQRSolution(
+        K=K.reshape(*batch, m, n),
+        W=W.reshape(*batch, n, n),
+        Xi=Xi.reshape(*batch, n + m, n + m),
+        lam=lam.reshape(batch),
+        cost=cost.reshape(batch),
+        regime=regime.reshape(batch),
+        fell_back=fell_back.reshape(batch),
+        kkt_point=point,
+    )
+
+
+def _warm_point(warm_start: RobustLQRSolution | None, batch: torch.Size) -> _robust_newton.KKTPoint | None:
+    if warm_start is None or warm_start.kkt_point is None:
+        return None
+    if tuple(warm_start.regime.shape) != tuple(batch):
+        raise ShapeError(
+            f"warm_start has batch shape {tuple(warm_start.regime.shape)}, the problem {tuple(batch)}"
+        )
+    return warm_start.kkt_point
