@@ -110,7 +110,9 @@ class LQRParameters(nn.Module):
     def values(self) -> dict[str, torch.Tensor]:
         return {name: parameter() for name, parameter in self.parameters_by_name.items()}
 
-    def forward(self, layer: str, x0=None, horizon: int | None = None):
+    def forward(self, layer: str, x0=None, horizon: int | None = None, warm_start=None):
+        """The layer's solution at the current values; `warm_start` (robust layer only): a
+        previous `RobustLQRSolution` for Newton to start from."""
         v = self.values()
         if layer == "dare":
             return dare_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
@@ -119,7 +121,9 @@ class LQRParameters(nn.Module):
         if layer == "robust":
             if "D" not in v:
                 raise ValueError("the robust layer needs D")
-            return robust_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"])
+            return robust_lqr(
+                v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"], warm_start=warm_start
+            )
         if layer == "finite_horizon":
             if x0 is None or horizon is None:
                 raise ValueError("the finite-horizon layer needs x0 and horizon")

@@ -5,8 +5,9 @@ import pytest
 import torch
 from diffcp import cone_program
 
+from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import _clarabel_fix, _refinement, robust_lqr, sdp
-from tests.systems import eye, stable_system
+from tests.systems import eye
 
 
 def test_diffcp_1_1_9_inverts_the_psd_permutation_wrongly_from_size_4():

@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from robustlqr import errors, evaluate
+from robustlqr.experiments.problems import stable_system
 from robustlqr.implicit import stein
 from robustlqr.layers import _robust_newton, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr, sdp
-from tests.systems import F64, eye, stable_system
+from tests.systems import F64, eye
 
 A, B = stable_system(2, 1, seed=0)
 Q, R, D = eye(2), eye(1), 50.0 * eye(3)

@@ -6,8 +6,9 @@ import scipy.linalg
 import torch
 
 from robustlqr import evaluate
+from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import dare_lqr
-from tests.systems import F64, eye, random_system, spd, stable_system
+from tests.systems import F64, eye, random_system, spd
 
 
 def test_stationary_cost_matches_scipy_lyapunov():

@@ -21,10 +21,30 @@ def test_table2_reduced_run_writes_json_table_and_plots(tmp_path, capsys):
 
 
 def test_table1_prints_and_writes_every_row(capsys, tmp_path):
-    table1.main(["--repeats", "1", "--skip-defaults", "--out", str(tmp_path)])
+    table1.main(
+        [
+            "--repeats",
+            "1",
+            "--skip-defaults",
+            "--sizes",
+            "4x2",
+            "--fit-iterations",
+            "2",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     out = capsys.readouterr().out
     for row in ("dare_lqr", "lmi_lqr", "robust_lqr", "finite_horizon_lqr T=100", "lmi_lqr / dare_lqr"):
         assert f"| {row} |" in out
+    for row in (
+        "kkt, cold",
+        "kkt, warm-started",
+        "sdp",
+        "one problem, n = 4, m = 2",
+        "robust fit, 2 iterations",
+    ):
+        assert row in out
     record = json.loads((tmp_path / "table1.json").read_text())
     assert record["seconds"]["dare_lqr"]["forward_backward"] > 0
     assert (tmp_path / "table1.md").read_text().strip() in out

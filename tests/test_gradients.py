@@ -6,10 +6,11 @@ import torch
 from diffcp import cone_program
 
 from robustlqr.evaluate import stationary_cost
+from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import _clarabel_fix, _refinement, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
 from robustlqr.layers.sdp import robust_program, robust_program_inputs
 from tests.gradcheck import assert_gradients_match, directional_errors
-from tests.systems import F64, paper_setting_problem, random_system, spd, stable_system
+from tests.systems import F64, paper_setting_problem, random_system, spd
 
 TOLERANCE = 1e-4
 SIZES = [(2, 1), (3, 3), (4, 2)]

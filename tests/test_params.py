@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from robustlqr.errors import ShapeError
+from robustlqr.experiments.problems import stable_system
 from robustlqr.params import LQRParameters, PositiveDefinite, PositiveScalar
-from tests.systems import F64, eye, spd, stable_system
+from tests.systems import F64, eye, spd
 
 
 @pytest.mark.parametrize("structure", ["full", "diagonal"])

@@ -7,8 +7,9 @@ import torch
 
 from robustlqr.errors import InfeasibleError
 from robustlqr.evaluate import sampled_worst_case, stationary_cost, worst_case_bound
+from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import dare_lqr, robust_lqr
-from tests.systems import F64, eye, stable_system
+from tests.systems import F64, eye
 
 SIGMA = 0.1
 

@@ -4,8 +4,9 @@ its fallback, warm starts and the closed-form Jacobian."""
 import pytest
 import torch
 
+from robustlqr.experiments.problems import feasible_problems, stable_system
 from robustlqr.layers import _newton, _robust_newton, robust_kkt, robust_lqr
-from tests.systems import F64, eye, feasible_problems, paper_setting_problem, robust_batch, spd, stable_system
+from tests.systems import F64, eye, paper_setting_problem, robust_batch, spd
 
 COST_TOLERANCE = 1e-8
 GAIN_TOLERANCE = 1e-6
@@ -120,9 +121,26 @@ def test_a_warm_start_takes_fewer_jacobians_and_gives_the_same_answer():
     nearby = problem | {"A_bar": problem["A_bar"] * (1 + 1e-3)}
     cold = robust_lqr(**nearby, sigma=0.1)
     warm = robust_lqr(**nearby, sigma=0.1, warm_start=first)
-    assert warm.kkt_point.iterations.sum() < 0.7 * cold.kkt_point.iterations.sum()
-    assert _relative(warm.K, cold.K).max() <= 1e-10
-    assert torch.equal(warm.regime != 0, cold.regime != 0)
+    assert warm.iterations.sum() < 0.7 * cold.iterations.sum()
+    assert bool(((cold.regime != 0) <= (warm.regime != 0)).all())  # nothing certified is lost
+    both = ~warm.fell_back & ~cold.fell_back
+    assert _relative(warm.K, cold.K)[both].max() <= 1e-10
+
+
+def test_a_warm_start_from_the_sdps_answer_is_certified_in_fewer_jacobians(monkeypatch):
+    """Elements the SDP solved (here all: Newton given no iterations) restart Newton next time
+    from the SDP's answer, with the duals fitted to it."""
+    problem = robust_batch(16, seed=11)
+    with monkeypatch.context() as patch:
+        patch.setattr(_robust_newton, "MAX_ITERATIONS", {1: 0, 2: 0})
+        first = robust_lqr(**problem, sigma=0.1)
+    assert bool(first.fell_back.all())
+    cold = robust_lqr(**problem, sigma=0.1)
+    warm = robust_lqr(**problem, sigma=0.1, warm_start=first)
+    assert int((~warm.fell_back).sum()) >= int((~cold.fell_back).sum())
+    assert warm.iterations.sum() < 0.7 * cold.iterations.sum()
+    both = ~warm.fell_back & ~cold.fell_back
+    assert _relative(warm.K, cold.K)[both].max() <= 1e-10
 
 
 def test_a_warm_start_of_another_batch_shape_is_refused():
@@ -131,17 +149,39 @@ def test_a_warm_start_of_another_batch_shape_is_refused():
         robust_lqr(**robust_batch(3, seed=9), sigma=0.1, warm_start=first)
 
 
+def _forward_mode_jacobian(z, theta, regime):
+    """dF/dz by torch's forward-mode differentiation of robust_kkt.residual, one unit tangent of z
+    at a time: the reference the closed forms are checked against."""
+    columns = [
+        torch.func.jvp(
+            lambda point: robust_kkt.residual(point, *theta, regime), (z,), (tangent.expand_as(z),)
+        )[1]
+        for tangent in torch.eye(z.shape[-1], dtype=z.dtype)
+    ]
+    return torch.stack(columns, dim=-1)
+
+
+def _point_near_the_start(theta, regime):
+    z = _robust_newton.nominal_start(*theta)
+    if regime == robust_kkt.SINGULAR:
+        z = _robust_newton.switch_to_singular(z, *theta)
+    return z + 1e-2 * torch.randn(z.shape, dtype=F64, generator=torch.Generator().manual_seed(regime))
+
+
+@pytest.mark.parametrize("regime", [1, 2])
 @pytest.mark.parametrize("n,m", [(3, 3), (4, 2), (2, 1)])
-def test_the_closed_form_jacobian_equals_forward_mode_differentiation(n, m):
+def test_the_closed_form_jacobians_equal_forward_mode_differentiation(n, m, regime):
     problem = robust_batch(8, seed=10 * n + m, n=n, m=m)
     mu = torch.cat([problem["A_bar"], problem["B_bar"]], -1)
     theta = (mu, problem["D"], problem["Q"].contiguous(), problem["R"].contiguous())
-    z = _robust_newton.nominal_start(*theta)
-    z = z + 1e-2 * torch.randn(z.shape, dtype=F64, generator=torch.Generator().manual_seed(0))
-    F, J = robust_kkt.regular_jacobian(z, *theta)
-    F_ad, J_ad = _newton.forward_mode_jacobian(_robust_newton.RESIDUALS[1])(z, *theta)
-    assert torch.allclose(F, F_ad, rtol=1e-12, atol=1e-12)
-    assert ((J - J_ad).abs().amax((-2, -1)) <= 1e-11 * J_ad.abs().amax((-2, -1))).all()
+    z = _point_near_the_start(theta, regime)
+    reference = _forward_mode_jacobian(z, theta, regime)
+    closed_forms = [robust_kkt.residual_and_jacobian(z, *theta, regime)]
+    if regime == robust_kkt.REGULAR:
+        closed_forms.append(robust_kkt.regular_jacobian(z, *theta))
+    for F, J in closed_forms:
+        assert torch.allclose(F, robust_kkt.residual(z, *theta, regime), rtol=1e-12, atol=1e-12)
+        assert ((J - reference).abs().amax((-2, -1)) <= 1e-11 * reference.abs().amax((-2, -1))).all()
 
 
 @pytest.mark.parametrize("regime", [1, 2])

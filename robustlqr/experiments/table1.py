@@ -1,7 +1,9 @@
-"""The paper's Table 1 for this code: seconds per batch of 128 random problems, n = m = 3.
+"""The paper's Table 1 for this code: seconds per batch of 128 random problems, n = m = 3; then
+the robust layer's two methods on the paper's Table 2 setting, on single larger problems and in
+a whole fit.
 
-    rlqr experiment table1 [--repeats 5] [--skip-defaults]
-    python -m robustlqr.experiments.table1 [--repeats 5] [--skip-defaults]
+    rlqr experiment table1 [--repeats 5] [--skip-defaults] [--sizes 10x5,20x10,20x20]
+    python -m robustlqr.experiments.table1 ...
 
 Forward = the layer's output without gradients (inference); forward+backward = the output with
 gradients enabled, then backward of a scalar that uses every output. Every row runs in this one
@@ -12,6 +14,13 @@ Baselines side by side:
   gradients (tests/test_gradients.py): what the chosen settings are measured against;
 - mpc.pytorch (locuslab/mpc.pytorch, unconstrained LQR, lqr_iter=1) at T = 10 / 50 / 100 when
   MPC_PYTORCH_DIR names a checkout of it (its PyPI package does not install).
+
+The robust layer's section (forward+backward of K, W and the bound, against dare_lqr on the same
+problems): method="kkt" cold and warm-started (from the solution before a step that scales A by
+1 + 1e-3, as a training step would move it) and method="sdp", on a batch of 128 feasible draws
+of the Table 2 setting (spectral radius 0.8, Q = R = I, D diagonal in [8, 20]); one feasible
+draw of the same kind per size in --sizes; and a robust fit of --fit-iterations iterations on
+demonstrations of a random 10-state, 5-input system, wall-clock seconds.
 """
 
 import argparse
@@ -30,11 +39,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
-from robustlqr.layers.sdp import robust_program, robust_program_inputs
+from robustlqr.experiments import problems as robust_problems  # noqa: E402
+from robustlqr.experiments.systems import expert_demonstrations, random_system  # noqa: E402
+from robustlqr.imitation import FitSpec, fit  # noqa: E402
+from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr  # noqa: E402
+from robustlqr.layers.sdp import robust_program, robust_program_inputs  # noqa: E402
 
 BATCH, N, M = 128, 3, 3
 HORIZONS = (10, 50, 100)
+WARM_STEP = 1e-3
 F64 = torch.float64
 
 
@@ -117,6 +130,74 @@ def mpc_pytorch_row(horizon):
     return row
 
 
+def _robust_fwd_bwd(problem: dict, **options):
+    """A closure: forward+backward of robust_lqr on `problem` (gradients to A_bar and D); returns
+    the solution."""
+
+    def run():
+        A, D = problem["A_bar"].clone().requires_grad_(), problem["D"].clone().requires_grad_()
+        s = robust_lqr(A, problem["B_bar"], problem["Q"], problem["R"], D, 0.1, **options)
+        (s.K.sum() + s.W.sum() + s.cost.sum()).backward()
+        return s
+
+    return run
+
+
+def _dare_fwd_bwd(problem: dict):
+    def run():
+        A = problem["A_bar"].clone().requires_grad_()
+        s = dare_lqr(A, problem["B_bar"], problem["Q"], problem["R"], 0.1)
+        (s.K.sum() + s.cost.sum()).backward()
+
+    return run
+
+
+def _counts(solution) -> str:
+    regime = solution.regime
+    return f"{int((regime == 1).sum())} / {int((regime == 2).sum())} / {int(solution.fell_back.sum())}"
+
+
+def robust_rows(repeats: int, sizes: list[tuple[int, int]], fit_iterations: int) -> tuple[list[str], dict]:
+    """The robust layer's section: markdown rows and the record for table1.json."""
+    rows, record = [], {}
+    batch = robust_problems.robust_batch(BATCH, seed=0)
+    stepped = batch | {"A_bar": batch["A_bar"] * (1 + WARM_STEP)}
+    before = robust_lqr(**batch, sigma=0.1)
+    dare = seconds(_dare_fwd_bwd(stepped), repeats)
+    runs = {
+        "kkt, cold": _robust_fwd_bwd(stepped),
+        "kkt, warm-started": _robust_fwd_bwd(stepped, warm_start=before),
+        "sdp": _robust_fwd_bwd(stepped, method="sdp"),
+    }
+    for name, run in runs.items():
+        spent = seconds(run, repeats)
+        solution = run()
+        counts = _counts(solution) if name != "sdp" else "-"
+        rows.append(
+            f"| batch of {BATCH}, n = m = 3, D in [8, 20] | {name} | {spent:.4f} | {spent / dare:.1f} "
+            f"| {counts} |"
+        )
+        record[f"batch {BATCH} {name}"] = {"seconds": spent, "dare_seconds": dare, "regimes": counts}
+    for n, m in sizes:
+        problem = {k: v[0] for k, v in robust_problems.robust_batch(1, seed=1, n=n, m=m).items()}
+        dare = seconds(_dare_fwd_bwd(problem), repeats)
+        run = _robust_fwd_bwd(problem)
+        spent = seconds(run, repeats)
+        counts = _counts(run())
+        rows.append(f"| one problem, n = {n}, m = {m} | kkt | {spent:.4f} | {spent / dare:.1f} | {counts} |")
+        record[f"n={n} m={m} kkt"] = {"seconds": spent, "dare_seconds": dare, "regimes": counts}
+    demonstrations = expert_demonstrations(random_system(10, 5))
+    start = time.perf_counter()
+    result = fit(FitSpec(layer="robust", iterations=fit_iterations), demonstrations)
+    elapsed = time.perf_counter() - start
+    rows.append(f"| robust fit, {fit_iterations} iterations, n = 10, m = 5 | kkt | {elapsed:.2f} | - | - |")
+    record[f"fit {fit_iterations} iterations n=10 m=5"] = {
+        "seconds": elapsed,
+        "final_K_norm": float(result.K.norm()),
+    }
+    return rows, record
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -134,7 +215,12 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-defaults", action="store_true", help="skip the slow cvxpylayers-defaults row")
     parser.add_argument("--out", type=Path, help="also write table1.json, table1.md and table1.png here")
+    parser.add_argument(
+        "--sizes", default="10x5,20x10,20x20", help="single robust problems, n x m, comma-separated"
+    )
+    parser.add_argument("--fit-iterations", type=int, default=200)
     args = parser.parse_args(argv)
+    sizes = [tuple(int(v) for v in size.split("x")) for size in args.sizes.split(",") if size]
     data = problems()
     rows: dict[str, tuple[float, float]] = {}
 
@@ -174,13 +260,23 @@ def main(argv=None) -> None:
     lines += [f"| {name} | {forward:.4f} | {both:.4f} |" for name, (forward, both) in rows.items()]
     lines += ["", "| ratio (forward+backward) | value |", "|---|---:|"]
     lines += [f"| {name} | {value:.1f} |" for name, value in ratios.items()]
+    robust, robust_record = robust_rows(args.repeats, sizes, args.fit_iterations)
+    lines += [
+        "",
+        "The robust layer, forward+backward (regimes: elements in regime 1 / regime 2 / solved by the SDP)",
+        "",
+        "| problems | method | seconds | / dare_lqr | regimes |",
+        "|---|---|---:|---:|---|",
+        *robust,
+    ]
     markdown = "\n".join(lines)
     print(markdown)
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         record = {"machine": machine(), "date": str(date.today()), "batch": BATCH, "n": N, "m": M}
         record |= {"seconds": {name: {"forward": f, "forward_backward": b} for name, (f, b) in rows.items()}}
-        (args.out / "table1.json").write_text(json.dumps(record | {"ratios": ratios}, indent=1))
+        record |= {"ratios": ratios, "robust": robust_record}
+        (args.out / "table1.json").write_text(json.dumps(record, indent=1))
         (args.out / "table1.md").write_text(markdown + "\n")
         plot(rows, args.out / "table1.png")
 

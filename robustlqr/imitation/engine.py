@@ -274,16 +274,22 @@ def _optimizer(spec: FitSpec, parameters) -> torch.optim.Optimizer:
 
 
 class _Objective:
-    """Gains from the module's current parameters, and the loss on a batch."""
+    """Gains from the module's current parameters, and the loss on a batch. The robust layer
+    starts from its previous solution: parameters move little per step, so Newton needs a few
+    iterations instead of a cold start."""
 
     def __init__(self, spec: FitSpec, module: LQRParameters, longest: int):
         self.spec, self.module = spec, module
         self.horizon = spec.horizon or longest
+        self._last_robust = None
 
     def gains(self) -> torch.Tensor:
         if self.spec.layer == "finite_horizon":
             n = self.module.values()["A_bar"].shape[0]
             return self.module("finite_horizon", x0=torch.zeros(n, dtype=F64), horizon=self.horizon).K
+        if self.spec.layer == "robust":
+            self._last_robust = self.module("robust", warm_start=self._last_robust)
+            return self._last_robust.K
         return self.module(self.spec.layer).K
 
     def gain(self) -> torch.Tensor:

@@ -3,7 +3,13 @@ changes regime, what is accepted.
 
 Per batch element, in order, until one attempt is certified:
 
-1. Warm start (when given): the previous solution's unknowns in its regime.
+1. Warm start (when given): the previous solution's unknowns in its regime. A previous element
+   the SDP solved starts from the SDP's answer, its duals fitted (`start_from_solution`). At
+   most WARM_ITERATIONS (8) Jacobians; an element whose warm start fails goes to the SDP
+   without the cold attempts below: from a start that close, Newton fails on problems whose
+   conditioning defeats it (measured: a cart-pole recorded in millimetres and degrees, D's
+   eigenvalues spanning 8 decades, took 29 iterations from the SDP's own answer), and the
+   cold attempts would only add their cost to the SDP's.
 2. Regime 1 from the nominal start: the nominal LQR gain K and cost-to-go P, W = (1 + lambda) x
    the nominal closed loop's stationary covariance under unit noise, and lambda the larger of
    the scale at which the gap's terms balance, trace(P) = trace(P mu Xi D^-1 Xi mu^T) / lambda^2,
@@ -11,15 +17,18 @@ Per batch element, in order, until one attempt is certified:
    lambda D - Xi > 0 (doubled until it is). Damped Newton keeps W > 0 and lambda D - Xi > 0.
    Measured: a start on the boundary's side (the balance scale alone) lost a third of the
    paper-setting problems to iterates that hug the boundary.
-3. Regime 2 from where regime 1 stopped at the boundary lambda D - Xi ~ singular (its full step
-   cut by that boundary twice in a row, lambda_min / lambda_max < 1e-2): v the eigenvector of
+3. Regime 2 where regime 1 ended near the boundary (1 - lambda_max(D^-1 Xi) / lambda < 1e-2,
+   e.g. its full step cut by that boundary twice in a row): v the eigenvector of
    lambda_min(lambda D - Xi), scaled so v^T D v = 1, x = (D v)[:n]; K, W, lambda kept; the dual
-   unknowns (P, p, tau) from the dual equations, which are linear in them (least squares). Then
-   Newton on the regime-2 system.
-4. Steps 2 and 3 again from a start ten times the lambda margin, for what is left: problems
-   near the edge of feasibility (bound several times the nominal cost) converge from there.
+   unknowns (P, p, tau) fitted to the dual equations, which are affine in them (least squares).
+   Then Newton on the regime-2 system.
 
-Elements no attempt certifies are left to the caller (the SDP fallback).
+4. Steps 2 and 3 again from a start ten times the lambda margin, for what is left: problems
+   near the edge of feasibility (bound several times the nominal cost) converge from there
+   more often (measured: without it, 4 of 16 problems with n = 2, m = 1 fell back, with it 0).
+
+Elements no attempt certifies within the iteration budgets are left to the caller (the SDP
+fallback).
 """
 
 from dataclasses import dataclass
@@ -33,22 +42,30 @@ from robustlqr.layers.dare import dare_lqr
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
 NEWTON_TOLERANCE = 1e-11
-MAX_ITERATIONS = {REGULAR: 20, SINGULAR: 20}
+MAX_ITERATIONS = {REGULAR: 15, SINGULAR: 10}
+WARM_ITERATIONS = 8
 BOUNDARY_RATIO = 1e-2
 MAX_LAMBDA_DOUBLINGS = 60
 START_MARGINS = (3.0, 10.0)
 
 
 @dataclass
-class KKTPoint:
-    """Certified optima of the unit-noise program, per batch element: the packed unknowns of the
-    element's regime (`robust_kkt.pack`), the regime (0 where not certified) and the LU factors of
-    the system's Jacobian there (for the implicit-function backward pass)."""
+class Start:
+    """Where Newton starts, per batch element: packed unknowns (`robust_kkt.pack`) in a regime
+    (0: no start, the element starts cold)."""
 
-    z: dict[int, torch.Tensor]  # regime -> (B, size(regime)); rows of other regimes are zero
+    z: dict[int, torch.Tensor]  # regime -> (B, size(regime)); rows of other regimes are unused
     regime: torch.Tensor  # (B,) int64: REGULAR, SINGULAR or 0
+
+
+@dataclass
+class KKTPoint(Start):
+    """Certified optima of the unit-noise program (regime 0 where none was certified), with the
+    LU factors of the system's Jacobian there (for the implicit-function backward pass) and the
+    number of Jacobians each element took."""
+
     lu: dict[int, tuple[torch.Tensor, torch.Tensor]]
-    iterations: torch.Tensor  # (B,) Jacobians computed
+    iterations: torch.Tensor  # (B,) int64
 
 
 def _cholesky_ok(matrix: torch.Tensor) -> torch.Tensor:
@@ -76,8 +93,14 @@ def _set_block(z, D, n, m) -> torch.Tensor:
 
 
 def _near_singular(z, mu, D, Q, R) -> torch.Tensor:
-    eigenvalues = torch.linalg.eigvalsh(_set_block(z, D, Q.shape[-1], R.shape[-1]))
-    return eigenvalues[:, 0] < BOUNDARY_RATIO * eigenvalues[:, -1]
+    """lambda D - Xi close to singular, measured in D's metric (1 - lambda_max(D^-1 Xi) / lambda
+    below BOUNDARY_RATIO), so that the units of the data do not matter."""
+    n, m = Q.shape[-1], R.shape[-1]
+    u = robust_kkt.unpack(z, n, m, REGULAR)
+    L = torch.cat([torch.eye(n, dtype=z.dtype, device=z.device).expand(len(z), n, n), u.K], dim=-2)
+    D_half_inverse = torch.linalg.inv(torch.linalg.cholesky(D))
+    whitened = D_half_inverse @ L @ u.W @ L.mT @ D_half_inverse.mT
+    return 1 - torch.linalg.eigvalsh(whitened)[:, -1] / u.lam < BOUNDARY_RATIO
 
 
 def nominal_start(mu, D, Q, R, margin: float = START_MARGINS[0]) -> torch.Tensor | None:
@@ -124,21 +147,48 @@ def switch_to_singular(z_regular, mu, D, Q, R) -> torch.Tensor:
     x = (D @ v[..., None])[..., :n, 0]
     zeros = torch.zeros_like(x)
     start = robust_kkt.Unknowns(u.K, u.W, torch.zeros_like(u.P), u.lam, x, zeros, zeros[..., 0])
-    z = robust_kkt.pack(start)
-    F, J = JACOBIANS[SINGULAR](z, mu, D, Q, R)
-    t = n * (n + 1) // 2
-    dual_rows = torch.cat([torch.arange(m * n + t), torch.tensor([m * n + 2 * t])]).to(z.device)
-    dual_columns = torch.cat(
-        [
-            torch.arange(m * n + t, m * n + 2 * t),
-            torch.arange(m * n + 2 * t + 1 + n, m * n + 2 * t + 2 + 2 * n),
-        ]
-    ).to(z.device)
-    A = J[:, dual_rows][:, :, dual_columns]
-    solution = -(torch.linalg.pinv(A) @ F[:, dual_rows, None])[..., 0]
+    return with_fitted_duals(robust_kkt.pack(start), mu, D, Q, R, SINGULAR)
+
+
+def with_fitted_duals(z, mu, D, Q, R, regime: int) -> torch.Tensor:
+    """z with its dual unknowns (P; and p, tau in regime 2) replaced by the least-squares
+    solution of the dual equations (S L = 0 and the gap), which are affine in them given the
+    primal unknowns (K, W, lambda; x)."""
+    n, m = Q.shape[-1], R.shape[-1]
+    mn, t = m * n, n * (n + 1) // 2
+    dual_rows = torch.cat([torch.arange(mn + t), torch.tensor([mn + 2 * t])]).to(z.device)
+    dual_columns = torch.arange(mn + t, mn + 2 * t)
+    if regime == SINGULAR:
+        dual_columns = torch.cat([dual_columns, torch.arange(mn + 2 * t + 1 + n, mn + 2 * t + 2 + 2 * n)])
+    dual_columns = dual_columns.to(z.device)
     z = z.clone()
-    z[:, dual_columns] = solution
+    z[:, dual_columns] = 0.0
+    F, J = JACOBIANS[regime](z, mu, D, Q, R)
+    A = J[:, dual_rows][:, :, dual_columns]
+    z[:, dual_columns] = -(torch.linalg.pinv(A) @ F[:, dual_rows, None])[..., 0]
     return z
+
+
+def start_from_solution(K, W, lam, mu, D, Q, R) -> Start:
+    """A start at a solution found otherwise (the SDP's, unit noise): regime 2 where lambda D - Xi
+    is near singular there, regime 1 elsewhere; duals fitted (`with_fitted_duals`)."""
+    n, m = Q.shape[-1], R.shape[-1]
+    z = robust_kkt.pack(robust_kkt.Unknowns(K, W, torch.zeros_like(W), lam))
+    regime = torch.full((len(z),), REGULAR, dtype=torch.int64, device=z.device)
+    near = _near_singular(z, mu, D, Q, R)
+    starts = {REGULAR: torch.zeros_like(z), SINGULAR: z.new_zeros(len(z), robust_kkt.size(n, m, SINGULAR))}
+    if bool((~near).any()):
+        starts[REGULAR][~near] = with_fitted_duals(z[~near], mu[~near], D[~near], Q[~near], R[~near], REGULAR)
+    if bool(near.any()):
+        starts[SINGULAR][near] = switch_to_singular(z[near], mu[near], D[near], Q[near], R[near])
+        regime[near] = SINGULAR
+    return Start(starts, regime)
+
+
+def restart(point: Start, start: Start, elements: torch.Tensor) -> Start:
+    """`point` with the given elements' starts replaced by `start` (of those elements)."""
+    z = {r: point.z[r].index_put((elements,), start.z[r]) for r in (REGULAR, SINGULAR)}
+    return Start(z, point.regime.index_put((elements,), start.regime))
 
 
 def _regular_residual(z, mu, D, Q, R):
@@ -150,14 +200,17 @@ def _singular_residual(z, mu, D, Q, R):
 
 
 RESIDUALS = {REGULAR: _regular_residual, SINGULAR: _singular_residual}
-JACOBIANS = {
-    REGULAR: robust_kkt.regular_jacobian,
-    SINGULAR: _newton.forward_mode_jacobian(_singular_residual),
-}
+
+
+def _singular_jacobian(z, mu, D, Q, R):
+    return robust_kkt.residual_and_jacobian(z, mu, D, Q, R, SINGULAR)
+
+
+JACOBIANS = {REGULAR: robust_kkt.regular_jacobian, SINGULAR: _singular_jacobian}
 ADMISSIBLE = {REGULAR: _regular_admissible, SINGULAR: _singular_admissible}
 
 
-def solve(mu, D, Q, R, warm: KKTPoint | None = None) -> KKTPoint:
+def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
     """Certified optima where the attempts of the module docstring find them."""
     batch, n, m = len(mu), Q.shape[-1], R.shape[-1]
     theta = (mu, D, Q, R)
@@ -174,7 +227,8 @@ def solve(mu, D, Q, R, warm: KKTPoint | None = None) -> KKTPoint:
         iterations=torch.zeros(batch, dtype=torch.int64, device=mu.device),
     )
 
-    def attempt(regime: int, elements: torch.Tensor, z0: torch.Tensor, boundary=None) -> _newton.NewtonResult:
+    def attempt(regime: int, elements: torch.Tensor, z0: torch.Tensor, budget: dict[int, int]) -> None:
+        """Newton in one regime; regime-1 elements that stop at the boundary go on in regime 2."""
         th = tuple(t[elements] for t in theta)
         result = _newton.solve(
             RESIDUALS[regime],
@@ -183,8 +237,8 @@ def solve(mu, D, Q, R, warm: KKTPoint | None = None) -> KKTPoint:
             th,
             ADMISSIBLE[regime],
             tolerance=NEWTON_TOLERANCE,
-            max_iterations=MAX_ITERATIONS[regime],
-            stop_at_boundary=boundary,
+            max_iterations=budget[regime],
+            stop_at_boundary=_near_singular if regime == REGULAR else None,
         )
         point.iterations[elements] += result.iterations
         certified = result.factored & robust_kkt.certify(result.z, *th, regime)
@@ -193,28 +247,30 @@ def solve(mu, D, Q, R, warm: KKTPoint | None = None) -> KKTPoint:
         point.lu[regime][0][kept] = result.lu[certified]
         point.lu[regime][1][kept] = result.pivots[certified]
         point.regime[kept] = regime
-        return result
+        if regime == REGULAR:
+            near = ~certified & _near_singular(result.z, *th)
+            if bool(near.any()):
+                switched = switch_to_singular(result.z[near], *(t[near] for t in th))
+                attempt(SINGULAR, elements[near], switched, budget)
 
+    cold = torch.ones(batch, dtype=torch.bool, device=mu.device)
     if warm is not None:
+        warm_budget = {regime: min(WARM_ITERATIONS, limit) for regime, limit in MAX_ITERATIONS.items()}
         for regime in (REGULAR, SINGULAR):
             elements = torch.nonzero(warm.regime == regime)[:, 0]
             if len(elements):
                 z0 = warm.z[regime][elements]
                 inside = ADMISSIBLE[regime](z0, *(t[elements] for t in theta))
                 if bool(inside.any()):
-                    attempt(regime, elements[inside], z0[inside])
+                    attempt(regime, elements[inside], z0[inside], warm_budget)
+                    cold[elements[inside]] = False
 
     for margin in START_MARGINS:
-        unsolved = torch.nonzero(point.regime == 0)[:, 0]
+        unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
         if len(unsolved) == 0:
             break
-        th = tuple(t[unsolved] for t in theta)
-        z0 = nominal_start(*th, margin=margin)
+        z0 = nominal_start(*(t[unsolved] for t in theta), margin)
         if z0 is None:
             break
-        result = attempt(REGULAR, unsolved, z0, boundary=_near_singular)
-        near = (point.regime[unsolved] == 0) & _near_singular(result.z, *th)
-        if bool(near.any()):
-            elements = unsolved[near]
-            attempt(SINGULAR, elements, switch_to_singular(result.z[near], *(t[elements] for t in theta)))
+        attempt(REGULAR, unsolved, z0, MAX_ITERATIONS)
     return point

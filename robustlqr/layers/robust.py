@@ -46,7 +46,9 @@ class RobustLQRSolution:
 
     regime (...): 1 where lambda D - Xi > 0 at the optimum, 2 where it is singular, 0 where the
     SDP solved the element; fell_back (...): True where Newton's answer was not certified and
-    the SDP solved it instead. kkt_point: the solver's state, to pass as `warm_start`.
+    the SDP solved it instead. iterations (...): Newton's Jacobians per element (0 with
+    method="sdp"). restart: where Newton starts when this solution is passed as `warm_start`
+    (certified optima, and the SDP's solutions where it was used).
     """
 
     K: torch.Tensor
@@ -56,7 +58,8 @@ class RobustLQRSolution:
     cost: torch.Tensor
     regime: torch.Tensor
     fell_back: torch.Tensor
-    kkt_point: _robust_newton.KKTPoint | None = None
+    iterations: torch.Tensor
+    restart: _robust_newton.Start | None = None
 
 
 class _CertifiedOptimum(torch.autograd.Function):
@@ -174,7 +177,8 @@ def robust_lqr(
     if method == "sdp":
         K, W, Xi, lam, cost = robust_sdp(mu, D, Q, R, _positions(batch, torch.arange(size)))
         regime = torch.full((size,), SOLVED_BY_SDP, dtype=torch.int64, device=mu.device)
-        fell_back, point = torch.zeros(size, dtype=torch.bool, device=mu.device), None
+        fell_back = torch.zeros(size, dtype=torch.bool, device=mu.device)
+        iterations, restart = torch.zeros(size, dtype=torch.int64, device=mu.device), None
     else:
         warm = _warm_point(warm_start, batch)
         with torch.no_grad():
@@ -183,14 +187,20 @@ def robust_lqr(
         eye = torch.eye(n, dtype=mu.dtype, device=mu.device).expand(size, n, n)
         L = torch.cat([eye, K], dim=-2)
         Xi = L @ W @ L.mT
-        regime = point.regime.clone()
+        regime, iterations, restart = point.regime.clone(), point.iterations, point
         fell_back = regime == SOLVED_BY_SDP
         if bool(fell_back.any()):
             rest = torch.nonzero(fell_back)[:, 0]
-            solved = robust_sdp(mu[rest], D[rest], Q[rest], R[rest], _positions(batch, rest))
+            theta = (mu[rest], D[rest], Q[rest], R[rest])
+            solved = robust_sdp(*theta, _positions(batch, rest))
             K, W, Xi, lam, cost = (
                 t.index_put((rest,), s) for t, s in zip((K, W, Xi, lam, cost), solved, strict=True)
             )
+            with torch.no_grad():
+                start = _robust_newton.start_from_solution(
+                    K[rest], W[rest], lam[rest], *(t.detach() for t in theta)
+                )
+            restart = _robust_newton.restart(point, start, rest)
 
     sigma2 = (sigma**2).expand(batch).reshape(-1)
     Xi = sigma2[:, None, None] * Xi
@@ -207,15 +217,16 @@ def robust_lqr(
         cost=cost.reshape(batch),
         regime=regime.reshape(batch),
         fell_back=fell_back.reshape(batch),
-        kkt_point=point,
+        iterations=iterations.reshape(batch),
+        restart=restart,
     )
 
 
-def _warm_point(warm_start: RobustLQRSolution | None, batch: torch.Size) -> _robust_newton.KKTPoint | None:
-    if warm_start is None or warm_start.kkt_point is None:
+def _warm_point(warm_start: RobustLQRSolution | None, batch: torch.Size) -> _robust_newton.Start | None:
+    if warm_start is None or warm_start.restart is None:
         return None
     if tuple(warm_start.regime.shape) != tuple(batch):
         raise ShapeError(
             f"warm_start has batch shape {tuple(warm_start.regime.shape)}, the problem {tuple(batch)}"
         )
-    return warm_start.kkt_point
+    return warm_start.restart

@@ -337,3 +337,99 @@ def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.
         dim=-1,
     )
     return F, J
+
+
+def _unit_tangents(z: torch.Tensor, n: int, m: int, regime: int) -> Unknowns:
+    """The unknowns' tangents along every coordinate of z at once: each field gains a dimension
+    of size N = size(n, m, regime) after the batch dimension (d field / d z_j for j < N)."""
+    count = z.shape[-1]
+    basis = torch.eye(count, dtype=z.dtype, device=z.device).expand(len(z), count, count)
+    return unpack(basis, n, m, regime)
+
+
+def _left(A: torch.Tensor, dX: torch.Tensor) -> torch.Tensor:
+    """A @ dX for one primal matrix per element (B, i, j) and N tangents (B, N, j, k), as one
+    matrix product per element (the tangents side by side), not B x N small ones."""
+    return torch.einsum("bij,bnjk->bnik", A, dX)
+
+
+def _right(dX: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
+    """dX @ A for N tangents (B, N, i, j) and one primal matrix per element (B, j, k)."""
+    return torch.einsum("bnij,bjk->bnik", dX, A)
+
+
+def residual_and_jacobian(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """F = residual(z, ...) and dF/dz (B, N, N), by pushing all N unit tangents of z through the
+    residual's formulas at once (forward-mode differentiation written out: each line is the
+    product rule of the line of `derive` / `residual` it follows; d-prefixed names are tangents,
+    (B, N, ...)). A test checks it against torch's forward-mode differentiation of `residual`."""
+    n, m = Q.shape[-1], R.shape[-1]
+    u = unpack(z, n, m, regime)
+    d = derive(u, mu, D, Q, R)
+    t = _unit_tangents(z, n, m, regime)
+    L, Xi, V = d.L, d.Xi, d.V
+
+    dL = torch.nn.functional.pad(t.K, (0, 0, n, 0))
+    dL_W_Lt = _right(dL, u.W @ L.mT)
+    dXi = dL_W_Lt + dL_W_Lt.mT + _right(_left(L, t.W), L.mT)
+    dH = t.lam[..., None, None] * D[:, None] - dXi
+    if regime == REGULAR:
+        H_inverse = torch.linalg.inv(d.set_block)
+    else:
+        D_inverse = torch.linalg.inv(D)
+        x, w, v = u.x[..., None], _bmv(L, u.x)[..., None], d.v[..., None]
+        dx = t.x[..., None]
+        dw = _right(dL, x) + _left(L, dx)
+        dv = _left(D_inverse, dw)
+        dw_wt = _right(dw, w.mT)
+        dH = dH + dw_wt + dw_wt.mT
+        H_inverse = torch.linalg.inv(d.set_block + w @ w.mT)
+    dV = -_left(mu, _right(dXi, H_inverse) - _right(_left(Xi @ H_inverse, dH), H_inverse))
+    dZ12 = _right(t.P, V) + _left(u.P, dV)
+    if regime == SINGULAR:
+        p, tau = u.p[..., None], u.tau[:, None, None, None]
+        dp = t.p[..., None]
+        q = V.mT @ u.p[..., None] + u.tau[:, None, None] * v
+        dq = _right(dV.mT, p) + _left(V.mT, dp) + t.tau[..., None, None] * v[:, None] + tau * dv
+        dZ12 = dZ12 + _right(dp, v.mT) + _left(p, dv.mT)
+        dZ22 = _right(dV.mT, d.Z12) + _left(V.mT, dZ12) + _right(dv, q.mT) + _left(v, dq.mT)
+    else:
+        dZ22 = _right(dV.mT, d.Z12) + _left(V.mT, dZ12)
+    mu_dZ12 = _left(mu.mT, dZ12)
+    dS = (
+        -torch.nn.functional.pad(t.P, (0, m, 0, m))
+        + _right(_left(mu.mT, t.P), mu)
+        - mu_dZ12
+        - mu_dZ12.mT
+        + dZ22
+    )
+    dSL = _right(dS, L) + _left(d.S, dL)
+    eye = torch.eye(n, dtype=z.dtype, device=z.device)
+    d_covariance = (
+        t.W - t.lam[..., None, None] * eye + _right(-_left(mu, dXi) + _left(V, dXi) + _right(dV, Xi), mu.mT)
+    )
+    d_gap = _trace(t.P) - (D[:, None] * dZ22).sum((-2, -1))
+    rows = [
+        dSL[..., n:, :].flatten(-2),
+        pack_symmetric(_right(dL.mT, d.S @ L) + _left(L.mT, dSL)),
+        pack_symmetric(d_covariance),
+        d_gap[..., None],
+    ]
+    if regime == SINGULAR:
+        E = d.E
+        dE = _right(dL.mT, D_inverse @ L)
+        dE = dE + dE.mT
+        lam = u.lam[:, None, None, None]
+        rows += [
+            _left(mu, dw)[..., 0],
+            (
+                _right(t.W, E @ x)
+                + _left(u.W, _right(dE, x))
+                + _left(u.W @ E, dx)
+                - t.lam[..., None, None] * x[:, None]
+                - lam * dx
+            )[..., 0],
+            (2 * _left(x.mT @ E, dx) + _left(x.mT, _right(dE, x)))[..., 0],
+        ]
+    J = torch.cat(rows, dim=-1).mT  # rows were (B, N tangents, equations)
+    return residual(z, mu, D, Q, R, regime), J

@@ -3,8 +3,8 @@
 from sqlalchemy import func, select
 
 from app.models import Dataset, Fit, FitAttempt
+from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import dare_lqr
-from tests.systems import stable_system
 from worker.main import run_worker
 
 
