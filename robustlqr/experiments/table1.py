@@ -10,8 +10,8 @@ gradients enabled, then backward of a scalar that uses every output. Every row r
 process on the same batch; each time is the median of --repeats runs after a warm-up run.
 
 Baselines side by side:
-- the robust layer through cvxpylayers' default settings (SCS, lsqr derivative), which give wrong
-  gradients (tests/test_gradients.py): what the chosen settings are measured against;
+- the robust layer's SDP through cvxpylayers' default settings (SCS, lsqr derivative), which give
+  wrong gradients (tests/test_gradients.py): what the SDP method's settings are measured against;
 - mpc.pytorch (locuslab/mpc.pytorch, unconstrained LQR, lqr_iter=1) at T = 10 / 50 / 100 when
   MPC_PYTORCH_DIR names a checkout of it (its PyPI package does not install).
 
@@ -98,6 +98,11 @@ def lmi_row(A, B, Q, R, **_):
 
 def robust_row(A, B, Q, R, D, **_):
     s = robust_lqr(A, B, Q, R, D, 0.1)
+    return s.K, s.cost
+
+
+def robust_sdp_row(A, B, Q, R, D, **_):
+    s = robust_lqr(A, B, Q, R, D, 0.1, method="sdp")
     return s.K, s.cost
 
 
@@ -231,6 +236,7 @@ def main(argv=None) -> None:
     run("dare_lqr", dare_row)
     run("lmi_lqr", lmi_row)
     run("robust_lqr", robust_row)
+    run("robust_lqr, method=sdp", robust_sdp_row)
     if not args.skip_defaults:
         run("robust_lqr, cvxpylayers defaults (SCS, lsqr)", robust_defaults_row, repeats=1)
     for horizon in HORIZONS:
@@ -242,7 +248,11 @@ def main(argv=None) -> None:
             run(f"mpc.pytorch T={horizon}", mpc_pytorch_row(horizon), repeats=3)
 
     dare = rows["dare_lqr"][1]
-    ratios = {"lmi_lqr / dare_lqr": rows["lmi_lqr"][1] / dare}
+    ratios = {
+        "lmi_lqr / dare_lqr": rows["lmi_lqr"][1] / dare,
+        "robust_lqr / dare_lqr": rows["robust_lqr"][1] / dare,
+        "robust_lqr, method=sdp / dare_lqr": rows["robust_lqr, method=sdp"][1] / dare,
+    }
     for horizon in HORIZONS:
         ratios[f"finite_horizon_lqr T={horizon} / dare_lqr"] = (
             rows[f"finite_horizon_lqr T={horizon}"][1] / dare
@@ -252,8 +262,9 @@ def main(argv=None) -> None:
             ratios[f"mpc.pytorch T={horizon} / dare_lqr"] = rows[f"mpc.pytorch T={horizon}"][1] / dare
     if not args.skip_defaults:
         defaults = rows["robust_lqr, cvxpylayers defaults (SCS, lsqr)"]
-        ratios["robust_lqr defaults / chosen (forward)"] = defaults[0] / rows["robust_lqr"][0]
-        ratios["robust_lqr defaults / chosen (forward+backward)"] = defaults[1] / rows["robust_lqr"][1]
+        chosen = rows["robust_lqr, method=sdp"]
+        ratios["robust_lqr SDP, defaults / chosen settings (forward)"] = defaults[0] / chosen[0]
+        ratios["robust_lqr SDP, defaults / chosen settings (forward+backward)"] = defaults[1] / chosen[1]
 
     heading = f"Layers on a batch of {BATCH} problems, n = m = {N}; {date.today()}; {machine()}"
     lines = [heading, "", "| layer | forward (s) | forward+backward (s) |", "|---|---:|---:|"]

@@ -5,11 +5,16 @@ Per batch element, in order, until one attempt is certified:
 
 1. Warm start (when given): the previous solution's unknowns in its regime. A previous element
    the SDP solved starts from the SDP's answer, its duals fitted (`start_from_solution`). At
-   most WARM_ITERATIONS (8) Jacobians; an element whose warm start fails goes to the SDP
+   most WARM_ITERATIONS (5) Jacobians; an element whose warm start fails goes to the SDP
    without the cold attempts below: from a start that close, Newton fails on problems whose
    conditioning defeats it (measured: a cart-pole recorded in millimetres and degrees, D's
    eigenvalues spanning 8 decades, took 29 iterations from the SDP's own answer), and the
-   cold attempts would only add their cost to the SDP's.
+   cold attempts would only add their cost to the SDP's. Elements without a usable warm start
+   get the cold attempts, in a warm-started call only the first (WARM_CALL_MARGINS): in a fit
+   most such elements are steps the program cannot take (infeasible), which only the SDP can
+   tell. Measured on a cart-pole fit (200 iterations): 5 Jacobians certify as many warm
+   starts as 8 (196 of 204 calls), and a fit whose steps are mostly infeasible (the
+   millimetre cart-pole: 110 of 134 calls) spends a third less in the layer.
 2. Regime 1 from the nominal start: the nominal LQR gain K and cost-to-go P, W = (1 + lambda) x
    the nominal closed loop's stationary covariance under unit noise, and lambda the larger of
    the scale at which the gap's terms balance, trace(P) = trace(P mu Xi D^-1 Xi mu^T) / lambda^2,
@@ -43,10 +48,11 @@ from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
 NEWTON_TOLERANCE = 1e-11
 MAX_ITERATIONS = {REGULAR: 15, SINGULAR: 10}
-WARM_ITERATIONS = 8
+WARM_ITERATIONS = 5
 BOUNDARY_RATIO = 1e-2
 MAX_LAMBDA_DOUBLINGS = 60
 START_MARGINS = (3.0, 10.0)
+WARM_CALL_MARGINS = (3.0,)
 
 
 @dataclass
@@ -265,7 +271,7 @@ def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
                     attempt(regime, elements[inside], z0[inside], warm_budget)
                     cold[elements[inside]] = False
 
-    for margin in START_MARGINS:
+    for margin in START_MARGINS if warm is None else WARM_CALL_MARGINS:
         unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
         if len(unsolved) == 0:
             break

@@ -1,4 +1,4 @@
-"""The paper's SDP layers, LMI-LQR and LMI-Robust-LQR, solved and differentiated by cvxpylayers.
+"""The paper's SDP programs, LMI-LQR and LMI-Robust-LQR, solved and differentiated by cvxpylayers.
 
 Solver choice: Clarabel (an interior-point method) through diffcp, derivatives in diffcp's
 `dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`). Measured on a
@@ -29,10 +29,8 @@ robust cost; P of LMI-LQR must solve the DARE). A solution that fails is solved 
 alone to read the solver's status, which decides between `InfeasibleError` and
 `InaccurateSolutionError`.
 
-sigma is factored out of the robust program, exactly: Xi and lambda scale with sigma^2 and K
-does not depend on sigma, so the SDP is solved for sigma = 1, K is read off that solution, and
-Xi, lambda and the cost are scaled after (dK/dsigma = 0, and no conditioning loss for small
-sigma; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
+`robust_sdp` solves the robust program for sigma = 1 (the layer, `robust.robust_lqr`, scales by
+sigma^2 after): the reference for the Newton method of `robust_kkt` and its fallback.
 """
 
 import functools
