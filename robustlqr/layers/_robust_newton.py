@@ -212,6 +212,9 @@ def _singular_jacobian(z, mu, D, Q, R):
     return robust_kkt.residual_and_jacobian(z, mu, D, Q, R, SINGULAR)
 
 
+# Regime 1 by the Kronecker form: measured 14-22 ms against 25-46 ms for the written-out
+# forward mode on the paper's batch of 128 (n = m = 3), the cases the layer meets most; at
+# n = 20, m = 10 the forward mode is the faster (100 against 150-170 ms per Jacobian).
 JACOBIANS = {REGULAR: robust_kkt.regular_jacobian, SINGULAR: _singular_jacobian}
 ADMISSIBLE = {REGULAR: _regular_admissible, SINGULAR: _singular_admissible}
 
