@@ -27,7 +27,6 @@ Per batch element, in order, until one attempt is certified:
    lambda_min(lambda D - Xi), scaled so v^T D v = 1, x = (D v)[:n]; K, W, lambda kept; the dual
    unknowns (P, p, tau) fitted to the dual equations, which are affine in them (least squares).
    Then Newton on the regime-2 system.
-
 4. Steps 2 and 3 again from a start ten times the lambda margin, for what is left: problems
    near the edge of feasibility (bound several times the nominal cost) converge from there
    more often (measured: without it, 4 of 16 problems with n = 2, m = 1 fell back, with it 0).
@@ -79,11 +78,8 @@ def _cholesky_ok(matrix: torch.Tensor) -> torch.Tensor:
 
 
 def _regular_admissible(z, mu, D, Q, R) -> torch.Tensor:
-    n, m = Q.shape[-1], R.shape[-1]
-    u = robust_kkt.unpack(z, n, m, REGULAR)
-    L = torch.cat([torch.eye(n, dtype=z.dtype, device=z.device).expand(len(z), n, n), u.K], dim=-2)
-    Xi = L @ u.W @ L.mT
-    return _cholesky_ok(u.W) & _cholesky_ok(u.lam[:, None, None] * D - Xi)
+    u = robust_kkt.unpack(z, Q.shape[-1], R.shape[-1], REGULAR)
+    return _cholesky_ok(u.W) & _cholesky_ok(_set_block(z, D, Q.shape[-1], R.shape[-1]))
 
 
 def _singular_admissible(z, mu, D, Q, R) -> torch.Tensor:
@@ -92,21 +88,30 @@ def _singular_admissible(z, mu, D, Q, R) -> torch.Tensor:
     return _cholesky_ok(u.W) & (u.lam > 0)
 
 
-def _set_block(z, D, n, m) -> torch.Tensor:
+def _covariance(z, n, m) -> torch.Tensor:
+    """Xi = L W L^T of regime-1 unknowns z."""
     u = robust_kkt.unpack(z, n, m, REGULAR)
     L = torch.cat([torch.eye(n, dtype=z.dtype, device=z.device).expand(len(z), n, n), u.K], dim=-2)
-    return u.lam[:, None, None] * D - L @ u.W @ L.mT
+    return L @ u.W @ L.mT
+
+
+def _set_block(z, D, n, m) -> torch.Tensor:
+    lam = robust_kkt.unpack(z, n, m, REGULAR).lam
+    return lam[:, None, None] * D - _covariance(z, n, m)
+
+
+def _spread(Xi, D) -> torch.Tensor:
+    """lambda_max(D^-1 Xi), through D's Cholesky factor (symmetric)."""
+    D_half_inverse = torch.linalg.inv(torch.linalg.cholesky(D))
+    return torch.linalg.eigvalsh(D_half_inverse @ Xi @ D_half_inverse.mT)[:, -1]
 
 
 def _near_singular(z, mu, D, Q, R) -> torch.Tensor:
     """lambda D - Xi close to singular, measured in D's metric (1 - lambda_max(D^-1 Xi) / lambda
     below BOUNDARY_RATIO), so that the units of the data do not matter."""
     n, m = Q.shape[-1], R.shape[-1]
-    u = robust_kkt.unpack(z, n, m, REGULAR)
-    L = torch.cat([torch.eye(n, dtype=z.dtype, device=z.device).expand(len(z), n, n), u.K], dim=-2)
-    D_half_inverse = torch.linalg.inv(torch.linalg.cholesky(D))
-    whitened = D_half_inverse @ L @ u.W @ L.mT @ D_half_inverse.mT
-    return 1 - torch.linalg.eigvalsh(whitened)[:, -1] / u.lam < BOUNDARY_RATIO
+    lam = robust_kkt.unpack(z, n, m, REGULAR).lam
+    return 1 - _spread(_covariance(z, n, m), D) / lam < BOUNDARY_RATIO
 
 
 def nominal_start(mu, D, Q, R, margin: float = START_MARGINS[0]) -> torch.Tensor | None:
@@ -126,10 +131,12 @@ def nominal_start(mu, D, Q, R, margin: float = START_MARGINS[0]) -> torch.Tensor
         return None
     L = torch.cat([eye, K], dim=-2)
     Xi = L @ W @ L.mT
-    c = ((P * (mu @ Xi @ torch.linalg.solve(D, Xi @ mu.mT))).sum((-2, -1)) / _trace(P)).clamp_min(0).sqrt()
-    D_half_inverse = torch.linalg.inv(torch.linalg.cholesky(D))
-    spread = torch.linalg.eigvalsh(D_half_inverse @ Xi @ D_half_inverse.mT)[:, -1]
-    lam = torch.maximum(c, margin * spread)
+    c = (
+        ((P * (mu @ Xi @ torch.linalg.solve(D, Xi @ mu.mT))).sum((-2, -1)) / robust_kkt.trace(P))
+        .clamp_min(0)
+        .sqrt()
+    )
+    lam = torch.maximum(c, margin * _spread(Xi, D))
     W = (1 + lam)[:, None, None] * W
     for _ in range(MAX_LAMBDA_DOUBLINGS):
         inside = _cholesky_ok(lam[:, None, None] * D - L @ W @ L.mT)
@@ -137,10 +144,6 @@ def nominal_start(mu, D, Q, R, margin: float = START_MARGINS[0]) -> torch.Tensor
             break
         lam = torch.where(inside, lam, 2 * lam)
     return robust_kkt.pack(robust_kkt.Unknowns(K, W, P, lam))
-
-
-def _trace(matrix: torch.Tensor) -> torch.Tensor:
-    return matrix.diagonal(dim1=-2, dim2=-1).sum(-1)
 
 
 def switch_to_singular(z_regular, mu, D, Q, R) -> torch.Tensor:

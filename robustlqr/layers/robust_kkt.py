@@ -184,7 +184,7 @@ def residual(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
     SL = d.S @ d.L
     eye = torch.eye(n, dtype=z.dtype, device=z.device)
     covariance = u.W - (1 + u.lam)[..., None, None] * eye - mu @ d.Xi @ mu.mT + d.V @ d.Xi @ mu.mT
-    gap = _trace(u.P) - _trace(D @ d.Z22)
+    gap = trace(u.P) - trace(D @ d.Z22)
     rows = [
         SL[..., n:, :].flatten(-2),
         pack_symmetric(d.L.mT @ SL),
@@ -200,7 +200,7 @@ def residual(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
     return torch.cat(rows, dim=-1)
 
 
-def _trace(matrix: torch.Tensor) -> torch.Tensor:
+def trace(matrix: torch.Tensor) -> torch.Tensor:
     return matrix.diagonal(dim1=-2, dim2=-1).sum(-1)
 
 
@@ -232,7 +232,7 @@ def certify(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
             -2,
         )
     primal_cost = (Q * d.Xi[..., :n, :n]).sum((-2, -1)) + (R * d.Xi[..., n:, n:]).sum((-2, -1))
-    dual_cost = _trace(u.P)
+    dual_cost = trace(u.P)
     return (
         finite
         & small_residual
@@ -332,7 +332,7 @@ def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.
             SL[..., n:, :].flatten(-2),
             pack_symmetric(d.L.mT @ SL),
             pack_symmetric(covariance),
-            (_trace(u.P) - _trace(D @ d.Z22))[..., None],
+            (trace(u.P) - trace(D @ d.Z22))[..., None],
         ],
         dim=-1,
     )
@@ -408,7 +408,7 @@ def residual_and_jacobian(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[to
     d_covariance = (
         t.W - t.lam[..., None, None] * eye + _right(-_left(mu, dXi) + _left(V, dXi) + _right(dV, Xi), mu.mT)
     )
-    d_gap = _trace(t.P) - (D[:, None] * dZ22).sum((-2, -1))
+    d_gap = trace(t.P) - (D[:, None] * dZ22).sum((-2, -1))
     rows = [
         dSL[..., n:, :].flatten(-2),
         pack_symmetric(_right(dL.mT, d.S @ L) + _left(L.mT, dSL)),
