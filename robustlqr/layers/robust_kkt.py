@@ -180,9 +180,14 @@ def residual(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
     """F(z; mu, D, Q, R), one row per unknown; F == 0 at the optimum of the given regime."""
     n, m = Q.shape[-1], R.shape[-1]
     u = unpack(z, n, m, regime)
-    d = derive(u, mu, D, Q, R)
+    return _residual_of(u, derive(u, mu, D, Q, R), mu, D)
+
+
+def _residual_of(u: Unknowns, d: Derived, mu, D) -> torch.Tensor:
+    """`residual` from the unknowns and what `derive` made of them (the Jacobians share it)."""
+    n = u.K.shape[-1]
     SL = d.S @ d.L
-    eye = torch.eye(n, dtype=z.dtype, device=z.device)
+    eye = torch.eye(n, dtype=mu.dtype, device=mu.device)
     covariance = u.W - (1 + u.lam)[..., None, None] * eye - mu @ d.Xi @ mu.mT + d.V @ d.Xi @ mu.mT
     gap = trace(u.P) - trace(D @ d.Z22)
     rows = [
@@ -191,7 +196,7 @@ def residual(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
         pack_symmetric(covariance),
         gap[..., None],
     ]
-    if regime == SINGULAR:
+    if u.x is not None:
         rows += [
             _bmv(mu @ d.L, u.x),
             _bmv(u.W @ d.E, u.x) - u.lam[..., None] * u.x,
@@ -308,7 +313,6 @@ def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.
     S_dz = _plus_transpose(_kron(mu_w.mT @ u.P, eye_k) @ mu_w_dz, k)
     S_dz = S_dz + torch.nn.functional.pad(P_part, (mn + nn, 1))
 
-    SL = d.S @ d.L
     SL_dz = _kron(eye_k, d.L.mT) @ S_dz + torch.nn.functional.pad(_kron(d.S @ lower, eye_n), (0, 2 * nn + 1))
     F_K_dz = SL_dz.reshape(*batch, k, n, columns)[..., n:, :, :].reshape(*batch, mn, columns)
     LtSdL = torch.nn.functional.pad(_kron(d.L.mT @ d.S @ lower, eye_n), (0, 2 * nn + 1))
@@ -326,17 +330,7 @@ def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.
         [J[..., :mn], J[..., mn : mn + nn] @ expand.T, J[..., mn + nn : mn + 2 * nn] @ expand.T, J[..., -1:]],
         -1,
     )
-    covariance = u.W - (1 + u.lam)[..., None, None] * eye_n - mu @ d.Xi @ mu.mT + d.V @ d.Xi @ mu.mT
-    F = torch.cat(
-        [
-            SL[..., n:, :].flatten(-2),
-            pack_symmetric(d.L.mT @ SL),
-            pack_symmetric(covariance),
-            (trace(u.P) - trace(D @ d.Z22))[..., None],
-        ],
-        dim=-1,
-    )
-    return F, J
+    return _residual_of(u, d, mu, D), J
 
 
 def _unit_tangents(z: torch.Tensor, n: int, m: int, regime: int) -> Unknowns:
@@ -432,4 +426,4 @@ def residual_and_jacobian(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[to
             (2 * _left(x.mT @ E, dx) + _left(x.mT, _right(dE, x)))[..., 0],
         ]
     J = torch.cat(rows, dim=-1).mT  # rows were (B, N tangents, equations)
-    return residual(z, mu, D, Q, R, regime), J
+    return _residual_of(u, d, mu, D), J
