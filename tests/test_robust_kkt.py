@@ -170,18 +170,15 @@ def _point_near_the_start(theta, regime):
 
 @pytest.mark.parametrize("regime", [1, 2])
 @pytest.mark.parametrize("n,m", [(3, 3), (4, 2), (2, 1)])
-def test_the_closed_form_jacobians_equal_forward_mode_differentiation(n, m, regime):
+def test_the_closed_form_jacobian_equals_forward_mode_differentiation(n, m, regime):
     problem = robust_batch(8, seed=10 * n + m, n=n, m=m)
     mu = torch.cat([problem["A_bar"], problem["B_bar"]], -1)
     theta = (mu, problem["D"], problem["Q"].contiguous(), problem["R"].contiguous())
     z = _point_near_the_start(theta, regime)
     reference = _forward_mode_jacobian(z, theta, regime)
-    closed_forms = [robust_kkt.residual_and_jacobian(z, *theta, regime)]
-    if regime == robust_kkt.REGULAR:
-        closed_forms.append(robust_kkt.regular_jacobian(z, *theta))
-    for F, J in closed_forms:
-        assert torch.allclose(F, robust_kkt.residual(z, *theta, regime), rtol=1e-12, atol=1e-12)
-        assert ((J - reference).abs().amax((-2, -1)) <= 1e-11 * reference.abs().amax((-2, -1))).all()
+    F, J = robust_kkt.jacobian(z, *theta, regime)
+    assert torch.allclose(F, robust_kkt.residual(z, *theta, regime), rtol=1e-12, atol=1e-12)
+    assert ((J - reference).abs().amax((-2, -1)) <= 1e-11 * reference.abs().amax((-2, -1))).all()
 
 
 @pytest.mark.parametrize("regime", [1, 2])

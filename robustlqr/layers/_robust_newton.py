@@ -9,32 +9,37 @@ Per batch element, in order, until one attempt is certified:
    without the cold attempts below: from a start that close, Newton fails on problems whose
    conditioning defeats it (measured: a cart-pole recorded in millimetres and degrees, D's
    eigenvalues spanning 8 decades, took 29 iterations from the SDP's own answer), and the
-   cold attempts would only add their cost to the SDP's. Elements without a usable warm start
-   get the cold attempts, in a warm-started call only the first (WARM_CALL_MARGINS): in a fit
-   most such elements are steps the program cannot take (infeasible), which only the SDP can
-   tell. Measured on a cart-pole fit (200 iterations): 5 Jacobians certify as many warm
-   starts as 8 (196 of 204 calls), and a fit whose steps are mostly infeasible (the
-   millimetre cart-pole: 110 of 134 calls) spends a third less in the layer.
+   cold attempt would only add its cost to the SDP's. Elements without a usable warm start get
+   the cold attempt. Measured on a cart-pole fit (200 iterations): 5 Jacobians certify as many
+   warm starts as 8 (196 of 204 calls). The warm start's LU factors (of the Jacobian at the
+   previous optimum) serve Newton's first steps as chord steps (`_newton`): in a fit, about
+   1.25 Jacobians per call instead of 4. An element that fell back in SDP_STREAK (2)
+   consecutive calls goes to the SDP directly, Newton probing again every PROBE_PERIOD (8)-th
+   call: on data that defeat Newton every time (the millimetre cart-pole above: no call
+   certified in a 40-iteration fit) the attempts only doubled the layer's cost.
 2. Regime 1 from the nominal start: the nominal LQR gain K and cost-to-go P, W = (1 + lambda) x
    the nominal closed loop's stationary covariance under unit noise, and lambda the larger of
    the scale at which the gap's terms balance, trace(P) = trace(P mu Xi D^-1 Xi mu^T) / lambda^2,
-   and a margin (3) times lambda_max(D^-1 Xi) so that the start is well inside
+   and a margin (5) times lambda_max(D^-1 Xi) so that the start is well inside
    lambda D - Xi > 0 (doubled until it is). Damped Newton keeps W > 0 and lambda D - Xi > 0.
    Measured: a start on the boundary's side (the balance scale alone) lost a third of the
-   paper-setting problems to iterates that hug the boundary.
+   paper-setting problems to iterates that hug the boundary; on the 232 problems of the SDP
+   comparison a margin of 3 certified 223, 5 certified 228 (with 3% more Jacobians), 10
+   certified 227 (13% more).
 3. Regime 2 where regime 1 ended near the boundary (1 - lambda_max(D^-1 Xi) / lambda < 1e-2,
    e.g. its full step cut by that boundary twice in a row): v the eigenvector of
    lambda_min(lambda D - Xi), scaled so v^T D v = 1, x = (D v)[:n]; K, W, lambda kept; the dual
    unknowns (P, p, tau) fitted to the dual equations, which are affine in them (least squares).
    Then Newton on the regime-2 system.
-4. Steps 2 and 3 again from a start ten times the lambda margin, for what is left: problems
-   near the edge of feasibility (bound several times the nominal cost) converge from there
-   more often (measured: without it, 4 of 16 problems with n = 2, m = 1 fell back, with it 0).
 
 Elements no attempt certifies within the iteration budgets are left to the caller (the SDP
-fallback).
+fallback). A second cold attempt from a start ten times the lambda margin certified some of
+them (problems near the edge of feasibility), but it cost more than the SDP does for them
+(measured on the paper's batch of 128: 0.45 s for 5 elements, 2 certified; the SDP takes
+0.1 s for 5), so there is none.
 """
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -50,42 +55,59 @@ MAX_ITERATIONS = {REGULAR: 15, SINGULAR: 10}
 WARM_ITERATIONS = 5
 BOUNDARY_RATIO = 1e-2
 MAX_LAMBDA_DOUBLINGS = 60
-START_MARGINS = (3.0, 10.0)
-WARM_CALL_MARGINS = (3.0,)
+START_MARGIN = 5.0
+SDP_STREAK = 2
+"""An element that fell back in this many consecutive calls goes to the SDP without Newton..."""
+PROBE_PERIOD = 8
+"""... except in every PROBE_PERIOD-th call, to see whether Newton works again."""
 
 
 @dataclass
 class Start:
     """Where Newton starts, per batch element: packed unknowns (`robust_kkt.pack`) in a regime
-    (0: no start, the element starts cold)."""
+    (0: no start, the element starts cold), and, where `factored`, the LU factors of the
+    system's Jacobian there (for chord steps; at a certified optimum, for the backward pass)."""
 
     z: dict[int, torch.Tensor]  # regime -> (B, size(regime)); rows of other regimes are unused
     regime: torch.Tensor  # (B,) int64: REGULAR, SINGULAR or 0
+    lu: dict[int, tuple[torch.Tensor, torch.Tensor]]  # regime -> (lu, pivots)
+    factored: torch.Tensor  # (B,) bool
+    fallbacks: torch.Tensor  # (B,) int64: consecutive earlier calls that fell back to the SDP
 
 
 @dataclass
 class KKTPoint(Start):
     """Certified optima of the unit-noise program (regime 0 where none was certified), with the
-    LU factors of the system's Jacobian there (for the implicit-function backward pass) and the
     number of Jacobians each element took."""
 
-    lu: dict[int, tuple[torch.Tensor, torch.Tensor]]
     iterations: torch.Tensor  # (B,) int64
+
+
+def _no_factors(batch: int, n: int, m: int, like: torch.Tensor) -> tuple[dict, torch.Tensor]:
+    lu = {
+        r: (
+            _newton.factor_buffer(batch, robust_kkt.size(n, m, r), like),
+            torch.zeros(batch, robust_kkt.size(n, m, r), dtype=torch.int32, device=like.device),
+        )
+        for r in (REGULAR, SINGULAR)
+    }
+    return lu, torch.zeros(batch, dtype=torch.bool, device=like.device)
 
 
 def _cholesky_ok(matrix: torch.Tensor) -> torch.Tensor:
     return torch.linalg.cholesky_ex(matrix)[1] == 0
 
 
-def _regular_admissible(z, mu, D, Q, R) -> torch.Tensor:
-    u = robust_kkt.unpack(z, Q.shape[-1], R.shape[-1], REGULAR)
-    return _cholesky_ok(u.W) & _cholesky_ok(_set_block(z, D, Q.shape[-1], R.shape[-1]))
+def _regular_residual(z, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+    """F, and whether z is where regime-1 Newton keeps its iterates: W > 0, lambda D - Xi > 0."""
+    F, u, d = robust_kkt.residual_parts(z, mu, D, Q, R, REGULAR)
+    return F, _cholesky_ok(u.W) & _cholesky_ok(d.set_block)
 
 
-def _singular_admissible(z, mu, D, Q, R) -> torch.Tensor:
-    n, m = Q.shape[-1], R.shape[-1]
-    u = robust_kkt.unpack(z, n, m, SINGULAR)
-    return _cholesky_ok(u.W) & (u.lam > 0)
+def _singular_residual(z, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+    """F, and whether z is where regime-2 Newton keeps its iterates: W > 0, lambda > 0."""
+    F, u, _ = robust_kkt.residual_parts(z, mu, D, Q, R, SINGULAR)
+    return F, _cholesky_ok(u.W) & (u.lam > 0)
 
 
 def _covariance(z, n, m) -> torch.Tensor:
@@ -114,7 +136,7 @@ def _near_singular(z, mu, D, Q, R) -> torch.Tensor:
     return 1 - _spread(_covariance(z, n, m), D) / lam < BOUNDARY_RATIO
 
 
-def nominal_start(mu, D, Q, R, margin: float = START_MARGINS[0]) -> torch.Tensor | None:
+def nominal_start(mu, D, Q, R, margin: float = START_MARGIN) -> torch.Tensor | None:
     """Regime-1 unknowns at the nominal start (module docstring); None where the nominal LQR
     problem itself cannot be solved (the caller falls back)."""
     n = Q.shape[-1]
@@ -172,7 +194,7 @@ def with_fitted_duals(z, mu, D, Q, R, regime: int) -> torch.Tensor:
     dual_columns = dual_columns.to(z.device)
     z = z.clone()
     z[:, dual_columns] = 0.0
-    F, J = JACOBIANS[regime](z, mu, D, Q, R)
+    F, J = robust_kkt.jacobian(z, mu, D, Q, R, regime)
     A = J[:, dual_rows][:, :, dual_columns]
     z[:, dual_columns] = -(torch.linalg.pinv(A) @ F[:, dual_rows, None])[..., 0]
     return z
@@ -191,66 +213,51 @@ def start_from_solution(K, W, lam, mu, D, Q, R) -> Start:
     if bool(near.any()):
         starts[SINGULAR][near] = switch_to_singular(z[near], mu[near], D[near], Q[near], R[near])
         regime[near] = SINGULAR
-    return Start(starts, regime)
+    lu, factored = _no_factors(len(z), n, m, z)
+    return Start(starts, regime, lu, factored, torch.zeros_like(regime))
 
 
-def restart(point: Start, start: Start, elements: torch.Tensor) -> Start:
-    """`point` with the given elements' starts replaced by `start` (of those elements)."""
+def restart(point: Start, start: Start, elements: torch.Tensor, earlier: Start | None) -> Start:
+    """`point` with the given elements (those that fell back) restarting from `start` instead,
+    their count of consecutive fallbacks one more than in the `earlier` start (if any)."""
     z = {r: point.z[r].index_put((elements,), start.z[r]) for r in (REGULAR, SINGULAR)}
-    return Start(z, point.regime.index_put((elements,), start.regime))
-
-
-def _regular_residual(z, mu, D, Q, R):
-    return robust_kkt.residual(z, mu, D, Q, R, REGULAR)
-
-
-def _singular_residual(z, mu, D, Q, R):
-    return robust_kkt.residual(z, mu, D, Q, R, SINGULAR)
+    factored = point.factored.index_put((elements,), start.factored)
+    fallbacks = torch.zeros_like(point.regime)
+    fallbacks[elements] = 1 if earlier is None else earlier.fallbacks[elements] + 1
+    return Start(z, point.regime.index_put((elements,), start.regime), point.lu, factored, fallbacks)
 
 
 RESIDUALS = {REGULAR: _regular_residual, SINGULAR: _singular_residual}
-
-
-def _singular_jacobian(z, mu, D, Q, R):
-    return robust_kkt.residual_and_jacobian(z, mu, D, Q, R, SINGULAR)
-
-
-# Regime 1 by the Kronecker form: measured 14-22 ms against 25-46 ms for the written-out
-# forward mode on the paper's batch of 128 (n = m = 3), the cases the layer meets most; at
-# n = 20, m = 10 the forward mode is the faster (100 against 150-170 ms per Jacobian).
-JACOBIANS = {REGULAR: robust_kkt.regular_jacobian, SINGULAR: _singular_jacobian}
-ADMISSIBLE = {REGULAR: _regular_admissible, SINGULAR: _singular_admissible}
 
 
 def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
     """Certified optima where the attempts of the module docstring find them."""
     batch, n, m = len(mu), Q.shape[-1], R.shape[-1]
     theta = (mu, D, Q, R)
+    lu, factored = _no_factors(batch, n, m, mu)
     point = KKTPoint(
         z={r: mu.new_zeros(batch, robust_kkt.size(n, m, r)) for r in (REGULAR, SINGULAR)},
         regime=torch.zeros(batch, dtype=torch.int64, device=mu.device),
-        lu={
-            r: (
-                mu.new_zeros(batch, robust_kkt.size(n, m, r), robust_kkt.size(n, m, r)),
-                torch.zeros(batch, robust_kkt.size(n, m, r), dtype=torch.int32, device=mu.device),
-            )
-            for r in (REGULAR, SINGULAR)
-        },
+        lu=lu,
+        factored=factored,
+        fallbacks=torch.zeros(batch, dtype=torch.int64, device=mu.device),
         iterations=torch.zeros(batch, dtype=torch.int64, device=mu.device),
     )
 
-    def attempt(regime: int, elements: torch.Tensor, z0: torch.Tensor, budget: dict[int, int]) -> None:
+    def attempt(
+        regime: int, elements: torch.Tensor, z0: torch.Tensor, budget: dict[int, int], factors=None
+    ) -> None:
         """Newton in one regime; regime-1 elements that stop at the boundary go on in regime 2."""
         th = tuple(t[elements] for t in theta)
         result = _newton.solve(
             RESIDUALS[regime],
-            JACOBIANS[regime],
+            functools.partial(robust_kkt.jacobian, regime=regime),
             z0,
             th,
-            ADMISSIBLE[regime],
             tolerance=NEWTON_TOLERANCE,
             max_iterations=budget[regime],
             stop_at_boundary=_near_singular if regime == REGULAR else None,
+            factors=factors,
         )
         point.iterations[elements] += result.iterations
         certified = result.factored & robust_kkt.certify(result.z, *th, regime)
@@ -258,6 +265,7 @@ def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
         point.z[regime][kept] = result.z[certified]
         point.lu[regime][0][kept] = result.lu[certified]
         point.lu[regime][1][kept] = result.pivots[certified]
+        point.factored[kept] = True
         point.regime[kept] = regime
         if regime == REGULAR:
             near = ~certified & _near_singular(result.z, *th)
@@ -267,22 +275,23 @@ def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
 
     cold = torch.ones(batch, dtype=torch.bool, device=mu.device)
     if warm is not None:
+        cold &= (warm.fallbacks < SDP_STREAK) | (warm.fallbacks % PROBE_PERIOD == 0)
+        warm = Start(warm.z, torch.where(cold, warm.regime, 0), warm.lu, warm.factored, warm.fallbacks)
         warm_budget = {regime: min(WARM_ITERATIONS, limit) for regime, limit in MAX_ITERATIONS.items()}
         for regime in (REGULAR, SINGULAR):
             elements = torch.nonzero(warm.regime == regime)[:, 0]
             if len(elements):
                 z0 = warm.z[regime][elements]
-                inside = ADMISSIBLE[regime](z0, *(t[elements] for t in theta))
+                inside = RESIDUALS[regime](z0, *(t[elements] for t in theta))[1]
                 if bool(inside.any()):
-                    attempt(regime, elements[inside], z0[inside], warm_budget)
+                    kept = elements[inside]
+                    factors = (warm.lu[regime][0][kept], warm.lu[regime][1][kept], warm.factored[kept])
+                    attempt(regime, kept, z0[inside], warm_budget, factors)
                     cold[elements[inside]] = False
 
-    for margin in START_MARGINS if warm is None else WARM_CALL_MARGINS:
-        unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
-        if len(unsolved) == 0:
-            break
-        z0 = nominal_start(*(t[unsolved] for t in theta), margin)
-        if z0 is None:
-            break
-        attempt(REGULAR, unsolved, z0, MAX_ITERATIONS)
+    unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
+    if len(unsolved):
+        z0 = nominal_start(*(t[unsolved] for t in theta))
+        if z0 is not None:
+            attempt(REGULAR, unsolved, z0, MAX_ITERATIONS)
     return point

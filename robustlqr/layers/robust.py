@@ -200,7 +200,7 @@ def robust_lqr(
                 start = _robust_newton.start_from_solution(
                     K[rest], W[rest], lam[rest], *(t.detach() for t in theta)
                 )
-            restart = _robust_newton.restart(point, start, rest)
+            restart = _robust_newton.restart(point, start, rest, warm)
 
     sigma2 = (sigma**2).expand(batch).reshape(-1)
     Xi = sigma2[:, None, None] * Xi

@@ -116,11 +116,13 @@ def pack(u: Unknowns) -> torch.Tensor:
 @dataclass(frozen=True)
 class Derived:
     """What the residual, the certificate and the gradients share: L = [I; K], Xi, the block
-    lambda D - Xi, the multiplier V and the dual blocks Z_12, Z_22, S."""
+    lambda D - Xi, the inverse in V (Gamma = (lambda D - Xi)^-1 in regime 1,
+    (lambda D - Xi + u u^T)^-1 in regime 2), the multiplier V and the dual blocks Z_12, Z_22, S."""
 
     L: torch.Tensor
     Xi: torch.Tensor
     set_block: torch.Tensor
+    Gamma: torch.Tensor
     V: torch.Tensor
     Z12: torch.Tensor
     Z22: torch.Tensor
@@ -146,9 +148,11 @@ def derive(u: Unknowns, mu, D, Q, R) -> Derived:
     set_block = u.lam[..., None, None] * D - Xi
     # inv, not solve: batched forward-mode derivatives through linalg.solve were seen wrong
     # for batch elements after the first (torch 2.13, under vmap); inv has no such history.
+    # inv_ex: a line search's trial point may make the block singular; it is rejected after.
     if u.x is None:
         v = E = None
-        V = -mu @ Xi @ torch.linalg.inv(set_block)
+        Gamma = torch.linalg.inv_ex(set_block)[0]
+        V = -mu @ Xi @ Gamma
         Z12 = u.P @ V
         Z22 = V.mT @ Z12
     else:
@@ -156,7 +160,8 @@ def derive(u: Unknowns, mu, D, Q, R) -> Derived:
         E = L.mT @ D_inverse @ L
         w = _bmv(L, u.x)  # u = L x in the module docstring
         v = _bmv(D_inverse, w)
-        V = -mu @ Xi @ torch.linalg.inv(set_block + w[..., :, None] * w[..., None, :])
+        Gamma = torch.linalg.inv_ex(set_block + w[..., :, None] * w[..., None, :])[0]
+        V = -mu @ Xi @ Gamma
         pv = u.p[..., :, None] * v[..., None, :]
         Z12 = u.P @ V + pv
         Z22 = (
@@ -173,14 +178,20 @@ def derive(u: Unknowns, mu, D, Q, R) -> Derived:
         - Z12.mT @ mu
         + Z22
     )
-    return Derived(L=L, Xi=Xi, set_block=set_block, V=V, Z12=Z12, Z22=Z22, S=S, v=v, E=E)
+    return Derived(L=L, Xi=Xi, set_block=set_block, Gamma=Gamma, V=V, Z12=Z12, Z22=Z22, S=S, v=v, E=E)
 
 
 def residual(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
     """F(z; mu, D, Q, R), one row per unknown; F == 0 at the optimum of the given regime."""
+    return residual_parts(z, mu, D, Q, R, regime)[0]
+
+
+def residual_parts(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, Unknowns, Derived]:
+    """`residual`, with the unknowns and what `derive` made of them (for checks on the same point)."""
     n, m = Q.shape[-1], R.shape[-1]
     u = unpack(z, n, m, regime)
-    return _residual_of(u, derive(u, mu, D, Q, R), mu, D)
+    d = derive(u, mu, D, Q, R)
+    return _residual_of(u, d, mu, D), u, d
 
 
 def _residual_of(u: Unknowns, d: Derived, mu, D) -> torch.Tensor:
@@ -275,155 +286,282 @@ def _kron(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     return (A[..., :, None, :, None] * B[..., None, :, None, :]).reshape(*A.shape[:-2], p * r, q * s)
 
 
-def _plus_transpose(G: torch.Tensor, size: int) -> torch.Tensor:
-    """Rows of vec(Y) -> rows of vec(Y + Y^T), for G = d vec(Y) / dz with Y (size x size)."""
-    columns = G.shape[-1]
-    blocks = G.reshape(*G.shape[:-2], size, size, columns)
+@functools.cache
+def _upper_rows(n: int, device: torch.device) -> torch.Tensor:
+    """The rows of vec(Y) (n x n, row-major) that `pack_symmetric` keeps."""
+    rows, cols = torch.triu_indices(n, n, device=device)
+    return rows * n + cols
+
+
+def _packed_gradient(G: torch.Tensor) -> torch.Tensor:
+    """d <G, S> / d packed(S) for symmetric S, as a row (..., 1, n(n+1)/2)."""
+    n = G.shape[-1]
+    rows, cols = torch.triu_indices(n, n, device=G.device)
+    return (G[..., rows, cols] + (rows != cols).to(G.dtype) * G[..., cols, rows])[..., None, :]
+
+
+def _kron_symmetric(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """d vec(X S Y^T) / d packed(S) for symmetric S: the columns of kron(X, Y) for S_ij and S_ji
+    added (once on the diagonal), built from the factors' columns directly."""
+    n = X.shape[-1]
+    rows, cols = torch.triu_indices(n, n, device=X.device)
+    r, s = X.shape[-2], Y.shape[-2]
+    both = X[..., :, None, rows] * Y[..., None, :, cols]
+    both = both + (rows != cols).to(X.dtype) * X[..., :, None, cols] * Y[..., None, :, rows]
+    return both.reshape(*both.shape[:-3], r * s, len(rows))
+
+
+def _of_transpose(G: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+    """Columns d/d vec(X^T) -> columns d/d vec(X), X (rows x cols)."""
+    r = G.shape[-2]
+    return G.reshape(*G.shape[:-2], r, cols, rows).transpose(-2, -1).reshape(*G.shape[:-2], r, rows * cols)
+
+
+def _transpose_rows(G: torch.Tensor, r: int, s: int) -> torch.Tensor:
+    """Rows of vec(Y) -> rows of vec(Y^T), for G = d vec(Y) / dz with Y (r x s)."""
+    return G.reshape(*G.shape[:-2], r, s, G.shape[-1]).transpose(-3, -2).reshape(G.shape)
+
+
+def _plus_transposed_rows(G: torch.Tensor, n: int) -> torch.Tensor:
+    """Rows of vec(Y) -> rows of vec(Y + Y^T), for G = d vec(Y) / dz with Y (n x n)."""
+    blocks = G.reshape(*G.shape[:-2], n, n, G.shape[-1])
     return (blocks + blocks.transpose(-3, -2)).reshape(G.shape)
 
 
 def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
-    """F and dF/dz of the regime-1 residual, in closed form (Kronecker products of the blocks of
-    the module docstring); equal to forward-mode differentiation of `residual` (a test checks
-    this), at a fraction of its cost. Row-major vec throughout: vec(A X B^T) = kron(A, B) vec(X)."""
+    """F and dF/dz of the regime-1 residual in closed form; equal to forward-mode
+    differentiation of `residual` (a test checks this), at a cost of the Jacobian's size.
+
+    In regime 1 the residual reads, with the worst-case model mu_w = mu - V = [A_w, B_w] and its
+    closed loop A = A_w + B_w K (B = B_w below):
+    F_K = R K + B^T P A, F_P = Q + K^T R K - P + A^T P A, F_W = W - (1 + lambda) I - mu_w Xi mu^T,
+    F_l = trace(P) - trace(D V^T P V). Its differential needs d mu_w = mu_w dXi Gamma
+    + d lambda V D Gamma (Gamma = (lambda D - Xi)^-1, dXi = J2^T dK W L^T + L W dK^T J2
+    + L dW L^T), and every block below is a sum of Kronecker products of n- and m-sized
+    factors: vec(X dU Y) = kron(X, Y^T) vec(dU) (row-major vec), with
+    dA = d mu_w L = B dK W H + A W dK^T h^T + A dW H + d lambda V D Gamma L and
+    dB = d mu_w J2^T = B dK W h + A W dK^T g + A dW h + d lambda V D Gamma J2^T, where
+    H = L^T Gamma L, h = L^T Gamma J2^T, g = J2 Gamma J2^T. In dF_W, mu_w dXi Gamma Xi mu^T
+    + mu_w dXi mu^T = mu_w dXi mu_w^T, since (I + Gamma Xi) mu^T = lambda Gamma D mu^T = mu_w^T."""
     batch = z.shape[:-1]
     n, m = Q.shape[-1], R.shape[-1]
-    k = n + m
     u = unpack(z, n, m, REGULAR)
     d = derive(u, mu, D, Q, R)
-    Gamma = torch.linalg.inv(d.set_block)
+    W, P, L, Gamma = u.W, u.P, d.L, d.Gamma
     mu_w = mu - d.V
-    eye_n = torch.eye(n, dtype=z.dtype, device=z.device).expand(*batch, n, n)
-    eye_k = torch.eye(k, dtype=z.dtype, device=z.device).expand(*batch, k, k)
-    lower = torch.eye(k, dtype=z.dtype, device=z.device)[:, n:].expand(*batch, k, m)  # J2^T
-    upper = torch.eye(k, dtype=z.dtype, device=z.device)[:, :n].expand(*batch, k, n)  # J1^T
+    A, B = mu_w @ L, mu_w[..., n:]
+    I = torch.eye(n, dtype=z.dtype, device=z.device).expand(*batch, n, n)
+    Gamma_L, Gamma_2 = Gamma @ L, Gamma[..., n:]
+    H, h, g = L.mT @ Gamma_L, L.mT @ Gamma_2, Gamma_2[..., n:, :]
+    VD = d.V @ D
+    dA_dlam, dB_dlam = VD @ Gamma_L, VD @ Gamma_2
+    AW, PA, BtP = A @ W, P @ A, B.mT @ P
+    AtPA, AtPB = A.mT @ PA, PA.mT @ B
 
-    # Columns: K (m n), W (n^2, full), P (n^2, full), lambda (1); W and P are packed at the end.
-    mn, nn = m * n, n * n
-    columns = mn + 2 * nn + 1
-    LW = d.L @ u.W
-    Xi_K = _plus_transpose(_kron(lower, LW), k)
-    Xi_W = _kron(d.L, d.L)
-    Xi_dz = torch.cat([Xi_K, Xi_W, Xi_W.new_zeros(*batch, k * k, nn + 1)], dim=-1)
-    VDG = d.V @ D @ Gamma
-    lam_column = torch.zeros(columns, dtype=z.dtype, device=z.device)
-    lam_column[-1] = 1.0
-    mu_w_dz = _kron(mu_w, Gamma) @ Xi_dz + VDG.flatten(-2)[..., :, None] * lam_column
-    P_part = _kron(mu_w.mT, mu_w.mT) - _kron(upper, upper)
-    S_dz = _plus_transpose(_kron(mu_w.mT @ u.P, eye_k) @ mu_w_dz, k)
-    S_dz = S_dz + torch.nn.functional.pad(P_part, (mn + nn, 1))
+    # dF_K = dB^T P A + B^T P dA + B^T dP A + S_22 dK
+    FK_K = (
+        _kron(g, AtPA @ W)
+        + _kron(BtP @ B, H @ W)
+        + _kron(d.S[..., n:, n:], I)
+        + _of_transpose(_kron(h.mT @ W, AtPB) + _kron(BtP @ AW, h), m, n)
+    )
+    FK_W = _kron_symmetric(h.mT, AtPA) + _kron_symmetric(BtP @ A, H)
+    FK_P = _kron_symmetric(B.mT, A.mT)
+    FK_l = (dB_dlam.mT @ PA + BtP @ dA_dlam).reshape(*batch, m * n, 1)
+    # dF_P = T + T^T - dP + A^T dP A, T = dK^T (S L)[n:] + dA^T P A
+    SL_2 = (d.S @ L)[..., n:, :]
+    FP_K = _plus_transposed_rows(
+        _kron(h, AtPA @ W) + _of_transpose(_kron(H @ W, AtPB) + _kron(I, SL_2.mT), m, n), n
+    )
+    FP_W = _plus_transposed_rows(_kron_symmetric(H, AtPA), n)
+    FP_P = _kron_symmetric(A.mT, A.mT) - _kron_symmetric(I, I)
+    FP_l = _plus_transposed_rows((dA_dlam.mT @ PA).reshape(*batch, n * n, 1), n)
+    # dF_W = dW + d lambda (V D V^T - I) - (B dK W A^T + A W dK^T B^T + A dW A^T)
+    FW_K = -_plus_transposed_rows(_kron(B, AW), n)
+    FW_W = _kron_symmetric(I, I) - _kron_symmetric(A, A)
+    VDV = VD @ d.V.mT
+    FW_l = (VDV - I).reshape(*batch, n * n, 1)
+    # dF_l = trace(dP) - trace(V D V^T dP) + 2 <P V D, d mu_w>
+    PVDG = P @ VD @ Gamma
+    Fl_K = 2 * (B.mT @ PVDG @ L @ W + PVDG[..., n:].mT @ AW).reshape(*batch, 1, m * n)
+    Fl_W = _packed_gradient(2 * A.mT @ PVDG @ L)
+    Fl_P = _packed_gradient(I - VDV)
+    Fl_l = 2 * (PVDG * VD).sum((-2, -1))[..., None, None]
 
-    SL_dz = _kron(eye_k, d.L.mT) @ S_dz + torch.nn.functional.pad(_kron(d.S @ lower, eye_n), (0, 2 * nn + 1))
-    F_K_dz = SL_dz.reshape(*batch, k, n, columns)[..., n:, :, :].reshape(*batch, mn, columns)
-    LtSdL = torch.nn.functional.pad(_kron(d.L.mT @ d.S @ lower, eye_n), (0, 2 * nn + 1))
-    F_P_dz = _kron(d.L.mT, d.L.mT) @ S_dz + _plus_transpose(LtSdL, n)
-    VDV = d.V @ D @ d.V.mT
-    F_W_dz = -_kron(mu_w, mu_w) @ Xi_dz
-    F_W_dz[..., mn : mn + nn] += torch.eye(nn, dtype=z.dtype, device=z.device)
-    F_W_dz[..., -1] += (VDV - eye_n).flatten(-2)
-    F_l_dz = 2 * (u.P @ d.V @ D).flatten(-2)[..., None, :] @ mu_w_dz
-    F_l_dz[..., 0, mn + nn : mn + 2 * nn] += (eye_n - VDV).flatten(-2)
-
-    expand, upper_rows = _symmetric_packing(n, z.dtype, z.device)
-    J = torch.cat([F_K_dz, F_P_dz[..., upper_rows, :], F_W_dz[..., upper_rows, :], F_l_dz], dim=-2)
+    upper = _upper_rows(n, z.device)
     J = torch.cat(
-        [J[..., :mn], J[..., mn : mn + nn] @ expand.T, J[..., mn + nn : mn + 2 * nn] @ expand.T, J[..., -1:]],
-        -1,
+        [
+            torch.cat([FK_K, FK_W, FK_P, FK_l], -1),
+            torch.cat([FP_K, FP_W, FP_P, FP_l], -1)[..., upper, :],
+            torch.cat([FW_K, FW_W, torch.zeros_like(FW_W), FW_l], -1)[..., upper, :],
+            torch.cat([Fl_K, Fl_W, Fl_P, Fl_l], -1),
+        ],
+        -2,
     )
     return _residual_of(u, d, mu, D), J
 
 
-def _unit_tangents(z: torch.Tensor, n: int, m: int, regime: int) -> Unknowns:
-    """The unknowns' tangents along every coordinate of z at once: each field gains a dimension
-    of size N = size(n, m, regime) after the batch dimension (d field / d z_j for j < N)."""
-    count = z.shape[-1]
-    basis = torch.eye(count, dtype=z.dtype, device=z.device).expand(len(z), count, count)
-    return unpack(basis, n, m, regime)
+def singular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+    """F and dF/dz of the regime-2 residual in closed form, as `regular_jacobian` (a test checks
+    it against forward-mode differentiation of `residual`).
 
-
-def _left(A: torch.Tensor, dX: torch.Tensor) -> torch.Tensor:
-    """A @ dX for one primal matrix per element (B, i, j) and N tangents (B, N, j, k), as one
-    matrix product per element (the tangents side by side), not B x N small ones."""
-    return torch.einsum("bij,bnjk->bnik", A, dX)
-
-
-def _right(dX: torch.Tensor, A: torch.Tensor) -> torch.Tensor:
-    """dX @ A for N tangents (B, N, i, j) and one primal matrix per element (B, j, k)."""
-    return torch.einsum("bnij,bjk->bnik", dX, A)
-
-
-def residual_and_jacobian(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """F = residual(z, ...) and dF/dz (B, N, N), by pushing all N unit tangents of z through the
-    residual's formulas at once (forward-mode differentiation written out: each line is the
-    product rule of the line of `derive` / `residual` it follows; d-prefixed names are tangents,
-    (B, N, ...)). A test checks it against torch's forward-mode differentiation of `residual`."""
+    With w = L x, v = D^-1 w, l = L^T v (= E x), Gamma = (lambda D - Xi + w w^T)^-1,
+    gamma = Gamma w and mu_w = mu - V = [A_w, B_w] (A = A_w + B_w K, B = B_w below):
+    F_K = R K + B^T P A - B^T p l^T - v_2 p^T A + tau v_2 l^T (v_2 = v[n:]),
+    F_P = Q + K^T R K - P + A^T P A - A^T p l^T - l p^T A + tau l l^T,
+    F_W = W - (1 + lambda) I - mu_w Xi mu^T,
+    F_l = trace(P) - trace(D V^T P V) - 2 p^T V w - tau w^T v,
+    and the kernel rows mu w, W l - lambda x, w^T v - 1. The model's differential is
+    d mu_w = mu_w dXi Gamma + d lambda V D Gamma + V dw gamma^T + V w dw^T Gamma with
+    dw = J2^T dK x + L dx; `of_mu_w` gives d vec(Lf mu_w Rt) for the factors each row needs,
+    the vectors' differentials (dw, dv, dl' = L^T dv) are kept as explicit Jacobians (k x N).
+    """
+    batch = z.shape[:-1]
     n, m = Q.shape[-1], R.shape[-1]
-    u = unpack(z, n, m, regime)
+    k, mn, t = n + m, m * n, n * (n + 1) // 2
+    u = unpack(z, n, m, SINGULAR)
     d = derive(u, mu, D, Q, R)
-    t = _unit_tangents(z, n, m, regime)
-    L, Xi, V = d.L, d.Xi, d.V
+    W, P, L, Gamma, V = u.W, u.P, d.L, d.Gamma, d.V
+    I = torch.eye(n, dtype=z.dtype, device=z.device).expand(*batch, n, n)
+    col = lambda a: a[..., :, None]  # noqa: E731
+    row = lambda a: a[..., None, :]  # noqa: E731
+    mu_w = mu - V
+    A, B = mu_w @ L, mu_w[..., n:]
+    x, p, tau, lam = u.x, u.p, u.tau, u.lam
+    D_inverse = torch.linalg.inv(D)
+    w = _bmv(L, x)
+    v = d.v
+    v2 = v[..., n:]
+    ell = _bmv(L.mT, v)  # = E x
+    gamma = _bmv(Gamma, w)
+    Vw = _bmv(V, w)
+    VD = V @ D
 
-    dL = torch.nn.functional.pad(t.K, (0, 0, n, 0))
-    dL_W_Lt = _right(dL, u.W @ L.mT)
-    dXi = dL_W_Lt + dL_W_Lt.mT + _right(_left(L, t.W), L.mT)
-    dH = t.lam[..., None, None] * D[:, None] - dXi
-    if regime == REGULAR:
-        H_inverse = torch.linalg.inv(d.set_block)
-    else:
-        D_inverse = torch.linalg.inv(D)
-        x, w, v = u.x[..., None], _bmv(L, u.x)[..., None], d.v[..., None]
-        dx = t.x[..., None]
-        dw = _right(dL, x) + _left(L, dx)
-        dv = _left(D_inverse, dw)
-        dw_wt = _right(dw, w.mT)
-        dH = dH + dw_wt + dw_wt.mT
-        H_inverse = torch.linalg.inv(d.set_block + w @ w.mT)
-    dV = -_left(mu, _right(dXi, H_inverse) - _right(_left(Xi @ H_inverse, dH), H_inverse))
-    dZ12 = _right(t.P, V) + _left(u.P, dV)
-    if regime == SINGULAR:
-        p, tau = u.p[..., None], u.tau[:, None, None, None]
-        dp = t.p[..., None]
-        q = V.mT @ u.p[..., None] + u.tau[:, None, None] * v
-        dq = _right(dV.mT, p) + _left(V.mT, dp) + t.tau[..., None, None] * v[:, None] + tau * dv
-        dZ12 = dZ12 + _right(dp, v.mT) + _left(p, dv.mT)
-        dZ22 = _right(dV.mT, d.Z12) + _left(V.mT, dZ12) + _right(dv, q.mT) + _left(v, dq.mT)
-    else:
-        dZ22 = _right(dV.mT, d.Z12) + _left(V.mT, dZ12)
-    mu_dZ12 = _left(mu.mT, dZ12)
-    dS = (
-        -torch.nn.functional.pad(t.P, (0, m, 0, m))
-        + _right(_left(mu.mT, t.P), mu)
-        - mu_dZ12
-        - mu_dZ12.mT
-        + dZ22
+    def of_mu_w(Lf, Rt):
+        """Columns (K, W, lambda, x) of d vec(Lf d mu_w Rt) / dz."""
+        r, s = Lf.shape[-2], Rt.shape[-1]
+        GRt = Gamma @ Rt
+        K_part = (
+            _kron(Lf @ B, GRt.mT @ L @ W)
+            + _kron(Lf @ V[..., n:], row(_bmv(Rt.mT, gamma)).mT @ row(x))
+            + _of_transpose(_kron(Lf @ (A @ W + col(Vw) @ row(x)), GRt.mT[..., :, n:]), m, n)
+        )
+        W_part = _kron_symmetric(Lf @ A, GRt.mT @ L)
+        lam_part = (Lf @ VD @ GRt).reshape(*batch, r * s, 1)
+        x_part = _kron(Lf @ V @ L, col(_bmv(Rt.mT, gamma))) + _kron(col(_bmv(Lf, Vw)), GRt.mT @ L)
+        return K_part, W_part, lam_part, x_part
+
+    widths = {"K": mn, "W": t, "P": t, "lam": 1, "x": n, "p": n, "tau": 1}
+
+    def columns(rows: int, **blocks: torch.Tensor) -> torch.Tensor:
+        """(B, rows, N) from the given column blocks (by unknown), zeros for the others."""
+        return torch.cat(
+            [blocks.get(name, z.new_zeros(*batch, rows, width)) for name, width in widths.items()], -1
+        )
+
+    # dw = J2^T dK x + L dx, dv = D^-1 dw, dl' = L^T dv, dv2 = J2 dv
+    Jw_K = torch.cat(
+        [
+            z.new_zeros(*batch, n, mn),
+            _kron(torch.eye(m, dtype=z.dtype, device=z.device).expand(*batch, m, m), row(x)),
+        ],
+        -2,
     )
-    dSL = _right(dS, L) + _left(d.S, dL)
-    eye = torch.eye(n, dtype=z.dtype, device=z.device)
-    d_covariance = (
-        t.W - t.lam[..., None, None] * eye + _right(-_left(mu, dXi) + _left(V, dXi) + _right(dV, Xi), mu.mT)
+    Jw = columns(k, K=Jw_K, x=L)
+    Jv = D_inverse @ Jw
+    Jl, Jv2 = L.mT @ Jv, Jv[..., n:, :]
+    G1 = P @ A - col(p) @ row(ell)
+    G2 = B.mT @ P - col(v2) @ row(p)
+    g = tau[..., None] * ell - _bmv(A.mT, p)
+    h2 = tau[..., None] * v2 - _bmv(B.mT, p)
+
+    # F_K = (S L)[n:]: G2 dA' + dB'^T G1 + B^T dP A - B^T dp l^T - v2 dp^T A + h2 dl'^T + dv2 g^T
+    #       + dtau v2 l^T + S_22 dK
+    a = of_mu_w(G2, L)
+    b = of_mu_w(G1.mT, torch.eye(k, dtype=z.dtype, device=z.device)[:, n:].expand(*batch, k, m))
+    b = [_transpose_rows(part, n, m) for part in b]
+    FK = columns(
+        mn,
+        K=a[0] + b[0] + _kron(d.S[..., n:, n:], I),
+        W=a[1] + b[1],
+        P=_kron_symmetric(B.mT, A.mT),
+        lam=a[2] + b[2],
+        x=a[3] + b[3],
+        p=_kron(-B.mT, col(ell)) + _kron(-col(v2), A.mT),
+        tau=(col(v2) @ row(ell)).reshape(*batch, mn, 1),
     )
-    d_gap = trace(t.P) - (D[:, None] * dZ22).sum((-2, -1))
-    rows = [
-        dSL[..., n:, :].flatten(-2),
-        pack_symmetric(_right(dL.mT, d.S @ L) + _left(L.mT, dSL)),
-        pack_symmetric(d_covariance),
-        d_gap[..., None],
-    ]
-    if regime == SINGULAR:
-        E = d.E
-        dE = _right(dL.mT, D_inverse @ L)
-        dE = dE + dE.mT
-        lam = u.lam[:, None, None, None]
-        rows += [
-            _left(mu, dw)[..., 0],
-            (
-                _right(t.W, E @ x)
-                + _left(u.W, _right(dE, x))
-                + _left(u.W @ E, dx)
-                - t.lam[..., None, None] * x[:, None]
-                - lam * dx
-            )[..., 0],
-            (2 * _left(x.mT @ E, dx) + _left(x.mT, _right(dE, x)))[..., 0],
-        ]
-    J = torch.cat(rows, dim=-1).mT  # rows were (B, N tangents, equations)
+    FK = FK + (col(h2)[..., :, None, :] * Jl[..., None, :, :]).reshape(*batch, mn, -1)
+    FK = FK + (Jv2[..., :, None, :] * g[..., None, :, None]).reshape(*batch, mn, -1)
+    # F_P = L^T S L: sym(dA'^T G1 - A^T dp l^T + dl' g^T + dK^T (S L)[n:]) - dP + A^T dP A + dtau l l^T
+    c = of_mu_w(G1.mT, L)
+    c = [_transpose_rows(part, n, n) for part in c]
+    SL_2 = (d.S @ L)[..., n:, :]
+    T = columns(
+        n * n,
+        K=c[0] + _of_transpose(_kron(I, SL_2.mT), m, n),
+        W=c[1],
+        lam=c[2],
+        x=c[3],
+        p=_kron(-A.mT, col(ell)),
+    ) + (Jl[..., :, None, :] * g[..., None, :, None]).reshape(*batch, n * n, -1)
+    FP = _plus_transposed_rows(T, n) + columns(
+        n * n,
+        P=_kron_symmetric(A.mT, A.mT) - _kron_symmetric(I, I),
+        tau=(col(ell) @ row(ell)).reshape(*batch, n * n, 1),
+    )
+    # F_W = W - (1 + lambda) I - mu_w Xi mu^T
+    e = of_mu_w(I, d.Xi @ mu.mT)
+    Ab, Bb = mu @ L, mu[..., n:]
+    FW = columns(
+        n * n,
+        K=-e[0] - _kron(B, Ab @ W) - _of_transpose(_kron(A @ W, Bb), m, n),
+        W=-e[1] - _kron_symmetric(A, Ab) + _kron_symmetric(I, I),
+        lam=-e[2] - I.reshape(*batch, n * n, 1),
+        x=-e[3],
+    )
+    # gap: <I - V D V^T, dP> + 2 <P V D + p w^T, d mu_w> - 2 <V w, dp> - (2 V^T p + 2 tau v) . dw
+    #      - dtau w . v
+    N0 = P @ VD + col(p) @ row(w)
+    N0G = N0 @ Gamma
+    c_w = 2 * _bmv(V.mT, p) + 2 * tau[..., None] * v
+    gap = (
+        columns(
+            1,
+            K=2
+            * (
+                B.mT @ N0G @ L @ W
+                + N0G[..., n:].mT @ (A @ W + col(Vw) @ row(x))
+                + V[..., n:].mT @ col(_bmv(N0, gamma)) @ row(x)
+            ).reshape(*batch, 1, mn),
+            W=_packed_gradient(2 * A.mT @ N0G @ L),
+            P=_packed_gradient(I - VD @ V.mT),
+            lam=2 * (N0G * VD).sum((-2, -1))[..., None, None],
+            x=2 * row(_bmv((V @ L).mT, _bmv(N0, gamma)) + _bmv((N0G @ L).mT, Vw)),
+            p=-2 * row(Vw),
+            tau=-(w * v).sum(-1)[..., None, None],
+        )
+        - row(c_w) @ Jw
+    )
+    # F_x1 = mu w; F_x2 = W l - lambda x; F_n = w . v - 1
+    F_x1 = mu @ Jw
+    F_x2 = (
+        columns(
+            n,
+            K=_of_transpose(_kron(W, row(v2)), m, n),
+            W=_kron_symmetric(I, row(ell)),
+            lam=-col(x),
+            x=-lam[..., None, None] * I,
+        )
+        + W @ Jl
+    )
+    F_n = 2 * row(v) @ Jw
+    upper = _upper_rows(n, z.device)
+    J = torch.cat([FK, FP[..., upper, :], FW[..., upper, :], gap, F_x1, F_x2, F_n], -2)
     return _residual_of(u, d, mu, D), J
+
+
+def jacobian(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """F = residual(z, ...) and dF/dz (B, N, N) in the given regime."""
+    if regime == REGULAR:
+        return regular_jacobian(z, mu, D, Q, R)
+    return singular_jacobian(z, mu, D, Q, R)
