@@ -81,9 +81,9 @@ def _line_search(fun, z, step, reference, theta, searching, full_step_only):
             break
         trials = z[elements][None] + fractions[:, None, None] * step[elements][None]  # (J, S, N)
         flat = trials.reshape(-1, z.shape[-1])
-        th = tuple(
-            t[elements].expand(len(fractions), *t[elements].shape).reshape(-1, *t.shape[1:]) for t in theta
-        )
+        th = tuple(_rows(t, elements) for t in theta)
+        if len(fractions) > 1:
+            th = tuple(t.expand(len(fractions), *t.shape).reshape(-1, *t.shape[1:]) for t in th)
         F_trials, inside = fun(flat, *th)
         target = ((1 - 2 * SUFFICIENT_DECREASE * fractions[:, None]) * reference[elements][None]).reshape(-1)
         ok = (inside & (_merit(F_trials) <= target)).reshape(len(fractions), len(elements))
@@ -145,7 +145,7 @@ def solve(
             break
         wanting = active[needs_jacobian[active]]
         if len(wanting):
-            F[wanting], J = residual_and_jacobian(z[wanting], *(t[wanting] for t in theta))
+            F[wanting], J = residual_and_jacobian(z[wanting], *(_rows(t, wanting) for t in theta))
             lu_w, pivots_w, info = torch.linalg.lu_factor_ex(J)
             if len(wanting) == batch:  # the factors are large: no copy where all are new
                 lu, pivots = lu_w, pivots_w
@@ -156,11 +156,11 @@ def solve(
             iterations[wanting] += 1
         unknown = active[~known[active]]
         if len(unknown):
-            F[unknown], known[unknown] = fun(z[unknown], *(t[unknown] for t in theta))[0], True
+            F[unknown], known[unknown] = fun(z[unknown], *(_rows(t, unknown) for t in theta))[0], True
 
-        th = tuple(t[active] for t in theta)
+        th = tuple(_rows(t, active) for t in theta)
         za, Fa, fresh_a = z[active], F[active], fresh[active]
-        small = Fa.abs().amax(-1) <= tolerance * (1 + za.abs().amax(-1))
+        small = _small(Fa, za, tolerance)
         done = small & fresh_a
         step = _step(_rows(lu, active), _rows(pivots, active), singular[active], J, Fa, wanting, active)
         history[active] = torch.cat([history[active][:, 1:], _merit(Fa)[:, None]], dim=1)
@@ -174,7 +174,10 @@ def solve(
         F[active] = torch.where(accepted[:, None], F_new, Fa)
         known[active[done]] = False
         contracting = accepted & (fraction == 1) & (_merit(F_new) <= CHORD_CONTRACTION**2 * _merit(Fa))
-        needs_jacobian[active] = ~contracting | singular[active]
+        # A point that is already converged needs the Jacobian there (for the caller's
+        # backward pass) before it counts as done: ask for it now, not after one more pass.
+        arrived = accepted & _small(F_new, z[active], tolerance)
+        needs_jacobian[active] = ~contracting | arrived | singular[active]
         fresh[active] = False
         converged[active] = done
         cut_streak[active] = torch.where(
@@ -190,6 +193,10 @@ def solve(
                 leaving |= boundary
         active = active[~leaving]
     return NewtonResult(z, converged, at_boundary, iterations, lu, pivots, factored & ~singular)
+
+
+def _small(F: torch.Tensor, z: torch.Tensor, tolerance: float) -> torch.Tensor:
+    return F.abs().amax(-1) <= tolerance * (1 + z.abs().amax(-1))
 
 
 def _rows(tensor: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:

@@ -228,12 +228,10 @@ def min_eigenvalue_relative(matrix: torch.Tensor, index: int = 0) -> torch.Tenso
 
 def certify(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
     """True where z is certified the global optimum (module docstring); (B,) bool."""
-    n, m = Q.shape[-1], R.shape[-1]
+    n = Q.shape[-1]
     finite = torch.isfinite(z).all(-1)
     z = torch.where(finite[:, None], z, torch.zeros_like(z))
-    u = unpack(z, n, m, regime)
-    d = derive(u, mu, D, Q, R)
-    F = residual(z, mu, D, Q, R, regime)
+    F, u, d = residual_parts(z, mu, D, Q, R, regime)
     small_residual = F.abs().amax(-1) <= RESIDUAL_TOLERANCE * (1 + z.abs().amax(-1))
     tol = DEFINITENESS_TOLERANCE
     if regime == REGULAR:
