@@ -65,17 +65,16 @@ def _line_search(fun, z, step, reference, theta, searching, full_step_only):
     """Per element, the largest fraction 2^-j (j < MAX_STEP_HALVINGS; only j = 0 where
     `full_step_only`) of the step to an admissible point with sufficient decrease of |F|^2;
     (fraction, found, full step inadmissible, F there). The full step is tried first (near the
-    solution it is always taken); the other fractions, where it fails, all in one batched
-    evaluation."""
+    solution it is always taken); where it fails, 1/2 and 1/4 in one batched evaluation, then
+    the other fractions in another (a damped step mostly takes 1/2 or 1/4: evaluating all nine
+    at once cost 15% of a cold solve at n = 20, m = 10)."""
     count = len(z)
     found = torch.zeros(count, dtype=torch.bool, device=z.device)
     best = torch.zeros(count, dtype=z.dtype, device=z.device)
     F_best = torch.zeros_like(z)
     full_step_cut = torch.zeros_like(found)
-    for fractions in (
-        torch.ones(1, dtype=z.dtype, device=z.device),
-        0.5 ** torch.arange(1, MAX_STEP_HALVINGS, dtype=z.dtype, device=z.device),
-    ):
+    halvings = 0.5 ** torch.arange(MAX_STEP_HALVINGS, dtype=z.dtype, device=z.device)
+    for fractions in (halvings[:1], halvings[1:3], halvings[3:]):
         elements = torch.nonzero(searching & ~found & ~(full_step_only & (fractions[0] < 1)))[:, 0]
         if len(elements) == 0:
             break
