@@ -73,9 +73,13 @@ def test_same_spec_and_seed_give_the_same_gain(expert):
     spec = FitSpec(
         layer="dare", learn=["A_bar", "B_bar"], known=known_of(system, "Q", "R"), iterations=5, seed=7
     )
-    assert torch.equal(fit(spec, trajectories).K, fit(spec, trajectories).K)
-    other = spec.model_copy(update={"seed": 8})
-    assert not torch.equal(fit(spec, trajectories).K, fit(other, trajectories).K)
+    first, again = fit(spec, trajectories), fit(spec, trajectories)
+    assert torch.equal(first.K, again.K)
+    assert [h.train_loss for h in first.history] == [h.train_loss for h in again.history]
+    # The seed draws the validation split and the minibatches, so the training curve changes;
+    # the gain need not (here the first iteration's gain is the best under either seed).
+    other = fit(spec.model_copy(update={"seed": 8}), trajectories)
+    assert [h.train_loss for h in other.history] != [h.train_loss for h in first.history]
 
 
 def test_the_callback_stops_the_fit_within_one_iteration(expert):

@@ -1,6 +1,7 @@
 """Faults, with real processes and a real SQLite file: workers killed at random moments, the
 API killed while clients post, the database locked, graceful shutdown."""
 
+import json
 import random
 import signal
 import sqlite3
@@ -240,14 +241,29 @@ def test_sigterm_lets_the_api_finish_the_request_in_flight(tmp_path, database_ur
     steps = 20
     trajectory = {"states": [[0.1, 0.2]] * (steps + 1), "actions": [[0.0]] * steps}
     large = {"name": "large", "trajectories": [trajectory] * 10_000}  # about 2 s to validate and store
+    body = json.dumps(large).encode()
+    sending = threading.Event()
+
+    def chunks():
+        """The body in two parts; the signal is sent once the first is on the connection."""
+        yield body[: len(body) // 2]
+        sending.set()
+        time.sleep(0.2)
+        yield body[len(body) // 2 :]
+
     answer = []
     posting = threading.Thread(
         target=lambda: answer.append(
-            httpx.post(f"{base}/v1/datasets", json=large, headers=headers, timeout=120)
+            httpx.post(
+                f"{base}/v1/datasets",
+                content=chunks(),
+                headers=headers | {"Content-Type": "application/json"},
+                timeout=120,
+            )
         )
     )
     posting.start()
-    time.sleep(0.5)
+    assert sending.wait(timeout=60)
     api.send_signal(signal.SIGTERM)
     posting.join(timeout=120)
     assert answer and answer[0].status_code == 201, answer
