@@ -3,14 +3,14 @@ reusing each factorisation while it keeps contracting (chord steps).
 
 The Jacobian is the caller's (exact). A step solves with the LU factors of the latest Jacobian:
 after a fresh factorisation it is Newton's step, shortened by backtracking until the new point
-is admissible (a caller's predicate, e.g. a matrix that must stay positive definite) and lowers
+is admissible (the caller's residual says, e.g., whether a matrix stays positive definite) and lowers
 |F|^2 by a sufficient amount below the largest of its last MERIT_MEMORY values (a non-monotone
 rule: measured, it took 11 iterations where the monotone rule took 19 on a problem with
 n = 20, m = 10, and certified as many problems). While full steps cut |F| by at least
 CHORD_CONTRACTION, the next step reuses the same factors (a chord step: one residual, no
 Jacobian); a chord step that is not admissible, or does not contract enough, asks for a fresh
-Jacobian at the point reached. Near a solution forming the Jacobian costs many residuals (at
-n = 20, m = 10 one Jacobian is about twenty residuals), so the chord steps are cheap digits.
+Jacobian at the point reached. A Jacobian and its factorisation cost several residuals (at
+n = 20, m = 10 about 30 ms against 3 ms), so near a solution the chord steps are cheap digits.
 Elements leave the iteration as soon as they converge or fail, so a batch with a few hard
 elements costs the work of those few.
 
@@ -111,7 +111,8 @@ def solve(
     """Damped Newton from z0 on fun(z, *theta) = 0, batched over the first dimension, forming at
     most `max_iterations` Jacobians per element; residual_and_jacobian(z, *theta) -> (F, dF/dz).
 
-    admissible(z, *theta) -> (B,) bool: the region the iterates must stay in (z0 must be in it).
+    fun(z, *theta) -> (F, inside): the residual and, per element, whether z is in the region the
+    iterates must stay in (z0 must be in it).
     stop_at_boundary(z, *theta) -> (B,) bool, optional: asked after two fresh Newton steps in a
     row whose full step left the admissible region; where True, the element stops there (for a
     caller that continues on another system).
