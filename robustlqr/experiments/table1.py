@@ -7,7 +7,8 @@ a whole fit.
 
 Forward = the layer's output without gradients (inference); forward+backward = the output with
 gradients enabled, then backward of a scalar that uses every output. Every row runs in this one
-process on the same batch; each time is the median of --repeats runs after a warm-up run.
+process on the same batch; each time is the median of --repeats runs after a warm-up run. In the
+robust layer's section each row and its dare_lqr baseline are timed in alternation.
 
 Baselines side by side:
 - the robust layer's SDP through cvxpylayers' default settings (SCS, lsqr derivative), which give
@@ -70,6 +71,20 @@ def seconds(run, repeats: int) -> float:
         run()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def paired_seconds(run, baseline, repeats: int) -> tuple[float, float]:
+    """Medians of `run` and `baseline` timed in alternation, each pair back to back: this
+    machine's speed drifts (dare_lqr's batch measured 3 ms after a busy second and 8-15 ms after
+    an idle one), and alternating lets the drift hit both alike."""
+    run(), baseline()
+    times: tuple[list[float], list[float]] = ([], [])
+    for _ in range(repeats):
+        for callable_, spent in ((baseline, times[1]), (run, times[0])):
+            start = time.perf_counter()
+            callable_()
+            spent.append(time.perf_counter() - start)
+    return statistics.median(times[0]), statistics.median(times[1])
 
 
 def measure(layer, data, repeats: int) -> tuple[float, float]:
@@ -168,14 +183,13 @@ def robust_rows(repeats: int, sizes: list[tuple[int, int]], fit_iterations: int)
     batch = robust_problems.robust_batch(BATCH, seed=0)
     stepped = batch | {"A_bar": batch["A_bar"] * (1 + WARM_STEP)}
     before = robust_lqr(**batch, sigma=0.1)
-    dare = seconds(_dare_fwd_bwd(stepped), repeats)
     runs = {
         "kkt, cold": _robust_fwd_bwd(stepped),
         "kkt, warm-started": _robust_fwd_bwd(stepped, warm_start=before),
         "sdp": _robust_fwd_bwd(stepped, method="sdp"),
     }
     for name, run in runs.items():
-        spent = seconds(run, repeats)
+        spent, dare = paired_seconds(run, _dare_fwd_bwd(stepped), repeats)
         solution = run()
         counts = _counts(solution) if name != "sdp" else "-"
         rows.append(
@@ -185,9 +199,8 @@ def robust_rows(repeats: int, sizes: list[tuple[int, int]], fit_iterations: int)
         record[f"batch {BATCH} {name}"] = {"seconds": spent, "dare_seconds": dare, "regimes": counts}
     for n, m in sizes:
         problem = {k: v[0] for k, v in robust_problems.robust_batch(1, seed=1, n=n, m=m).items()}
-        dare = seconds(_dare_fwd_bwd(problem), repeats)
         run = _robust_fwd_bwd(problem)
-        spent = seconds(run, repeats)
+        spent, dare = paired_seconds(run, _dare_fwd_bwd(problem), repeats)
         counts = _counts(run())
         rows.append(f"| one problem, n = {n}, m = {m} | kkt | {spent:.4f} | {spent / dare:.1f} | {counts} |")
         record[f"n={n} m={m} kkt"] = {"seconds": spent, "dare_seconds": dare, "regimes": counts}
