@@ -584,13 +584,7 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - queued
-            - running
-            - succeeded
-            - failed
-            - cancelled
-            type: string
+          - $ref: '#/components/schemas/FitState'
           - type: 'null'
           title: State
       - name: layer
@@ -2190,8 +2184,7 @@ components:
           type: string
           title: Id
         state:
-          type: string
-          title: State
+          $ref: '#/components/schemas/FitState'
         layer:
           type: string
           title: Layer
@@ -2252,6 +2245,17 @@ components:
       - started_at
       - finished_at
       title: FitOut
+    FitState:
+      type: string
+      enum:
+      - queued
+      - running
+      - succeeded
+      - failed
+      - cancelled
+      title: FitState
+      description: 'A fit''s state: queued, running (queued again if its worker stops),
+        succeeded, failed, cancelled.'
     GroundTruth:
       properties:
         A_bar:

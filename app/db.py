@@ -8,6 +8,8 @@ from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.core.config import Settings
+
 
 def make_engine(url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5) -> Engine:
     """`busy_timeout_seconds`: how long a statement waits for SQLite's write lock before the
@@ -48,6 +50,10 @@ class Database:
         # thread wakes as soon as the turn is free; in SQLite's busy handler, which polls with
         # sleeps growing to 100 ms, 30 threads at once left some waiting past the busy timeout.
         self._writer_turn = threading.Lock() if url.startswith("sqlite") else None
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> "Database":
+        return cls(settings.database_url, settings.database_busy_timeout_seconds, settings.database_pool_size)
 
     @contextmanager
     def session(self) -> Iterator[Session]:

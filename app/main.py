@@ -1,4 +1,7 @@
-"""The FastAPI application."""
+"""The FastAPI application: as tests build it (`create_app`), as `rlqr serve` runs it in each
+process (`served_app`), and its OpenAPI document (`openapi_yaml`)."""
+
+import gc
 
 from fastapi import Depends, FastAPI
 
@@ -8,6 +11,7 @@ from app.api.limits import BodySizeLimit, RequestRate
 from app.api.request_log import RequestLog
 from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
+from app.core.logging import configure as configure_logging
 from app.db import Database
 
 
@@ -17,9 +21,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         title="rlqr", version="0.1.0", description="Learn robust linear controllers from demonstrations."
     )
     app.state.settings = settings
-    app.state.database = database or Database(
-        settings.database_url, settings.database_busy_timeout_seconds, settings.database_pool_size
-    )
+    app.state.database = database or Database.from_settings(settings)
     app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
@@ -32,3 +34,23 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         )
     app.include_router(dashboard.router)
     return app
+
+
+def served_app():
+    """The app as `rlqr serve` runs it in each of its processes (settings from the environment)."""
+    configure_logging()
+    app = create_app()
+    # What start-up built (some 300,000 objects: torch, SQLAlchemy, FastAPI, the app) lives as
+    # long as the process. Frozen, the garbage collector no longer walks it: a full collection
+    # took 150 ms here, a pause that every request in flight waited through (the p99 under load).
+    gc.collect()
+    gc.freeze()
+    return app
+
+
+def openapi_yaml() -> str:
+    """The API's OpenAPI document as YAML (what openapi.yaml at the repository root holds)."""
+    import yaml
+
+    app = create_app(Settings(database_url="sqlite://"))
+    return yaml.safe_dump(app.openapi(), sort_keys=False, allow_unicode=True)

@@ -2,14 +2,26 @@
 
 import uuid
 from datetime import UTC, datetime
-from typing import Literal, get_args
+from enum import StrEnum
 
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text, TypeDecorator
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-FitState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-FIT_STATES = get_args(FitState)
-TERMINAL_STATES = ("succeeded", "failed", "cancelled")
+
+class FitState(StrEnum):
+    """A fit's state: queued, running (queued again if its worker stops), succeeded, failed, cancelled."""
+
+    # Every change from one state to another is made in app/queue.py.
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+ACTIVE_STATES = (FitState.QUEUED, FitState.RUNNING)
+TERMINAL_STATES = (FitState.SUCCEEDED, FitState.FAILED, FitState.CANCELLED)
 
 
 def now() -> datetime:
@@ -118,7 +130,7 @@ class Fit(Base):
     batch_id: Mapped[str | None] = mapped_column(ForeignKey("batches.id", ondelete="CASCADE"), index=True)
     spec: Mapped[dict] = mapped_column(JSON)
     layer: Mapped[str] = mapped_column(String(20))
-    state: Mapped[str] = mapped_column(String(12), default="queued")
+    state: Mapped[str] = mapped_column(String(12), default=FitState.QUEUED)
     priority: Mapped[int] = mapped_column(Integer, default=0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     max_attempts: Mapped[int] = mapped_column(Integer, default=3)

@@ -5,6 +5,7 @@ from typing import Annotated, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.models import FitState
 from robustlqr.imitation import FitSpec
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
@@ -72,7 +73,7 @@ class Progress(BaseModel):
 
 class FitOut(BaseModel):
     id: str
-    state: str
+    state: FitState
     layer: str
     dataset_id: str
     batch_id: str | None

@@ -41,7 +41,7 @@ def running_service(database_url: str | None, workers: int, api_processes: int =
         url = database_url or f"sqlite:///{directory / 'rlqr.db'}"
         environment = os.environ | {"RLQR_DATABASE_URL": url} | {k: str(v) for k, v in settings.items()}
         port, key_file = free_port(), directory / "key"
-        command = [sys.executable, "-m", "app.cli"]
+        command = [sys.executable, "-m", "cli"]
         processes = []
 
         def start(name: str, *arguments) -> subprocess.Popen:

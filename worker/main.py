@@ -18,7 +18,8 @@ from sqlalchemy.exc import OperationalError
 from app import queue
 from app.core.config import Settings
 from app.db import Database
-from app.models import Dataset, DatasetTrajectory, Fit
+from app.models import Dataset, DatasetTrajectory, Fit, FitState
+from app.queue import AttemptOutcome, Verdict
 from robustlqr.imitation import FitSpec, Trajectory, UncertainSystem, fit
 
 log = logging.getLogger("rlqr.worker")
@@ -89,12 +90,13 @@ def retrying(operation, stopping: threading.Event, what: str):
 def run_one(
     database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
 ) -> str:
-    """Run one claimed fit to its end; returns the state it ended in, "released" (the worker is
-    stopping: the fit goes back to the queue at once) or "lost" (no longer this worker's)."""
+    """Run one claimed fit to its end; returns, for the log, the state it ended in, "released"
+    (the worker is stopping: the fit goes back to the queue at once) or "lost" (no longer this
+    worker's)."""
     spec, trajectories, system = load(database, fit_id)
     pending: list[dict] = []
     last_report = [time.monotonic()]
-    verdict = ["continue"]
+    verdict = [Verdict.CONTINUE]
 
     def callback(report) -> bool:
         pending.append(
@@ -115,9 +117,9 @@ def run_one(
             except OperationalError as error:  # kept for the next report; the fit goes on
                 log.warning("fit %s: progress not saved (%s)", fit_id, error.orig)
             last_report[0] = time.monotonic()
-        return verdict[0] != "continue" or stopping.is_set()
+        return verdict[0] != Verdict.CONTINUE or stopping.is_set()
 
-    def end(state: str, **outcome) -> bool:
+    def end(state: FitState, **outcome) -> bool:
         def write():
             with database.session() as session:
                 return queue.finish(session, fit_id, worker_id, state, metrics=pending, **outcome)
@@ -128,13 +130,13 @@ def run_one(
         result = fit(spec, trajectories, ground_truth=system, callback=callback)
     except Exception as error:  # the fit's failure, recorded for the user; the worker goes on
         log.warning("fit %s failed: %s", fit_id, error)
-        end("failed", error=str(error))
-        return "failed"
-    if verdict[0] == "lost":
-        return "lost"
-    if verdict[0] == "cancel":
-        end("cancelled")
-        return "cancelled"
+        end(FitState.FAILED, error=str(error))
+        return FitState.FAILED
+    if verdict[0] == Verdict.LOST:
+        return Verdict.LOST
+    if verdict[0] == Verdict.CANCEL:
+        end(FitState.CANCELLED)
+        return FitState.CANCELLED
     if stopping.is_set() and result.iterations < spec.iterations:
 
         def release():
@@ -142,7 +144,7 @@ def run_one(
                 return queue.release(session, fit_id, worker_id)
 
         retrying(release, stopping, f"fit {fit_id}")
-        return "released"
+        return AttemptOutcome.RELEASED
     stored = {
         "K": result.K.tolist(),
         "parameters": {k: v.tolist() for k, v in result.parameters.items()},
@@ -153,13 +155,13 @@ def run_one(
         "warnings": result.warnings,
         "diagnostics": _json_finite(result.diagnostics()),
     }
-    return "succeeded" if end("succeeded", result=stored) else "lost"
+    return FitState.SUCCEEDED if end(FitState.SUCCEEDED, result=stored) else Verdict.LOST
 
 
 def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False) -> None:
     """Claim and run fits until SIGTERM / SIGINT (or, with once, until the queue is empty). On
     SIGTERM a running fit stops within one iteration and goes back to the queue."""
-    database = Database(settings.database_url, settings.database_busy_timeout_seconds)
+    database = Database.from_settings(settings)
     worker_id = worker_name()
     stopping = threading.Event()
     signal.signal(signal.SIGTERM, lambda _signal, _frame: stopping.set())

@@ -70,7 +70,7 @@ def get_session(request: Request) -> Iterator[Session]:
 
 
 # Dependencies that do no I/O are `async def`: FastAPI runs them on the event loop.
-async def get_settings(request: Request) -> Settings:
+async def request_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
@@ -99,13 +99,4 @@ async def checked_parameters(request: Request) -> None:
 
 CallerDep = Annotated[Caller, Depends(current_caller)]
 SessionDep = Annotated[Session, Depends(get_session)]
-SettingsDep = Annotated[Settings, Depends(get_settings)]
-
-
-def owned(session: Session, tenant: Tenant, model, object_id: str, label: str, field: str | None = None):
-    """The tenant's object of this id; another tenant's, or none, is a 404 alike. `field` names
-    the body field the id came from, if it did not come from the path."""
-    found = session.get(model, object_id)
-    if found is None or found.tenant_id != tenant.id:
-        raise Problem(404, "Not found", f"no {label} {object_id}", field)
-    return found
+SettingsDep = Annotated[Settings, Depends(request_settings)]

@@ -6,12 +6,9 @@ import math
 import time
 
 import limits
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session
 
 from app.api.problems import PROBLEM_JSON, Problem
-from app.core.config import Settings
-from app.models import Fit, Tenant
+from app.models import Tenant
 
 
 class BodySizeLimit:
@@ -83,17 +80,3 @@ class RequestRate:
             f"more than {self.rate} for this tenant",
             headers={"Retry-After": str(wait)},
         )
-
-
-def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, adding: int) -> None:
-    """Refuse fits beyond the tenant's cap on fits queued or running at once."""
-    active = session.scalar(
-        select(func.count()).where(Fit.tenant_id == tenant.id, Fit.state.in_(("queued", "running")))
-    )
-    cap = settings.max_active_fits_per_tenant
-    if active + adding > cap:
-        detail = (
-            f"{active} fits are queued or running and {adding} more would pass this tenant's cap of {cap}"
-        )
-        retry = {"Retry-After": str(settings.queue_full_retry_after_seconds)}
-        raise Problem(429, "Too many queued fits", detail, headers=retry)

@@ -12,6 +12,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from app.db import DatabaseBusyError
+from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError, ServiceError
 from robustlqr.errors import RobustLQRError
 
 PROBLEM_JSON = "application/problem+json"
@@ -49,6 +50,9 @@ PROBLEM_STATUSES = {
 PROBLEM_RESPONSES = {
     status: {"model": ProblemDetail, "description": text} for status, text in PROBLEM_STATUSES.items()
 }
+
+
+SERVICE_ERROR_STATUSES = {InvalidError: 422, NotFoundError: 404, ConflictError: 409, QueueFullError: 429}
 
 
 class Problem(Exception):  # noqa: N818 (RFC 9457 calls it a problem)
@@ -108,6 +112,15 @@ def install(app: FastAPI) -> None:
         return problem_response(
             error.status, error.title, error.detail, error.errors, request.url.path, error.headers
         )
+
+    @app.exception_handler(ServiceError)
+    async def _refused(request: Request, error: ServiceError):
+        errors = [{"field": error.field, "message": error.detail}] if error.field is not None else []
+        headers = None
+        if isinstance(error, QueueFullError):
+            headers = {"Retry-After": str(error.retry_after_seconds)}
+        status = SERVICE_ERROR_STATUSES[type(error)]
+        return problem_response(status, error.title, error.detail, errors, request.url.path, headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, error: RequestValidationError):

@@ -138,7 +138,7 @@ def service(tmp_path, database_url):
     port = free_port()
     environment = os.environ | {"RLQR_DATABASE_URL": database_url}
     key_file = tmp_path / "key"
-    command = [sys.executable, "-m", "app.cli"]
+    command = [sys.executable, "-m", "cli"]
     api = subprocess.Popen(
         [*command, "serve", "--port", str(port), "--key-file", str(key_file)], env=environment, cwd=tmp_path
     )

@@ -16,7 +16,7 @@ def start_worker(
         | environment
     )
     return subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "worker"], env=environment, stdout=log, stderr=subprocess.STDOUT
+        [sys.executable, "-m", "cli", "worker"], env=environment, stdout=log, stderr=subprocess.STDOUT
     )
 
 

@@ -100,7 +100,7 @@ def test_the_cli_prints_a_fits_warnings_and_fails_on_a_failed_fit(service, exper
     infeasible = {"D": [[0.01 if i == j else 0.0 for j in range(3)] for i in range(3)]}
     failed = _finished(service, {"dataset_id": dataset, "init": infeasible, "iterations": 2})
     key = service.headers["Authorization"].removeprefix("Bearer ")
-    command = [sys.executable, "-m", "app.cli", "fit", "watch", "--url", str(service.base_url), "--key", key]
+    command = [sys.executable, "-m", "cli", "fit", "watch", "--url", str(service.base_url), "--key", key]
 
     shown = subprocess.run([*command, warned], capture_output=True, text=True, timeout=60)
     assert shown.returncode == 0 and shown.stdout.strip() == "succeeded"

@@ -92,7 +92,7 @@ def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, 
     key_file = tmp_path / "key"
     port = free_port()
     base = f"http://127.0.0.1:{port}"
-    command = [sys.executable, "-m", "app.cli", "--database-url", url, "serve", "--port", str(port)]
+    command = [sys.executable, "-m", "cli", "--database-url", url, "serve", "--port", str(port)]
 
     def start_api() -> subprocess.Popen:
         api = subprocess.Popen(
@@ -234,7 +234,7 @@ def test_sigterm_releases_the_running_fit_at_once(client, alice, settings, datab
 def test_sigterm_lets_the_api_finish_the_request_in_flight(tmp_path, database_url):
     port, key_file = free_port(), tmp_path / "key"
     base = f"http://127.0.0.1:{port}"
-    command = [sys.executable, "-m", "app.cli", "--database-url", database_url, "serve", "--port", str(port)]
+    command = [sys.executable, "-m", "cli", "--database-url", database_url, "serve", "--port", str(port)]
     api = subprocess.Popen([*command, "--key-file", str(key_file)], stderr=subprocess.DEVNULL)
     wait_for(lambda: _up(base) and key_file.exists(), 60, "the API")
     headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}

@@ -13,7 +13,7 @@ from tests.service.processes import start_worker, stop, wait_for
 def test_api_and_worker_log_json_lines_with_request_ids_and_no_keys(tmp_path, settings, expert_payload):
     port, key_file, log_path = free_port(), tmp_path / "key", tmp_path / "api.log"
     base = f"http://127.0.0.1:{port}"
-    command = [sys.executable, "-m", "app.cli", "--database-url", settings.database_url, "serve"]
+    command = [sys.executable, "-m", "cli", "--database-url", settings.database_url, "serve"]
     with open(log_path, "w") as log:
         api = subprocess.Popen([*command, "--port", str(port), "--key-file", str(key_file)], stderr=log)
     worker_log_path = tmp_path / "worker.log"

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from app.cli import openapi_yaml
+from app.main import openapi_yaml
 
 
 def test_openapi_yaml_is_current():

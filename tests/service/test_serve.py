@@ -3,7 +3,7 @@
 import gc
 import logging
 
-from app.cli import served_app
+from app.main import served_app
 
 
 def test_the_served_app_leaves_its_start_up_objects_out_of_garbage_collection():

@@ -13,9 +13,9 @@ from sqlalchemy import delete, select
 
 from app.api.deps import SessionDep
 from app.api.problems import Problem
-from app.api.routes.fits import loss_plot
 from app.core.security import digest, tenant_for_key
-from app.models import FIT_STATES, Batch, DashboardSession, Fit, FitMetric, FitResult, Tenant, now
+from app.models import Batch, DashboardSession, Fit, FitResult, Tenant, now
+from app.services import batches, fits
 
 router = APIRouter(include_in_schema=False)
 templates = Jinja2Templates(directory=Path(__file__).parents[2] / "templates")
@@ -69,16 +69,16 @@ def home(request: Request, session: SessionDep, token: SessionCookie = None):
     tenant = _tenant(session, token)
     if tenant is None:
         return _page(request, "login.html", title="sign in", tenant=None)
-    fits = session.scalars(
+    recent_fits = session.scalars(
         select(Fit).where(Fit.tenant_id == tenant.id).order_by(Fit.created_at.desc()).limit(100)
     ).all()
-    batches = []
+    recent_batches = []
     for batch in session.scalars(
         select(Batch).where(Batch.tenant_id == tenant.id).order_by(Batch.created_at.desc()).limit(20)
     ):
-        states = session.scalars(select(Fit.state).where(Fit.batch_id == batch.id)).all()
-        batches.append((batch, {state: states.count(state) for state in FIT_STATES}))
-    return _page(request, "fits.html", title="fits", tenant=tenant, fits=fits, batches=batches)
+        states = session.scalars(select(Fit.state).where(Fit.batch_id == batch.id))
+        recent_batches.append((batch, batches.state_counts(states)))
+    return _page(request, "fits.html", title="fits", tenant=tenant, fits=recent_fits, batches=recent_batches)
 
 
 @router.post("/login")
@@ -122,10 +122,7 @@ def _owned_fit(session, token, fit_id) -> tuple[Tenant, Fit]:
     tenant = _tenant(session, token)
     if tenant is None:
         raise Problem(401, "Unauthorized", "sign in first")
-    fit = session.get(Fit, fit_id)
-    if fit is None or fit.tenant_id != tenant.id:
-        raise Problem(404, "Not found", f"no fit {fit_id}")
-    return tenant, fit
+    return tenant, fits.owned_fit(session, tenant, fit_id)
 
 
 @router.get("/fits/{fit_id}", response_class=HTMLResponse)
@@ -141,7 +138,5 @@ def fit_page(fit_id: str, request: Request, session: SessionDep, token: SessionC
 @router.get("/fits/{fit_id}/plot.png")
 def fit_page_plot(fit_id: str, session: SessionDep, token: SessionCookie = None):
     _, fit = _owned_fit(session, token, fit_id)
-    rows = session.scalars(
-        select(FitMetric).where(FitMetric.fit_id == fit_id).order_by(FitMetric.iteration)
-    ).all()
-    return Response(loss_plot(fit, rows), media_type="image/png", headers=SECURITY_HEADERS)
+    plot = fits.loss_plot(fit, fits.metrics(session, fit_id))
+    return Response(plot, media_type="image/png", headers=SECURITY_HEADERS)

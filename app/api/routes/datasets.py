@@ -6,54 +6,14 @@ from fastapi import APIRouter, File, Form, Header, Query, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
-from sqlalchemy import delete, select
 
-from app.api import idempotency, pagination, uploads, validation
-from app.api.deps import CallerDep, SettingsDep, owned
-from app.models import Dataset, DatasetTrajectory
+from app.api import idempotency, pagination
+from app.api.deps import CallerDep, SettingsDep
+from app.api.responses import dataset_out
 from app.schemas import NO_NUL, DatasetCreate, DatasetOut, Page, TrajectoryIn
+from app.services import datasets, uploads
 
 router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
-
-
-def dataset_out(dataset: Dataset) -> DatasetOut:
-    return DatasetOut(
-        id=dataset.id,
-        name=dataset.name,
-        n=dataset.n,
-        m=dataset.m,
-        trajectory_count=dataset.trajectory_count,
-        lengths=dataset.lengths,
-        has_ground_truth=dataset.ground_truth is not None,
-        created_at=dataset.created_at,
-    )
-
-
-def owned_dataset(session, tenant, dataset_id: str) -> Dataset:
-    return owned(session, tenant, Dataset, dataset_id, "dataset")
-
-
-def store_dataset(session, tenant, name: str, trajectories: list[TrajectoryIn], truth, settings) -> Dataset:
-    """Validate and add (not commit) a dataset with its trajectories."""
-    n, m, lengths = validation.trajectories(trajectories, settings)
-    if truth is not None:
-        validation.ground_truth(truth, n, m)
-    dataset = Dataset(
-        tenant_id=tenant.id,
-        name=name,
-        n=n,
-        m=m,
-        trajectory_count=len(trajectories),
-        lengths=lengths,
-        ground_truth=truth.model_dump() if truth is not None else None,
-    )
-    session.add(dataset)
-    session.flush()
-    session.add_all(
-        DatasetTrajectory(dataset_id=dataset.id, position=i, states=t.states, actions=t.actions)
-        for i, t in enumerate(trajectories)
-    )
-    return dataset
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=DatasetOut)
@@ -64,7 +24,7 @@ async def create_dataset(
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
 ):
     def create(session, tenant):
-        dataset = store_dataset(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
+        dataset = datasets.store(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
         return 201, dataset_out(dataset), {"Location": f"/v1/datasets/{dataset.id}"}
 
     digest = idempotency.request_digest("POST", "/v1/datasets", body)
@@ -84,7 +44,7 @@ async def upload_dataset(
     trajectories = await run_in_threadpool(uploads.parse, file.filename or "", content)
 
     def store(session, tenant):
-        dataset = store_dataset(session, tenant, name, trajectories, None, settings)
+        dataset = datasets.store(session, tenant, name, trajectories, None, settings)
         session.commit()
         return dataset_out(dataset)
 
@@ -102,8 +62,7 @@ async def list_datasets(
     page_token: str | None = None,
 ):
     def page(session, tenant):
-        query = select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
-        items, token = pagination.fetch(session, query, page_size, page_token, settings)
+        items, token = pagination.fetch(session, datasets.listing(tenant), page_size, page_token, settings)
         return Page[DatasetOut](items=[dataset_out(d) for d in items], next_page_token=token)
 
     return await caller.run(page)
@@ -111,7 +70,9 @@ async def list_datasets(
 
 @router.get("/{dataset_id}", response_model=DatasetOut)
 async def get_dataset(dataset_id: str, caller: CallerDep):
-    return await caller.run(lambda session, tenant: dataset_out(owned_dataset(session, tenant, dataset_id)))
+    return await caller.run(
+        lambda session, tenant: dataset_out(datasets.owned_dataset(session, tenant, dataset_id))
+    )
 
 
 @router.get("/{dataset_id}/trajectories", response_model=Page[TrajectoryIn])
@@ -123,12 +84,7 @@ async def list_trajectories(
     page_token: str | None = None,
 ):
     def page(session, tenant):
-        owned_dataset(session, tenant, dataset_id)
-        query = (
-            select(DatasetTrajectory)
-            .where(DatasetTrajectory.dataset_id == dataset_id)
-            .order_by(DatasetTrajectory.position)
-        )
+        query = datasets.trajectories_of(datasets.owned_dataset(session, tenant, dataset_id))
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
         return Page[TrajectoryIn](
             items=[TrajectoryIn(states=t.states, actions=t.actions) for t in items], next_page_token=token
@@ -139,9 +95,4 @@ async def list_trajectories(
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT)
 async def delete_dataset(dataset_id: str, caller: CallerDep):
-    def remove(session, tenant):
-        owned_dataset(session, tenant, dataset_id)
-        session.execute(delete(Dataset).where(Dataset.id == dataset_id))
-        session.commit()
-
-    await caller.run(remove, writes=True)
+    await caller.run(lambda session, tenant: datasets.remove(session, tenant, dataset_id), writes=True)

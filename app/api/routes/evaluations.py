@@ -3,13 +3,10 @@
 from fastapi import APIRouter
 
 from app.api.deps import CallerDep
-from app.api.problems import Problem
 from app.schemas import EvaluationCreate, EvaluationOut
-from robustlqr import evaluate
-from robustlqr.errors import RobustLQRError
+from app.services.evaluations import evaluation
 
 router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
-FIELDS = ("K", "A", "B", "A_bar", "B_bar", "D", "Q", "R", "sigma")
 
 
 @router.post("", response_model=EvaluationOut)
@@ -17,35 +14,3 @@ async def create_evaluation(body: EvaluationCreate, caller: CallerDep):
     # The evaluation reads no table: the session only authenticates, the thread keeps the
     # numerics off the event loop.
     return await caller.run(lambda session, tenant: evaluation(body))
-
-
-def evaluation(body: EvaluationCreate) -> EvaluationOut:
-    single = body.A is not None or body.B is not None
-    if single == (body.A_bar is not None or body.B_bar is not None) or (
-        single and (body.A is None or body.B is None)
-    ):
-        raise Problem(422, "Invalid request", "give either A and B, or A_bar, B_bar and D", "A")
-    if not single and (body.A_bar is None or body.B_bar is None):
-        raise Problem(422, "Invalid request", "a nominal model needs A_bar and B_bar", "A_bar")
-    A, B = (body.A, body.B) if single else (body.A_bar, body.B_bar)
-    n, m = len(A), len(body.K)
-    Q = body.Q if body.Q is not None else [[float(i == j) for j in range(n)] for i in range(n)]
-    R = body.R if body.R is not None else [[float(i == j) for j in range(m)] for i in range(m)]
-    try:
-        radius = float(evaluate.spectral_radius(A, B, body.K))
-        cost = float(evaluate.stationary_cost(A, B, body.K, Q, R, body.sigma))
-        bound = None
-        if body.D is not None:
-            bound = float(evaluate.worst_case_bound(A, B, body.K, Q, R, body.D, body.sigma))
-    except RobustLQRError as error:
-        message = str(error)
-        first = message.split()[0] if message else ""
-        field = {"A": "A_bar", "B": "B_bar"}.get(first, first) if not single else first
-        raise Problem(422, "Invalid request", message, field if field in FIELDS else None) from None
-    finite = lambda value: value if value is not None and value != float("inf") else None  # noqa: E731
-    return EvaluationOut(
-        spectral_radius=radius,
-        stable=radius < 1,
-        stationary_cost=finite(cost),
-        worst_case_bound=finite(bound),
-    )

@@ -1,14 +1,14 @@
-"""Checks of request bodies against each other and the limits, as 422 problems naming the field."""
+"""Checks of request bodies against each other and the limits, as errors naming the field."""
 
-from app.api.problems import Problem
 from app.core.config import Settings
 from app.schemas import GroundTruth, TrajectoryIn
+from app.services.errors import InvalidError
 from robustlqr import _checks
 from robustlqr.errors import RobustLQRError
 
 
-def invalid(field: str, message: str) -> Problem:
-    return Problem(422, "Invalid request", f"{field}: {message}", field)
+def invalid(field: str, message: str) -> InvalidError:
+    return InvalidError(f"{field}: {message}", field)
 
 
 def trajectories(

@@ -12,8 +12,8 @@ import zipfile
 
 import numpy as np
 
-from app.api.validation import invalid
 from app.schemas import TrajectoryIn
+from app.services.validation import invalid
 
 
 def parse(filename: str, content: bytes) -> list[TrajectoryIn]:

@@ -1,7 +1,6 @@
 """The `rlqr` command: the service, its workers, keys, and the paper's experiments."""
 
 import argparse
-import gc
 import os
 import subprocess
 import sys
@@ -22,20 +21,6 @@ def _settings(args) -> Settings:
     return Settings(**overrides)
 
 
-def served_app():
-    """The app as `rlqr serve` runs it in each of its processes (settings from the environment)."""
-    from app.main import create_app
-
-    configure_logging()
-    app = create_app()
-    # What start-up built (some 300,000 objects: torch, SQLAlchemy, FastAPI, the app) lives as
-    # long as the process. Frozen, the garbage collector no longer walks it: a full collection
-    # took 150 ms here, a pause that every request in flight waited through (the p99 under load).
-    gc.collect()
-    gc.freeze()
-    return app
-
-
 def serve(args) -> None:
     import uvicorn
 
@@ -43,7 +28,7 @@ def serve(args) -> None:
     settings = _settings(args)
     os.environ["RLQR_DATABASE_URL"] = settings.database_url  # for the API processes
     upgrade(settings.database_url)
-    database = Database(settings.database_url, settings.database_busy_timeout_seconds)
+    database = Database.from_settings(settings)
     with database.session() as session:
         written = bootstrap(session, args.key_file)
     if written:
@@ -54,11 +39,11 @@ def serve(args) -> None:
     worker = None
     if args.with_worker:
         environment = os.environ | {"RLQR_DATABASE_URL": settings.database_url}
-        worker = subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=environment)
+        worker = subprocess.Popen([sys.executable, "-m", "cli", "worker"], env=environment)
     try:
         # Our JSON-lines logging, uvicorn's own access log off (RequestLog writes one line per request).
         uvicorn.run(
-            "app.cli:served_app",
+            "app.main:served_app",
             factory=True,
             workers=args.processes,
             host=args.host,
@@ -103,7 +88,7 @@ def copy_database(args) -> None:
 def keys_create(args) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
-    with Database(settings.database_url).session() as session:
+    with Database.from_settings(settings).session() as session:
         print(create_key(session, args.tenant))
 
 
@@ -141,7 +126,7 @@ def fit_gain(args) -> None:
 def keys_list(args) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
-    with Database(settings.database_url).session() as session:
+    with Database.from_settings(settings).session() as session:
         for tenant, prefix, created, revoked in list_keys(session):
             print(
                 f"{tenant}\t{prefix}...\tcreated {created}\t{'revoked ' + revoked if revoked else 'active'}"
@@ -151,7 +136,7 @@ def keys_list(args) -> None:
 def keys_revoke(args) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
-    with Database(settings.database_url).session() as session:
+    with Database.from_settings(settings).session() as session:
         try:
             revoke_key(session, args.prefix)
         except ValueError as error:
@@ -160,17 +145,9 @@ def keys_revoke(args) -> None:
 
 
 def openapi(args) -> None:
+    from app.main import openapi_yaml
+
     print(openapi_yaml(), end="")
-
-
-def openapi_yaml() -> str:
-    """The API's OpenAPI document as YAML (what openapi.yaml at the repository root holds)."""
-    import yaml
-
-    from app.main import create_app
-
-    app = create_app(Settings(database_url="sqlite://"))
-    return yaml.safe_dump(app.openapi(), sort_keys=False, allow_unicode=True)
 
 
 def experiment(args) -> None:
@@ -258,7 +235,3 @@ def main(argv=None) -> None:
 
     args = parser.parse_args(argv)
     args.run(args)
-
-
-if __name__ == "__main__":
-    main()

@@ -1,0 +1,83 @@
+"""Batches: many fits submitted together (seeds, layers, settings), followed together."""
+
+import itertools
+import math
+from collections.abc import Iterable
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app import queue
+from app.core.config import Settings
+from app.models import ACTIVE_STATES, Batch, Fit, FitState, Tenant
+from app.schemas import BatchCreate, FitCreate
+from app.services import fits
+from app.services.errors import InvalidError, ServiceError
+from app.services.ownership import owned
+
+
+def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
+    """The batch's fits: those listed, or one per combination of the sweep's values."""
+    if (body.fits is None) == (body.spec is None):
+        raise InvalidError("give either fits, or spec with an optional sweep", "fits")
+    if body.fits is not None:
+        count, field = len(body.fits), "fits"
+    else:
+        sweep = body.sweep or {}
+        for name in sweep:
+            if name not in FitCreate.model_fields:
+                raise InvalidError(f"sweep.{name}: not a field of a fit spec", f"sweep.{name}")
+        count, field = math.prod(len(values) for values in sweep.values()), "sweep"
+    # Counted before expanding: a sweep's product can be astronomically large.
+    if not 1 <= count <= limit:
+        raise InvalidError(f"a batch has 1 to {limit} fits, this one {count}", field)
+    if body.fits is not None:
+        return body.fits
+    names, specs = list(sweep), []
+    for values in itertools.product(*(sweep[name] for name in names)):
+        try:
+            specs.append(FitCreate(**(body.spec.model_dump() | dict(zip(names, values, strict=True)))))
+        except ValueError as error:
+            raise InvalidError(f"sweep: {error}", "sweep") from None
+    return specs
+
+
+def create(
+    session: Session, tenant: Tenant, body: BatchCreate, settings: Settings
+) -> tuple[Batch, list[str]]:
+    """Validate and add (not commit) the batch and its queued fits; (batch, fit ids)."""
+    specs = expand(body, settings.max_batch_fits)
+    fits.ensure_queue_room(session, tenant, settings, adding=len(specs))
+    batch = Batch(tenant_id=tenant.id, request=body.model_dump(mode="json"))
+    session.add(batch)
+    session.flush()
+    fit_ids = []
+    for i, spec in enumerate(specs):
+        try:
+            fit_ids.append(fits.queue_fit(session, tenant, spec, settings, batch_id=batch.id).id)
+        except ServiceError as error:
+            raise error.within(f"fits[{i}]") from None
+    return batch, fit_ids
+
+
+def owned_batch(session: Session, tenant: Tenant, batch_id: str) -> Batch:
+    return owned(session, tenant, Batch, batch_id, "batch")
+
+
+def fits_of(session: Session, batch: Batch) -> list[Fit]:
+    return list(session.scalars(select(Fit).where(Fit.batch_id == batch.id).order_by(Fit.created_at, Fit.id)))
+
+
+def state_counts(states: Iterable[str]) -> dict[str, int]:
+    """How many of the given fit states are each state (every state present, zeros included)."""
+    states = list(states)
+    return {state.value: states.count(state) for state in FitState}
+
+
+def cancel(session: Session, tenant: Tenant, batch_id: str) -> Batch:
+    """Cancel every fit of the batch that has not finished (`queue.cancel`)."""
+    batch = owned_batch(session, tenant, batch_id)
+    for fit in session.scalars(select(Fit).where(Fit.batch_id == batch.id, Fit.state.in_(ACTIVE_STATES))):
+        queue.cancel(session, fit)
+    session.commit()
+    return batch

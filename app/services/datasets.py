@@ -1,0 +1,65 @@
+"""Datasets: demonstrations stored once, fitted many times."""
+
+from sqlalchemy import Select, delete, select
+from sqlalchemy.orm import Session
+
+from app.core.config import Settings
+from app.models import Dataset, DatasetTrajectory, Tenant
+from app.schemas import GroundTruth, TrajectoryIn
+from app.services import validation
+from app.services.ownership import owned
+
+
+def owned_dataset(session: Session, tenant: Tenant, dataset_id: str, field: str | None = None) -> Dataset:
+    return owned(session, tenant, Dataset, dataset_id, "dataset", field)
+
+
+def store(
+    session: Session,
+    tenant: Tenant,
+    name: str,
+    trajectories: list[TrajectoryIn],
+    truth: GroundTruth | None,
+    settings: Settings,
+) -> Dataset:
+    """Validate and add (not commit) a dataset with its trajectories."""
+    n, m, lengths = validation.trajectories(trajectories, settings)
+    if truth is not None:
+        validation.ground_truth(truth, n, m)
+    dataset = Dataset(
+        tenant_id=tenant.id,
+        name=name,
+        n=n,
+        m=m,
+        trajectory_count=len(trajectories),
+        lengths=lengths,
+        ground_truth=truth.model_dump() if truth is not None else None,
+    )
+    session.add(dataset)
+    session.flush()
+    session.add_all(
+        DatasetTrajectory(dataset_id=dataset.id, position=i, states=t.states, actions=t.actions)
+        for i, t in enumerate(trajectories)
+    )
+    return dataset
+
+
+def listing(tenant: Tenant) -> Select:
+    """The tenant's datasets, oldest first."""
+    return select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
+
+
+def trajectories_of(dataset: Dataset) -> Select:
+    """The dataset's trajectories in the order they were given."""
+    return (
+        select(DatasetTrajectory)
+        .where(DatasetTrajectory.dataset_id == dataset.id)
+        .order_by(DatasetTrajectory.position)
+    )
+
+
+def remove(session: Session, tenant: Tenant, dataset_id: str) -> None:
+    """Delete the dataset, its trajectories and the fits on it."""
+    owned_dataset(session, tenant, dataset_id)
+    session.execute(delete(Dataset).where(Dataset.id == dataset_id))
+    session.commit()

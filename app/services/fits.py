@@ -1,0 +1,169 @@
+"""Fits: queued here, run by the worker (worker/), read back here."""
+
+import io
+
+from sqlalchemy import Row, Select, bindparam, delete, func, select
+from sqlalchemy.orm import Session
+
+from app import queue
+from app.core.config import Settings
+from app.db import Database
+from app.models import ACTIVE_STATES, Fit, FitMetric, FitResult, FitState, Tenant
+from app.schemas import FitCreate
+from app.services import datasets
+from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
+from app.services.ownership import owned
+from robustlqr.imitation import FitSpec, SpecError
+
+PLACEMENT_FIELDS = {"dataset_id", "trajectories", "priority"}
+
+
+def owned_fit(session: Session, tenant: Tenant, fit_id: str) -> Fit:
+    return owned(session, tenant, Fit, fit_id, "fit")
+
+
+def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, adding: int) -> None:
+    """Refuse fits beyond the tenant's cap on fits queued or running at once."""
+    active = session.scalar(
+        select(func.count()).where(Fit.tenant_id == tenant.id, Fit.state.in_(ACTIVE_STATES))
+    )
+    cap = settings.max_active_fits_per_tenant
+    if active + adding > cap:
+        detail = (
+            f"{active} fits are queued or running and {adding} more would pass this tenant's cap of {cap}"
+        )
+        raise QueueFullError(detail, settings.queue_full_retry_after_seconds)
+
+
+def queue_fit(
+    session: Session, tenant: Tenant, body: FitCreate, settings: Settings, batch_id: str | None = None
+) -> Fit:
+    """Validate the spec against its data and add (not commit) a queued fit."""
+    if (body.dataset_id is None) == (body.trajectories is None):
+        raise InvalidError("give exactly one of dataset_id and trajectories", "dataset_id")
+    if body.dataset_id is not None:
+        dataset = datasets.owned_dataset(session, tenant, body.dataset_id, field="dataset_id")
+    else:
+        dataset = datasets.store(session, tenant, "inline trajectories", body.trajectories, None, settings)
+    spec = FitSpec(**body.model_dump(exclude=PLACEMENT_FIELDS))
+    try:
+        spec.check_dimensions(dataset.n, dataset.m)
+    except SpecError as error:
+        raise InvalidError(str(error), error.field, title="Invalid fit spec") from None
+    fit = Fit(
+        tenant_id=tenant.id,
+        dataset_id=dataset.id,
+        batch_id=batch_id,
+        spec=spec.model_dump(mode="json"),
+        layer=spec.layer,
+        priority=body.priority,
+        max_attempts=settings.max_attempts,
+        total=spec.iterations,
+    )
+    session.add(fit)
+    session.flush()
+    return fit
+
+
+def listing(tenant: Tenant, **equal_to) -> Select:
+    """The tenant's fits, oldest first, where each given column (state, layer, dataset_id,
+    batch_id) has the given value (None: any)."""
+    query = select(Fit).where(Fit.tenant_id == tenant.id)
+    for column, value in equal_to.items():
+        if value is not None:
+            query = query.where(getattr(Fit, column) == value)
+    return query.order_by(Fit.created_at, Fit.id)
+
+
+def cancel(session: Session, tenant: Tenant, fit_id: str) -> Fit:
+    fit = owned_fit(session, tenant, fit_id)
+    queue.cancel(session, fit)
+    session.commit()
+    return fit
+
+
+def remove(session: Session, tenant: Tenant, fit_id: str) -> None:
+    """Delete a fit that is not running, with its result and metrics."""
+    fit = owned_fit(session, tenant, fit_id)
+    if fit.state == FitState.RUNNING:
+        raise ConflictError("the fit is running: cancel it first")
+    session.execute(delete(Fit).where(Fit.id == fit_id))
+    session.commit()
+
+
+# Built once (the query clients poll hardest): the fit's state and its result, in one query
+# that reads columns, not objects.
+_fits, _results = Fit.__table__, FitResult.__table__
+CONTROLLER_OF_FIT = (
+    select(
+        _fits.c.state,
+        _fits.c.layer,
+        _results.c.fit_id.label("result_id"),
+        _results.c.K,
+        _results.c.parameters,
+        _results.c.worst_case_cost,
+        _results.c.spectral_radius,
+        _results.c.validation_cost,
+        _results.c.warnings,
+        _results.c.diagnostics,
+    )
+    .select_from(_fits.outerjoin(_results))
+    .where(_fits.c.id == bindparam("fit_id"), _fits.c.tenant_id == bindparam("tenant_id"))
+)
+
+
+def controller(session: Session, tenant: Tenant, fit_id: str) -> Row:
+    """The succeeded fit's state, layer and result columns (CONTROLLER_OF_FIT)."""
+    row = session.connection().execute(CONTROLLER_OF_FIT, {"fit_id": fit_id, "tenant_id": tenant.id}).first()
+    if row is None:
+        raise NotFoundError(f"no fit {fit_id}")
+    if row.state != FitState.SUCCEEDED or row.result_id is None:
+        raise ConflictError(f"the fit is {row.state}: a controller exists once it has succeeded")
+    return row
+
+
+def metrics(session: Session, fit_id: str, after: int | None = None) -> list[FitMetric]:
+    """The fit's metrics rows (those after iteration `after`, if given), in order."""
+    query = select(FitMetric).where(FitMetric.fit_id == fit_id)
+    if after is not None:
+        query = query.where(FitMetric.iteration > after)
+    return list(session.scalars(query.order_by(FitMetric.iteration)))
+
+
+def progress_since(database: Database, fit_id: str, seen: int) -> tuple[dict, list[dict]]:
+    """The fit's state now ({"state": "deleted"} if it is gone) and its losses after iteration `seen`."""
+    with database.session() as session:
+        fit = session.get(Fit, fit_id)
+        if fit is None:
+            return {"state": "deleted"}, []
+        losses = [
+            {"iteration": r.iteration, "train_loss": r.train_loss, "validation_loss": r.validation_loss}
+            for r in metrics(session, fit_id, after=seen)
+        ]
+        state = {"state": fit.state, "iteration": fit.iteration, "total": fit.total, "error": fit.error}
+        return state, losses
+
+
+def loss_plot(fit: Fit, rows: list[FitMetric]) -> bytes:
+    """The loss curves as a PNG: training and validation imitation loss per iteration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(6, 3.5))
+    iterations = [r.iteration for r in rows]
+    axis.plot(iterations, [r.train_loss for r in rows], label="training loss")
+    validation = [(r.iteration, r.validation_loss) for r in rows if r.validation_loss is not None]
+    if validation:
+        axis.plot(*zip(*validation, strict=True), label="validation loss")
+    if rows and min(r.train_loss for r in rows) > 0:
+        axis.set_yscale("log")
+    axis.set_xlabel("iteration")
+    axis.set_title(f"{fit.id} ({fit.layer}, {fit.state})", fontsize=9)
+    axis.legend()
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=100)
+    plt.close(figure)
+    return buffer.getvalue()
