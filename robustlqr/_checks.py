@@ -10,36 +10,46 @@ import operator
 import numpy as np
 import torch
 
-from robustlqr.errors import NonFiniteError, NotPositiveDefiniteError, ShapeError
+from robustlqr.errors import NonFiniteError, NotPositiveDefiniteError, NotPositiveError, ShapeError
 
 SYMMETRY_TOLERANCE = 1e-8
 
 
+def at_batch_index(index: tuple[int, ...]) -> str:
+    """' at batch index (i, j)': where a message's element sits in the caller's batch ('' for
+    an unbatched call). Every message of the library words a position this way."""
+    return f" at batch index {tuple(int(i) for i in index)}" if index else ""
+
+
+def at_flat_index(flat: int, batch: tuple[int, ...]) -> str:
+    """`at_batch_index` of element `flat` of the batch flattened in C order."""
+    return at_batch_index(tuple(np.unravel_index(int(flat), tuple(batch)))) if batch else ""
+
+
 def _first_bad_index(mask: torch.Tensor) -> str:
-    """Human-readable batch index of the first True entry of a batch-shaped mask."""
+    """`at_batch_index` of the first True entry of a batch-shaped mask."""
     if mask.ndim == 0:
         return ""
-    index = tuple(int(i) for i in torch.nonzero(mask)[0])
-    return f" (batch index {index})"
+    return at_batch_index(tuple(int(i) for i in torch.nonzero(mask)[0]))
 
 
 def as_float64(name: str, value) -> torch.Tensor:
     """`value` as a finite float64 tensor."""
     if isinstance(value, torch.Tensor):
         if value.is_complex():
-            raise ShapeError(f"{name} must hold real numbers, got complex values")
+            raise ShapeError(f"{name} must hold real numbers, got complex values", name)
         if not (value.is_floating_point() or value.dtype in (torch.int32, torch.int64)):
-            raise ShapeError(f"{name} must hold real numbers, got dtype {value.dtype}")
+            raise ShapeError(f"{name} must hold real numbers, got dtype {value.dtype}", name)
         tensor = value.to(torch.float64)
     else:
         try:
             if np.iscomplexobj(value):
-                raise ShapeError(f"{name} must hold real numbers, got complex values")
+                raise ShapeError(f"{name} must hold real numbers, got complex values", name)
             tensor = torch.as_tensor(value, dtype=torch.float64)
         except (TypeError, ValueError, RuntimeError) as error:  # ragged lists, strings, objects
-            raise ShapeError(f"{name} is not a numeric array: {error}") from None
+            raise ShapeError(f"{name} is not a numeric array: {error}", name) from None
     if not torch.isfinite(tensor).all():
-        raise NonFiniteError(f"{name} contains NaN or infinity")
+        raise NonFiniteError(f"{name} contains NaN or infinity", name)
     return tensor
 
 
@@ -47,24 +57,24 @@ def matrix(name: str, value, rows: int | None = None, cols: int | None = None) -
     """`value` as a float64 tensor of shape (..., rows, cols); None accepts any size."""
     tensor = as_float64(name, value)
     if tensor.ndim < 2:
-        raise ShapeError(f"{name} must be a matrix (..., rows, cols), got shape {tuple(tensor.shape)}")
+        raise ShapeError(f"{name} must be a matrix (..., rows, cols), got shape {tuple(tensor.shape)}", name)
     expected = (
         rows if rows is not None else tensor.shape[-2],
         cols if cols is not None else tensor.shape[-1],
     )
     if tuple(tensor.shape[-2:]) != expected:
         raise ShapeError(
-            f"{name} must have shape (..., {expected[0]}, {expected[1]}), got {tuple(tensor.shape)}"
+            f"{name} must have shape (..., {expected[0]}, {expected[1]}), got {tuple(tensor.shape)}", name
         )
     if 0 in tensor.shape[-2:]:
-        raise ShapeError(f"{name} must not be empty, got shape {tuple(tensor.shape)}")
+        raise ShapeError(f"{name} must not be empty, got shape {tuple(tensor.shape)}", name)
     return tensor
 
 
 def square_matrix(name: str, value, size: int | None = None) -> torch.Tensor:
     tensor = matrix(name, value, size, size)
     if tensor.shape[-1] != tensor.shape[-2]:
-        raise ShapeError(f"{name} must be square, got shape {tuple(tensor.shape)}")
+        raise ShapeError(f"{name} must be square, got shape {tuple(tensor.shape)}", name)
     return tensor
 
 
@@ -79,12 +89,14 @@ def positive_definite(name: str, value, size: int | None = None) -> torch.Tensor
     scale = tensor.abs().amax(dim=(-2, -1)).clamp_min(torch.finfo(torch.float64).tiny)
     not_symmetric = asymmetry > SYMMETRY_TOLERANCE * scale
     if not_symmetric.any():
-        raise NotPositiveDefiniteError(f"{name} is not symmetric{_first_bad_index(not_symmetric)}")
+        raise NotPositiveDefiniteError(f"{name} is not symmetric{_first_bad_index(not_symmetric)}", name)
     symmetric = (tensor + tensor.mT) / 2
     _, info = torch.linalg.cholesky_ex(symmetric.detach())
     not_definite = info != 0
     if not_definite.any():
-        raise NotPositiveDefiniteError(f"{name} is not positive definite{_first_bad_index(not_definite)}")
+        raise NotPositiveDefiniteError(
+            f"{name} is not positive definite{_first_bad_index(not_definite)}", name
+        )
     return symmetric
 
 
@@ -93,7 +105,7 @@ def positive_scalar(name: str, value) -> torch.Tensor:
     tensor = as_float64(name, value)
     not_positive = tensor <= 0
     if not_positive.any():
-        raise NotPositiveDefiniteError(f"{name} must be positive{_first_bad_index(not_positive)}")
+        raise NotPositiveError(f"{name} must be positive{_first_bad_index(not_positive)}", name)
     return tensor
 
 
@@ -113,13 +125,13 @@ def batch_shape(**batched: tuple[torch.Tensor, int]) -> torch.Size:
 def positive_int(name: str, value) -> int:
     """`value` as a positive int (numpy integers included; bools and floats refused)."""
     if isinstance(value, bool):
-        raise ShapeError(f"{name} must be a positive integer, got {value!r}")
+        raise ShapeError(f"{name} must be a positive integer, got {value!r}", name)
     try:
         number = operator.index(value)
     except TypeError:
-        raise ShapeError(f"{name} must be a positive integer, got {value!r}") from None
+        raise ShapeError(f"{name} must be a positive integer, got {value!r}", name) from None
     if number < 1:
-        raise ShapeError(f"{name} must be a positive integer, got {value!r}")
+        raise ShapeError(f"{name} must be a positive integer, got {value!r}", name)
     return number
 
 

@@ -7,7 +7,12 @@ with a message) without parsing strings. All derive from `RobustLQRError`.
 
 
 class RobustLQRError(Exception):
-    """Base class of every error this library raises on purpose."""
+    """Base class of every error this library raises on purpose; `field` names the argument at
+    fault where one is (None where the failure is not one argument's)."""
+
+    def __init__(self, message: str, field: str | None = None):
+        super().__init__(message)
+        self.field = field
 
 
 class ShapeError(RobustLQRError, ValueError):
@@ -19,8 +24,15 @@ class NonFiniteError(RobustLQRError, ValueError):
 
 
 class NotPositiveDefiniteError(RobustLQRError, ValueError):
-    """A matrix that must be symmetric positive definite (Q, R, D) is not, or a scalar
-    that must be positive (sigma) is not."""
+    """A matrix that must be symmetric positive definite (Q, R, D) is not."""
+
+
+class NotPositiveError(RobustLQRError, ValueError):
+    """A scalar that must be positive (sigma; non-negative where zero is allowed) is not."""
+
+
+class ArgumentError(RobustLQRError, ValueError):
+    """An argument's value is not one the function accepts (an unknown name, a missing piece)."""
 
 
 class NotStabilizableError(RobustLQRError):

@@ -14,9 +14,9 @@ import numpy as np
 import torch
 
 from robustlqr import _checks
-from robustlqr.errors import InaccurateSolutionError
+from robustlqr.errors import InaccurateSolutionError, NotPositiveError, ShapeError
 from robustlqr.implicit import stein, stein_doubling
-from robustlqr.layers.sdp import (
+from robustlqr.programs import (
     ROBUST_PARAMETERS,
     robust_lmi,
     robust_objective,
@@ -108,6 +108,7 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
     parameters = {p.name(): p for p in problem.parameters()}
     bounds = []
     for index in range(data["D"].shape[0]):
+        where = _checks.at_flat_index(index, batch)
         for name, parameter in parameters.items():
             parameter.value = data[name][index].numpy()
         try:
@@ -116,16 +117,14 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
                 problem.solve(solver=cp.CLARABEL)
         except cp.error.SolverError as error:
-            raise InaccurateSolutionError(
-                f"certificate SDP failed (batch element {index}): {error}"
-            ) from None
+            raise InaccurateSolutionError(f"certificate SDP failed{where}: {error}") from None
         if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             bounds.append(float("inf"))
         elif problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and _certificate_is_feasible(problem):
             bounds.append(problem.value)
         else:
             raise InaccurateSolutionError(
-                f"certificate SDP not solved to tolerance (batch element {index}): status {problem.status}"
+                f"certificate SDP not solved to tolerance{where}: status {problem.status}"
             )
     unit = torch.tensor(bounds, dtype=torch.float64).reshape(batch)
     return (sigma.detach() ** 2).expand(batch) * unit
@@ -152,7 +151,7 @@ def sample_models(A_bar, B_bar, D, count: int, boundary: bool = False, generator
     """
     A_bar, B_bar, D, n, m = uncertainty_set(A_bar, B_bar, D)
     if A_bar.ndim != 2 or B_bar.ndim != 2 or D.ndim != 2:
-        raise _checks.ShapeError("sample_models takes one nominal model and one D (no batch)")
+        raise ShapeError("sample_models takes one nominal model and one D (no batch)")
     count = _checks.positive_int("count", count)
     F = torch.randn(count, n + m, n, dtype=torch.float64, generator=generator)
     F = F / torch.linalg.matrix_norm(F, ord=2)[:, None, None]
@@ -188,9 +187,9 @@ def rollout(A, B, K, Q, R, x0, horizon: int, sigma=0.0, generator=None) -> Rollo
     x0 = _checks.as_float64("x0", x0)
     sigma = _checks.as_float64("sigma", sigma)
     if x0.ndim < 1 or x0.shape[-1] != n:
-        raise _checks.ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}")
+        raise ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}", "x0")
     if bool((sigma < 0).any()):
-        raise _checks.NotPositiveDefiniteError("sigma must be non-negative")
+        raise NotPositiveError("sigma must be non-negative", "sigma")
     horizon = _checks.positive_int("horizon", horizon)
     batch = _checks.batch_shape(
         A=(A, 2), B=(B, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), x0=(x0, 1), sigma=(sigma, 0)

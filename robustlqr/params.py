@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from robustlqr import _checks
+from robustlqr.errors import ArgumentError, ShapeError
 from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
 
 
@@ -52,14 +53,14 @@ class PositiveDefinite(nn.Module):
         if structure == "diagonal":
             off_diagonal = value - torch.diag_embed(value.diagonal(dim1=-2, dim2=-1))
             if bool((off_diagonal != 0).any()):
-                raise _checks.ShapeError(f"{name}: a diagonal parameter needs a diagonal initial value")
+                raise ShapeError(f"{name}: a diagonal parameter needs a diagonal initial value", name)
             self.log_diagonal = nn.Parameter(value.diagonal(dim1=-2, dim2=-1).log())
         elif structure == "full":
             L = torch.linalg.cholesky(value)
             self.log_diagonal = nn.Parameter(L.diagonal(dim1=-2, dim2=-1).log())
             self.strict_lower = nn.Parameter(L.tril(-1))
         else:
-            raise ValueError(f"structure must be 'full' or 'diagonal', got {structure!r}")
+            raise ArgumentError(f"structure must be 'full' or 'diagonal', got {structure!r}", "structure")
         self.structure = structure
 
     def forward(self) -> torch.Tensor:
@@ -86,9 +87,9 @@ class LQRParameters(nn.Module):
         super().__init__()
         unknown = set(learn) - set(PARAMETER_NAMES)
         if unknown:
-            raise ValueError(f"unknown parameters to learn: {sorted(unknown)}")
+            raise ArgumentError(f"unknown parameters to learn: {sorted(unknown)}", "learn")
         if D is None and "D" in learn:
-            raise ValueError("D is learned but has no initial value")
+            raise ArgumentError("D is learned but has no initial value", "D")
         initial = {"A_bar": A_bar, "B_bar": B_bar, "Q": Q, "R": R, "D": D, "sigma": sigma}
         learned = {
             "A_bar": Unconstrained,
@@ -120,12 +121,12 @@ class LQRParameters(nn.Module):
             return lmi_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
         if layer == "robust":
             if "D" not in v:
-                raise ValueError("the robust layer needs D")
+                raise ArgumentError("the robust layer needs D", "D")
             return robust_lqr(
                 v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"], warm_start=warm_start
             )
         if layer == "finite_horizon":
             if x0 is None or horizon is None:
-                raise ValueError("the finite-horizon layer needs x0 and horizon")
+                raise ArgumentError("the finite-horizon layer needs x0 and horizon", "horizon")
             return finite_horizon_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], x0, horizon)
-        raise ValueError(f"layer must be one of {LAYERS}, got {layer!r}")
+        raise ArgumentError(f"layer must be one of {LAYERS}, got {layer!r}", "layer")

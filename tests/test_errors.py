@@ -9,7 +9,15 @@ import torch
 from robustlqr import errors, evaluate
 from robustlqr.experiments.problems import stable_system
 from robustlqr.implicit import stein
-from robustlqr.layers import _robust_newton, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr, sdp
+from robustlqr.layers import (
+    _refinement,
+    _robust_newton,
+    dare_lqr,
+    finite_horizon_lqr,
+    lmi_lqr,
+    robust_lqr,
+    sdp,
+)
 from tests.systems import F64, eye
 
 A, B = stable_system(2, 1, seed=0)
@@ -61,10 +69,21 @@ def test_definiteness_errors(layer):
         layer(A, B, torch.diag(torch.tensor([1.0, -1.0], dtype=F64)), R)
     with pytest.raises(errors.NotPositiveDefiniteError, match="R is not positive definite"):
         layer(A, B, Q, torch.zeros(1, 1, dtype=F64))
-    with pytest.raises(
-        errors.NotPositiveDefiniteError, match=r"sigma must be positive \(batch index \(1,\)\)"
-    ):
+    with pytest.raises(errors.NotPositiveError, match=r"sigma must be positive at batch index \(1,\)"):
         layer(A, B, Q, R, torch.tensor([0.1, 0.0], dtype=F64))
+
+
+@pytest.mark.parametrize("layer", NOMINAL, ids=lambda f: f.__name__)
+def test_errors_name_the_argument_at_fault(layer):
+    for arguments, field in (
+        ((A, B, -Q, R), "Q"),
+        ((A, B[:1], Q, R), "B"),
+        ((A * math.inf, B, Q, R), "A"),
+        ((A, B, Q, R, -1.0), "sigma"),
+    ):
+        with pytest.raises(errors.RobustLQRError) as raised:
+            layer(*arguments)
+        assert raised.value.field == field
 
 
 def test_batch_index_is_reported():
@@ -78,7 +97,7 @@ def test_robust_input_errors():
         robust(D=eye(2))
     with pytest.raises(errors.NotPositiveDefiniteError, match="D is not positive definite"):
         robust(D=torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=F64)))
-    with pytest.raises(errors.NotPositiveDefiniteError, match="sigma must be positive"):
+    with pytest.raises(errors.NotPositiveError, match="sigma must be positive"):
         robust(sigma=-0.1)
     with pytest.raises(errors.NonFiniteError, match="D contains"):
         robust(D=D * math.nan)
@@ -111,7 +130,7 @@ def test_solver_stopped_early_is_an_inaccurate_solution(monkeypatch, method):
     stopped early too, fails its checks)."""
     monkeypatch.setattr(_robust_newton, "MAX_ITERATIONS", {1: 0, 2: 0})
     monkeypatch.setitem(sdp.SOLVER_ARGS, "max_iter", 2)
-    monkeypatch.setattr(sdp._refinement, "MAX_NEWTON_STEPS", 0)
+    monkeypatch.setattr(_refinement, "MAX_NEWTON_STEPS", 0)
     with pytest.raises(errors.InaccurateSolutionError, match="failed its checks"):
         robust(method=method)
     with pytest.raises(errors.InaccurateSolutionError, match="failed its checks"):

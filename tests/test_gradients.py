@@ -3,12 +3,19 @@ finite differences (tests/gradcheck.py), on problems with n + m >= 6 (PSD blocks
 
 import pytest
 import torch
-from diffcp import cone_program
 
 from robustlqr.evaluate import stationary_cost
 from robustlqr.experiments.problems import stable_system
-from robustlqr.layers import _clarabel_fix, _refinement, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
-from robustlqr.layers.sdp import robust_program, robust_program_inputs
+from robustlqr.layers import (
+    _clarabel_fix,
+    _diffcp_corrections,
+    _refinement,
+    dare_lqr,
+    finite_horizon_lqr,
+    lmi_lqr,
+    robust_lqr,
+)
+from robustlqr.programs import robust_program, robust_program_inputs
 from tests.gradcheck import assert_gradients_match, directional_errors
 from tests.systems import F64, paper_setting_problem, random_system, spd
 
@@ -180,7 +187,7 @@ def test_uncorrected_clarabel_duals_give_wrong_gradients(monkeypatch):
     if not _clarabel_fix.original_is_broken():
         pytest.skip("this diffcp inverts the PSD permutation correctly")
     inputs = robust_problem(3, 3, seed=33)
-    monkeypatch.setattr(cone_program, "inverse_permute_psd_solution", _clarabel_fix._original_inverse)
+    monkeypatch.setattr(_diffcp_corrections, "FIX_PERMUTATION", False)
     monkeypatch.setattr(_refinement, "MAX_NEWTON_STEPS", 0)
     errors = directional_errors(robust_outputs, inputs, directions_for(inputs, 3), 1e-3)
     assert max(errors.values()) > 100 * TOLERANCE

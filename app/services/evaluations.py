@@ -7,8 +7,6 @@ from app.services.errors import InvalidError
 from robustlqr import evaluate
 from robustlqr.errors import RobustLQRError
 
-FIELDS = ("K", "A", "B", "A_bar", "B_bar", "D", "Q", "R", "sigma")
-
 
 def evaluation(body: EvaluationCreate) -> EvaluationOut:
     """The gain's spectral radius, stationary cost and (given D) worst-case bound on the model."""
@@ -30,10 +28,8 @@ def evaluation(body: EvaluationCreate) -> EvaluationOut:
         if body.D is not None:
             bound = float(evaluate.worst_case_bound(A, B, body.K, Q, R, body.D, body.sigma))
     except RobustLQRError as error:
-        message = str(error)
-        first = message.split()[0] if message else ""
-        field = {"A": "A_bar", "B": "B_bar"}.get(first, first) if not single else first
-        raise InvalidError(message, field if field in FIELDS else None) from None
+        field = error.field if single else {"A": "A_bar", "B": "B_bar"}.get(error.field, error.field)
+        raise InvalidError(str(error), field) from None
     return EvaluationOut(
         spectral_radius=radius,
         stable=radius < 1,

@@ -44,7 +44,7 @@ from robustlqr.experiments import problems as robust_problems  # noqa: E402
 from robustlqr.experiments.systems import expert_demonstrations, random_system  # noqa: E402
 from robustlqr.imitation import FitSpec, fit  # noqa: E402
 from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr  # noqa: E402
-from robustlqr.layers.sdp import robust_program, robust_program_inputs  # noqa: E402
+from robustlqr.programs import robust_program, robust_program_inputs  # noqa: E402
 
 BATCH, N, M = 128, 3, 3
 HORIZONS = (10, 50, 100)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from scipy.stats import chi2
 
-from robustlqr.errors import ShapeError
+from robustlqr.errors import ArgumentError, ShapeError
 from robustlqr.imitation.data import Trajectory
 
 RANK_TOLERANCE = 1e-8  # singular values of Z below this times the largest are taken as zero
@@ -72,7 +72,7 @@ def regression(trajectories: list[Trajectory]) -> tuple[torch.Tensor, torch.Tens
 
 def identify(trajectories: list[Trajectory], confidence: float = 0.95) -> Identification:
     if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+        raise ArgumentError(f"confidence must be in (0, 1), got {confidence}", "confidence")
     Z, Y = regression(trajectories)
     samples, k = Z.shape
     n = Y.shape[1]

@@ -49,8 +49,7 @@ class SpecError(RobustLQRError, ValueError):
     """A fit spec that cannot be run as given; `field` names the offending entry."""
 
     def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
+        super().__init__(f"{field}: {message}", field)
 
 
 class OptimizerSpec(BaseModel):

@@ -11,7 +11,8 @@ came out -21.9 instead of -1.717.
 The fix is guarded by behaviour, not by a version string: `psd_round_trip_is_identity` maps a
 known vector through diffcp's own forward permutation and its inverse. Only if that round trip
 fails is the inverse replaced, by one derived from diffcp's own forward permutation, so a diffcp
-release that fixes the bug (or changes the forward permutation) is left untouched.
+release that fixes the bug (or changes the forward permutation) is left untouched. It is put in
+place only around the layers' solves (`_diffcp_corrections.corrected`).
 """
 
 import functools
@@ -54,14 +55,9 @@ def psd_round_trip_is_identity(inverse=None, n: int = PROBE_SIZE) -> bool:
     return bool(np.array_equal(y, in_scs_order) and np.array_equal(s, in_scs_order))
 
 
-def apply() -> bool:
-    """Install the corrected inverse if diffcp's is wrong; returns whether it did."""
-    if psd_round_trip_is_identity():
-        return False
-    cone_program.inverse_permute_psd_solution = _inverse_permute_psd_solution
-    if not psd_round_trip_is_identity():
-        raise RuntimeError("diffcp's PSD permutation could not be corrected")
-    return True
+def replacement_inverse():
+    """The corrected inverse if diffcp's current one fails the round trip, else None."""
+    return None if psd_round_trip_is_identity() else _inverse_permute_psd_solution
 
 
 def original_is_broken() -> bool:

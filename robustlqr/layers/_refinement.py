@@ -18,8 +18,9 @@ condition under which the derivative exists); a step is kept only if it lowers |
 refinement never makes a solution worse. Measured: |N| from 6e-8 to 1e-14 in one or two steps,
 K noise (spread under 1e-11 perturbations of R) from 1e-6 to 3e-13.
 
-Installed by wrapping `diffcp.cone_program.solve_internal`, for solve_method "Clarabel" only
-(the solver the layers use); other solvers' results pass through unchanged.
+In force by wrapping `diffcp.cone_program.solve_internal` (`_diffcp_corrections.corrected`), for
+solve_method "Clarabel" only (the solver the layers use); other solvers' results pass through
+unchanged.
 """
 
 import functools
@@ -139,7 +140,7 @@ def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndar
 REFINED_STATUSES = ("Solved", "Optimal Inaccurate")
 
 
-def _refined_solve_internal(A, b, c, cone_dict, solve_method=None, **kwargs):
+def refined_solve_internal(A, b, c, cone_dict, solve_method=None, **kwargs):
     """diffcp's solve, then refinement of linear cone programs (P None) that Clarabel solved."""
     result = _unrefined_solve_internal(A, b, c, cone_dict, solve_method=solve_method, **kwargs)
     solved = result["info"]["status"] in REFINED_STATUSES and np.all(np.isfinite(result["x"]))
@@ -147,7 +148,3 @@ def _refined_solve_internal(A, b, c, cone_dict, solve_method=None, **kwargs):
         x, y, s, _, _ = refine(A, b, c, cone_dict, result["x"], result["y"], result["s"])
         result["x"], result["y"], result["s"] = x, y, s
     return result
-
-
-def install() -> None:
-    cone_program.solve_internal = _refined_solve_internal

@@ -128,7 +128,7 @@ def _solve_dare(A, B, Q, R) -> torch.Tensor:
     if bool(good.all()):
         return P
     index = tuple(int(i) for i in torch.nonzero(~good)[0])
-    where = f" at batch index {index}" if index else ""
+    where = _checks.at_batch_index(index)
     if not is_stabilisable(A[index], B[index]):
         raise NotStabilizableError(f"(A, B) is not stabilisable{where}: no LQR gain exists")
     radius = torch.linalg.eigvals(closed_loop(P[index], A[index], B[index], Q[index], R[index]))

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from robustlqr import _checks
-from robustlqr.errors import InaccurateSolutionError
+from robustlqr.errors import InaccurateSolutionError, ShapeError
 from robustlqr.layers.dare import lqr_gain
 
 
@@ -35,7 +35,7 @@ def finite_horizon_lqr(A, B, Q, R, x0, horizon: int) -> FiniteHorizonSolution:
     R = _checks.positive_definite("R", R, m)
     x0 = _checks.as_float64("x0", x0)
     if x0.ndim < 1 or x0.shape[-1] != n:
-        raise _checks.ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}")
+        raise ShapeError(f"x0 must have shape (..., {n}), got {tuple(x0.shape)}", "x0")
     horizon = _checks.positive_int("horizon", horizon)
     batch = _checks.batch_shape(A=(A, 2), B=(B, 2), Q=(Q, 2), R=(R, 2), x0=(x0, 1))
     A, B = A.expand(*batch, n, n), B.expand(*batch, n, m)

@@ -22,11 +22,10 @@ so the program is solved for sigma = 1 and Xi, lambda and the cost are scaled af
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from robustlqr import _checks
-from robustlqr.errors import NonFiniteError, ShapeError
+from robustlqr.errors import ArgumentError, NonFiniteError, ShapeError
 from robustlqr.layers import _robust_newton, robust_kkt
 from robustlqr.layers.sdp import robust_sdp
 
@@ -140,14 +139,7 @@ def _flat(tensor: torch.Tensor, batch: torch.Size, core: int) -> torch.Tensor:
 
 def _positions(batch: torch.Size, flat_indices: torch.Tensor):
     """positions(i) for `robust_sdp`: where element i of a subset sits in the caller's batch."""
-
-    def where(i: int) -> str:
-        if len(batch) == 0:
-            return ""
-        index = np.unravel_index(int(flat_indices[i]), tuple(batch))
-        return f" at batch index {tuple(int(j) for j in index)}"
-
-    return where
+    return lambda i: _checks.at_flat_index(int(flat_indices[i]), tuple(batch))
 
 
 def robust_lqr(
@@ -162,7 +154,7 @@ def robust_lqr(
     Newton starts there, where it is still admissible.
     """
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise ArgumentError(f"method must be one of {METHODS}, got {method!r}", "method")
     A_bar, B_bar, n, m = _checks.system(A_bar, B_bar)
     Q = _checks.positive_definite("Q", Q, n)
     R = _checks.positive_definite("R", R, m)

@@ -1,7 +1,8 @@
 """The paper's SDP programs, LMI-LQR and LMI-Robust-LQR, solved and differentiated by cvxpylayers.
 
 Solver choice: Clarabel (an interior-point method) through diffcp, derivatives in diffcp's
-`dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`). Measured on a
+`dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`; both corrections
+are in force only around the solves, `_diffcp_corrections.corrected`). Measured on a
 2-core machine (notes, section 3, and `rlqr experiment table1`):
 
 - SCS, cvxpylayers' default, with the default `lsqr` derivative: directional derivatives of the
@@ -33,22 +34,17 @@ alone to read the solver's status, which decides between `InfeasibleError` and
 sigma^2 after): the reference for the Newton method of `robust_kkt` and its fallback.
 """
 
-import functools
 from collections.abc import Callable
 
 import cvxpy as cp
-import numpy as np
 import torch
-from cvxpylayers.torch import CvxpyLayer
 
 from robustlqr import _checks
 from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NotStabilizableError
-from robustlqr.layers import _clarabel_fix, _refinement
+from robustlqr.layers._diffcp_corrections import corrected
 from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, is_stabilisable, lqr_gain
 from robustlqr.layers.robust_kkt import lmi_matrix, min_eigenvalue_relative
-
-CLARABEL_FIX_APPLIED = _clarabel_fix.apply()
-_refinement.install()
+from robustlqr.programs import ROBUST_PARAMETERS, lmi_lqr_program, robust_program, robust_program_inputs
 
 SOLVER_ARGS = {
     "solve_method": "Clarabel",
@@ -86,13 +82,6 @@ def _status_of(problem: cp.Problem, values: dict) -> str:
     return problem.status
 
 
-def _where(index: int, batch: torch.Size) -> str:
-    """' at batch index (i, j)' for flat `index` in `batch`, as the other layers say it."""
-    if len(batch) == 0:
-        return ""
-    return f" at batch index {tuple(int(i) for i in np.unravel_index(index, tuple(batch)))}"
-
-
 def _raise_for(problem, values, where: str, what: str):
     """Raise the typed error for a solution that failed its checks, by the solver's own
     verdict on the problem alone."""
@@ -107,21 +96,6 @@ def _raise_for(problem, values, where: str, what: str):
 # --- LMI-LQR ---------------------------------------------------------------------------------
 
 
-@functools.cache
-def lmi_lqr_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
-    """The LMI-LQR SDP as a cvxpylayers layer (parameters A, B, Q, R; variable P) and its cvxpy
-    problem: max trace(P) s.t. [[R + B^T P B, B^T P A], [A^T P B, A^T P A + Q - P]] >= 0,
-    P >= 0, in DPP form with S1 = P B and S2 = P A."""
-    A, B = cp.Parameter((n, n), name="A"), cp.Parameter((n, m), name="B")
-    Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
-    P = cp.Variable((n, n), symmetric=True)
-    S1, S2 = cp.Variable((n, m)), cp.Variable((n, n))
-    M = cp.bmat([[R + B.T @ S1, B.T @ S2], [S2.T @ B, A.T @ S2 + Q - P]])
-    constraints = [S1 == P @ B, S2 == P @ A, (M + M.T) / 2 >> 0, P >> 0]
-    problem = cp.Problem(cp.Maximize(cp.trace(P)), constraints)
-    return CvxpyLayer(problem, parameters=[A, B, Q, R], variables=[P]), problem
-
-
 def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
     """The paper's LMI-LQR layer: P from the SDP, K and cost as in `dare_lqr` (which it must
     agree with). Same arguments and batching as `dare_lqr`."""
@@ -132,7 +106,8 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
     batch = _checks.batch_shape(A=(A, 2), B=(B, 2), Q=(Q, 2), R=(R, 2), sigma=(sigma, 0))
     inputs = [_flat(A, batch, 2), _flat(B, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)]
     layer, problem = lmi_lqr_program(n, m)
-    (P,) = layer(*inputs, solver_args=_solve_args(inputs))
+    with corrected():
+        (P,) = layer(*inputs, solver_args=_solve_args(inputs))
     P = (P + P.mT) / 2
     residual = dare_residual(P.detach(), *(t.detach() for t in inputs))
     bad = ~(residual <= LMI_LQR_RESIDUAL_TOLERANCE)
@@ -140,11 +115,14 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
         index = int(torch.nonzero(bad)[0])
         if not is_stabilisable(inputs[0][index].detach(), inputs[1][index].detach()):
             raise NotStabilizableError(
-                f"(A, B) is not stabilisable (batch element {index}): no LQR gain exists"
+                f"(A, B) is not stabilisable{_checks.at_flat_index(index, batch)}: no LQR gain exists"
             )
         values = {name: t[index].detach().numpy() for name, t in zip("ABQR", inputs, strict=True)}
         _raise_for(
-            problem, values, _where(index, batch), f"LMI-LQR (DARE residual {float(residual[index]):.1e})"
+            problem,
+            values,
+            _checks.at_flat_index(index, batch),
+            f"LMI-LQR (DARE residual {float(residual[index]):.1e})",
         )
     A_, B_, _, R_ = inputs
     P = P.reshape(*batch, n, n)
@@ -156,65 +134,6 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
 # --- LMI-Robust-LQR --------------------------------------------------------------------------
 
 
-ROBUST_PARAMETERS = ("D", "muD", "muDmu", "Q", "R")
-
-
-@functools.cache
-def robust_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
-    """The corrected robust SDP of the notes (erratum: the - lambda I term), for sigma = 1, as a
-    cvxpylayers layer (parameters ROBUST_PARAMETERS, from `robust_program_inputs`; variables Xi,
-    lambda) and its cvxpy problem. `robust_lqr` calls it with checks; comparisons of solver
-    settings call it directly.
-
-    The program of the notes, with the paper's leading [[I, sigma I], [sigma I, .]] block
-    eliminated by its Schur complement (exact: it subtracts sigma^2 I = I), is
-
-        min trace(blkdiag(Q, R) Xi) s.t. Xi >= 0, lambda >= 0,
-            [[W - mu Xi mu^T - (lambda + 1) I, mu Xi], [Xi mu^T, lambda D - Xi]] >= 0.
-
-    The congruence E M E^T with E = [[I, mu], [0, I]] (invertible) turns the LMI into
-
-            [[W - (lambda + 1) I + lambda mu D mu^T, lambda mu D], [lambda D mu^T, lambda D - Xi]] >= 0,
-
-    where the data enter only through D, mu D and mu D mu^T. Passed as parameters (computed,
-    and differentiated, in torch), they make the program DPP without the auxiliary variable
-    S = Xi mu^T and its n (n + m) equality constraints of the paper's form.
-    """
-    parameters = robust_parameters(n, m)
-    Xi = cp.Variable((n + m, n + m), PSD=True)
-    lam = cp.Variable(nonneg=True)
-    problem = cp.Problem(robust_objective(parameters, Xi), [robust_lmi(parameters, Xi, lam)])
-    layer = CvxpyLayer(problem, parameters=list(parameters.values()), variables=[Xi, lam])
-    return layer, problem
-
-
-def robust_parameters(n: int, m: int) -> dict[str, cp.Parameter]:
-    """The data of the robust program, named and ordered as ROBUST_PARAMETERS."""
-    k = n + m
-    shapes = {"D": (k, k), "muD": (n, k), "muDmu": (n, n), "Q": (n, n), "R": (m, m)}
-    return {name: cp.Parameter(shapes[name], name=name) for name in ROBUST_PARAMETERS}
-
-
-def robust_objective(parameters: dict[str, cp.Parameter], Xi) -> cp.Minimize:
-    """trace(blkdiag(Q, R) Xi)."""
-    n = parameters["Q"].shape[0]
-    return cp.Minimize(cp.trace(parameters["Q"] @ Xi[:n, :n]) + cp.trace(parameters["R"] @ Xi[n:, n:]))
-
-
-def robust_lmi(parameters: dict[str, cp.Parameter], Xi, lam) -> cp.Constraint:
-    """The robust LMI in congruence form (see `robust_program`), for sigma = 1."""
-    D, muD, muDmu = parameters["D"], parameters["muD"], parameters["muDmu"]
-    n = muD.shape[0]
-    M = cp.bmat([[Xi[:n, :n] - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
-    return (M + M.T) / 2 >> 0
-
-
-def robust_program_inputs(mu, D, Q, R) -> list[torch.Tensor]:
-    """The parameters of `robust_program`, in its order, from mu = [A_bar, B_bar], D, Q, R."""
-    muD = mu @ D
-    return [D, muD, muD @ mu.mT, Q, R]
-
-
 def robust_sdp(mu, D, Q, R, positions: Callable[[int], str]) -> tuple[torch.Tensor, ...]:
     """The robust program for sigma = 1 on a flat batch, solved by Clarabel through cvxpylayers
     and checked: (K, W, Xi, lambda, cost), differentiable in mu = [A_bar, B_bar], D, Q, R.
@@ -224,7 +143,8 @@ def robust_sdp(mu, D, Q, R, positions: Callable[[int], str]) -> tuple[torch.Tens
         nominal_cost = dare_lqr(mu[..., :n], mu[..., n:], Q, R, 1.0).cost
     inputs = robust_program_inputs(mu, D, Q, R)
     layer, problem = robust_program(n, m)
-    Xi, lam = layer(*inputs, solver_args=_solve_args(inputs))
+    with corrected():
+        Xi, lam = layer(*inputs, solver_args=_solve_args(inputs))
     Xi = (Xi + Xi.mT) / 2
     cost = (Q * Xi[:, :n, :n]).sum((-2, -1)) + (R * Xi[:, n:, n:]).sum((-2, -1))
     with torch.no_grad():
