@@ -19,12 +19,15 @@ import time
 
 import httpx
 
-from benchmarks.service import expert_dataset, fresh_postgres_database, running_service
+from benchmarks.service import expert_dataset, running_service
+from tests.postgres import scratch_database
 
 
 def drain(postgres_server: str | None, workers: int, fits: int, iterations: int) -> dict:
     with contextlib.ExitStack() as stack:
-        url = stack.enter_context(fresh_postgres_database(postgres_server)) if postgres_server else None
+        url = (
+            stack.enter_context(scratch_database(postgres_server, "rlqr_bench")) if postgres_server else None
+        )
         service = stack.enter_context(running_service(url, workers, RLQR_RATE_LIMIT="1000000/second"))
         http = httpx.Client(base_url=service.base_url, headers=service.headers, timeout=120)
         dataset = http.post("/v1/datasets", json=expert_dataset()).json()["id"]

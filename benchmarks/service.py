@@ -7,13 +7,11 @@ import subprocess
 import sys
 import tempfile
 import time
-import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
-from sqlalchemy import create_engine, make_url, text
 
 
 @dataclass
@@ -72,21 +70,6 @@ def running_service(database_url: str | None, workers: int, api_processes: int =
                 process.terminate()
             for process in processes:
                 process.wait(timeout=60)
-
-
-@contextmanager
-def fresh_postgres_database(server_url: str):
-    """A new database on the PostgreSQL server at `server_url` (its URL yielded), dropped after."""
-    name = f"rlqr_bench_{uuid.uuid4().hex[:12]}"
-    server = create_engine(server_url, isolation_level="AUTOCOMMIT")
-    with server.connect() as connection:
-        connection.execute(text(f"CREATE DATABASE {name}"))
-    try:
-        yield make_url(server_url).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with server.connect() as connection:
-            connection.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
-        server.dispose()
 
 
 def _wait_until_polling(directory: Path, workers: int) -> None:

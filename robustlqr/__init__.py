@@ -2,3 +2,8 @@
 
 A plain library (torch, cvxpy, cvxpylayers, numpy, scipy); it imports nothing from the service.
 """
+
+import torch
+
+F64 = torch.float64
+"""The library computes in float64 throughout."""

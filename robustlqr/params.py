@@ -9,6 +9,8 @@
 Each is initialised from a given value and returns it, exactly, before the first step.
 """
 
+from typing import Literal, get_args
+
 import torch
 from torch import nn
 
@@ -71,8 +73,9 @@ class PositiveDefinite(nn.Module):
         return L @ L.mT
 
 
-PARAMETER_NAMES = ("A_bar", "B_bar", "Q", "R", "D", "sigma")
-LAYERS = ("dare", "lmi", "robust", "finite_horizon")
+Layer = Literal["robust", "lmi", "dare", "finite_horizon"]
+ParameterName = Literal["A_bar", "B_bar", "D", "sigma", "Q", "R"]
+LAYERS, PARAMETER_NAMES = get_args(Layer), get_args(ParameterName)
 
 
 class LQRParameters(nn.Module):

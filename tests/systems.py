@@ -4,9 +4,8 @@ import functools
 
 import torch
 
+from robustlqr import F64
 from robustlqr.experiments import problems
-
-F64 = torch.float64
 
 
 def random_system(n: int, m: int, seed: int, batch: tuple = ()):

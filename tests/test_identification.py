@@ -4,6 +4,7 @@ with an LQR expert (the data a user has, not the paper's synthetic draws)."""
 import pytest
 import torch
 
+from robustlqr import F64
 from robustlqr.experiments.systems import (
     cart_pole,
     double_integrator,
@@ -15,8 +16,6 @@ from robustlqr.imitation import FitSpec, fit
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.identify import identify
 from robustlqr.imitation.scaling import ScaleError, Scaling
-
-F64 = torch.float64
 
 
 def in_set(A, B, identification) -> bool:

@@ -20,11 +20,11 @@ from app.core.config import Settings
 from app.db import Database
 from app.models import Dataset, DatasetTrajectory, Fit, FitState
 from app.queue import AttemptOutcome, Verdict
-from robustlqr.imitation import FitSpec, Trajectory, UncertainSystem, fit
+from robustlqr import F64
+from robustlqr.imitation import FitResult, FitSpec, Trajectory, UncertainSystem, fit
 
 log = logging.getLogger("rlqr.worker")
 MAX_BACKOFF_SECONDS = 10.0
-F64 = torch.float64
 
 
 def worker_name() -> str:
@@ -87,19 +87,20 @@ def retrying(operation, stopping: threading.Event, what: str):
                 raise
 
 
-def run_one(
-    database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
-) -> str:
-    """Run one claimed fit to its end; returns, for the log, the state it ended in, "released"
-    (the worker is stopping: the fit goes back to the queue at once) or "lost" (no longer this
-    worker's)."""
-    spec, trajectories, system = load(database, fit_id)
-    pending: list[dict] = []
-    last_report = [time.monotonic()]
-    verdict = [Verdict.CONTINUE]
+class ProgressReports:
+    """The fit's callback: keeps each iteration's metrics and, at most once per
+    `progress_interval_seconds`, writes them and renews the lease (`queue.report_progress`);
+    asks the fit to stop once the queue's verdict is not CONTINUE or the worker is stopping."""
 
-    def callback(report) -> bool:
-        pending.append(
+    def __init__(self, database: Database, settings: Settings, fit_id: str, worker_id: str, stopping):
+        self.database, self.settings, self.fit_id, self.worker_id = database, settings, fit_id, worker_id
+        self.stopping = stopping
+        self.pending: list[dict] = []
+        self.last_written = time.monotonic()
+        self.verdict = Verdict.CONTINUE
+
+    def __call__(self, report) -> bool:
+        self.pending.append(
             {
                 "iteration": report.iteration,
                 "train_loss": report.train_loss,
@@ -107,34 +108,65 @@ def run_one(
                 "model_losses": report.model_losses,
             }
         )
-        if time.monotonic() - last_report[0] >= settings.progress_interval_seconds:
-            try:
-                with database.session() as session:
-                    verdict[0] = queue.report_progress(
-                        session, fit_id, worker_id, settings.lease_seconds, report.iteration, pending
-                    )
-                pending.clear()
-            except OperationalError as error:  # kept for the next report; the fit goes on
-                log.warning("fit %s: progress not saved (%s)", fit_id, error.orig)
-            last_report[0] = time.monotonic()
-        return verdict[0] != Verdict.CONTINUE or stopping.is_set()
+        if time.monotonic() - self.last_written >= self.settings.progress_interval_seconds:
+            self._write(report.iteration)
+        return self.verdict != Verdict.CONTINUE or self.stopping.is_set()
+
+    def _write(self, iteration: int) -> None:
+        try:
+            with self.database.session() as session:
+                self.verdict = queue.report_progress(
+                    session, self.fit_id, self.worker_id, self.settings.lease_seconds, iteration, self.pending
+                )
+            self.pending.clear()
+        except OperationalError as error:  # kept for the next report; the fit goes on
+            log.warning("fit %s: progress not saved (%s)", self.fit_id, error.orig)
+        self.last_written = time.monotonic()
+
+
+RESULT_COLUMNS = (
+    "K",
+    "parameters",
+    "worst_case_cost",
+    "spectral_radius",
+    "validation_cost",
+    "iterations",
+    "warnings",
+)
+
+
+def stored_result(result: FitResult) -> dict:
+    """The FitResult row's values: JSON-ready, non-finite numbers as None."""
+    record = _json_finite(result.as_dict())
+    diagnostics = {name: record[name] for name in result.diagnostics()}
+    return {name: record[name] for name in RESULT_COLUMNS} | {"diagnostics": diagnostics}
+
+
+def run_one(
+    database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
+) -> str:
+    """Run one claimed fit to its end; returns, for the log, the state it ended in, "released"
+    (the worker is stopping: the fit goes back to the queue at once) or "lost" (no longer this
+    worker's)."""
+    spec, trajectories, system = load(database, fit_id)
+    reports = ProgressReports(database, settings, fit_id, worker_id, stopping)
 
     def end(state: FitState, **outcome) -> bool:
         def write():
             with database.session() as session:
-                return queue.finish(session, fit_id, worker_id, state, metrics=pending, **outcome)
+                return queue.finish(session, fit_id, worker_id, state, metrics=reports.pending, **outcome)
 
         return retrying(write, stopping, f"fit {fit_id}")
 
     try:
-        result = fit(spec, trajectories, ground_truth=system, callback=callback)
+        result = fit(spec, trajectories, ground_truth=system, callback=reports)
     except Exception as error:  # the fit's failure, recorded for the user; the worker goes on
         log.warning("fit %s failed: %s", fit_id, error)
         end(FitState.FAILED, error=str(error))
         return FitState.FAILED
-    if verdict[0] == Verdict.LOST:
+    if reports.verdict == Verdict.LOST:
         return Verdict.LOST
-    if verdict[0] == Verdict.CANCEL:
+    if reports.verdict == Verdict.CANCEL:
         end(FitState.CANCELLED)
         return FitState.CANCELLED
     if stopping.is_set() and result.iterations < spec.iterations:
@@ -145,17 +177,7 @@ def run_one(
 
         retrying(release, stopping, f"fit {fit_id}")
         return AttemptOutcome.RELEASED
-    stored = {
-        "K": result.K.tolist(),
-        "parameters": {k: v.tolist() for k, v in result.parameters.items()},
-        "worst_case_cost": _finite(result.worst_case_cost),
-        "spectral_radius": result.spectral_radius,
-        "validation_cost": _finite(result.validation_cost),
-        "iterations": result.iterations,
-        "warnings": result.warnings,
-        "diagnostics": _json_finite(result.diagnostics()),
-    }
-    return FitState.SUCCEEDED if end(FitState.SUCCEEDED, result=stored) else Verdict.LOST
+    return FitState.SUCCEEDED if end(FitState.SUCCEEDED, result=stored_result(result)) else Verdict.LOST
 
 
 def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False) -> None:

@@ -41,13 +41,13 @@ import torch  # noqa: E402
 from cvxpylayers.torch import CvxpyLayer  # noqa: E402
 from torch import nn  # noqa: E402
 
+from robustlqr import F64  # noqa: E402
 from robustlqr.errors import RobustLQRError  # noqa: E402
 from robustlqr.evaluate import sample_models  # noqa: E402
 from robustlqr.imitation import synthetic_expert  # noqa: E402
 from robustlqr.layers import dare_lqr  # noqa: E402
 from robustlqr.params import LQRParameters  # noqa: E402
 
-F64 = torch.float64
 N = M = 3
 POLICIES = ("lmi", "robust", "socp", "linear", "mlp", "lstm")
 NAMES = {

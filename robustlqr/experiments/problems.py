@@ -2,10 +2,9 @@
 
 import torch
 
+from robustlqr import F64
 from robustlqr.errors import InfeasibleError
 from robustlqr.layers import robust_lqr
-
-F64 = torch.float64
 
 
 def stable_system(n: int, m: int, seed: int, radius: float = 0.9, batch: tuple = ()):

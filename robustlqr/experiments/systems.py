@@ -24,11 +24,11 @@ from pathlib import Path
 
 import torch
 
+from robustlqr import F64
 from robustlqr.evaluate import spectral_radius, stationary_cost
 from robustlqr.imitation import FitSpec, Trajectory, fit
 from robustlqr.layers import dare_lqr
 
-F64 = torch.float64
 PROCESS_NOISE = 0.02
 ACTION_NOISE = 0.1
 

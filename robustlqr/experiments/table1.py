@@ -40,6 +40,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
+from robustlqr import F64  # noqa: E402
 from robustlqr.experiments import problems as robust_problems  # noqa: E402
 from robustlqr.experiments.systems import expert_demonstrations, random_system  # noqa: E402
 from robustlqr.imitation import FitSpec, fit  # noqa: E402
@@ -49,7 +50,6 @@ from robustlqr.programs import robust_program, robust_program_inputs  # noqa: E4
 BATCH, N, M = 128, 3, 3
 HORIZONS = (10, 50, 100)
 WARM_STEP = 1e-3
-F64 = torch.float64
 
 
 def problems(seed: int = 0) -> dict[str, torch.Tensor]:

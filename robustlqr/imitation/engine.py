@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from robustlqr import F64
 from robustlqr.errors import InfeasibleError, NotStabilizableError, RobustLQRError, SolverError
 from robustlqr.evaluate import spectral_radius, worst_case_bound
 from robustlqr.imitation.data import Batch, Trajectory, check_demonstrations, split
@@ -45,7 +46,6 @@ from robustlqr.implicit import stein
 from robustlqr.layers import dare_lqr
 from robustlqr.params import LQRParameters
 
-F64 = torch.float64
 SHRINK_FACTOR = 4.0
 MAX_SHRINKS = 12
 UNMOVED_TOLERANCE = 1e-9

@@ -4,12 +4,11 @@ from dataclasses import dataclass
 
 import torch
 
+from robustlqr import F64
 from robustlqr.errors import InfeasibleError
 from robustlqr.evaluate import rollout, sample_models
 from robustlqr.imitation.data import Trajectory
 from robustlqr.layers import robust_lqr
-
-F64 = torch.float64
 
 
 @dataclass(frozen=True)

@@ -14,10 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 
 from robustlqr import _checks
 from robustlqr.errors import RobustLQRError
+from robustlqr.params import Layer, ParameterName
 
-Layer = Literal["robust", "lmi", "dare", "finite_horizon"]
 Loss = Literal["trajectory", "action"]
-ParameterName = Literal["A_bar", "B_bar", "D", "sigma", "Q", "R"]
 Matrix = list[list[float]]
 Value = Matrix | float
 

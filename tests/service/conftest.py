@@ -3,15 +3,13 @@ import socket
 import subprocess
 import sys
 import time
-import uuid
-from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import pytest
 import torch
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, make_url, text
+from sqlalchemy import make_url
 from sqlalchemy.exc import OperationalError
 
 from app.core.config import Settings
@@ -20,6 +18,7 @@ from app.db import Database
 from app.main import create_app
 from app.migrate import upgrade
 from robustlqr.imitation import demonstrations, synthetic_expert
+from tests.postgres import scratch_database
 
 # The server the PostgreSQL runs use (each test gets a fresh database on it). `.ci/run` starts
 # it and sets RLQR_REQUIRE_POSTGRES=1, so that there a missing server fails instead of skipping.
@@ -28,36 +27,17 @@ POSTGRES_SERVER = os.environ.get(
 )
 
 
-def postgres_url(name: str) -> str:
-    return make_url(POSTGRES_SERVER).set(database=name).render_as_string(hide_password=False)
-
-
-@contextmanager
-def postgres_server():
-    engine = create_engine(POSTGRES_SERVER, isolation_level="AUTOCOMMIT")
-    try:
-        with engine.connect() as connection:
-            yield connection
-    finally:
-        engine.dispose()
-
-
 @pytest.fixture(scope="session")
 def postgres_template():
     """A migrated database on the server: each test's fresh database is a copy of it."""
-    name = f"rlqr_template_{os.getpid()}"
     try:
-        with postgres_server() as server:
-            server.execute(text(f"DROP DATABASE IF EXISTS {name}"))
-            server.execute(text(f"CREATE DATABASE {name}"))
+        with scratch_database(POSTGRES_SERVER, f"rlqr_template_{os.getpid()}") as url:
+            upgrade(url)
+            yield make_url(url).database
     except OperationalError as error:
         if os.environ.get("RLQR_REQUIRE_POSTGRES"):
             raise
         pytest.skip(f"no PostgreSQL server at {make_url(POSTGRES_SERVER).host}: {error.orig}")
-    upgrade(postgres_url(name))
-    yield name
-    with postgres_server() as server:
-        server.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -74,12 +54,8 @@ def database_url(request, tmp_path):
 @pytest.fixture
 def fresh_postgres_url(postgres_template):
     """A new, migrated, empty database on the PostgreSQL server, dropped after the test."""
-    name = f"rlqr_test_{uuid.uuid4().hex[:12]}"
-    with postgres_server() as server:
-        server.execute(text(f"CREATE DATABASE {name} TEMPLATE {postgres_template}"))
-    yield postgres_url(name)
-    with postgres_server() as server:
-        server.execute(text(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+    with scratch_database(POSTGRES_SERVER, "rlqr_test", template=postgres_template) as url:
+        yield url
 
 
 @pytest.fixture

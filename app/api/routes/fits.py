@@ -14,7 +14,7 @@ from app.api.responses import fit_out
 from app.models import TERMINAL_STATES, FitState, id_pattern
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page
 from app.services import fits
-from robustlqr.imitation.spec import Layer
+from robustlqr.params import Layer
 
 router = APIRouter(prefix="/v1/fits", tags=["fits"])
 
