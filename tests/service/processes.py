@@ -50,3 +50,29 @@ def long_robust_fit(client, headers, payload, iterations=2000) -> str:
         "loss": "action",
     }
     return client.post("/v1/fits", json=spec, headers=headers).json()["id"]
+
+
+def seed_sweep(client, headers, payload, seeds: int, iterations: int) -> dict:
+    """A new dataset from `payload` and a batch of `seeds` dare fits of it, one per seed (its JSON)."""
+    dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": iterations}
+    batch = client.post(
+        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(seeds))}}, headers=headers
+    )
+    assert batch.status_code == 202, batch.text
+    return batch.json()
+
+
+def run_batch(client, headers, batch: dict, workers: list, timeout: float) -> None:
+    """Until every fit of the batch has succeeded (`workers` stopped afterwards, whatever happens)."""
+    try:
+        wait_for(
+            lambda: (
+                client.get(f"/v1/batches/{batch['id']}", headers=headers).json()["counts"]["succeeded"]
+                == len(batch["fit_ids"])
+            ),
+            timeout,
+            f"the {len(batch['fit_ids'])} fits of the batch",
+        )
+    finally:
+        stop(*workers)

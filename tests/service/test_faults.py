@@ -20,7 +20,7 @@ from app.db import Database
 from app.main import create_app
 from app.models import Dataset, DatasetTrajectory, Fit, FitAttempt
 from tests.service.conftest import free_port
-from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
+from tests.service.processes import long_robust_fit, seed_sweep, start_worker, stop, wait_for
 
 KILL_TRIALS = 20
 
@@ -38,11 +38,7 @@ def write_lock(settings):
 
 
 def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, database, expert_payload):
-    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
-    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 400}
-    batch = client.post(
-        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(8))}}, headers=alice
-    ).json()
+    batch = seed_sweep(client, alice, expert_payload, seeds=8, iterations=400)
     with database.session() as session:  # room for every kill: each fit must end succeeded here
         session.execute(Fit.__table__.update().values(max_attempts=KILL_TRIALS + 1))
         session.commit()

@@ -12,7 +12,7 @@ from app.core.config import Settings
 from app.db import Database
 from app.main import create_app
 from app.models import Base, FitAttempt
-from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
+from tests.service.processes import long_robust_fit, run_batch, seed_sweep, start_worker, stop, wait_for
 from worker.main import run_worker
 
 POSTGRES_ONLY = pytest.mark.parametrize("database_url", ["postgresql"], indirect=True)
@@ -20,24 +20,8 @@ POSTGRES_ONLY = pytest.mark.parametrize("database_url", ["postgresql"], indirect
 
 @POSTGRES_ONLY
 def test_eight_workers_run_each_of_200_fits_exactly_once(client, alice, settings, database, expert_payload):
-    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
-    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 10}
-    batch = client.post(
-        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(200))}}, headers=alice
-    )
-    assert batch.status_code == 202, batch.text
-    batch = batch.json()
-    workers = [start_worker(settings) for _ in range(8)]
-    try:
-        wait_for(
-            lambda: (
-                client.get(f"/v1/batches/{batch['id']}", headers=alice).json()["counts"]["succeeded"] == 200
-            ),
-            600,
-            "the queue to drain",
-        )
-    finally:
-        stop(*workers)
+    batch = seed_sweep(client, alice, expert_payload, seeds=200, iterations=10)
+    run_batch(client, alice, batch, [start_worker(settings) for _ in range(8)], timeout=600)
     with database.session() as session:
         attempts = session.scalars(select(FitAttempt)).all()
     assert sorted(a.fit_id for a in attempts) == sorted(batch["fit_ids"])  # one attempt each: no double claim

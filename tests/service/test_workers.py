@@ -5,26 +5,12 @@ import signal
 from sqlalchemy import select
 
 from app.models import FitAttempt
-from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
+from tests.service.processes import long_robust_fit, run_batch, seed_sweep, start_worker, stop, wait_for
 
 
 def test_two_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):
-    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
-    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 20}
-    batch = client.post(
-        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(6))}}, headers=alice
-    ).json()
-    workers = [start_worker(settings), start_worker(settings)]
-    try:
-        wait_for(
-            lambda: (
-                client.get(f"/v1/batches/{batch['id']}", headers=alice).json()["counts"]["succeeded"] == 6
-            ),
-            120,
-            "the batch",
-        )
-    finally:
-        stop(*workers)
+    batch = seed_sweep(client, alice, expert_payload, seeds=6, iterations=20)
+    run_batch(client, alice, batch, [start_worker(settings), start_worker(settings)], timeout=120)
     with database.session() as session:
         attempts = session.scalars(select(FitAttempt)).all()
     assert sorted(a.fit_id for a in attempts) == sorted(batch["fit_ids"])
