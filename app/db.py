@@ -6,7 +6,9 @@ from contextlib import contextmanager
 
 from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Engine
+from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import ConnectionPoolEntry
 
 from app.core.config import Settings
 
@@ -23,7 +25,7 @@ def make_engine(url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5)
         )
 
         @event.listens_for(engine, "connect")
-        def _sqlite_pragmas(connection, _record):
+        def _sqlite_pragmas(connection: DBAPIConnection, _record: ConnectionPoolEntry) -> None:
             cursor = connection.cursor()
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute("PRAGMA foreign_keys=ON")
@@ -41,7 +43,7 @@ class DatabaseBusyError(Exception):
 class Database:
     """An engine and its session factory."""
 
-    def __init__(self, url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5):
+    def __init__(self, url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5) -> None:
         self.url = url
         self.engine = make_engine(url, busy_timeout_seconds, pool_size)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)

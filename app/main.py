@@ -36,7 +36,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     return app
 
 
-def served_app():
+def served_app() -> FastAPI:
     """The app as `rlqr serve` runs it in each of its processes (settings from the environment)."""
     configure_logging()
     app = create_app()

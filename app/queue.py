@@ -16,10 +16,12 @@ Every change of a fit's state is made here:
     running --release / requeue_expired--> queued       running --requeue_expired--> failed
 """
 
+from collections.abc import Iterable
 from datetime import timedelta
 from enum import StrEnum
+from typing import Any, cast
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import CursorResult, delete, func, select, update
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
@@ -70,6 +72,7 @@ def requeue_expired(session: Session) -> int:
             .select_from(FitAttempt)
             .where(FitAttempt.fit_id == fit.id, FitAttempt.outcome == AttemptOutcome.LEASE_EXPIRED)
         )
+        assert lost is not None  # a count always has its row
         if fit.cancel_requested:
             fit.state, fit.finished_at = FitState.CANCELLED, moment
         elif lost >= fit.max_attempts:
@@ -113,6 +116,7 @@ def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
     # A new attempt starts the fit afresh: an earlier attempt's progress is not its own.
     session.execute(delete(FitMetric).where(FitMetric.fit_id == claimed))
     fit = session.get(Fit, claimed)
+    assert fit is not None  # claimed in this transaction, which holds the write lock on its row
     session.add(FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment))
     session.commit()
     return fit
@@ -125,10 +129,13 @@ def report_progress(
     (LOST: the lease expired and the fit moved on without this worker)."""
     write_transaction(session)
     moment = now()
-    renewed = session.execute(
-        update(Fit)
-        .where(Fit.id == fit_id, Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
-        .values(iteration=iteration, lease_expires_at=moment + timedelta(seconds=lease_seconds))
+    renewed = cast(
+        CursorResult[Any],  # what an UPDATE's execution returns
+        session.execute(
+            update(Fit)
+            .where(Fit.id == fit_id, Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
+            .values(iteration=iteration, lease_expires_at=moment + timedelta(seconds=lease_seconds))
+        ),
     ).rowcount
     if not renewed:
         session.rollback()
@@ -146,7 +153,7 @@ def finish(
     state: FitState,
     error: str | None = None,
     result: dict | None = None,
-    metrics=(),
+    metrics: Iterable[dict[str, Any]] = (),
 ) -> bool:
     """End this worker's attempt: succeeded (with the result), failed or cancelled, in one
     transaction. False if the fit was no longer this worker's."""

@@ -4,7 +4,10 @@ import argparse
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 from app.core.config import Settings
 from app.core.logging import configure as configure_logging
@@ -12,16 +15,19 @@ from app.core.security import bootstrap, create_key, list_keys, revoke_key
 from app.db import Database
 from app.migrate import upgrade
 
+if TYPE_CHECKING:
+    import httpx
+
 DEFAULT_KEY_FILE = Path("rlqr-default.key")
 GRACEFUL_SHUTDOWN_SECONDS = 30  # requests in flight at SIGTERM get this long to finish
 
 
-def _settings(args) -> Settings:
+def _settings(args: argparse.Namespace) -> Settings:
     overrides = {"database_url": args.database_url} if getattr(args, "database_url", None) else {}
     return Settings(**overrides)
 
 
-def serve(args) -> None:
+def serve(args: argparse.Namespace) -> None:
     import uvicorn
 
     configure_logging()
@@ -58,7 +64,7 @@ def serve(args) -> None:
             worker.wait(timeout=30)
 
 
-def worker(args) -> None:
+def worker(args: argparse.Namespace) -> None:
     import torch
 
     from worker.main import run_worker
@@ -71,7 +77,7 @@ def worker(args) -> None:
     run_worker(settings, once=args.once)
 
 
-def copy_database(args) -> None:
+def copy_database(args: argparse.Namespace) -> None:
     from app.copy import TargetNotEmptyError
     from app.copy import copy_database as copy
 
@@ -85,25 +91,25 @@ def copy_database(args) -> None:
     print(f"copied {source.split('@')[-1]} into {args.to.split('@')[-1]}")
 
 
-def keys_create(args) -> None:
+def keys_create(args: argparse.Namespace) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
     with Database.from_settings(settings).session() as session:
         print(create_key(session, args.tenant))
 
 
-def _client(args):
-    from app import client
+def _client(args: argparse.Namespace) -> "tuple[ModuleType, httpx.Client]":
+    from cli import client
 
     return client, client.connect(args.url, args.key, args.key_file)
 
 
-def demo(args) -> None:
+def demo(args: argparse.Namespace) -> None:
     client, connection = _client(args)
     client.demo(connection, args.seed, args.iterations)
 
 
-def fit_submit(args) -> None:
+def fit_submit(args: argparse.Namespace) -> None:
     client, connection = _client(args)
     fit = client.submit(connection, args.spec)
     print(fit["id"])
@@ -111,19 +117,19 @@ def fit_submit(args) -> None:
         client.watch_to_end(connection, fit["id"])
 
 
-def fit_watch(args) -> None:
+def fit_watch(args: argparse.Namespace) -> None:
     client, connection = _client(args)
     print(client.watch_to_end(connection, args.fit_id)["state"])
 
 
-def fit_gain(args) -> None:
+def fit_gain(args: argparse.Namespace) -> None:
     import json
 
     client, connection = _client(args)
     print(json.dumps(client.gain(connection, args.fit_id), indent=1))
 
 
-def keys_list(args) -> None:
+def keys_list(args: argparse.Namespace) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
     with Database.from_settings(settings).session() as session:
@@ -133,7 +139,7 @@ def keys_list(args) -> None:
             )
 
 
-def keys_revoke(args) -> None:
+def keys_revoke(args: argparse.Namespace) -> None:
     settings = _settings(args)
     upgrade(settings.database_url)
     with Database.from_settings(settings).session() as session:
@@ -144,20 +150,20 @@ def keys_revoke(args) -> None:
     print(f"revoked the key {args.prefix}...")
 
 
-def openapi(args) -> None:
+def openapi(args: argparse.Namespace) -> None:
     from app.main import openapi_yaml
 
     print(openapi_yaml(), end="")
 
 
-def experiment(args) -> None:
+def experiment(args: argparse.Namespace) -> None:
     from robustlqr.experiments import adp, systems, table1, table2
 
     experiments = {"table1": table1, "table2": table2, "adp": adp, "systems": systems}
     experiments[args.name].main(args.options)
 
 
-def main(argv=None) -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="rlqr", description="Learn robust linear controllers from demonstrations."
     )
@@ -198,7 +204,7 @@ def main(argv=None) -> None:
     k.add_argument("prefix")
     k.set_defaults(run=keys_revoke)
 
-    def client_options(p):
+    def client_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--url", default="http://127.0.0.1:8000")
         p.add_argument("--key", help="API key (default: read from --key-file)")
         p.add_argument("--key-file", type=Path, default=DEFAULT_KEY_FILE)

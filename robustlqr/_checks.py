@@ -6,16 +6,21 @@ are differentiable, so checked inputs keep their place in the autograd graph.
 """
 
 import operator
+from typing import SupportsIndex, SupportsInt, cast
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from robustlqr.errors import NonFiniteError, NotPositiveDefiniteError, NotPositiveError, ShapeError
 
 SYMMETRY_TOLERANCE = 1e-8
 
+ArrayLike = torch.Tensor | npt.ArrayLike
+"""The data the layers take: a tensor, or what torch.as_tensor converts (arrays, nested lists, numbers)."""
 
-def at_batch_index(index: tuple[int, ...]) -> str:
+
+def at_batch_index(index: tuple[SupportsInt, ...]) -> str:
     """' at batch index (i, j)': where a message's element sits in the caller's batch ('' for
     an unbatched call). Every message of the library words a position this way."""
     return f" at batch index {tuple(int(i) for i in index)}" if index else ""
@@ -33,7 +38,7 @@ def _first_bad_index(mask: torch.Tensor) -> str:
     return at_batch_index(tuple(int(i) for i in torch.nonzero(mask)[0]))
 
 
-def as_float64(name: str, value) -> torch.Tensor:
+def as_float64(name: str, value: object) -> torch.Tensor:
     """`value` as a finite float64 tensor."""
     if isinstance(value, torch.Tensor):
         if value.is_complex():
@@ -43,7 +48,8 @@ def as_float64(name: str, value) -> torch.Tensor:
         tensor = value.to(torch.float64)
     else:
         try:
-            if np.iscomplexobj(value):
+            # Any object: numpy and torch refuse what is not numeric (caught below).
+            if np.iscomplexobj(cast(npt.ArrayLike, value)):
                 raise ShapeError(f"{name} must hold real numbers, got complex values", name)
             tensor = torch.as_tensor(value, dtype=torch.float64)
         except (TypeError, ValueError, RuntimeError) as error:  # ragged lists, strings, objects
@@ -53,7 +59,7 @@ def as_float64(name: str, value) -> torch.Tensor:
     return tensor
 
 
-def matrix(name: str, value, rows: int | None = None, cols: int | None = None) -> torch.Tensor:
+def matrix(name: str, value: object, rows: int | None = None, cols: int | None = None) -> torch.Tensor:
     """`value` as a float64 tensor of shape (..., rows, cols); None accepts any size."""
     tensor = as_float64(name, value)
     if tensor.ndim < 2:
@@ -71,14 +77,14 @@ def matrix(name: str, value, rows: int | None = None, cols: int | None = None) -
     return tensor
 
 
-def square_matrix(name: str, value, size: int | None = None) -> torch.Tensor:
+def square_matrix(name: str, value: object, size: int | None = None) -> torch.Tensor:
     tensor = matrix(name, value, size, size)
     if tensor.shape[-1] != tensor.shape[-2]:
         raise ShapeError(f"{name} must be square, got shape {tuple(tensor.shape)}", name)
     return tensor
 
 
-def positive_definite(name: str, value, size: int | None = None) -> torch.Tensor:
+def positive_definite(name: str, value: object, size: int | None = None) -> torch.Tensor:
     """`value` as a symmetric positive definite (..., size, size) tensor, symmetrised.
 
     Symmetry is required up to a relative tolerance; the returned matrix is (M + M^T) / 2,
@@ -100,7 +106,7 @@ def positive_definite(name: str, value, size: int | None = None) -> torch.Tensor
     return symmetric
 
 
-def positive_scalar(name: str, value) -> torch.Tensor:
+def positive_scalar(name: str, value: object) -> torch.Tensor:
     """`value` as a float64 tensor of positive scalars (any batch shape, () for one)."""
     tensor = as_float64(name, value)
     not_positive = tensor <= 0
@@ -114,7 +120,7 @@ def batch_shape(**batched: tuple[torch.Tensor, int]) -> torch.Size:
     shapes = {name: tensor.shape[: tensor.ndim - core] for name, (tensor, core) in batched.items()}
     listed = ", ".join(f"{name} {tuple(shape)}" for name, shape in shapes.items())
     try:
-        batch = torch.broadcast_shapes(*shapes.values())
+        batch: torch.Size = torch.broadcast_shapes(*shapes.values())  # type: ignore[no-untyped-call]
     except RuntimeError:
         raise ShapeError(f"batch dimensions do not broadcast: {listed}") from None
     if batch.numel() == 0:
@@ -122,12 +128,12 @@ def batch_shape(**batched: tuple[torch.Tensor, int]) -> torch.Size:
     return batch
 
 
-def positive_int(name: str, value) -> int:
+def positive_int(name: str, value: object) -> int:
     """`value` as a positive int (numpy integers included; bools and floats refused)."""
     if isinstance(value, bool):
         raise ShapeError(f"{name} must be a positive integer, got {value!r}", name)
     try:
-        number = operator.index(value)
+        number = operator.index(cast(SupportsIndex, value))
     except TypeError:
         raise ShapeError(f"{name} must be a positive integer, got {value!r}", name) from None
     if number < 1:
@@ -135,7 +141,7 @@ def positive_int(name: str, value) -> int:
     return number
 
 
-def system(A, B) -> tuple[torch.Tensor, torch.Tensor, int, int]:
+def system(A: object, B: object) -> tuple[torch.Tensor, torch.Tensor, int, int]:
     """A (..., n, n) and B (..., n, m) as float64 tensors, with n and m."""
     A = square_matrix("A", A)
     n = A.shape[-1]

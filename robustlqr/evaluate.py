@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import InaccurateSolutionError, NotPositiveError, ShapeError
 from robustlqr.implicit import stein, stein_doubling
 from robustlqr.programs import (
@@ -27,15 +28,18 @@ from robustlqr.programs import (
 CERTIFICATE_FEASIBILITY_TOLERANCE = 1e-7
 
 
-def spectral_radius(A, B, K) -> torch.Tensor:
+def spectral_radius(A: ArrayLike, B: ArrayLike, K: ArrayLike) -> torch.Tensor:
     """Spectral radius of the closed loop A + B K, shape (...)."""
     A, B, n, m = _checks.system(A, B)
     K = _checks.matrix("K", K, rows=m, cols=n)
     _checks.batch_shape(A=(A, 2), B=(B, 2), K=(K, 2))
-    return torch.linalg.eigvals(A + B @ K).abs().amax(dim=-1)
+    eigenvalues: torch.Tensor = torch.linalg.eigvals(A + B @ K)
+    return eigenvalues.abs().amax(dim=-1)
 
 
-def stationary_cost(A, B, K, Q, R, sigma=1.0) -> torch.Tensor:
+def stationary_cost(
+    A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike, sigma: ArrayLike = 1.0
+) -> torch.Tensor:
     """Average cost per step of u = K x on x' = A x + B u + w, w ~ N(0, sigma^2 I):
 
         trace((Q + K^T R K) W),   W = (A + B K) W (A + B K)^T + sigma^2 I,
@@ -58,7 +62,9 @@ def stationary_cost(A, B, K, Q, R, sigma=1.0) -> torch.Tensor:
     return torch.where(stable, cost, torch.full_like(cost, float("inf")))
 
 
-def uncertainty_set(A_bar, B_bar, D) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int, int]:
+def uncertainty_set(
+    A_bar: ArrayLike, B_bar: ArrayLike, D: ArrayLike
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int, int]:
     """Checked (A_bar, B_bar, D, n, m) of the set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I}."""
     A_bar, B_bar, n, m = _checks.system(A_bar, B_bar)
     D = _checks.positive_definite("D", D, n + m)
@@ -79,7 +85,15 @@ def _certificate_problem(n: int, m: int) -> cp.Problem:
     return cp.Problem(robust_objective(parameters, Xi), constraints)
 
 
-def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
+def worst_case_bound(
+    A_bar: ArrayLike,
+    B_bar: ArrayLike,
+    K: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    D: ArrayLike,
+    sigma: ArrayLike = 1.0,
+) -> torch.Tensor:
     """Certified bound on the stationary cost of the fixed gain K over every [A, B] in the set.
 
     The optimal value of the robust SDP with K fixed (sigma^2 times the sigma = 1 value, which
@@ -106,7 +120,7 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
     data["K"] = K.detach().expand(*batch, m, n).reshape(-1, m, n)
     problem = _certificate_problem(n, m)
     parameters = {p.name(): p for p in problem.parameters()}
-    bounds = []
+    bounds: list[float] = []
     for index in range(data["D"].shape[0]):
         where = _checks.at_flat_index(index, batch)
         for name, parameter in parameters.items():
@@ -115,7 +129,7 @@ def worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma=1.0) -> torch.Tensor:
             with warnings.catch_warnings():
                 # cvxpy warns on OPTIMAL_INACCURATE; such a solution is checked below instead.
                 warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                problem.solve(solver=cp.CLARABEL)
+                problem.solve(solver=cp.CLARABEL)  # type: ignore[no-untyped-call]
         except cp.error.SolverError as error:
             raise InaccurateSolutionError(f"certificate SDP failed{where}: {error}") from None
         if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
@@ -135,13 +149,20 @@ def _certificate_is_feasible(problem: cp.Problem) -> bool:
     entries grow like lambda D, so an absolute tolerance would reject small sets)."""
     for constraint in problem.constraints:
         scale = max(float(np.max(np.abs(arg.value))) for arg in constraint.args)
-        violation = float(np.max(np.abs(constraint.violation())))
+        violation = float(np.max(np.abs(constraint.violation())))  # type: ignore[no-untyped-call]
         if not violation <= CERTIFICATE_FEASIBILITY_TOLERANCE * max(scale, np.finfo(float).tiny):
             return False
     return True
 
 
-def sample_models(A_bar, B_bar, D, count: int, boundary: bool = False, generator=None):
+def sample_models(
+    A_bar: ArrayLike,
+    B_bar: ArrayLike,
+    D: ArrayLike,
+    count: int,
+    boundary: bool = False,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """`count` models [A, B] from the set {X : (X^T - mu^T)^T D (X^T - mu^T) <= I}.
 
     Each model is X^T = mu^T + D^{-1/2} F with F ((n+m) x n) a standard Gaussian matrix scaled
@@ -174,7 +195,17 @@ class Rollout:
     costs: torch.Tensor
 
 
-def rollout(A, B, K, Q, R, x0, horizon: int, sigma=0.0, generator=None) -> Rollout:
+def rollout(
+    A: ArrayLike,
+    B: ArrayLike,
+    K: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    x0: ArrayLike,
+    horizon: int,
+    sigma: ArrayLike = 0.0,
+    generator: torch.Generator | None = None,
+) -> Rollout:
     """Simulate u_t = K x_t on x_{t+1} = A x_t + B u_t + sigma w_t, w_t ~ N(0, I).
 
     A, B may carry a batch of models (e.g. from `sample_models`) and x0 (..., n) a batch of
@@ -204,9 +235,12 @@ def rollout(A, B, K, Q, R, x0, horizon: int, sigma=0.0, generator=None) -> Rollo
         x = (closed_loop @ x[..., None])[..., 0] + sigma[..., None] * noise
         actions.append(u)
         states.append(x)
-    # A diverging run overflows to inf, and inf - inf to NaN; its cost is +inf either way.
-    costs = torch.nan_to_num(torch.stack(costs, -1), nan=float("inf"))
-    return Rollout(torch.stack(states, -2), torch.stack(actions, -2), costs)
+    return Rollout(
+        torch.stack(states, -2),
+        torch.stack(actions, -2),
+        # A diverging run overflows to inf, and inf - inf to NaN; its cost is +inf either way.
+        torch.nan_to_num(torch.stack(costs, -1), nan=float("inf")),
+    )
 
 
 @dataclass(frozen=True)
@@ -219,7 +253,17 @@ class SampledWorstCase:
     B: torch.Tensor
 
 
-def sampled_worst_case(A_bar, B_bar, K, Q, R, D, sigma, count: int, generator=None) -> SampledWorstCase:
+def sampled_worst_case(
+    A_bar: ArrayLike,
+    B_bar: ArrayLike,
+    K: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    D: ArrayLike,
+    sigma: ArrayLike,
+    count: int,
+    generator: torch.Generator | None = None,
+) -> SampledWorstCase:
     """Stationary cost of K on `count` models from the set, half inside and half on the edge."""
     inside = sample_models(A_bar, B_bar, D, count - count // 2, boundary=False, generator=generator)
     edge = (

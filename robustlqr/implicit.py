@@ -13,6 +13,7 @@ through T's dependence on theta with ordinary autograd. The solver itself is nev
 """
 
 from collections.abc import Callable
+from typing import Any, cast
 
 import torch
 
@@ -47,14 +48,20 @@ class _FixedPoint(torch.autograd.Function):
     """X* with X* = T(X*, *theta), differentiated implicitly (see the module docstring)."""
 
     @staticmethod
-    def forward(ctx, solve, fixed_point_map, contraction, *theta):
+    def forward(
+        ctx: Any,
+        solve: Callable[..., torch.Tensor],
+        fixed_point_map: Callable[..., torch.Tensor],
+        contraction: Callable[..., torch.Tensor],
+        *theta: torch.Tensor,
+    ) -> torch.Tensor:
         X = solve(*theta)
         ctx.fixed_point_map, ctx.contraction = fixed_point_map, contraction
         ctx.save_for_backward(X, *theta)
         return X
 
     @staticmethod
-    def backward(ctx, X_bar):
+    def backward(ctx: Any, X_bar: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         if torch.is_grad_enabled():  # create_graph=True: a second derivative is being built
             raise NotImplementedError("implicit fixed points give first derivatives only")
         X, *theta = ctx.saved_tensors
@@ -87,7 +94,7 @@ def fixed_point(
     `solve` runs without autograd; gradients come from `fixed_point_map` alone. First
     derivatives only: asking for a second derivative through the fixed point raises.
     """
-    return _FixedPoint.apply(solve, fixed_point_map, contraction, *theta)
+    return cast(torch.Tensor, _FixedPoint.apply(solve, fixed_point_map, contraction, *theta))  # type: ignore[no-untyped-call]
 
 
 def _stein_map(X: torch.Tensor, F: torch.Tensor, C: torch.Tensor) -> torch.Tensor:

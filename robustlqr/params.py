@@ -9,18 +9,30 @@
 Each is initialised from a given value and returns it, exactly, before the first step.
 """
 
-from typing import Literal, get_args
+from collections.abc import Collection
+from typing import Literal, Protocol, get_args
 
 import torch
 from torch import nn
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import ArgumentError, ShapeError
-from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr
+from robustlqr.layers import (
+    FiniteHorizonSolution,
+    LQRSolution,
+    RobustLQRSolution,
+    dare_lqr,
+    finite_horizon_lqr,
+    lmi_lqr,
+    robust_lqr,
+)
 
 
 class Known(nn.Module):
-    def __init__(self, value, name: str = "value"):
+    value: torch.Tensor  # a buffer
+
+    def __init__(self, value: ArrayLike, name: str = "value") -> None:
         super().__init__()
         self.register_buffer("value", _checks.as_float64(name, value).clone())
 
@@ -29,7 +41,7 @@ class Known(nn.Module):
 
 
 class Unconstrained(nn.Module):
-    def __init__(self, value, name: str = "value"):
+    def __init__(self, value: ArrayLike, name: str = "value") -> None:
         super().__init__()
         self.value = nn.Parameter(_checks.as_float64(name, value).clone())
 
@@ -38,7 +50,7 @@ class Unconstrained(nn.Module):
 
 
 class PositiveScalar(nn.Module):
-    def __init__(self, value, name: str = "value"):
+    def __init__(self, value: ArrayLike, name: str = "value") -> None:
         super().__init__()
         self.log_value = nn.Parameter(_checks.positive_scalar(name, value).log())
 
@@ -49,7 +61,7 @@ class PositiveScalar(nn.Module):
 class PositiveDefinite(nn.Module):
     """A symmetric positive definite matrix; structure "full" (Cholesky) or "diagonal"."""
 
-    def __init__(self, value, structure: str = "full", name: str = "value"):
+    def __init__(self, value: ArrayLike, structure: str = "full", name: str = "value") -> None:
         super().__init__()
         value = _checks.positive_definite(name, value)
         if structure == "diagonal":
@@ -78,6 +90,12 @@ ParameterName = Literal["A_bar", "B_bar", "D", "sigma", "Q", "R"]
 LAYERS, PARAMETER_NAMES = get_args(Layer), get_args(ParameterName)
 
 
+class _Learned(Protocol):
+    """How a learned parameter is made from its initial value."""
+
+    def __call__(self, value: ArrayLike, name: str) -> nn.Module: ...
+
+
 class LQRParameters(nn.Module):
     """The parameters of an LQR layer, each known (fixed) or learned.
 
@@ -86,7 +104,17 @@ class LQRParameters(nn.Module):
     Calling the module solves `layer` on the current values.
     """
 
-    def __init__(self, A_bar, B_bar, Q, R, D=None, sigma=1.0, learn=(), D_structure="diagonal"):
+    def __init__(
+        self,
+        A_bar: ArrayLike,
+        B_bar: ArrayLike,
+        Q: ArrayLike,
+        R: ArrayLike,
+        D: ArrayLike | None = None,
+        sigma: ArrayLike = 1.0,
+        learn: Collection[str] = (),
+        D_structure: str = "diagonal",
+    ) -> None:
         super().__init__()
         unknown = set(learn) - set(PARAMETER_NAMES)
         if unknown:
@@ -94,7 +122,7 @@ class LQRParameters(nn.Module):
         if D is None and "D" in learn:
             raise ArgumentError("D is learned but has no initial value", "D")
         initial = {"A_bar": A_bar, "B_bar": B_bar, "Q": Q, "R": R, "D": D, "sigma": sigma}
-        learned = {
+        learned: dict[str, _Learned] = {
             "A_bar": Unconstrained,
             "B_bar": Unconstrained,
             "Q": lambda value, name: PositiveDefinite(value, "full", name),
@@ -114,7 +142,13 @@ class LQRParameters(nn.Module):
     def values(self) -> dict[str, torch.Tensor]:
         return {name: parameter() for name, parameter in self.parameters_by_name.items()}
 
-    def forward(self, layer: str, x0=None, horizon: int | None = None, warm_start=None):
+    def forward(
+        self,
+        layer: str,
+        x0: ArrayLike | None = None,
+        horizon: int | None = None,
+        warm_start: RobustLQRSolution | None = None,
+    ) -> LQRSolution | RobustLQRSolution | FiniteHorizonSolution:
         """The layer's solution at the current values; `warm_start` (robust layer only): a
         previous `RobustLQRSolution` for Newton to start from."""
         v = self.values()

@@ -4,11 +4,17 @@ which the certificate of `robustlqr.evaluate` reuses with the gain fixed. Built 
 Solving and checking them is the layers' work (`robustlqr.layers.sdp`)."""
 
 import functools
+from typing import cast
 
 import cvxpy as cp
 import numpy as np
 import torch
-from cvxpylayers.torch import CvxpyLayer
+
+# From the modules that define them: mypy sees no re-export of them in cvxpy (a star import) or
+# cvxpylayers.torch (an implicit one). bmat and trace are untyped (hence the ignores where called).
+from cvxpy.atoms.affine.bmat import bmat
+from cvxpy.atoms.affine.trace import trace
+from cvxpylayers.torch.cvxpylayer import CvxpyLayer
 
 
 @functools.cache
@@ -20,9 +26,9 @@ def lmi_lqr_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
     Q, R = cp.Parameter((n, n), name="Q"), cp.Parameter((m, m), name="R")
     P = cp.Variable((n, n), symmetric=True)
     S1, S2 = cp.Variable((n, m)), cp.Variable((n, n))
-    M = cp.bmat([[R + B.T @ S1, B.T @ S2], [S2.T @ B, A.T @ S2 + Q - P]])
+    M = bmat([[R + B.T @ S1, B.T @ S2], [S2.T @ B, A.T @ S2 + Q - P]])  # type: ignore[no-untyped-call]
     constraints = [S1 == P @ B, S2 == P @ A, (M + M.T) / 2 >> 0, P >> 0]
-    problem = cp.Problem(cp.Maximize(cp.trace(P)), constraints)
+    problem = cp.Problem(cp.Maximize(trace(P)), constraints)  # type: ignore[no-untyped-call]
     return CvxpyLayer(problem, parameters=[A, B, Q, R], variables=[P]), problem
 
 
@@ -65,21 +71,23 @@ def robust_parameters(n: int, m: int) -> dict[str, cp.Parameter]:
     return {name: cp.Parameter(shapes[name], name=name) for name in ROBUST_PARAMETERS}
 
 
-def robust_objective(parameters: dict[str, cp.Parameter], Xi) -> cp.Minimize:
+def robust_objective(parameters: dict[str, cp.Parameter], Xi: cp.Variable) -> cp.Minimize:
     """trace(blkdiag(Q, R) Xi)."""
     n = parameters["Q"].shape[0]
-    return cp.Minimize(cp.trace(parameters["Q"] @ Xi[:n, :n]) + cp.trace(parameters["R"] @ Xi[n:, n:]))
+    return cp.Minimize(trace(parameters["Q"] @ Xi[:n, :n]) + trace(parameters["R"] @ Xi[n:, n:]))  # type: ignore[no-untyped-call]
 
 
-def robust_lmi(parameters: dict[str, cp.Parameter], Xi, lam) -> cp.Constraint:
+def robust_lmi(parameters: dict[str, cp.Parameter], Xi: cp.Variable, lam: cp.Variable) -> cp.Constraint:
     """The robust LMI in congruence form (see `robust_program`), for sigma = 1."""
     D, muD, muDmu = parameters["D"], parameters["muD"], parameters["muDmu"]
     n = muD.shape[0]
-    M = cp.bmat([[Xi[:n, :n] - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])
-    return (M + M.T) / 2 >> 0
+    M = bmat([[Xi[:n, :n] - (lam + 1) * np.eye(n) + lam * muDmu, lam * muD], [lam * muD.T, lam * D - Xi]])  # type: ignore[no-untyped-call]
+    return cast(cp.Constraint, (M + M.T) / 2 >> 0)
 
 
-def robust_program_inputs(mu, D, Q, R) -> list[torch.Tensor]:
+def robust_program_inputs(
+    mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> list[torch.Tensor]:
     """The parameters of `robust_program`, in its order, from mu = [A_bar, B_bar], D, Q, R."""
     muD = mu @ D
     return [D, muD, muD @ mu.mT, Q, R]

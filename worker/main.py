@@ -10,6 +10,8 @@ import socket
 import threading
 import time
 import uuid
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import torch
 from sqlalchemy import select
@@ -21,21 +23,22 @@ from app.db import Database
 from app.models import Dataset, DatasetTrajectory, Fit, FitState
 from app.queue import AttemptOutcome, Verdict
 from robustlqr import F64
-from robustlqr.imitation import FitResult, FitSpec, Trajectory, UncertainSystem, fit
+from robustlqr.imitation import FitResult, FitSpec, IterationReport, Trajectory, UncertainSystem, fit
 
 log = logging.getLogger("rlqr.worker")
 MAX_BACKOFF_SECONDS = 10.0
+T = TypeVar("T")
 
 
 def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
 
 
-def _finite(value):
+def _finite(value: float | None) -> float | None:
     return value if value is None or math.isfinite(value) else None
 
 
-def _json_finite(value):
+def _json_finite(value: Any) -> Any:
     """Non-finite numbers as None (JSON, and PostgreSQL's json, have no infinity)."""
     if isinstance(value, float):
         return _finite(value)
@@ -46,10 +49,15 @@ def _json_finite(value):
     return value
 
 
-def load(database: Database, fit_id: str):
+def load(database: Database, fit_id: str) -> tuple[FitSpec, list[Trajectory], UncertainSystem | None]:
     with database.session() as session:
+        # Deleted with its dataset since it was claimed: run_worker logs it and goes on.
         row = session.get(Fit, fit_id)
+        if row is None:
+            raise LookupError(f"fit {fit_id} no longer exists")
         dataset = session.get(Dataset, row.dataset_id)
+        if dataset is None:
+            raise LookupError(f"fit {fit_id}: its dataset {row.dataset_id} no longer exists")
         trajectories = [
             Trajectory(torch.tensor(t.states, dtype=F64), torch.tensor(t.actions, dtype=F64))
             for t in session.scalars(
@@ -75,7 +83,7 @@ def load(database: Database, fit_id: str):
     return spec, trajectories, system
 
 
-def retrying(operation, stopping: threading.Event, what: str):
+def retrying(operation: Callable[[], T], stopping: threading.Event, what: str) -> T:
     """`operation()`, retried with growing pauses while the database is busy or unreachable."""
     for attempt in itertools.count():
         try:
@@ -85,6 +93,7 @@ def retrying(operation, stopping: threading.Event, what: str):
             log.warning("%s: database unavailable (%s); retrying in %.2f s", what, error.orig, delay)
             if stopping.wait(delay) and attempt >= 3:
                 raise
+    raise AssertionError("unreachable: itertools.count() never ends")
 
 
 class ProgressReports:
@@ -92,14 +101,16 @@ class ProgressReports:
     `progress_interval_seconds`, writes them and renews the lease (`queue.report_progress`);
     asks the fit to stop once the queue's verdict is not CONTINUE or the worker is stopping."""
 
-    def __init__(self, database: Database, settings: Settings, fit_id: str, worker_id: str, stopping):
+    def __init__(
+        self, database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
+    ) -> None:
         self.database, self.settings, self.fit_id, self.worker_id = database, settings, fit_id, worker_id
         self.stopping = stopping
         self.pending: list[dict] = []
         self.last_written = time.monotonic()
         self.verdict = Verdict.CONTINUE
 
-    def __call__(self, report) -> bool:
+    def __call__(self, report: IterationReport) -> bool:
         self.pending.append(
             {
                 "iteration": report.iteration,
@@ -151,8 +162,8 @@ def run_one(
     spec, trajectories, system = load(database, fit_id)
     reports = ProgressReports(database, settings, fit_id, worker_id, stopping)
 
-    def end(state: FitState, **outcome) -> bool:
-        def write():
+    def end(state: FitState, **outcome: Any) -> bool:
+        def write() -> bool:
             with database.session() as session:
                 return queue.finish(session, fit_id, worker_id, state, metrics=reports.pending, **outcome)
 
@@ -171,7 +182,7 @@ def run_one(
         return FitState.CANCELLED
     if stopping.is_set() and result.iterations < spec.iterations:
 
-        def release():
+        def release() -> bool:
             with database.session() as session:
                 return queue.release(session, fit_id, worker_id)
 
@@ -191,7 +202,7 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
     while not stopping.is_set():
 
-        def next_fit():
+        def next_fit() -> Fit | None:
             with database.session() as session:
                 queue.requeue_expired(session)
                 return queue.claim(session, worker_id, settings.lease_seconds)

@@ -19,13 +19,13 @@ HEADER = "Idempotency-Key"
 MAX_KEY_LENGTH = 200
 
 
-def request_digest(method: str, path: str, body) -> str:
+def request_digest(method: str, path: str, body: object) -> str:
     canonical = json.dumps(jsonable_encoder(body), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(f"{method} {path} {canonical}".encode()).hexdigest()
 
 
 def once(
-    key: str | None, digest: str, create: Callable[[Session, Tenant], tuple[int, object, dict]]
+    key: str | None, digest: str, create: Callable[[Session, Tenant], tuple[int, object, dict[str, str]]]
 ) -> Callable[[Session, Tenant], JSONResponse]:
     """The work (for `Caller.run`) of a POST under `key`: `create(session, tenant)` does the
     request's work without committing and returns (status, body, headers); a retry replays it."""

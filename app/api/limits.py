@@ -6,6 +6,7 @@ import math
 import time
 
 import limits
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.problems import PROBLEM_JSON, Problem
 from app.models import Tenant
@@ -15,10 +16,10 @@ class BodySizeLimit:
     """Pure ASGI middleware: refuses bodies over `max_bytes`, by Content-Length or, for
     chunked uploads, by counting as the body arrives."""
 
-    def __init__(self, app, max_bytes: int):
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
         self.app, self.max_bytes = app, max_bytes
 
-    async def __call__(self, scope, receive, send):
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         declared = dict(scope["headers"]).get(b"content-length")
@@ -26,7 +27,7 @@ class BodySizeLimit:
             return await self._refuse(scope, send)
         received = 0
 
-        async def counting_receive():
+        async def counting_receive() -> Message:
             nonlocal received
             message = await receive()
             if message["type"] == "http.request":
@@ -40,7 +41,7 @@ class BodySizeLimit:
         except _BodyTooLargeError:
             await self._refuse(scope, send)
 
-    async def _refuse(self, scope, send):
+    async def _refuse(self, scope: Scope, send: Send) -> None:
         detail = f"the request body is larger than {self.max_bytes} bytes"
         body = json.dumps(
             {
@@ -65,7 +66,7 @@ class RequestRate:
     """Requests per tenant in a moving window, counted in this API process (each process of a
     scaled-out API counts its own share)."""
 
-    def __init__(self, rate: str):
+    def __init__(self, rate: str) -> None:
         self.rate = limits.parse(rate)
         self.limiter = limits.strategies.MovingWindowRateLimiter(limits.storage.MemoryStorage())
 

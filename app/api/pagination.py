@@ -1,8 +1,15 @@
 """Opaque page tokens (an offset, base64) and the page-size rule shared by every list."""
 
 import base64
+from typing import TypeVar
+
+from sqlalchemy import Select
+from sqlalchemy.orm import Session
 
 from app.api.problems import Problem
+from app.core.config import Settings
+
+Row = TypeVar("Row")
 
 
 def encode(offset: int) -> str:
@@ -23,7 +30,9 @@ def decode(token: str | None) -> int:
     return offset
 
 
-def fetch(session, query, page_size: int | None, page_token: str | None, settings) -> tuple[list, str | None]:
+def fetch(
+    session: Session, query: Select[Row], page_size: int | None, page_token: str | None, settings: Settings
+) -> tuple[list[Row], str | None]:
     """One page of an ordered query, and the token of the next page (None on the last)."""
     size = min(page_size or settings.page_size_default, settings.page_size_max)
     offset = decode(page_token)

@@ -1,6 +1,8 @@
 """Errors as RFC 9457 problem details (application/problem+json), naming the field at fault."""
 
 import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -47,7 +49,7 @@ PROBLEM_STATUSES = {
     429: "Too many requests or queued fits for this tenant; see Retry-After",
     503: "The database is busy or unavailable; see Retry-After",
 }
-PROBLEM_RESPONSES = {
+PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
     status: {"model": ProblemDetail, "description": text} for status, text in PROBLEM_STATUSES.items()
 }
 
@@ -58,21 +60,35 @@ SERVICE_ERROR_STATUSES = {InvalidError: 422, NotFoundError: 404, ConflictError: 
 class Problem(Exception):  # noqa: N818 (RFC 9457 calls it a problem)
     """An error response: status, a short title, what happened, and the fields at fault."""
 
-    def __init__(self, status: int, title: str, detail: str, field: str | None = None, headers=None):
+    def __init__(
+        self,
+        status: int,
+        title: str,
+        detail: str,
+        field: str | None = None,
+        headers: Mapping[str, str] | None = None,
+    ) -> None:
         super().__init__(detail)
         self.status, self.title, self.detail = status, title, detail
-        self.errors = [{"field": field, "message": detail}] if field is not None else []
-        self.headers = headers or {}
+        self.errors: list[dict[str, str]] = [{"field": field, "message": detail}] if field is not None else []
+        self.headers: Mapping[str, str] = headers or {}
 
 
-def problem_response(status: int, title: str, detail: str, errors=(), instance: str = "", headers=None):
+def problem_response(
+    status: int,
+    title: str,
+    detail: str,
+    errors: Sequence[Mapping[str, str]] = (),
+    instance: str = "",
+    headers: Mapping[str, str] | None = None,
+) -> JSONResponse:
     body = {"type": "about:blank", "title": title, "status": status, "detail": detail, "instance": instance}
     if errors:
         body["errors"] = list(errors)
     return JSONResponse(body, status_code=status, media_type=PROBLEM_JSON, headers=headers)
 
 
-def _field(error: dict) -> str:
+def _field(error: Mapping[str, Any]) -> str:
     """pydantic's error location as the service names fields: trajectories[0].states[1][2]."""
     if error["type"] == "json_invalid":
         return "body"
@@ -88,7 +104,7 @@ def _field(error: dict) -> str:
 def document(app: FastAPI) -> None:
     """The OpenAPI document states the error bodies' media type: application/problem+json."""
 
-    def openapi() -> dict:
+    def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
             schema = get_openapi(
                 title=app.title, version=app.version, description=app.description, routes=app.routes
@@ -101,20 +117,20 @@ def document(app: FastAPI) -> None:
             app.openapi_schema = schema
         return app.openapi_schema
 
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to customise the document
 
 
 def install(app: FastAPI) -> None:
     document(app)
 
     @app.exception_handler(Problem)
-    async def _problem(request: Request, error: Problem):
+    async def _problem(request: Request, error: Problem) -> JSONResponse:
         return problem_response(
             error.status, error.title, error.detail, error.errors, request.url.path, error.headers
         )
 
     @app.exception_handler(ServiceError)
-    async def _refused(request: Request, error: ServiceError):
+    async def _refused(request: Request, error: ServiceError) -> JSONResponse:
         errors = [{"field": error.field, "message": error.detail}] if error.field is not None else []
         headers = None
         if isinstance(error, QueueFullError):
@@ -123,7 +139,7 @@ def install(app: FastAPI) -> None:
         return problem_response(status, error.title, error.detail, errors, request.url.path, headers)
 
     @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, error: RequestValidationError):
+    async def _validation(request: Request, error: RequestValidationError) -> JSONResponse:
         media_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
         if any(e["loc"] == ("body",) for e in error.errors()) and not media_type.endswith("json"):
             detail = f"the body must be application/json, not {media_type or 'unlabelled'}"
@@ -134,12 +150,14 @@ def install(app: FastAPI) -> None:
         return problem_response(422, "Invalid request", detail, errors, request.url.path)
 
     @app.exception_handler(RobustLQRError)
-    async def _numerics(request: Request, error: RobustLQRError):
+    async def _numerics(request: Request, error: RobustLQRError) -> JSONResponse:
         return problem_response(422, "Invalid numbers", str(error), (), request.url.path)
 
     @app.exception_handler(OperationalError)
     @app.exception_handler(DatabaseBusyError)
-    async def _database_unavailable(request: Request, error: OperationalError | DatabaseBusyError):
+    async def _database_unavailable(
+        request: Request, error: OperationalError | DatabaseBusyError
+    ) -> JSONResponse:
         # SQLite's lock held past the busy timeout, or PostgreSQL unreachable: nothing was written
         # (the session rolls back), so the client may simply retry.
         log.warning("database unavailable: %s", getattr(error, "orig", error))
@@ -148,8 +166,9 @@ def install(app: FastAPI) -> None:
         return problem_response(503, "Service unavailable", detail, (), request.url.path, headers)
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, error: StarletteHTTPException):
-        headers, errors = getattr(error, "headers", None), ()
+    async def _http(request: Request, error: StarletteHTTPException) -> JSONResponse:
+        headers = getattr(error, "headers", None)
+        errors: list[dict[str, str]] = []
         if error.status_code == 400:  # the body could not be parsed at all
             errors = [{"field": "body", "message": str(error.detail)}]
         if error.status_code == 405:
@@ -161,7 +180,7 @@ def install(app: FastAPI) -> None:
 
 def allowed_methods(request: Request) -> list[str]:
     """Every method of every route at this path (Starlette's own 405 names only the first route's)."""
-    methods = set()
+    methods: set[str] = set()
     for route in request.app.routes:
         match, _ = route.matches(request.scope)
         if match is not Match.NONE:

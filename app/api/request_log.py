@@ -7,6 +7,8 @@ import re
 import time
 import uuid
 
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
 from app.core.logging import request_id
 
 HEADER = b"x-request-id"
@@ -17,10 +19,10 @@ log = logging.getLogger("rlqr.access")
 class RequestLog:
     """Pure ASGI middleware."""
 
-    def __init__(self, app):
+    def __init__(self, app: ASGIApp) -> None:
         self.app = app
 
-    async def __call__(self, scope, receive, send):
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         given = dict(scope["headers"]).get(HEADER, b"").decode("latin-1")
@@ -28,7 +30,7 @@ class RequestLog:
         token = request_id.set(current)
         status, start = [500], time.perf_counter()
 
-        async def send_with_id(message):
+        async def send_with_id(message: Message) -> None:
             if message["type"] == "http.response.start":
                 status[0] = message["status"]
                 message["headers"] = [*message.get("headers", []), (HEADER, current.encode())]

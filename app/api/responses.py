@@ -2,7 +2,7 @@
 
 from sqlalchemy.orm import Session
 
-from app.models import Batch, Dataset, Fit
+from app.models import Batch, Dataset, Fit, FitState
 from app.schemas import BatchOut, DatasetOut, FitOut, Progress
 from app.services import batches
 
@@ -10,7 +10,7 @@ from app.services import batches
 def fit_out(fit: Fit) -> FitOut:
     return FitOut(
         id=fit.id,
-        state=fit.state,
+        state=FitState(fit.state),
         layer=fit.layer,
         dataset_id=fit.dataset_id,
         batch_id=fit.batch_id,

@@ -33,6 +33,7 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
         raise InvalidError(f"a batch has 1 to {limit} fits, this one {count}", field)
     if body.fits is not None:
         return body.fits
+    assert body.spec is not None  # no fits: a spec (checked above)
     names, specs = list(sweep), []
     for values in itertools.product(*(sweep[name] for name in names)):
         try:

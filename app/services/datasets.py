@@ -44,12 +44,12 @@ def store(
     return dataset
 
 
-def listing(tenant: Tenant) -> Select:
+def listing(tenant: Tenant) -> Select[Dataset]:
     """The tenant's datasets, oldest first."""
     return select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
 
 
-def trajectories_of(dataset: Dataset) -> Select:
+def trajectories_of(dataset: Dataset) -> Select[DatasetTrajectory]:
     """The dataset's trajectories in the order they were given."""
     return (
         select(DatasetTrajectory)

@@ -18,6 +18,7 @@ def evaluation(body: EvaluationCreate) -> EvaluationOut:
     if not single and (body.A_bar is None or body.B_bar is None):
         raise InvalidError("a nominal model needs A_bar and B_bar", "A_bar")
     A, B = (body.A, body.B) if single else (body.A_bar, body.B_bar)
+    assert A is not None and B is not None  # the checks above: the model given has both
     n, m = len(A), len(body.K)
     Q = body.Q if body.Q is not None else [[float(i == j) for j in range(n)] for i in range(n)]
     R = body.R if body.R is not None else [[float(i == j) for j in range(m)] for i in range(m)]
@@ -28,7 +29,9 @@ def evaluation(body: EvaluationCreate) -> EvaluationOut:
         if body.D is not None:
             bound = float(evaluate.worst_case_bound(A, B, body.K, Q, R, body.D, body.sigma))
     except RobustLQRError as error:
-        field = error.field if single else {"A": "A_bar", "B": "B_bar"}.get(error.field, error.field)
+        field = error.field
+        if not single and field is not None:
+            field = {"A": "A_bar", "B": "B_bar"}.get(field, field)
         raise InvalidError(str(error), field) from None
     return EvaluationOut(
         spectral_radius=radius,

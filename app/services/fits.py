@@ -27,6 +27,7 @@ def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, addi
     active = session.scalar(
         select(func.count()).where(Fit.tenant_id == tenant.id, Fit.state.in_(ACTIVE_STATES))
     )
+    assert active is not None  # a count always has its row
     cap = settings.max_active_fits_per_tenant
     if active + adding > cap:
         detail = (
@@ -44,6 +45,7 @@ def queue_fit(
     if body.dataset_id is not None:
         dataset = datasets.owned_dataset(session, tenant, body.dataset_id, field="dataset_id")
     else:
+        assert body.trajectories is not None  # exactly one of the two (checked above)
         dataset = datasets.store(session, tenant, "inline trajectories", body.trajectories, None, settings)
     spec = FitSpec(**body.model_dump(exclude=PLACEMENT_FIELDS))
     try:
@@ -65,7 +67,7 @@ def queue_fit(
     return fit
 
 
-def listing(tenant: Tenant, **equal_to) -> Select:
+def listing(tenant: Tenant, **equal_to: object) -> Select[Fit]:
     """The tenant's fits, oldest first, where each given column (state, layer, dataset_id,
     batch_id) has the given value (None: any)."""
     query = select(Fit).where(Fit.tenant_id == tenant.id)

@@ -1,12 +1,19 @@
 """A tenant sees only its own objects."""
 
+from typing import TypeVar
+
 from sqlalchemy.orm import Session
 
-from app.models import Tenant
+from app.models import Batch, Dataset, Fit, Tenant
 from app.services.errors import NotFoundError
 
+# What a tenant owns.
+Owned = TypeVar("Owned", Dataset, Fit, Batch)
 
-def owned(session: Session, tenant: Tenant, model, object_id: str, label: str, field: str | None = None):
+
+def owned(
+    session: Session, tenant: Tenant, model: type[Owned], object_id: str, label: str, field: str | None = None
+) -> Owned:
     """The tenant's object of this id; another tenant's, or none, is not found alike. `field`
     names the request field the id came from, if it did not come from the path."""
     found = session.get(model, object_id)

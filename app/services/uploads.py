@@ -11,6 +11,7 @@ import io
 import zipfile
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from app.schemas import TrajectoryIn
 from app.services.validation import invalid
@@ -25,7 +26,7 @@ def parse(filename: str, content: bytes) -> list[TrajectoryIn]:
     raise invalid("file", "the name must end in .npz or .csv")
 
 
-def _trajectory(states, actions, where: str) -> TrajectoryIn:
+def _trajectory(states: ArrayLike, actions: ArrayLike, where: str) -> TrajectoryIn:
     try:
         return TrajectoryIn(
             states=np.asarray(states, dtype=float).tolist(), actions=np.asarray(actions, dtype=float).tolist()

@@ -17,7 +17,8 @@ def trajectories(
     """n, m and the lengths of consistent trajectories within the limits."""
     if not 1 <= len(items) <= settings.max_trajectories:
         raise invalid(field, f"1 to {settings.max_trajectories} trajectories, got {len(items)}")
-    n = m = None
+    n: int | None = None
+    m: int | None = None
     lengths = []
     for i, t in enumerate(items):
         here = f"{field}[{i}]"
@@ -46,6 +47,7 @@ def trajectories(
                 raise invalid(f"{here}.{name}", f"rows of {width} entries, but trajectory 0 has {expected}")
         n, m = len(t.states[0]), len(t.actions[0])
         lengths.append(len(t.actions))
+    assert n is not None and m is not None  # set by the first of at least one trajectory
     return n, m, lengths
 
 

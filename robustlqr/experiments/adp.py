@@ -31,20 +31,23 @@ import multiprocessing
 import statistics
 import time
 from pathlib import Path
+from typing import Any, Protocol, cast
 
 import cvxpy as cp
 import matplotlib
+from cvxpy.atoms.norm import norm
+from cvxpy.atoms.sum_squares import sum_squares
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from cvxpylayers.torch import CvxpyLayer  # noqa: E402
+from cvxpylayers.torch.cvxpylayer import CvxpyLayer  # noqa: E402
 from torch import nn  # noqa: E402
 
 from robustlqr import F64  # noqa: E402
 from robustlqr.errors import RobustLQRError  # noqa: E402
 from robustlqr.evaluate import sample_models  # noqa: E402
-from robustlqr.imitation import synthetic_expert  # noqa: E402
+from robustlqr.imitation import UncertainSystem, synthetic_expert  # noqa: E402
 from robustlqr.layers import dare_lqr  # noqa: E402
 from robustlqr.params import LQRParameters  # noqa: E402
 
@@ -81,14 +84,14 @@ class GainPolicy(nn.Module):
     def start(self, batch: int) -> torch.Tensor:
         return self.K if self.layer is None else self.parameters_module(self.layer).K
 
-    def act(self, state, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def act(self, state: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return x @ state.mT, state
 
 
 class SOCPPolicy(nn.Module):
     """Agrawal et al.'s control-Lyapunov policy as a cvxpylayers layer, batched over runs."""
 
-    def __init__(self, A_bar, B_bar):
+    def __init__(self, A_bar: torch.Tensor, B_bar: torch.Tensor):
         super().__init__()
         S = dare_lqr(A_bar, B_bar, torch.eye(N, dtype=F64), torch.eye(M, dtype=F64)).P
         P = torch.eye(M, dtype=F64) + B_bar.mT @ S @ B_bar
@@ -97,13 +100,13 @@ class SOCPPolicy(nn.Module):
         self.q = nn.Parameter(torch.zeros(M, dtype=F64))
         u = cp.Variable(M)
         P_sqrt, c = cp.Parameter((M, M)), cp.Parameter(M)
-        problem = cp.Problem(cp.Minimize(cp.sum_squares(P_sqrt @ u) + c @ u), [cp.norm(u, 2) <= 1])
+        problem = cp.Problem(cp.Minimize(sum_squares(P_sqrt @ u) + c @ u), [norm(u, 2) <= 1])
         self.layer = CvxpyLayer(problem, parameters=[P_sqrt, c], variables=[u])
 
-    def start(self, batch: int):
+    def start(self, batch: int) -> None:
         return None
 
-    def act(self, state, x):
+    def act(self, state: None, x: torch.Tensor) -> tuple[torch.Tensor, None]:
         (u,) = self.layer(
             self.P_sqrt.expand(x.shape[0], M, M), x @ self.Q + self.q, solver_args={"solve_method": "SCS"}
         )
@@ -125,16 +128,27 @@ class NetworkPolicy(nn.Module):
             self.head = nn.Linear(64, M)
         self.double()
 
-    def start(self, batch: int):
+    def start(self, batch: int) -> tuple[torch.Tensor, torch.Tensor] | None:
         if self.kind == "mlp":
             return None
         return (torch.zeros(batch, 64, dtype=F64), torch.zeros(batch, 64, dtype=F64))
 
-    def act(self, state, x):
+    def act(
+        self, state: tuple[torch.Tensor, torch.Tensor] | None, x: torch.Tensor
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
         if self.kind == "mlp":
             return self.net(x), state
         h, c = self.cell(x, state)
         return self.head(h), (h, c)
+
+
+class Policy(Protocol):
+    """What `average_cost` runs: `start` gives the state of a batch of runs (of each policy's own
+    kind: a gain, an LSTM's memory, or None), `act` u = pi(x) and the next state."""
+
+    def start(self, batch: int) -> Any: ...
+
+    def act(self, state: Any, x: torch.Tensor) -> tuple[torch.Tensor, Any]: ...
 
 
 def _random_spd(size: int, generator: torch.Generator) -> torch.Tensor:
@@ -142,7 +156,9 @@ def _random_spd(size: int, generator: torch.Generator) -> torch.Tensor:
     return G @ G.mT + 0.5 * torch.eye(size, dtype=F64)
 
 
-def make_policy(kind: str, system, generator) -> nn.Module:
+def make_policy(
+    kind: str, system: UncertainSystem, generator: torch.Generator
+) -> GainPolicy | SOCPPolicy | NetworkPolicy:
     if kind in ("lmi", "robust"):
         return GainPolicy(kind, generator)
     if kind == "linear":
@@ -152,34 +168,41 @@ def make_policy(kind: str, system, generator) -> nn.Module:
     return NetworkPolicy(kind)
 
 
-def draws(system, runs: int, horizon: int, generator):
+def draws(
+    system: UncertainSystem, runs: int, horizon: int, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     A, B = sample_models(system.A_bar, system.B_bar, system.D, runs, generator=generator)
     x0 = torch.randn(runs, N, dtype=F64, generator=generator)
     noise = system.sigma * torch.randn(horizon, runs, N, dtype=F64, generator=generator)
     return A, B, x0, noise
 
 
-def average_cost(policy, A, B, x0, noise) -> torch.Tensor:
+def average_cost(
+    policy: Policy, A: torch.Tensor, B: torch.Tensor, x0: torch.Tensor, noise: torch.Tensor
+) -> torch.Tensor:
     """Average of |x_t|^2 + |u_t|^2 over runs and steps t < horizon."""
     state = policy.start(x0.shape[0])
+    total: torch.Tensor | float
     x, total = x0, 0.0
     for w in noise:
         u, state = policy.act(state, x)
         total = total + (x * x).sum(-1) + (u * u).sum(-1)
         x = (A @ x[..., None])[..., 0] + (B @ u[..., None])[..., 0] + w
-    return (total / noise.shape[0]).mean()
+    # A tensor by now: with no steps (horizon 0), 0.0 / 0 has raised already.
+    return cast(torch.Tensor, total / noise.shape[0]).mean()
 
 
-def run(kind: str, seed: int, args) -> dict:
+def run(kind: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     system = synthetic_expert(N, M, seed=seed, sigma=args.sigma)
     generator = torch.Generator().manual_seed(1000 * seed + POLICIES.index(kind))
     torch.manual_seed(1000 * seed + POLICIES.index(kind))  # the networks' initial weights
     policy = make_policy(kind, system, generator)
     evaluation = draws(system, args.evaluation_runs, args.horizon, torch.Generator().manual_seed(seed))
     if kind in ("linear", "mlp", "lstm"):
-        optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
+        optimizer: torch.optim.Optimizer = torch.optim.Adam(policy.parameters(), lr=1e-4)
     else:
         optimizer = torch.optim.RMSprop(policy.parameters(), lr=args.lr, momentum=0.5)
+    curve: list[tuple[int, float]]
     curve, failures, start = [], 0, time.perf_counter()
     for iteration in range(args.iterations + 1):
         if iteration % args.every == 0 or iteration == args.iterations:
@@ -198,7 +221,7 @@ def run(kind: str, seed: int, args) -> dict:
             # The log keeps the gradient's scale steady while the cost falls by many orders of
             # magnitude from an unstable start (RMSprop's running scale would lag behind).
             loss = average_cost(policy, *draws(system, args.batch, args.horizon, generator)).log()
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]
         except RobustLQRError:
             failures += 1  # the layer failed at these parameters: skip the step
             continue
@@ -214,10 +237,11 @@ def run(kind: str, seed: int, args) -> dict:
     }
 
 
-def references(seed: int, args) -> dict:
+def references(seed: int, args: argparse.Namespace) -> dict[str, float]:
     """Untrained yardsticks on the same evaluation draws: the LQR gain of the true nominal
     model, and the robust gain of the true set (the best certified gain)."""
     system = synthetic_expert(N, M, seed=seed, sigma=args.sigma)
+    assert system.K is not None  # synthetic_expert's system always has the expert's gain
     evaluation = draws(system, args.evaluation_runs, args.horizon, torch.Generator().manual_seed(seed))
     gains = {
         "true nominal LQR gain": dare_lqr(system.A_bar, system.B_bar, system.Q, system.R).K,
@@ -232,7 +256,9 @@ def references(seed: int, args) -> dict:
     return out
 
 
-def summary(results: dict, yardsticks: list[dict] | None = None) -> str:
+def summary(
+    results: dict[str, list[dict[str, Any]]], yardsticks: list[dict[str, float]] | None = None
+) -> str:
     lines = ["| policy | final average cost (mean ± std) | diverged runs | failed steps | seconds per run |"]
     lines.append("|---|---:|---:|---:|---:|")
     for kind, runs in results.items():
@@ -246,13 +272,13 @@ def summary(results: dict, yardsticks: list[dict] | None = None) -> str:
         failed = sum(r["failed_steps"] for r in runs)
         lines.append(f"| {NAMES[kind]} | {text} | {len(finals) - len(finite)} | {failed} | {seconds:.1f} |")
     for name in (yardsticks or [{}])[0]:
-        values = [y[name] for y in yardsticks]
+        values = [y[name] for y in yardsticks or []]
         std = statistics.stdev(values) if len(values) > 1 else 0.0
         lines.append(f"| {name} (not trained) | {statistics.mean(values):.3f} ± {std:.3f} | | | |")
     return "\n".join(lines)
 
 
-def plot(results: dict, path: Path) -> None:
+def plot(results: dict[str, list[dict[str, Any]]], path: Path) -> None:
     """Cost curves: mean over the seeds that did not diverge, the standard deviation shaded.
     The y axis stops at 50 times the largest final mean, so that the first iterations (costs up
     to 1e20 from unstable random starts) do not flatten the rest."""
@@ -281,7 +307,7 @@ def plot(results: dict, path: Path) -> None:
     plt.close(figure)
 
 
-def main(argv=None) -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -300,7 +326,7 @@ def main(argv=None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     stem = f"adp_T{args.horizon}"
-    results = {}
+    results: dict[str, list[dict[str, Any]]] = {}
     yardsticks = [references(seed, args) for seed in range(args.seeds)]
     # Seeds are independent: with --jobs > 1 they run in that many processes (same numbers).
     context = multiprocessing.get_context("spawn")
@@ -316,7 +342,13 @@ def main(argv=None) -> None:
     print(f"{time.perf_counter() - start:.0f} s; wrote {stem}.json, {stem}.md, {stem}_cost.png to {args.out}")
 
 
-def write(args, stem: str, results: dict, yardsticks: list[dict], elapsed: float) -> str:
+def write(
+    args: argparse.Namespace,
+    stem: str,
+    results: dict[str, list[dict[str, Any]]],
+    yardsticks: list[dict[str, float]],
+    elapsed: float,
+) -> str:
     """JSON, table and plot of the runs done so far (a long run keeps what it finished)."""
     record = {"arguments": {k: str(v) for k, v in vars(args).items()}, "seconds": elapsed, "results": results}
     record["references"] = yardsticks

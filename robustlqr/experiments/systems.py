@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -62,7 +63,9 @@ class TextbookSystem:
         return float(stationary_cost(self.A, self.B, K, eye_n, eye_m, 1.0))
 
 
-def zero_order_hold(A_c, B_c, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+def zero_order_hold(
+    A_c: torch.Tensor | list[list[float]], B_c: torch.Tensor | list[list[float]], dt: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact discretisation of x_dot = A_c x + B_c u with u held constant over each step."""
     A_c, B_c = torch.as_tensor(A_c, dtype=F64), torch.as_tensor(B_c, dtype=F64)
     n, m = B_c.shape
@@ -115,7 +118,13 @@ def batch_reactor(dt: float = 0.1) -> TextbookSystem:
     return TextbookSystem("batch reactor", A, B, f"open-loop unstable, two inputs; dt = {dt}")
 
 
-def mass_spring_chain(masses=(1.0, 0.5, 2.0), springs=(4.0, 2.0, 3.0), damping=0.02, dt=0.1, forced=(0, 2)):
+def mass_spring_chain(
+    masses: tuple[float, ...] = (1.0, 0.5, 2.0),
+    springs: tuple[float, ...] = (4.0, 2.0, 3.0),
+    damping: float = 0.02,
+    dt: float = 0.1,
+    forced: tuple[int, ...] = (0, 2),
+) -> TextbookSystem:
     """Masses in a row joined by springs, the first tied to a wall; lightly damped; forces on
     the masses in `forced`. State: positions, then velocities."""
     count = len(masses)
@@ -204,7 +213,7 @@ def scaled(trajectories: list[Trajectory], factor: float) -> list[Trajectory]:
 LAYERS = ("dare", "robust")
 
 
-def variants(layer: str) -> dict[str, dict]:
+def variants(layer: str) -> dict[str, dict[str, Any]]:
     """The specs of one layer's rows: the minimal one (the defaults), and the minimal one with
     the paper's trajectory loss, or the paper's optimizer."""
     return {
@@ -214,7 +223,9 @@ def variants(layer: str) -> dict[str, dict]:
     }
 
 
-def run_fit(system: TextbookSystem, trajectories, spec: dict, expert_cost: float) -> dict:
+def run_fit(
+    system: TextbookSystem, trajectories: list[Trajectory], spec: dict[str, Any], expert_cost: float
+) -> dict[str, Any]:
     """One fit, judged on the true system. (States and actions share `data_scale`, so a gain
     is the same in either unit.)"""
     start = time.perf_counter()
@@ -241,7 +252,7 @@ def run(
     horizon: int,
     iterations: int | None,
     log: Callable[[str], None],
-) -> list[dict]:
+) -> list[dict[str, Any]]:
     rows = []
     for system in chosen:
         trajectories = scaled(expert_demonstrations(system, count, horizon), system.data_scale)
@@ -257,7 +268,7 @@ def run(
     return rows
 
 
-def _line(row: dict) -> str:
+def _line(row: dict[str, Any]) -> str:
     cells = [row["system"], f"{row['n']}/{row['m']}", row["layer"], row["variant"]]
     if "error" in row:
         cells += ["failed", "", f"{row['seconds']:.1f}", row["error"][:90]]
@@ -272,7 +283,7 @@ def _line(row: dict) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-def summary(rows: list[dict]) -> str:
+def summary(rows: list[dict[str, Any]]) -> str:
     """One line per system: each layer and spec's cost ratio (or how it failed), and the
     minimal spec's fit times."""
     columns = list(dict.fromkeys((row["layer"], row["variant"]) for row in rows))
@@ -313,7 +324,7 @@ def print_flushed(line: str) -> None:
     print(line, flush=True)
 
 
-def main(argv=None) -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

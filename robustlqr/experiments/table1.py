@@ -31,8 +31,10 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from datetime import date
 from pathlib import Path
+from typing import Any, cast
 
 import matplotlib
 
@@ -44,7 +46,7 @@ from robustlqr import F64  # noqa: E402
 from robustlqr.experiments import problems as robust_problems  # noqa: E402
 from robustlqr.experiments.systems import expert_demonstrations, random_system  # noqa: E402
 from robustlqr.imitation import FitSpec, fit  # noqa: E402
-from robustlqr.layers import dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr  # noqa: E402
+from robustlqr.layers import RobustLQRSolution, dare_lqr, finite_horizon_lqr, lmi_lqr, robust_lqr  # noqa: E402
 from robustlqr.programs import robust_program, robust_program_inputs  # noqa: E402
 
 BATCH, N, M = 128, 3, 3
@@ -63,7 +65,7 @@ def problems(seed: int = 0) -> dict[str, torch.Tensor]:
     return {"A": A, "B": B, "Q": torch.eye(N, dtype=F64), "R": torch.eye(M, dtype=F64), "D": D, "x0": x0}
 
 
-def seconds(run, repeats: int) -> float:
+def seconds(run: Callable[[], object], repeats: int) -> float:
     run()
     times = []
     for _ in range(repeats):
@@ -73,7 +75,9 @@ def seconds(run, repeats: int) -> float:
     return statistics.median(times)
 
 
-def paired_seconds(run, baseline, repeats: int) -> tuple[float, float]:
+def paired_seconds(
+    run: Callable[[], object], baseline: Callable[[], object], repeats: int
+) -> tuple[float, float]:
     """Medians of `run` and `baseline` timed in alternation, each pair back to back: this
     machine's speed drifts (dare_lqr's batch measured 3 ms after a busy second and 8-15 ms after
     an idle one), and alternating lets the drift hit both alike."""
@@ -87,60 +91,87 @@ def paired_seconds(run, baseline, repeats: int) -> tuple[float, float]:
     return statistics.median(times[0]), statistics.median(times[1])
 
 
-def measure(layer, data, repeats: int) -> tuple[float, float]:
+def measure(
+    layer: Callable[..., tuple[torch.Tensor, ...]], data: dict[str, torch.Tensor], repeats: int
+) -> tuple[float, float]:
     """(forward, forward+backward) seconds of layer(**inputs) -> tensors to sum."""
 
-    def forward():
+    def forward() -> None:
         with torch.no_grad():
             layer(**data)
 
-    def forward_backward():
+    def forward_backward() -> None:
         inputs = {k: v.clone().requires_grad_(True) for k, v in data.items()}
-        sum(out.sum() for out in layer(**inputs)).backward()
+        # Every layer gives at least one tensor, so the sum is a tensor (not sum's empty 0).
+        cast(torch.Tensor, sum(out.sum() for out in layer(**inputs))).backward()  # type: ignore[no-untyped-call]
 
     return seconds(forward, repeats), seconds(forward_backward, repeats)
 
 
-def dare_row(A, B, Q, R, **_):
+def dare_row(
+    A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, **_: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     s = dare_lqr(A, B, Q, R, 0.1)
     return s.K, s.cost
 
 
-def lmi_row(A, B, Q, R, **_):
+def lmi_row(
+    A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, **_: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     s = lmi_lqr(A, B, Q, R, 0.1)
     return s.K, s.cost
 
 
-def robust_row(A, B, Q, R, D, **_):
+def robust_row(
+    A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, D: torch.Tensor, **_: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     s = robust_lqr(A, B, Q, R, D, 0.1)
     return s.K, s.cost
 
 
-def robust_sdp_row(A, B, Q, R, D, **_):
+def robust_sdp_row(
+    A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, D: torch.Tensor, **_: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     s = robust_lqr(A, B, Q, R, D, 0.1, method="sdp")
     return s.K, s.cost
 
 
-def robust_defaults_row(A, B, Q, R, D, **_):
-    layer, _ = robust_program(N, M)
+def robust_defaults_row(
+    A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, D: torch.Tensor, **_: torch.Tensor
+) -> tuple[torch.Tensor]:
+    layer = robust_program(N, M)[0]  # (not `layer, _ =`: `_` is the keyword arguments here)
     Xi, _ = layer(*robust_program_inputs(torch.cat([A, B], -1), D, Q, R))
     return (torch.linalg.solve(Xi[:, :N, :N], Xi[:, :N, N:]),)
 
 
-def finite_horizon_row(horizon):
-    def row(A, B, Q, R, x0, **_):
+def finite_horizon_row(horizon: int) -> Callable[..., tuple[torch.Tensor, torch.Tensor]]:
+    def row(
+        A: torch.Tensor,
+        B: torch.Tensor,
+        Q: torch.Tensor,
+        R: torch.Tensor,
+        x0: torch.Tensor,
+        **_: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         s = finite_horizon_lqr(A, B, Q, R, x0, horizon)
         return s.states, s.actions
 
     return row
 
 
-def mpc_pytorch_row(horizon):
+def mpc_pytorch_row(horizon: int) -> Callable[..., tuple[torch.Tensor, torch.Tensor]]:
     from mpc import mpc
     from mpc.mpc import LinDx, QuadCost
 
-    def row(A, B, Q, R, x0, **_):
-        C = 2 * torch.block_diag(Q, R).expand(horizon, BATCH, N + M, N + M)
+    def row(
+        A: torch.Tensor,
+        B: torch.Tensor,
+        Q: torch.Tensor,
+        R: torch.Tensor,
+        x0: torch.Tensor,
+        **_: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        C = 2 * torch.block_diag(Q, R).expand(horizon, BATCH, N + M, N + M)  # type: ignore[no-untyped-call]
         c = torch.zeros(horizon, BATCH, N + M, dtype=F64)
         F = torch.cat([A, B], -1).expand(horizon - 1, BATCH, N, N + M)
         solver = mpc.MPC(N, M, horizon, lqr_iter=1, exit_unconverged=False, backprop=True, verbose=-1)
@@ -150,39 +181,43 @@ def mpc_pytorch_row(horizon):
     return row
 
 
-def _robust_fwd_bwd(problem: dict, **options):
+def _robust_fwd_bwd(problem: dict[str, torch.Tensor], **options: Any) -> Callable[[], RobustLQRSolution]:
     """A closure: forward+backward of robust_lqr on `problem` (gradients to A_bar and D); returns
     the solution."""
 
-    def run():
+    def run() -> RobustLQRSolution:
         A, D = problem["A_bar"].clone().requires_grad_(), problem["D"].clone().requires_grad_()
         s = robust_lqr(A, problem["B_bar"], problem["Q"], problem["R"], D, 0.1, **options)
-        (s.K.sum() + s.W.sum() + s.cost.sum()).backward()
+        (s.K.sum() + s.W.sum() + s.cost.sum()).backward()  # type: ignore[no-untyped-call]
         return s
 
     return run
 
 
-def _dare_fwd_bwd(problem: dict):
-    def run():
+def _dare_fwd_bwd(problem: dict[str, torch.Tensor]) -> Callable[[], None]:
+    def run() -> None:
         A = problem["A_bar"].clone().requires_grad_()
         s = dare_lqr(A, problem["B_bar"], problem["Q"], problem["R"], 0.1)
-        (s.K.sum() + s.cost.sum()).backward()
+        (s.K.sum() + s.cost.sum()).backward()  # type: ignore[no-untyped-call]
 
     return run
 
 
-def _counts(solution) -> str:
+def _counts(solution: RobustLQRSolution) -> str:
     regime = solution.regime
     return f"{int((regime == 1).sum())} / {int((regime == 2).sum())} / {int(solution.fell_back.sum())}"
 
 
-def robust_rows(repeats: int, sizes: list[tuple[int, int]], fit_iterations: int) -> tuple[list[str], dict]:
+def robust_rows(
+    repeats: int, sizes: list[tuple[int, ...]], fit_iterations: int
+) -> tuple[list[str], dict[str, dict[str, float | str]]]:
     """The robust layer's section: markdown rows and the record for table1.json."""
+    record: dict[str, dict[str, float | str]]
     rows, record = [], {}
     batch = robust_problems.robust_batch(BATCH, seed=0)
     stepped = batch | {"A_bar": batch["A_bar"] * (1 + WARM_STEP)}
-    before = robust_lqr(**batch, sigma=0.1)
+    # Any: mypy cannot tell that batch's keys (robust_lqr's tensors) leave method and warm_start alone.
+    before = robust_lqr(**cast(dict[str, Any], batch), sigma=0.1)
     runs = {
         "kkt, cold": _robust_fwd_bwd(stepped),
         "kkt, warm-started": _robust_fwd_bwd(stepped, warm_start=before),
@@ -226,7 +261,7 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
 
 
-def main(argv=None) -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -242,7 +277,7 @@ def main(argv=None) -> None:
     data = problems()
     rows: dict[str, tuple[float, float]] = {}
 
-    def run(name, layer, repeats=args.repeats):
+    def run(name: str, layer: Callable[..., tuple[torch.Tensor, ...]], repeats: int = args.repeats) -> None:
         rows[name] = measure(layer, data, repeats)
         print(f"  measured {name}", file=sys.stderr)
 

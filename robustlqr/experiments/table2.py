@@ -25,6 +25,7 @@ import math
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -33,7 +34,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from robustlqr.evaluate import worst_case_bound  # noqa: E402
-from robustlqr.imitation import FitSpec, demonstrations, fit, synthetic_expert, validation_cost  # noqa: E402
+from robustlqr.imitation import (  # noqa: E402
+    FitSpec,
+    UncertainSystem,
+    demonstrations,
+    fit,
+    synthetic_expert,
+    validation_cost,
+)
+from robustlqr.imitation.spec import Value  # noqa: E402
+from robustlqr.params import ParameterName  # noqa: E402
 
 LEARNERS = {
     "finite_horizon": "finite-horizon LQR (mpc.pytorch-style)",
@@ -49,10 +59,16 @@ INITIAL_D_SCALE = 50.0
 INITIAL_SPECTRAL_RADIUS = 0.8
 
 
-def specs(scenario: str, layer: str, system, seed: int, iterations: int) -> FitSpec:
-    as_list = {"A_bar": system.A_bar, "B_bar": system.B_bar, "D": system.D, "Q": system.Q, "R": system.R}
+def specs(scenario: str, layer: str, system: UncertainSystem, seed: int, iterations: int) -> FitSpec:
+    as_list: dict[ParameterName, Any] = {
+        "A_bar": system.A_bar,
+        "B_bar": system.B_bar,
+        "D": system.D,
+        "Q": system.Q,
+        "R": system.R,
+    }
     as_list = {name: value.tolist() for name, value in as_list.items()}
-    common = {
+    common: dict[str, Any] = {
         "layer": layer,
         "loss": "trajectory",
         "optimizer": {"name": "rmsprop", "lr": 0.01, "momentum": 0.5},
@@ -63,10 +79,12 @@ def specs(scenario: str, layer: str, system, seed: int, iterations: int) -> FitS
     }
     common |= {"horizon": HORIZON} if layer == "finite_horizon" else {}
     if scenario == "S1":
-        known = {k: as_list[k] for k in ("A_bar", "B_bar", "Q", "R")}
+        known: dict[ParameterName, Value] = {k: as_list[k] for k in ("A_bar", "B_bar", "Q", "R")}
         if layer == "robust":
             n, m = system.B_bar.shape
-            init = {"D": (INITIAL_D_SCALE * torch.eye(n + m, dtype=torch.float64)).tolist()}
+            init: dict[ParameterName, Value] = {
+                "D": (INITIAL_D_SCALE * torch.eye(n + m, dtype=torch.float64)).tolist()
+            }
             return FitSpec(**common, learn=["D"], known=known | {"sigma": system.sigma}, init=init)
         return FitSpec(**common, learn=[], known=known)
     known = {k: as_list[k] for k in ("Q", "R")} | {"D": as_list["D"], "sigma": system.sigma}
@@ -75,7 +93,7 @@ def specs(scenario: str, layer: str, system, seed: int, iterations: int) -> FitS
     return FitSpec(**common, learn=["A_bar", "B_bar"], known=known, init=random_stable_start(system, seed))
 
 
-def random_stable_start(system, seed: int) -> dict:
+def random_stable_start(system: UncertainSystem, seed: int) -> dict[ParameterName, Value]:
     """The paper's S2 start: A_bar Gaussian scaled to spectral radius 0.8, B_bar Gaussian /
     sqrt(n), seeded (not the identified model, which would start the learners at the answer)."""
     n, m = system.B_bar.shape
@@ -86,10 +104,11 @@ def random_stable_start(system, seed: int) -> dict:
     return {"A_bar": A.tolist(), "B_bar": B.tolist()}
 
 
-def run_seed(seed: int, iterations: int) -> dict:
+def run_seed(seed: int, iterations: int) -> dict[str, Any]:
     system = synthetic_expert(3, 3, seed=seed)
+    assert system.K is not None  # synthetic_expert's system always has the expert's gain
     trajectories = demonstrations(system, 128, HORIZON, torch.Generator().manual_seed(seed))
-    row = {
+    row: dict[str, Any] = {
         "seed": seed,
         "expert": {
             "validation_cost": validation_cost(system.K, system),
@@ -120,7 +139,7 @@ def run_seed(seed: int, iterations: int) -> dict:
     return row
 
 
-def _bound(K, system) -> float:
+def _bound(K: torch.Tensor, system: UncertainSystem) -> float:
     return float(worst_case_bound(system.A_bar, system.B_bar, K, system.Q, system.R, system.D, system.sigma))
 
 
@@ -135,18 +154,7 @@ def _mean_std(values: list[float]) -> str:
     return text + (f" ({infinite} × inf)" if infinite else "")
 
 
-def _json_safe(value):
-    """inf as the string "inf" (JSON has no infinity)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value
-
-
-def table(rows: list[dict]) -> str:
+def table(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| scenario | learner | validation cost (here) | paper | certified worst-case cost"
         " | worst-case cost / expert's (median, max) | K distance to K* | failed fits |",
@@ -175,7 +183,7 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], out: Path) -> list[str]:
+def plot(rows: list[dict[str, Any]], out: Path) -> list[str]:
     """Loss curves per run (imitation loss and model losses), one figure per scenario."""
     written = []
     for scenario, model_keys in (("S1", ("D", "K")), ("S2", ("A_bar", "B_bar", "K"))):
@@ -218,11 +226,11 @@ def report(directory: Path) -> str:
     return table(runs)
 
 
-def _floats_back(mapping: dict) -> dict:
+def _floats_back(mapping: dict[str, Any]) -> dict[str, Any]:
     return {k: float(v) if v in ("inf", "-inf", "nan") else v for k, v in mapping.items()}
 
 
-def main(argv=None) -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -1,10 +1,12 @@
 """Demonstrations: trajectories of different lengths, checked, split, and batched with masks."""
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import torch
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import ShapeError
 
 
@@ -16,7 +18,7 @@ class Trajectory:
     actions: torch.Tensor
 
     @staticmethod
-    def checked(states, actions, index: int = 0) -> "Trajectory":
+    def checked(states: ArrayLike, actions: ArrayLike, index: int = 0) -> "Trajectory":
         where = f"trajectories[{index}]"
         states = _checks.matrix(f"{where}.states", states)
         actions = _checks.matrix(f"{where}.actions", actions)
@@ -34,7 +36,9 @@ class Trajectory:
         return self.actions.shape[0]
 
 
-def check_demonstrations(trajectories) -> tuple[list[Trajectory], int, int]:
+def check_demonstrations(
+    trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
+) -> tuple[list[Trajectory], int, int]:
     """Trajectories (Trajectory objects or {"states", "actions"} mappings) checked for shapes
     that agree with each other; returns them with n and m."""
     checked = [
@@ -53,7 +57,9 @@ def check_demonstrations(trajectories) -> tuple[list[Trajectory], int, int]:
     return checked, n, m
 
 
-def split(trajectories: list[Trajectory], validation_fraction: float, seed: int):
+def split(
+    trajectories: list[Trajectory], validation_fraction: float, seed: int
+) -> tuple[list[Trajectory], list[Trajectory]]:
     """(training, validation) by a seeded permutation; at least one training trajectory."""
     order = torch.randperm(len(trajectories), generator=torch.Generator().manual_seed(seed)).tolist()
     validation_count = min(int(round(validation_fraction * len(trajectories))), len(trajectories) - 1)

@@ -28,12 +28,15 @@ The same spec, data and seed give the same result.
 import copy
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any, TypeAlias, cast
 
 import torch
+from torch import nn
 
 from robustlqr import F64
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import InfeasibleError, NotStabilizableError, RobustLQRError, SolverError
 from robustlqr.evaluate import spectral_radius, worst_case_bound
 from robustlqr.imitation.data import Batch, Trajectory, check_demonstrations, split
@@ -43,7 +46,7 @@ from robustlqr.imitation.losses import action_loss, trajectory_loss
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.implicit import stein
-from robustlqr.layers import dare_lqr
+from robustlqr.layers import FiniteHorizonSolution, LQRSolution, RobustLQRSolution, dare_lqr
 from robustlqr.params import LQRParameters
 
 SHRINK_FACTOR = 4.0
@@ -52,6 +55,9 @@ UNMOVED_TOLERANCE = 1e-9
 # A learned gain is "worse than every baseline" past this relative margin: action errors that
 # close differ by the demonstrations' noise, not by the method.
 BASELINE_MARGIN = 0.05
+
+# torch.linalg takes LinAlgError from torch._C without re-exporting it, and torch._C's stubs omit it.
+_LinAlgError: type[RuntimeError] = torch.linalg.LinAlgError  # type: ignore[attr-defined]
 
 
 class FitError(RobustLQRError):
@@ -69,7 +75,7 @@ class IterationReport:
     validation_loss: float | None
     model_losses: dict[str, float] = field(default_factory=dict)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "iteration": self.iteration,
             "total": self.total,
@@ -88,7 +94,7 @@ class Baseline:
     K: torch.Tensor | None
     action_error: float | None
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {"K": None if self.K is None else self.K.tolist(), "action_error": self.action_error}
 
 
@@ -136,7 +142,7 @@ class FitResult:
     steps_rejected: int
     warnings: list[str]
 
-    def diagnostics(self) -> dict:
+    def diagnostics(self) -> dict[str, Any]:
         """Everything about the fit beyond the gain, parameters and history, JSON-ready."""
         i = self.identification
         return {
@@ -163,7 +169,7 @@ class FitResult:
             "best_iteration": self.best_iteration,
         }
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "K": self.K.tolist(),
             "parameters": {k: v.tolist() for k, v in self.parameters.items()},
@@ -179,6 +185,8 @@ class FitResult:
 
 
 Callback = Callable[[IterationReport], bool | None]
+_Step: TypeAlias = tuple[dict[str, Any], dict[str, Any], list[torch.Tensor | None]]
+"""(module state, optimizer state, gradients): what a step is taken again from."""
 
 
 def starting_values(
@@ -210,6 +218,7 @@ def starting_values(
         "D": identification.D_hat,
         "sigma": identification.sigma_hat,
     }
+    assert spec.learn is not None  # FitSpec's validation fills it in
     if "D" in spec.learn and spec.D_structure == "diagonal":
         identified["D"] = _diagonal_inside(identification.D_hat)
     values = {
@@ -225,7 +234,9 @@ def starting_values(
     return values, "the identified model"
 
 
-def _fits_better(spec: FitSpec, K_cloned: torch.Tensor, values: dict, held_out: list[Trajectory]) -> bool:
+def _fits_better(
+    spec: FitSpec, K_cloned: torch.Tensor, values: dict[str, torch.Tensor], held_out: list[Trajectory]
+) -> bool:
     """Whether, for a nominal layer, the cloned gain (the LQR gain of its model) has a lower
     action error on `held_out` than the LQR gain of the identified model in `values`."""
     if spec.layer == "robust":
@@ -237,7 +248,9 @@ def _fits_better(spec: FitSpec, K_cloned: torch.Tensor, values: dict, held_out: 
     return action_error(K_cloned, held_out) < action_error(identified, held_out)
 
 
-def _model_of_the_cloned_gain(identification: Identification, K, Q, R) -> dict[str, torch.Tensor]:
+def _model_of_the_cloned_gain(
+    identification: Identification, K: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> dict[str, torch.Tensor]:
     """Among the models the data cannot tell apart (those with the identified closed loop
     A_cl = A_hat + B_hat K), the one whose LQR gain for (Q, R) is K, when it exists.
 
@@ -248,8 +261,8 @@ def _model_of_the_cloned_gain(identification: Identification, K, Q, R) -> dict[s
     A_cl = identification.A_hat + identification.B_hat @ K
     try:
         P = stein(A_cl.mT, Q + K.mT @ R @ K)
-        B = -torch.linalg.solve((P @ A_cl).mT, K.mT @ R)
-    except (RobustLQRError, torch.linalg.LinAlgError):
+        B: torch.Tensor = -torch.linalg.solve((P @ A_cl).mT, K.mT @ R)
+    except (RobustLQRError, _LinAlgError):
         return {}
     A = A_cl - B @ K
     if not (bool(torch.isfinite(A).all()) and bool(torch.isfinite(B).all())):
@@ -261,10 +274,11 @@ def _diagonal_inside(D: torch.Tensor) -> torch.Tensor:
     """lambda_min(S^-1 D S^-1) S^2 with S^2 = diag(D): a diagonal matrix below D."""
     scale = D.diagonal().rsqrt()
     correlation = scale[:, None] * D * scale[None, :]
-    return torch.linalg.eigvalsh(correlation)[0] * torch.diag(D.diagonal())
+    smallest: torch.Tensor = torch.linalg.eigvalsh(correlation)[0]
+    return smallest * torch.diag(D.diagonal())
 
 
-def _optimizer(spec: FitSpec, parameters) -> torch.optim.Optimizer:
+def _optimizer(spec: FitSpec, parameters: Iterable[nn.Parameter]) -> torch.optim.Optimizer:
     o = spec.optimizer
     if o.name == "rmsprop":
         return torch.optim.RMSprop(parameters, lr=o.lr, momentum=o.momentum)
@@ -281,16 +295,21 @@ class _Objective:
     def __init__(self, spec: FitSpec, module: LQRParameters, longest: int):
         self.spec, self.module = spec, module
         self.horizon = spec.horizon or longest
-        self._last_robust = None
+        self._last_robust: RobustLQRSolution | None = None
 
     def gains(self) -> torch.Tensor:
         if self.spec.layer == "finite_horizon":
             n = self.module.values()["A_bar"].shape[0]
-            return self.module("finite_horizon", x0=torch.zeros(n, dtype=F64), horizon=self.horizon).K
+            plan: FiniteHorizonSolution = self.module(
+                "finite_horizon", x0=torch.zeros(n, dtype=F64), horizon=self.horizon
+            )
+            return plan.K
         if self.spec.layer == "robust":
-            self._last_robust = self.module("robust", warm_start=self._last_robust)
-            return self._last_robust.K
-        return self.module(self.spec.layer).K
+            robust: RobustLQRSolution = self.module("robust", warm_start=self._last_robust)
+            self._last_robust = robust
+            return robust.K
+        nominal: LQRSolution = self.module(self.spec.layer)
+        return nominal.K
 
     def gain(self) -> torch.Tensor:
         """The policy's gain: K, or a plan's first gain."""
@@ -306,7 +325,7 @@ class _Objective:
 
 def _model_losses(
     module: LQRParameters, scaling: Scaling, truth: UncertainSystem | None, K: torch.Tensor
-) -> dict:
+) -> dict[str, float]:
     """Relative Frobenius distances of A_bar, B_bar, D and K (user units) to the truth."""
     if truth is None:
         return {}
@@ -326,7 +345,7 @@ def _model_losses(
 
 def fit(
     spec: FitSpec,
-    trajectories,
+    trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
     ground_truth: UncertainSystem | None = None,
     callback: Callback | None = None,
 ) -> FitResult:
@@ -339,19 +358,21 @@ def fit(
     start, started_from = starting_values(
         spec, given, identification, K_cloned, validation or training, scaling, n
     )
+    assert spec.learn is not None  # FitSpec's validation fills it in
     module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
     objective = _Objective(spec, module, max(t.length for t in trajectories))
     shrink = _shrink_until_solvable(spec, module, objective) if _D_from_data(spec) else 1.0
     with torch.no_grad():
         K_start = _first_gain(objective)
     validation_batch = Batch.of(validation) if validation else None
-    training_batch = None if validation else Batch.of(training)  # chooses the best iterate then
+    selection_batch = validation_batch or Batch.of(training)  # chooses the best iterate
     parameters = list(module.parameters())
     optimizer = _optimizer(spec, parameters) if parameters else None
     sampler = torch.Generator().manual_seed(spec.seed + 1)
     history: list[IterationReport] = []
-    previous = None  # (module state, optimizer state, gradients) before the last step
-    best = None  # (loss on selection_batch, iteration, module state) of the best iterate so far
+    previous: _Step | None = None  # (module state, optimizer state, gradients) before the last step
+    # (loss on selection_batch, iteration, module state) of the best iterate so far
+    best: tuple[float, int, dict[str, Any]] | None = None
     stopped = False
     shortened = rejected = 0
 
@@ -360,18 +381,19 @@ def fit(
     while iteration < iterations:
         chosen = torch.randperm(len(training), generator=sampler)[: spec.batch_size].tolist()
         batch = Batch.of([training[i] for i in chosen])
+        assert optimizer is not None  # iterations > 0 only with parameters
         for attempt in range(spec.max_step_retries + 2):
             try:
                 optimizer.zero_grad()
                 gains = objective.gains()
                 loss = objective.loss(gains, batch)
                 _require_finite(loss, "training loss")
-                loss.backward()
+                loss.backward()  # type: ignore[no-untyped-call]
                 for p in parameters:
                     if p.grad is not None:
                         _require_finite(p.grad, "gradient")
                 break
-            except (RobustLQRError, torch.linalg.LinAlgError) as error:
+            except (RobustLQRError, _LinAlgError) as error:
                 if previous is None or attempt > spec.max_step_retries:
                     where = " (at the last parameters the layer solved)" if previous else ""
                     raise FitError(f"iteration {iteration + 1}: {error}{where}") from error
@@ -383,10 +405,8 @@ def fit(
                     module.load_state_dict(previous[0])
                     optimizer = _optimizer(spec, parameters)
         with torch.no_grad():
-            validation_loss = float(objective.loss(gains, validation_batch)) if validation_batch else None
-            selection_loss = (
-                validation_loss if validation_batch else float(objective.loss(gains, training_batch))
-            )
+            selection_loss = float(objective.loss(gains, selection_batch))
+        validation_loss = selection_loss if validation_batch else None
         if best is None or selection_loss < best[0]:
             best = (selection_loss, iteration + 1, copy.deepcopy(module.state_dict()))
         K = gains if gains.ndim == 2 else gains[0]
@@ -436,7 +456,7 @@ def _D_from_data(spec: FitSpec) -> bool:
 def _first_gain(objective: _Objective) -> torch.Tensor:
     try:
         return objective.gain()
-    except (RobustLQRError, torch.linalg.LinAlgError) as error:
+    except (RobustLQRError, _LinAlgError) as error:
         raise FitError(f"iteration 1: {error}") from error
 
 
@@ -461,9 +481,9 @@ def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Obj
     raise AssertionError("unreachable")
 
 
-def _structure_of(parameter) -> tuple:
+def _structure_of(parameter: nn.Module) -> tuple[str, ...]:
     """The extra constructor arguments that rebuild a parameter of the same kind."""
-    return (parameter.structure,) if hasattr(parameter, "structure") else ()
+    return (cast(str, parameter.structure),) if hasattr(parameter, "structure") else ()
 
 
 def _require_finite(tensor: torch.Tensor, what: str) -> None:
@@ -474,7 +494,9 @@ def _require_finite(tensor: torch.Tensor, what: str) -> None:
         )
 
 
-def _retake_previous_step(module, optimizer, previous, lr_factor: float) -> None:
+def _retake_previous_step(
+    module: LQRParameters, optimizer: torch.optim.Optimizer, previous: _Step, lr_factor: float
+) -> None:
     """Back to the parameters before the last step, and take that step again, smaller."""
     module_state, optimizer_state, gradients = previous
     module.load_state_dict(module_state)
@@ -505,7 +527,8 @@ def behaviour_cloning(trajectories: list[Trajectory]) -> torch.Tensor:
     """argmin_K sum |u - K x|^2 (minimum-norm least squares)."""
     Z, _ = regression(trajectories)
     n = trajectories[0].states.shape[1]
-    return torch.linalg.lstsq(Z[:, :n], Z[:, n:], driver="gelsd").solution.mT
+    solution: torch.Tensor = torch.linalg.lstsq(Z[:, :n], Z[:, n:], driver="gelsd").solution
+    return solution.mT
 
 
 @dataclass
@@ -528,7 +551,14 @@ class _Outcome:
     rejected: int
     notes: list[str] = field(default_factory=list)  # warnings found while the result is made
 
-    def result(self, history, truth, iterations: int, best_iteration: int | None, stopped: bool) -> FitResult:
+    def result(
+        self,
+        history: list[IterationReport],
+        truth: UncertainSystem | None,
+        iterations: int,
+        best_iteration: int | None,
+        stopped: bool,
+    ) -> FitResult:
         n = self.identification.A_hat.shape[0]
         to_user = self.scaling.to_user
         with torch.no_grad():

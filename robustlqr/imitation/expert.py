@@ -1,11 +1,12 @@
 """The paper's synthetic expert, its demonstrations, and the validation cost of Table 2."""
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
 from robustlqr import F64
-from robustlqr.errors import InfeasibleError
+from robustlqr.errors import ArgumentError, InfeasibleError
 from robustlqr.evaluate import rollout, sample_models
 from robustlqr.imitation.data import Trajectory
 from robustlqr.layers import robust_lqr
@@ -24,14 +25,19 @@ class UncertainSystem:
     R: torch.Tensor
     K: torch.Tensor | None = None
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         values = {"A_bar": self.A_bar, "B_bar": self.B_bar, "D": self.D, "Q": self.Q, "R": self.R}
         out = {k: v.tolist() for k, v in values.items()} | {"sigma": self.sigma}
         return out | ({"K": self.K.tolist()} if self.K is not None else {})
 
 
 def synthetic_expert(
-    n: int = 3, m: int = 3, seed: int = 0, sigma: float = 0.1, D_range=(8.0, 20.0), radius: float = 0.9
+    n: int = 3,
+    m: int = 3,
+    seed: int = 0,
+    sigma: float = 0.1,
+    D_range: tuple[float, float] = (8.0, 20.0),
+    radius: float = 0.9,
 ) -> UncertainSystem:
     """Seeded random (A_bar*, B_bar*) with A_bar* of spectral radius `radius`, B_bar* standard
     Gaussian, diagonal D* with entries uniform in D_range, Q = R = I, and the expert gain
@@ -61,6 +67,8 @@ def demonstrations(
     n = system.A_bar.shape[0]
     A, B = sample_models(system.A_bar, system.B_bar, system.D, count, generator=generator)
     x0 = torch.randn(count, n, dtype=F64, generator=generator)
+    if system.K is None:
+        raise ArgumentError("the system has no expert gain K to demonstrate", "K")
     with torch.no_grad():
         run = rollout(A, B, system.K, system.Q, system.R, x0, horizon, system.sigma, generator)
     return [Trajectory(run.states[i], run.actions[i]) for i in range(count)]

@@ -7,6 +7,7 @@ needs), and raises `SpecError` naming the field.
 """
 
 import math
+from collections.abc import Mapping
 from typing import Annotated, Literal
 
 import torch
@@ -23,7 +24,7 @@ Value = Matrix | float
 MAX_ITERATIONS = 10_000
 # What `learn` is when not given: the model, and for the robust layer its uncertainty set, less
 # what is known. (sigma is identified from the data, not learned: no gain depends on it.)
-LAYER_LEARNS = {
+LAYER_LEARNS: dict[Layer, tuple[ParameterName, ...]] = {
     "robust": ("A_bar", "B_bar", "D"),
     "lmi": ("A_bar", "B_bar"),
     "dare": ("A_bar", "B_bar"),
@@ -32,7 +33,7 @@ LAYER_LEARNS = {
 
 
 # What each layer's gain is a function of (sigma only scales costs; D enters the robust layer only).
-GAIN_DEPENDS_ON = {
+GAIN_DEPENDS_ON: dict[Layer, set[ParameterName]] = {
     "robust": {"A_bar", "B_bar", "Q", "R", "D"},
     "lmi": {"A_bar", "B_bar", "Q", "R"},
     "dare": {"A_bar", "B_bar", "Q", "R"},
@@ -40,7 +41,7 @@ GAIN_DEPENDS_ON = {
 }
 
 
-def default_learn(layer: str, known: dict) -> list[str]:
+def default_learn(layer: Layer, known: Mapping[ParameterName, Value]) -> list[ParameterName]:
     return [name for name in LAYER_LEARNS[layer] if name not in known]
 
 
@@ -111,14 +112,14 @@ class FitSpec(BaseModel):
 
     @field_validator("learn")
     @classmethod
-    def _unique(cls, learn: list[str] | None) -> list[str] | None:
+    def _unique(cls, learn: list[ParameterName] | None) -> list[ParameterName] | None:
         if learn is not None and len(set(learn)) != len(learn):
             raise ValueError("lists a parameter twice")
         return learn
 
     @field_validator("known", "init")
     @classmethod
-    def _finite(cls, values: dict) -> dict:
+    def _finite(cls, values: dict[ParameterName, Value]) -> dict[ParameterName, Value]:
         for name, value in values.items():
             numbers = [value] if isinstance(value, float) else [x for row in value for x in row]
             if not all(math.isfinite(x) for x in numbers):
@@ -127,7 +128,9 @@ class FitSpec(BaseModel):
 
     @field_validator("known")
     @classmethod
-    def _not_also_learned(cls, known: dict, info: ValidationInfo) -> dict:
+    def _not_also_learned(
+        cls, known: dict[ParameterName, Value], info: ValidationInfo
+    ) -> dict[ParameterName, Value]:
         both = sorted(set(info.data.get("learn") or []) & set(known))
         if both:
             raise ValueError(f"{', '.join(both)} both known and learned")
@@ -135,7 +138,9 @@ class FitSpec(BaseModel):
 
     @field_validator("init")
     @classmethod
-    def _only_for_learned(cls, init: dict, info: ValidationInfo) -> dict:
+    def _only_for_learned(
+        cls, init: dict[ParameterName, Value], info: ValidationInfo
+    ) -> dict[ParameterName, Value]:
         learn = info.data.get("learn")
         if learn is None:
             learn = default_learn(info.data.get("layer", "robust"), info.data.get("known", {}))
@@ -160,7 +165,7 @@ class FitSpec(BaseModel):
                 f"the {self.layer} layer's gain depends on none of {', '.join(self.learn)}, so imitation"
                 f" cannot learn them; learn some of {', '.join(sorted(GAIN_DEPENDS_ON[self.layer]))}",
             )
-        values = {}
+        values: dict[str, torch.Tensor] = {}
         for group, given in (("known", self.known), ("init", self.init)):
             for name, value in given.items():
                 field = f"{group}.{name}"

@@ -16,25 +16,36 @@ place only around the layers' solves (`_diffcp_corrections.corrected`).
 """
 
 import functools
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sparse
 from diffcp import cone_program
 
 PROBE_SIZE = 4
 _original_inverse = cone_program.inverse_permute_psd_solution
 
+Inverse = Callable[
+    [npt.NDArray[np.float64], npt.NDArray[np.float64], int, int],
+    tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]],
+]
+"""The signature of `cone_program.inverse_permute_psd_solution`: (y, s, n, row_offset) -> (y, s)."""
+
 
 @functools.cache
-def _forward_permutation(n: int) -> np.ndarray:
+def _forward_permutation(n: int) -> npt.NDArray[np.integer[Any]]:
     """forward[k] = the row that diffcp moves SCS's row k of an n x n PSD block to."""
     rows = n * (n + 1) // 2
     identity = sparse.identity(rows, format="csc")
     permuted, _ = cone_program.permute_psd_rows(identity, np.zeros(rows), n, 0)
-    return permuted.tocsc().indices.copy()
+    return cast(npt.NDArray[np.integer[Any]], permuted.tocsc().indices.copy())
 
 
-def _inverse_permute_psd_solution(y: np.ndarray, s: np.ndarray, n: int, row_offset: int):
+def _inverse_permute_psd_solution(
+    y: npt.NDArray[np.float64], s: npt.NDArray[np.float64], n: int, row_offset: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """y and s of one PSD block, from Clarabel's row order back to SCS's."""
     forward = _forward_permutation(n)
     block = slice(row_offset, row_offset + len(forward))
@@ -44,7 +55,7 @@ def _inverse_permute_psd_solution(y: np.ndarray, s: np.ndarray, n: int, row_offs
     return new_y, new_s
 
 
-def psd_round_trip_is_identity(inverse=None, n: int = PROBE_SIZE) -> bool:
+def psd_round_trip_is_identity(inverse: Inverse | None = None, n: int = PROBE_SIZE) -> bool:
     """True if `inverse` (default: diffcp's current one) undoes diffcp's forward permutation."""
     inverse = inverse or cone_program.inverse_permute_psd_solution
     rows = n * (n + 1) // 2
@@ -55,7 +66,7 @@ def psd_round_trip_is_identity(inverse=None, n: int = PROBE_SIZE) -> bool:
     return bool(np.array_equal(y, in_scs_order) and np.array_equal(s, in_scs_order))
 
 
-def replacement_inverse():
+def replacement_inverse() -> Inverse | None:
     """The corrected inverse if diffcp's current one fails the round trip, else None."""
     return None if psd_round_trip_is_identity() else _inverse_permute_psd_solution
 

@@ -12,7 +12,7 @@ refused with a clear error instead of being patched blindly.
 """
 
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from importlib.metadata import version
 
@@ -63,7 +63,7 @@ def _install() -> None:
         raise RuntimeError(
             f"the diffcp corrections were written for diffcp {SUPPORTED_DIFFCP}x, this is {installed}"
         )
-    replacements = {"solve_internal": _refinement.refined_solve_internal}
+    replacements: dict[str, Callable[..., object]] = {"solve_internal": _refinement.refined_solve_internal}
     inverse = _clarabel_fix.replacement_inverse() if FIX_PERMUTATION else None
     if inverse is not None:
         replacements["inverse_permute_psd_solution"] = inverse

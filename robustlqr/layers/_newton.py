@@ -23,6 +23,7 @@ problem (a warm start) may pass them: the first steps are then chord steps with 
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 
@@ -61,7 +62,15 @@ def _merit(F: torch.Tensor) -> torch.Tensor:
     return (F * F).sum(-1)
 
 
-def _line_search(fun, z, step, reference, theta, searching, full_step_only):
+def _line_search(
+    fun: Callable[..., tuple[torch.Tensor, torch.Tensor]],
+    z: torch.Tensor,
+    step: torch.Tensor,
+    reference: torch.Tensor,
+    theta: tuple[torch.Tensor, ...],
+    searching: torch.Tensor,
+    full_step_only: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per element, the largest fraction 2^-j (j < MAX_STEP_HALVINGS; only j = 0 where
     `full_step_only`) of the step to an admissible point with sufficient decrease of |F|^2;
     (fraction, found, full step inadmissible, F there). The full step is tried first (near the
@@ -98,8 +107,8 @@ def _line_search(fun, z, step, reference, theta, searching, full_step_only):
 
 
 def solve(
-    fun: Callable,
-    residual_and_jacobian: Callable,
+    fun: Callable[..., tuple[torch.Tensor, torch.Tensor]],
+    residual_and_jacobian: Callable[..., tuple[torch.Tensor, torch.Tensor]],
     z0: torch.Tensor,
     theta: tuple[torch.Tensor, ...],
     *,
@@ -204,12 +213,21 @@ def _rows(tensor: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     return tensor if len(rows) == len(tensor) else tensor[rows]
 
 
-def _step(lu, pivots, singular, J, F, wanting, active) -> torch.Tensor:
+def _step(
+    lu: torch.Tensor,
+    pivots: torch.Tensor,
+    singular: torch.Tensor,
+    J: torch.Tensor | None,
+    F: torch.Tensor,
+    wanting: torch.Tensor,
+    active: torch.Tensor,
+) -> torch.Tensor:
     """-J^-1 F with the current factors; by the pseudo-inverse of the Jacobian just formed where
     it is singular."""
-    step = -torch.linalg.lu_solve(lu, pivots, F[..., None])[..., 0]
+    step: torch.Tensor = -torch.linalg.lu_solve(lu, pivots, F[..., None])[..., 0]
     if bool(singular.any()):
         rows = torch.nonzero(singular)[:, 0]
         in_wanting = torch.searchsorted(wanting, active[rows])
-        step[rows] = -(torch.linalg.pinv(J[in_wanting]) @ F[rows][..., None])[..., 0]
+        # A singular element's Jacobian was formed in this step (it always asks for one): J is set.
+        step[rows] = -(torch.linalg.pinv(cast(torch.Tensor, J)[in_wanting]) @ F[rows][..., None])[..., 0]
     return step

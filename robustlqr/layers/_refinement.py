@@ -24,8 +24,11 @@ unchanged.
 """
 
 import functools
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from diffcp import _diffcp, cone_program
 from diffcp import cones as cone_lib
 
@@ -35,7 +38,9 @@ STEP_FRACTIONS = (1.0, 0.5, 0.25, 0.125, 0.0625)
 _unrefined_solve_internal = cone_program.solve_internal
 
 
-def _embedding_matrix(A, b, c) -> np.ndarray:
+def _embedding_matrix(
+    A: Any, b: npt.NDArray[np.float64], c: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """Q = [[0, A^T, c], [-A, 0, b], [-c^T, -b^T, 0]], dense."""
     m, n = A.shape
     Q = np.zeros((n + m + 1, n + m + 1))
@@ -48,7 +53,7 @@ def _embedding_matrix(A, b, c) -> np.ndarray:
 
 
 @functools.cache
-def _psd_indices(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _psd_indices(size: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], npt.NDArray[np.float64]]:
     """Rows, columns and scales of SCS's vectorisation of a size x size symmetric matrix
     (lower triangle column by column, off-diagonal entries times sqrt(2))."""
     columns, rows = np.triu_indices(size)
@@ -56,21 +61,23 @@ def _psd_indices(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return rows, columns, scale
 
 
-def _project_psd(v: np.ndarray, size: int) -> np.ndarray:
+def _project_psd(v: npt.NDArray[np.float64], size: int) -> npt.NDArray[np.float64]:
     rows, columns, scale = _psd_indices(size)
     X = np.zeros((size, size))
     X[rows, columns] = v / scale
     X[columns, rows] = v / scale
     eigenvalues, eigenvectors = np.linalg.eigh(X)
-    projected = (eigenvectors * np.maximum(eigenvalues, 0.0)) @ eigenvectors.T
+    projected: npt.NDArray[np.float64] = (eigenvectors * np.maximum(eigenvalues, 0.0)) @ eigenvectors.T
     return projected[rows, columns] * scale
 
 
-def _dual_cone_projector(cones):
+def _dual_cone_projector(
+    cones: list[tuple[str, Any]],
+) -> Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]:
     """Projection onto the dual of a product of zero, nonnegative and PSD cones (the cones the
     layers' programs have), faster than diffcp's general one; diffcp's for any other cone."""
 
-    def empty(sizes):
+    def empty(sizes: Any) -> bool:
         return not any(sizes) if isinstance(sizes, (list, tuple)) else sizes == 0
 
     if any(
@@ -78,7 +85,7 @@ def _dual_cone_projector(cones):
     ):
         return lambda v: cone_lib.pi(v, cones, dual=True)
 
-    def project(v):
+    def project(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         out, offset = v.copy(), 0
         for cone, sizes in cones:
             for size in sizes if isinstance(sizes, (list, tuple)) else (sizes,):
@@ -96,7 +103,15 @@ def _dual_cone_projector(cones):
     return project
 
 
-def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+def refine(
+    A: Any,
+    b: npt.NDArray[np.float64],
+    c: npt.NDArray[np.float64],
+    cone_dict: dict[str, Any],
+    x: npt.NDArray[np.float64],
+    y: npt.NDArray[np.float64],
+    s: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64], float, float]:
     """Refined (x, y, s), with the residual norm |N(z)| before and after."""
     m, n = A.shape
     cones = cone_lib.parse_cone_dict(cone_dict)
@@ -105,8 +120,10 @@ def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndar
 
     project_dual = _dual_cone_projector(cones)
 
-    def residual(z):
-        projected = np.concatenate([z[:n], project_dual(z[n : n + m]), np.maximum(z[n + m :], 0.0)])
+    def residual(z: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        projected: npt.NDArray[np.float64] = np.concatenate(
+            [z[:n], project_dual(z[n : n + m]), np.maximum(z[n + m :], 0.0)]
+        )
         return Q @ projected - projected + z
 
     z = np.concatenate([x, y - s, [1.0]])
@@ -140,9 +157,18 @@ def refine(A, b, c, cone_dict, x, y, s) -> tuple[np.ndarray, np.ndarray, np.ndar
 REFINED_STATUSES = ("Solved", "Optimal Inaccurate")
 
 
-def refined_solve_internal(A, b, c, cone_dict, solve_method=None, **kwargs):
+def refined_solve_internal(
+    A: Any,
+    b: npt.NDArray[np.float64],
+    c: npt.NDArray[np.float64],
+    cone_dict: dict[str, Any],
+    solve_method: str | None = None,
+    **kwargs: Any,
+) -> dict[str, Any]:
     """diffcp's solve, then refinement of linear cone programs (P None) that Clarabel solved."""
-    result = _unrefined_solve_internal(A, b, c, cone_dict, solve_method=solve_method, **kwargs)
+    result: dict[str, Any] = _unrefined_solve_internal(
+        A, b, c, cone_dict, solve_method=solve_method, **kwargs
+    )
     solved = result["info"]["status"] in REFINED_STATUSES and np.all(np.isfinite(result["x"]))
     if solve_method in ("Clarabel", "CLARABEL") and kwargs.get("P") is None and solved:
         x, y, s, _, _ = refine(A, b, c, cone_dict, result["x"], result["y"], result["s"])

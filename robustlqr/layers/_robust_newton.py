@@ -41,6 +41,7 @@ them (problems near the edge of feasibility), but it cost more than the SDP does
 
 import functools
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 
@@ -83,7 +84,9 @@ class KKTPoint(Start):
     iterations: torch.Tensor  # (B,) int64
 
 
-def _no_factors(batch: int, n: int, m: int, like: torch.Tensor) -> tuple[dict, torch.Tensor]:
+def _no_factors(
+    batch: int, n: int, m: int, like: torch.Tensor
+) -> tuple[dict[int, tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
     lu = {
         r: (
             _newton.factor_buffer(batch, robust_kkt.size(n, m, r), like),
@@ -95,40 +98,46 @@ def _no_factors(batch: int, n: int, m: int, like: torch.Tensor) -> tuple[dict, t
 
 
 def _cholesky_ok(matrix: torch.Tensor) -> torch.Tensor:
-    return torch.linalg.cholesky_ex(matrix)[1] == 0
+    return cast(torch.Tensor, torch.linalg.cholesky_ex(matrix)[1] == 0)
 
 
-def _regular_residual(z, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+def _regular_residual(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """F, and whether z is where regime-1 Newton keeps its iterates: W > 0, lambda D - Xi > 0."""
     F, u, d = robust_kkt.residual_parts(z, mu, D, Q, R, REGULAR)
     return F, _cholesky_ok(u.W) & _cholesky_ok(d.set_block)
 
 
-def _singular_residual(z, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+def _singular_residual(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """F, and whether z is where regime-2 Newton keeps its iterates: W > 0, lambda > 0."""
     F, u, _ = robust_kkt.residual_parts(z, mu, D, Q, R, SINGULAR)
     return F, _cholesky_ok(u.W) & (u.lam > 0)
 
 
-def _covariance(z, n, m) -> torch.Tensor:
+def _covariance(z: torch.Tensor, n: int, m: int) -> torch.Tensor:
     """Xi = L W L^T of regime-1 unknowns z."""
     u = robust_kkt.unpack(z, n, m, REGULAR)
     L = torch.cat([torch.eye(n, dtype=z.dtype, device=z.device).expand(len(z), n, n), u.K], dim=-2)
     return L @ u.W @ L.mT
 
 
-def _set_block(z, D, n, m) -> torch.Tensor:
+def _set_block(z: torch.Tensor, D: torch.Tensor, n: int, m: int) -> torch.Tensor:
     lam = robust_kkt.unpack(z, n, m, REGULAR).lam
     return lam[:, None, None] * D - _covariance(z, n, m)
 
 
-def _spread(Xi, D) -> torch.Tensor:
+def _spread(Xi: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
     """lambda_max(D^-1 Xi), through D's Cholesky factor (symmetric)."""
     D_half_inverse = torch.linalg.inv(torch.linalg.cholesky(D))
-    return torch.linalg.eigvalsh(D_half_inverse @ Xi @ D_half_inverse.mT)[:, -1]
+    return cast(torch.Tensor, torch.linalg.eigvalsh(D_half_inverse @ Xi @ D_half_inverse.mT)[:, -1])
 
 
-def _near_singular(z, mu, D, Q, R) -> torch.Tensor:
+def _near_singular(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
     """lambda D - Xi close to singular, measured in D's metric (1 - lambda_max(D^-1 Xi) / lambda
     below BOUNDARY_RATIO), so that the units of the data do not matter."""
     n, m = Q.shape[-1], R.shape[-1]
@@ -136,7 +145,9 @@ def _near_singular(z, mu, D, Q, R) -> torch.Tensor:
     return 1 - _spread(_covariance(z, n, m), D) / lam < BOUNDARY_RATIO
 
 
-def nominal_start(mu, D, Q, R, margin: float = START_MARGIN) -> torch.Tensor | None:
+def nominal_start(
+    mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, margin: float = START_MARGIN
+) -> torch.Tensor | None:
     """Regime-1 unknowns at the nominal start (module docstring); None where the nominal LQR
     problem itself cannot be solved (the caller falls back)."""
     n = Q.shape[-1]
@@ -168,7 +179,9 @@ def nominal_start(mu, D, Q, R, margin: float = START_MARGIN) -> torch.Tensor | N
     return robust_kkt.pack(robust_kkt.Unknowns(K, W, P, lam))
 
 
-def switch_to_singular(z_regular, mu, D, Q, R) -> torch.Tensor:
+def switch_to_singular(
+    z_regular: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
     """Regime-2 unknowns from a regime-1 iterate near the boundary (module docstring, step 3)."""
     n, m = Q.shape[-1], R.shape[-1]
     u = robust_kkt.unpack(z_regular, n, m, REGULAR)
@@ -181,7 +194,9 @@ def switch_to_singular(z_regular, mu, D, Q, R) -> torch.Tensor:
     return with_fitted_duals(robust_kkt.pack(start), mu, D, Q, R, SINGULAR)
 
 
-def with_fitted_duals(z, mu, D, Q, R, regime: int) -> torch.Tensor:
+def with_fitted_duals(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, regime: int
+) -> torch.Tensor:
     """z with its dual unknowns (P; and p, tau in regime 2) replaced by the least-squares
     solution of the dual equations (S L = 0 and the gap), which are affine in them given the
     primal unknowns (K, W, lambda; x)."""
@@ -200,7 +215,15 @@ def with_fitted_duals(z, mu, D, Q, R, regime: int) -> torch.Tensor:
     return z
 
 
-def start_from_solution(K, W, lam, mu, D, Q, R) -> Start:
+def start_from_solution(
+    K: torch.Tensor,
+    W: torch.Tensor,
+    lam: torch.Tensor,
+    mu: torch.Tensor,
+    D: torch.Tensor,
+    Q: torch.Tensor,
+    R: torch.Tensor,
+) -> Start:
     """A start at a solution found otherwise (the SDP's, unit noise): regime 2 where lambda D - Xi
     is near singular there, regime 1 elsewhere; duals fitted (`with_fitted_duals`)."""
     n, m = Q.shape[-1], R.shape[-1]
@@ -230,7 +253,9 @@ def restart(point: Start, start: Start, elements: torch.Tensor, earlier: Start |
 RESIDUALS = {REGULAR: _regular_residual, SINGULAR: _singular_residual}
 
 
-def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
+def solve(
+    mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, warm: Start | None = None
+) -> KKTPoint:
     """Certified optima where the attempts of the module docstring find them."""
     batch, n, m = len(mu), Q.shape[-1], R.shape[-1]
     theta = (mu, D, Q, R)
@@ -245,10 +270,16 @@ def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
     )
 
     def attempt(
-        regime: int, elements: torch.Tensor, z0: torch.Tensor, budget: dict[int, int], factors=None
+        regime: int,
+        elements: torch.Tensor,
+        z0: torch.Tensor,
+        budget: dict[int, int],
+        factors: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> None:
         """Newton in one regime; regime-1 elements that stop at the boundary go on in regime 2."""
-        th = tuple(t[elements] for t in theta)
+        th = cast(
+            tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple(t[elements] for t in theta)
+        )
         result = _newton.solve(
             RESIDUALS[regime],
             functools.partial(robust_kkt.jacobian, regime=regime),
@@ -273,6 +304,7 @@ def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
                 switched = switch_to_singular(result.z[near], *(t[near] for t in th))
                 attempt(SINGULAR, elements[near], switched, budget)
 
+    z0: torch.Tensor | None  # a warm start's unknowns, then the nominal start (None if there is none)
     cold = torch.ones(batch, dtype=torch.bool, device=mu.device)
     if warm is not None:
         cold &= (warm.fallbacks < SDP_STREAK) | (warm.fallbacks % PROBE_PERIOD == 0)
@@ -291,7 +323,7 @@ def solve(mu, D, Q, R, warm: Start | None = None) -> KKTPoint:
 
     unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
     if len(unsolved):
-        z0 = nominal_start(*(t[unsolved] for t in theta))
+        z0 = nominal_start(*(t[unsolved] for t in theta))  # type: ignore[arg-type]  # four tensors, not margin
         if z0 is not None:
             attempt(REGULAR, unsolved, z0, MAX_ITERATIONS)
     return point

@@ -12,10 +12,12 @@ dRic/dP [dP] = A_cl^T dP A_cl with A_cl = A + B K, so the adjoint is one Stein e
 """
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import InaccurateSolutionError, NotStabilizableError
 from robustlqr.implicit import fixed_point, stein_doubling
 
@@ -41,27 +43,35 @@ class LQRSolution:
 
 def lqr_gain(P: torch.Tensor, A: torch.Tensor, B: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     """K = -(R + B^T P B)^{-1} B^T P A, the gain that is optimal for cost-to-go P."""
-    return -torch.linalg.solve(R + B.mT @ P @ B, B.mT @ P @ A)
+    return -cast(torch.Tensor, torch.linalg.solve(R + B.mT @ P @ B, B.mT @ P @ A))
 
 
-def riccati_map(P, A, B, Q, R) -> torch.Tensor:
+def riccati_map(
+    P: torch.Tensor, A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
     """Ric(P); the DARE's solution satisfies riccati_map(P, A, B, Q, R) == P."""
     K = lqr_gain(P, A, B, R)
     return A.mT @ P @ A + Q + A.mT @ P @ B @ K
 
 
-def dare_residual(P, A, B, Q, R) -> torch.Tensor:
+def dare_residual(
+    P: torch.Tensor, A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
     """Relative residual |Ric(P) - P|_max / |P|_max per batch element."""
     residual = (riccati_map(P, A, B, Q, R) - P).abs().amax(dim=(-2, -1))
     return residual / P.abs().amax(dim=(-2, -1))
 
 
-def closed_loop(P, A, B, Q, R) -> torch.Tensor:
+def closed_loop(
+    P: torch.Tensor, A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
     """A + B K(P). (Q is unused; the signature is the fixed point's: contraction(X, *theta).)"""
     return A + B @ lqr_gain(P, A, B, R)
 
 
-def _structured_doubling(A, B, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+def _structured_doubling(
+    A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(H_k, A_k) after convergence or the step limit: H_k -> P, and A_k -> 0 (as the closed
     loop's spectral radius to the power 2^k) exactly when P is stabilising. H's next increment
     is A_k^T H_k (I + G_k H_k)^{-1} A_k, so once every |A_k| <= SDA_CONVERGED it is below
@@ -99,7 +109,9 @@ def is_stabilisable(A: torch.Tensor, B: torch.Tensor) -> bool:
     return True
 
 
-def _newton_step(P, A, B, Q, R) -> torch.Tensor:
+def _newton_step(
+    P: torch.Tensor, A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> torch.Tensor:
     """One Newton (Hewer / Kleinman) step: the cost-to-go of P's own gain, a Stein solve."""
     K = lqr_gain(P, A, B, R)
     F = A + B @ K
@@ -107,7 +119,7 @@ def _newton_step(P, A, B, Q, R) -> torch.Tensor:
     return (P_next + P_next.mT) / 2
 
 
-def _solve_dare(A, B, Q, R) -> torch.Tensor:
+def _solve_dare(A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
     """The stabilising DARE solution, checked: finite, small residual, stable closed loop.
     Where doubling leaves a residual above tolerance (cheap control, R << Q, loses digits in
     (R + B^T P B)^{-1}), up to NEWTON_STEPS Newton steps refine it."""
@@ -138,7 +150,7 @@ def _solve_dare(A, B, Q, R) -> torch.Tensor:
     )
 
 
-def dare_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
+def dare_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, sigma: ArrayLike = 1.0) -> LQRSolution:
     """Exact infinite-horizon LQR for x' = A x + B u + w, cost x^T Q x + u^T R u.
 
     A (..., n, n), B (..., n, m), Q (..., n, n) > 0, R (..., m, m) > 0, sigma (...) > 0 with

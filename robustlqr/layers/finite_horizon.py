@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import InaccurateSolutionError, ShapeError
 from robustlqr.layers.dare import lqr_gain
 
@@ -28,7 +29,9 @@ class FiniteHorizonSolution:
     cost: torch.Tensor
 
 
-def finite_horizon_lqr(A, B, Q, R, x0, horizon: int) -> FiniteHorizonSolution:
+def finite_horizon_lqr(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, x0: ArrayLike, horizon: int
+) -> FiniteHorizonSolution:
     """Plan `horizon` steps from x0 (..., n); A, B, Q > 0, R > 0 as in `dare_lqr`."""
     A, B, n, m = _checks.system(A, B)
     Q = _checks.positive_definite("Q", Q, n)

@@ -20,11 +20,14 @@ so the program is solved for sigma = 1 and Xi, lambda and the cost are scaled af
 (dK/dsigma = 0; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
 """
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any, cast
 
 import torch
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import ArgumentError, NonFiniteError, ShapeError
 from robustlqr.layers import _robust_newton, robust_kkt
 from robustlqr.layers.sdp import robust_sdp
@@ -67,7 +70,14 @@ class _CertifiedOptimum(torch.autograd.Function):
     Elements without a certificate (regime 0) give zeros and no gradient."""
 
     @staticmethod
-    def forward(ctx, point: _robust_newton.KKTPoint, mu, D, Q, R):
+    def forward(
+        ctx: Any,
+        point: _robust_newton.KKTPoint,
+        mu: torch.Tensor,
+        D: torch.Tensor,
+        Q: torch.Tensor,
+        R: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         n, m = Q.shape[-1], R.shape[-1]
         K, W = mu.new_zeros(len(mu), m, n), mu.new_zeros(len(mu), n, n)
         lam, cost = mu.new_zeros(len(mu)), mu.new_zeros(len(mu))
@@ -80,7 +90,9 @@ class _CertifiedOptimum(torch.autograd.Function):
         return K, W, lam, cost
 
     @staticmethod
-    def backward(ctx, K_bar, W_bar, lam_bar, cost_bar):
+    def backward(
+        ctx: Any, K_bar: torch.Tensor, W_bar: torch.Tensor, lam_bar: torch.Tensor, cost_bar: torch.Tensor
+    ) -> tuple[torch.Tensor | None, ...]:
         if torch.is_grad_enabled():
             raise NotImplementedError("the robust layer gives first derivatives only")
         point = ctx.point
@@ -90,7 +102,7 @@ class _CertifiedOptimum(torch.autograd.Function):
         for regime, elements in _elements_by_regime(point):
             theta = [t[elements] for t in (mu, D, Q, R)]
             z = point.z[regime][elements]
-            envelope = robust_kkt.cost_gradients(z, *theta, regime)
+            envelope = robust_kkt.cost_gradients(z, *theta, regime)  # type: ignore[call-arg]  # theta: 4 tensors
             for grad, part in zip(grads, envelope, strict=True):
                 grad[elements] += cost_bar[elements, None, None] * part
             z_bar = _packed_cotangent(K_bar[elements], W_bar[elements], lam_bar[elements], z, n, m, regime)
@@ -100,7 +112,7 @@ class _CertifiedOptimum(torch.autograd.Function):
             y = torch.linalg.lu_solve(lu, pivots, -z_bar[..., None], adjoint=True)[..., 0]
             with torch.enable_grad():
                 theta = [t.detach().requires_grad_() for t in theta]
-                F = robust_kkt.residual(z, *theta, regime)
+                F = robust_kkt.residual(z, *theta, regime)  # type: ignore[call-arg]  # theta: 4 tensors
                 implicit = torch.autograd.grad(F, theta, y)
             for grad, part in zip(grads, implicit, strict=True):
                 grad[elements] += part
@@ -108,14 +120,22 @@ class _CertifiedOptimum(torch.autograd.Function):
         return None, mu_bar, _symmetric(D_bar), _symmetric(Q_bar), _symmetric(R_bar)
 
 
-def _elements_by_regime(point: _robust_newton.KKTPoint):
+def _elements_by_regime(point: _robust_newton.KKTPoint) -> Iterator[tuple[int, torch.Tensor]]:
     for regime in (robust_kkt.REGULAR, robust_kkt.SINGULAR):
         elements = torch.nonzero(point.regime == regime)[:, 0]
         if len(elements):
             yield regime, elements
 
 
-def _packed_cotangent(K_bar, W_bar, lam_bar, z, n, m, regime) -> torch.Tensor:
+def _packed_cotangent(
+    K_bar: torch.Tensor,
+    W_bar: torch.Tensor,
+    lam_bar: torch.Tensor,
+    z: torch.Tensor,
+    n: int,
+    m: int,
+    regime: int,
+) -> torch.Tensor:
     """The cotangent of z from those of K, W, lambda (W symmetric: unpack is linear, so its
     transpose maps W_bar to packed coordinates)."""
     expand, _ = robust_kkt._symmetric_packing(n, z.dtype, z.device)
@@ -137,13 +157,20 @@ def _flat(tensor: torch.Tensor, batch: torch.Size, core: int) -> torch.Tensor:
     return tensor.expand(*batch, *shape).reshape(-1, *shape)
 
 
-def _positions(batch: torch.Size, flat_indices: torch.Tensor):
+def _positions(batch: torch.Size, flat_indices: torch.Tensor) -> Callable[[int], str]:
     """positions(i) for `robust_sdp`: where element i of a subset sits in the caller's batch."""
     return lambda i: _checks.at_flat_index(int(flat_indices[i]), tuple(batch))
 
 
 def robust_lqr(
-    A_bar, B_bar, Q, R, D, sigma, method: str = "kkt", warm_start: RobustLQRSolution | None = None
+    A_bar: ArrayLike,
+    B_bar: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    D: ArrayLike,
+    sigma: ArrayLike,
+    method: str = "kkt",
+    warm_start: RobustLQRSolution | None = None,
 ) -> RobustLQRSolution:
     """The LMI-Robust-LQR layer for the set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I}.
 
@@ -166,6 +193,7 @@ def robust_lqr(
     mu = _flat(torch.cat([A_bar.expand(*batch, n, n), B_bar.expand(*batch, n, m)], dim=-1), batch, 2)
     D, Q, R = _flat(D, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)
     size = len(mu)
+    restart: _robust_newton.Start | None
     if method == "sdp":
         K, W, Xi, lam, cost = robust_sdp(mu, D, Q, R, _positions(batch, torch.arange(size)))
         regime = torch.full((size,), SOLVED_BY_SDP, dtype=torch.int64, device=mu.device)
@@ -175,7 +203,10 @@ def robust_lqr(
         warm = _warm_point(warm_start, batch)
         with torch.no_grad():
             point = _robust_newton.solve(mu.detach(), D.detach(), Q.detach(), R.detach(), warm)
-        K, W, lam, cost = _CertifiedOptimum.apply(point, mu, D, Q, R)
+        K, W, lam, cost = cast(
+            tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+            _CertifiedOptimum.apply(point, mu, D, Q, R),  # type: ignore[no-untyped-call]
+        )
         eye = torch.eye(n, dtype=mu.dtype, device=mu.device).expand(size, n, n)
         L = torch.cat([eye, K], dim=-2)
         Xi = L @ W @ L.mT

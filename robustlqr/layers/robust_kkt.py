@@ -36,7 +36,9 @@ flat batch (B, ...) of problems mu (B, n, n+m), D (B, n+m, n+m), Q (B, n, n), R 
 """
 
 import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 
@@ -109,7 +111,7 @@ def unpack(z: torch.Tensor, n: int, m: int, regime: int) -> Unknowns:
 def pack(u: Unknowns) -> torch.Tensor:
     parts = [u.K.flatten(-2), pack_symmetric(u.W), pack_symmetric(u.P), u.lam[..., None]]
     if u.x is not None:
-        parts += [u.x, u.p, u.tau[..., None]]
+        parts += [u.x, cast(torch.Tensor, u.p), cast(torch.Tensor, u.tau)[..., None]]
     return torch.cat(parts, dim=-1)
 
 
@@ -140,7 +142,7 @@ def _bmv(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
     return (matrix @ vector[..., None])[..., 0]
 
 
-def derive(u: Unknowns, mu, D, Q, R) -> Derived:
+def derive(u: Unknowns, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor) -> Derived:
     n, m = u.K.shape[-1], u.K.shape[-2]
     eye = torch.eye(n, dtype=mu.dtype, device=mu.device).expand(*u.K.shape[:-2], n, n)
     L = torch.cat([eye, u.K], dim=-2)
@@ -162,13 +164,13 @@ def derive(u: Unknowns, mu, D, Q, R) -> Derived:
         v = _bmv(D_inverse, w)
         Gamma = torch.linalg.inv_ex(set_block + w[..., :, None] * w[..., None, :])[0]
         V = -mu @ Xi @ Gamma
-        pv = u.p[..., :, None] * v[..., None, :]
+        pv = cast(torch.Tensor, u.p)[..., :, None] * v[..., None, :]
         Z12 = u.P @ V + pv
         Z22 = (
             V.mT @ u.P @ V
             + V.mT @ pv
             + pv.mT @ V
-            + u.tau[..., None, None] * v[..., :, None] * v[..., None, :]
+            + cast(torch.Tensor, u.tau)[..., None, None] * v[..., :, None] * v[..., None, :]
         )
     S = (
         _block_diagonal(Q, R)
@@ -181,12 +183,16 @@ def derive(u: Unknowns, mu, D, Q, R) -> Derived:
     return Derived(L=L, Xi=Xi, set_block=set_block, Gamma=Gamma, V=V, Z12=Z12, Z22=Z22, S=S, v=v, E=E)
 
 
-def residual(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
+def residual(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, regime: int
+) -> torch.Tensor:
     """F(z; mu, D, Q, R), one row per unknown; F == 0 at the optimum of the given regime."""
     return residual_parts(z, mu, D, Q, R, regime)[0]
 
 
-def residual_parts(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, Unknowns, Derived]:
+def residual_parts(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, regime: int
+) -> tuple[torch.Tensor, Unknowns, Derived]:
     """`residual`, with the unknowns and what `derive` made of them (for checks on the same point)."""
     n, m = Q.shape[-1], R.shape[-1]
     u = unpack(z, n, m, regime)
@@ -194,7 +200,7 @@ def residual_parts(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Ten
     return _residual_of(u, d, mu, D), u, d
 
 
-def _residual_of(u: Unknowns, d: Derived, mu, D) -> torch.Tensor:
+def _residual_of(u: Unknowns, d: Derived, mu: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
     """`residual` from the unknowns and what `derive` made of them (the Jacobians share it)."""
     n = u.K.shape[-1]
     SL = d.S @ d.L
@@ -210,8 +216,8 @@ def _residual_of(u: Unknowns, d: Derived, mu, D) -> torch.Tensor:
     if u.x is not None:
         rows += [
             _bmv(mu @ d.L, u.x),
-            _bmv(u.W @ d.E, u.x) - u.lam[..., None] * u.x,
-            (u.x * _bmv(d.E, u.x)).sum(-1, keepdim=True) - 1,
+            _bmv(u.W @ cast(torch.Tensor, d.E), u.x) - u.lam[..., None] * u.x,
+            (u.x * _bmv(cast(torch.Tensor, d.E), u.x)).sum(-1, keepdim=True) - 1,
         ]
     return torch.cat(rows, dim=-1)
 
@@ -223,10 +229,12 @@ def trace(matrix: torch.Tensor) -> torch.Tensor:
 def min_eigenvalue_relative(matrix: torch.Tensor, index: int = 0) -> torch.Tensor:
     matrix = (matrix + matrix.mT) / 2
     scale = matrix.abs().amax(dim=(-2, -1)).clamp_min(torch.finfo(matrix.dtype).tiny)
-    return torch.linalg.eigvalsh(matrix)[..., index] / scale
+    return cast(torch.Tensor, torch.linalg.eigvalsh(matrix)[..., index] / scale)
 
 
-def certify(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
+def certify(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, regime: int
+) -> torch.Tensor:
     """True where z is certified the global optimum (module docstring); (B,) bool."""
     n = Q.shape[-1]
     finite = torch.isfinite(z).all(-1)
@@ -242,7 +250,10 @@ def certify(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
             min_eigenvalue_relative(d.set_block, 1) > tol
         )
         dual = torch.cat(
-            [torch.cat([u.P, u.p[..., :, None]], -1), torch.cat([u.p, u.tau[..., None]], -1)[..., None, :]],
+            [
+                torch.cat([u.P, cast(torch.Tensor, u.p)[..., :, None]], -1),
+                torch.cat([cast(torch.Tensor, u.p), cast(torch.Tensor, u.tau)[..., None]], -1)[..., None, :],
+            ],
             -2,
         )
     primal_cost = (Q * d.Xi[..., :n, :n]).sum((-2, -1)) + (R * d.Xi[..., n:, n:]).sum((-2, -1))
@@ -259,7 +270,7 @@ def certify(z: torch.Tensor, mu, D, Q, R, regime: int) -> torch.Tensor:
     )
 
 
-def lmi_matrix(mu, D, Xi, lam) -> torch.Tensor:
+def lmi_matrix(mu: torch.Tensor, D: torch.Tensor, Xi: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
     """The program's M, PSD at a feasible point."""
     n = mu.shape[-2]
     eye = torch.eye(n, dtype=mu.dtype, device=mu.device)
@@ -268,7 +279,9 @@ def lmi_matrix(mu, D, Xi, lam) -> torch.Tensor:
     return torch.cat([top, bottom], dim=-2)
 
 
-def cost_gradients(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, ...]:
+def cost_gradients(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, regime: int
+) -> tuple[torch.Tensor, ...]:
     """d trace(Qb Xi*) / d (mu, D, Q, R) by the envelope theorem: the derivative of the
     Lagrangian at the saddle point, 2 (P mu - Z_12) Xi, -lambda Z_22, W and K W K^T."""
     n, m = Q.shape[-1], R.shape[-1]
@@ -288,14 +301,16 @@ def _kron(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
 def _upper_rows(n: int, device: torch.device) -> torch.Tensor:
     """The rows of vec(Y) (n x n, row-major) that `pack_symmetric` keeps."""
     rows, cols = torch.triu_indices(n, n, device=device)
-    return rows * n + cols
+    return cast(torch.Tensor, rows * n + cols)
 
 
 def _packed_gradient(G: torch.Tensor) -> torch.Tensor:
     """d <G, S> / d packed(S) for symmetric S, as a row (..., 1, n(n+1)/2)."""
     n = G.shape[-1]
     rows, cols = torch.triu_indices(n, n, device=G.device)
-    return (G[..., rows, cols] + (rows != cols).to(G.dtype) * G[..., cols, rows])[..., None, :]
+    return cast(
+        torch.Tensor, (G[..., rows, cols] + (rows != cols).to(G.dtype) * G[..., cols, rows])[..., None, :]
+    )
 
 
 def _kron_symmetric(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
@@ -306,7 +321,7 @@ def _kron_symmetric(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
     r, s = X.shape[-2], Y.shape[-2]
     both = X[..., :, None, rows] * Y[..., None, :, cols]
     both = both + (rows != cols).to(X.dtype) * X[..., :, None, cols] * Y[..., None, :, rows]
-    return both.reshape(*both.shape[:-3], r * s, len(rows))
+    return cast(torch.Tensor, both.reshape(*both.shape[:-3], r * s, len(rows)))
 
 
 def _of_transpose(G: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
@@ -326,7 +341,9 @@ def _plus_transposed_rows(G: torch.Tensor, n: int) -> torch.Tensor:
     return (blocks + blocks.transpose(-3, -2)).reshape(G.shape)
 
 
-def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+def regular_jacobian(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """F and dF/dz of the regime-1 residual in closed form; equal to forward-mode
     differentiation of `residual` (a test checks this), at a cost of the Jacobian's size.
 
@@ -399,7 +416,9 @@ def regular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.
     return _residual_of(u, d, mu, D), J
 
 
-def singular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch.Tensor]:
+def singular_jacobian(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """F and dF/dz of the regime-2 residual in closed form, as `regular_jacobian` (a test checks
     it against forward-mode differentiation of `residual`).
 
@@ -421,21 +440,24 @@ def singular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch
     d = derive(u, mu, D, Q, R)
     W, P, L, Gamma, V = u.W, u.P, d.L, d.Gamma, d.V
     I = torch.eye(n, dtype=z.dtype, device=z.device).expand(*batch, n, n)
-    col = lambda a: a[..., :, None]  # noqa: E731
-    row = lambda a: a[..., None, :]  # noqa: E731
+    col: Callable[[torch.Tensor], torch.Tensor] = lambda a: a[..., :, None]  # noqa: E731
+    row: Callable[[torch.Tensor], torch.Tensor] = lambda a: a[..., None, :]  # noqa: E731
     mu_w = mu - V
     A, B = mu_w @ L, mu_w[..., n:]
-    x, p, tau, lam = u.x, u.p, u.tau, u.lam
+    # Regime 2: x, p, tau (and d.v) are set.
+    x, p, tau, lam = cast(tuple[torch.Tensor, ...], (u.x, u.p, u.tau, u.lam))
     D_inverse = torch.linalg.inv(D)
     w = _bmv(L, x)
-    v = d.v
+    v = cast(torch.Tensor, d.v)
     v2 = v[..., n:]
     ell = _bmv(L.mT, v)  # = E x
     gamma = _bmv(Gamma, w)
     Vw = _bmv(V, w)
     VD = V @ D
 
-    def of_mu_w(Lf, Rt):
+    def of_mu_w(
+        Lf: torch.Tensor, Rt: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Columns (K, W, lambda, x) of d vec(Lf d mu_w Rt) / dz."""
         r, s = Lf.shape[-2], Rt.shape[-1]
         GRt = Gamma @ Rt
@@ -476,7 +498,9 @@ def singular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch
     # F_K = (S L)[n:]: G2 dA' + dB'^T G1 + B^T dP A - B^T dp l^T - v2 dp^T A + h2 dl'^T + dv2 g^T
     #       + dtau v2 l^T + S_22 dK
     a = of_mu_w(G2, L)
-    b = of_mu_w(G1.mT, torch.eye(k, dtype=z.dtype, device=z.device)[:, n:].expand(*batch, k, m))
+    b: Sequence[torch.Tensor] = of_mu_w(
+        G1.mT, torch.eye(k, dtype=z.dtype, device=z.device)[:, n:].expand(*batch, k, m)
+    )
     b = [_transpose_rows(part, n, m) for part in b]
     FK = columns(
         mn,
@@ -491,7 +515,7 @@ def singular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch
     FK = FK + (col(h2)[..., :, None, :] * Jl[..., None, :, :]).reshape(*batch, mn, -1)
     FK = FK + (Jv2[..., :, None, :] * g[..., None, :, None]).reshape(*batch, mn, -1)
     # F_P = L^T S L: sym(dA'^T G1 - A^T dp l^T + dl' g^T + dK^T (S L)[n:]) - dP + A^T dP A + dtau l l^T
-    c = of_mu_w(G1.mT, L)
+    c: Sequence[torch.Tensor] = of_mu_w(G1.mT, L)
     c = [_transpose_rows(part, n, n) for part in c]
     SL_2 = (d.S @ L)[..., n:, :]
     T = columns(
@@ -558,7 +582,9 @@ def singular_jacobian(z: torch.Tensor, mu, D, Q, R) -> tuple[torch.Tensor, torch
     return _residual_of(u, d, mu, D), J
 
 
-def jacobian(z: torch.Tensor, mu, D, Q, R, regime: int) -> tuple[torch.Tensor, torch.Tensor]:
+def jacobian(
+    z: torch.Tensor, mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, regime: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """F = residual(z, ...) and dF/dz (B, N, N) in the given regime."""
     if regime == REGULAR:
         return regular_jacobian(z, mu, D, Q, R)

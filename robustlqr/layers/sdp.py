@@ -35,11 +35,15 @@ sigma^2 after): the reference for the Newton method of `robust_kkt` and its fall
 """
 
 from collections.abc import Callable
+from typing import NoReturn
 
 import cvxpy as cp
+import numpy as np
+import numpy.typing as npt
 import torch
 
 from robustlqr import _checks
+from robustlqr._checks import ArrayLike
 from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NotStabilizableError
 from robustlqr.layers._diffcp_corrections import corrected
 from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, is_stabilisable, lqr_gain
@@ -59,7 +63,7 @@ ROBUST_FEASIBILITY_TOLERANCE = 1e-7
 NOMINAL_BOUND_TOLERANCE = 1e-6
 
 
-def _solve_args(inputs: list[torch.Tensor]) -> dict:
+def _solve_args(inputs: list[torch.Tensor]) -> dict[str, object]:
     needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in inputs)
     return {**SOLVER_ARGS, **GRADIENT_ARGS} if needs_grad else dict(SOLVER_ARGS)
 
@@ -70,19 +74,21 @@ def _flat(tensor: torch.Tensor, batch: torch.Size, core: int) -> torch.Tensor:
     return tensor.expand(*batch, *shape).reshape(-1, *shape)
 
 
-def _status_of(problem: cp.Problem, values: dict) -> str:
+def _status_of(problem: cp.Problem, values: dict[str, npt.NDArray[np.float64]]) -> str:
     """The status Clarabel reports for the problem alone, at the layer's tolerances."""
     for parameter in problem.parameters():
         parameter.value = values[parameter.name()]
     tolerances = {key: value for key, value in SOLVER_ARGS.items() if key.startswith("tol_")}
     try:
-        problem.solve(solver=cp.CLARABEL, **tolerances)
+        problem.solve(solver=cp.CLARABEL, **tolerances)  # type: ignore[no-untyped-call]
     except cp.error.SolverError as error:
         return f"solver error ({error})"
     return problem.status
 
 
-def _raise_for(problem, values, where: str, what: str):
+def _raise_for(
+    problem: cp.Problem, values: dict[str, npt.NDArray[np.float64]], where: str, what: str
+) -> NoReturn:
     """Raise the typed error for a solution that failed its checks, by the solver's own
     verdict on the problem alone."""
     status = _status_of(problem, values)
@@ -96,7 +102,7 @@ def _raise_for(problem, values, where: str, what: str):
 # --- LMI-LQR ---------------------------------------------------------------------------------
 
 
-def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
+def lmi_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, sigma: ArrayLike = 1.0) -> LQRSolution:
     """The paper's LMI-LQR layer: P from the SDP, K and cost as in `dare_lqr` (which it must
     agree with). Same arguments and batching as `dare_lqr`."""
     A, B, n, m = _checks.system(A, B)
@@ -134,7 +140,9 @@ def lmi_lqr(A, B, Q, R, sigma=1.0) -> LQRSolution:
 # --- LMI-Robust-LQR --------------------------------------------------------------------------
 
 
-def robust_sdp(mu, D, Q, R, positions: Callable[[int], str]) -> tuple[torch.Tensor, ...]:
+def robust_sdp(
+    mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, positions: Callable[[int], str]
+) -> tuple[torch.Tensor, ...]:
     """The robust program for sigma = 1 on a flat batch, solved by Clarabel through cvxpylayers
     and checked: (K, W, Xi, lambda, cost), differentiable in mu = [A_bar, B_bar], D, Q, R.
     `positions(i)` words where element i sits in the caller's batch, for error messages."""
@@ -153,7 +161,16 @@ def robust_sdp(mu, D, Q, R, positions: Callable[[int], str]) -> tuple[torch.Tens
     return K, Xi[:, :n, :n], Xi, lam, cost
 
 
-def _check_robust_solution(problem, mu, inputs, Xi, lam, unit_cost, nominal_cost, positions):
+def _check_robust_solution(
+    problem: cp.Problem,
+    mu: torch.Tensor,
+    inputs: list[torch.Tensor],
+    Xi: torch.Tensor,
+    lam: torch.Tensor,
+    unit_cost: torch.Tensor,
+    nominal_cost: torch.Tensor,
+    positions: Callable[[int], str],
+) -> None:
     """Feasibility (the LMI in the notes' form, Xi, lambda, W > 0) and the nominal lower bound,
     per batch element."""
     D = inputs[0]

@@ -4,12 +4,13 @@ URL), see fits and batches, open a fit for its loss plot, gain and model."""
 import secrets
 from datetime import timedelta
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Cookie, Form, Request, Response
 from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.templating import Jinja2Templates
 from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
 
 from app.api.deps import SessionDep
 from app.api.problems import Problem
@@ -35,7 +36,7 @@ CsrfCookie = Annotated[str | None, Cookie(alias=CSRF_COOKIE)]
 CsrfField = Annotated[str, Form(alias="csrf")]
 
 
-def _tenant(session, token: str | None) -> Tenant | None:
+def _tenant(session: Session, token: str | None) -> Tenant | None:
     if not token:
         return None
     signed_in = session.get(DashboardSession, digest(token))
@@ -44,7 +45,7 @@ def _tenant(session, token: str | None) -> Tenant | None:
     return session.get(Tenant, signed_in.tenant_id)
 
 
-def _page(request: Request, template: str, **context) -> HTMLResponse:
+def _page(request: Request, template: str, **context: Any) -> HTMLResponse:
     csrf = request.cookies.get(CSRF_COOKIE) or secrets.token_urlsafe(32)
     response = templates.TemplateResponse(
         request, template, context | {"csrf": csrf}, headers=SECURITY_HEADERS
@@ -65,7 +66,7 @@ def _require_csrf(cookie: str | None, field: str) -> None:
 
 
 @router.get("/", response_class=HTMLResponse)
-def home(request: Request, session: SessionDep, token: SessionCookie = None):
+def home(request: Request, session: SessionDep, token: SessionCookie = None) -> HTMLResponse:
     tenant = _tenant(session, token)
     if tenant is None:
         return _page(request, "login.html", title="sign in", tenant=None)
@@ -88,9 +89,10 @@ def login(
     key: Annotated[str, Form()],
     csrf: CsrfField = "",
     csrf_cookie: CsrfCookie = None,
-):
+) -> Response:
     _require_csrf(csrf_cookie, csrf)
     tenant = tenant_for_key(session, key)
+    response: Response
     if tenant is None:
         response = _page(request, "login.html", title="sign in", tenant=None, error="That key is not valid.")
         response.status_code = 401
@@ -108,7 +110,7 @@ def login(
 @router.post("/logout")
 def logout(
     session: SessionDep, token: SessionCookie = None, csrf: CsrfField = "", csrf_cookie: CsrfCookie = None
-):
+) -> RedirectResponse:
     _require_csrf(csrf_cookie, csrf)
     if token:
         session.execute(delete(DashboardSession).where(DashboardSession.digest == digest(token)))
@@ -118,7 +120,7 @@ def logout(
     return response
 
 
-def _owned_fit(session, token, fit_id) -> tuple[Tenant, Fit]:
+def _owned_fit(session: Session, token: str | None, fit_id: str) -> tuple[Tenant, Fit]:
     tenant = _tenant(session, token)
     if tenant is None:
         raise Problem(401, "Unauthorized", "sign in first")
@@ -126,7 +128,7 @@ def _owned_fit(session, token, fit_id) -> tuple[Tenant, Fit]:
 
 
 @router.get("/fits/{fit_id}", response_class=HTMLResponse)
-def fit_page(fit_id: str, request: Request, session: SessionDep, token: SessionCookie = None):
+def fit_page(fit_id: str, request: Request, session: SessionDep, token: SessionCookie = None) -> Response:
     if _tenant(session, token) is None:
         return RedirectResponse("/", status_code=303)
     tenant, fit = _owned_fit(session, token, fit_id)
@@ -136,7 +138,7 @@ def fit_page(fit_id: str, request: Request, session: SessionDep, token: SessionC
 
 
 @router.get("/fits/{fit_id}/plot.png")
-def fit_page_plot(fit_id: str, session: SessionDep, token: SessionCookie = None):
+def fit_page_plot(fit_id: str, session: SessionDep, token: SessionCookie = None) -> Response:
     _, fit = _owned_fit(session, token, fit_id)
     plot = fits.loss_plot(fit, fits.metrics(session, fit_id))
     return Response(plot, media_type="image/png", headers=SECURITY_HEADERS)

@@ -6,10 +6,12 @@ from fastapi import APIRouter, File, Form, Header, Query, UploadFile, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
+from sqlalchemy.orm import Session
 
 from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import dataset_out
+from app.models import Tenant
 from app.schemas import NO_NUL, DatasetCreate, DatasetOut, Page, TrajectoryIn
 from app.services import datasets, uploads
 
@@ -22,8 +24,8 @@ async def create_dataset(
     caller: CallerDep,
     settings: SettingsDep,
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
-):
-    def create(session, tenant):
+) -> JSONResponse:
+    def create(session: Session, tenant: Tenant) -> tuple[int, DatasetOut, dict[str, str]]:
         dataset = datasets.store(session, tenant, body.name, body.trajectories, body.ground_truth, settings)
         return 201, dataset_out(dataset), {"Location": f"/v1/datasets/{dataset.id}"}
 
@@ -37,13 +39,13 @@ async def upload_dataset(
     settings: SettingsDep,
     name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL)],
     file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
-):
+) -> JSONResponse:
     """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
     content = await file.read()
     # Parsed before the write transaction starts: SQLite's write lock is not held meanwhile.
     trajectories = await run_in_threadpool(uploads.parse, file.filename or "", content)
 
-    def store(session, tenant):
+    def store(session: Session, tenant: Tenant) -> DatasetOut:
         dataset = datasets.store(session, tenant, name, trajectories, None, settings)
         session.commit()
         return dataset_out(dataset)
@@ -60,8 +62,8 @@ async def list_datasets(
     settings: SettingsDep,
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
-):
-    def page(session, tenant):
+) -> Page[DatasetOut]:
+    def page(session: Session, tenant: Tenant) -> Page[DatasetOut]:
         items, token = pagination.fetch(session, datasets.listing(tenant), page_size, page_token, settings)
         return Page[DatasetOut](items=[dataset_out(d) for d in items], next_page_token=token)
 
@@ -69,7 +71,7 @@ async def list_datasets(
 
 
 @router.get("/{dataset_id}", response_model=DatasetOut)
-async def get_dataset(dataset_id: str, caller: CallerDep):
+async def get_dataset(dataset_id: str, caller: CallerDep) -> DatasetOut:
     return await caller.run(
         lambda session, tenant: dataset_out(datasets.owned_dataset(session, tenant, dataset_id))
     )
@@ -82,8 +84,8 @@ async def list_trajectories(
     settings: SettingsDep,
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
-):
-    def page(session, tenant):
+) -> Page[TrajectoryIn]:
+    def page(session: Session, tenant: Tenant) -> Page[TrajectoryIn]:
         query = datasets.trajectories_of(datasets.owned_dataset(session, tenant, dataset_id))
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
         return Page[TrajectoryIn](
@@ -94,5 +96,5 @@ async def list_trajectories(
 
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT)
-async def delete_dataset(dataset_id: str, caller: CallerDep):
+async def delete_dataset(dataset_id: str, caller: CallerDep) -> None:
     await caller.run(lambda session, tenant: datasets.remove(session, tenant, dataset_id), writes=True)

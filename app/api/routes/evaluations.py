@@ -10,7 +10,7 @@ router = APIRouter(prefix="/v1/evaluations", tags=["evaluations"])
 
 
 @router.post("", response_model=EvaluationOut)
-async def create_evaluation(body: EvaluationCreate, caller: CallerDep):
+async def create_evaluation(body: EvaluationCreate, caller: CallerDep) -> EvaluationOut:
     # The evaluation reads no table: the session only authenticates, the thread keeps the
     # numerics off the event loop.
     return await caller.run(lambda session, tenant: evaluation(body))

@@ -2,16 +2,18 @@
 
 import asyncio
 import json
-from typing import Annotated
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import StreamingResponse
+from fastapi.responses import JSONResponse, StreamingResponse
+from sqlalchemy.orm import Session
 
 from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import fit_out
-from app.models import TERMINAL_STATES, FitState, id_pattern
+from app.models import TERMINAL_STATES, FitState, Tenant, id_pattern
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page
 from app.services import fits
 from robustlqr.params import Layer
@@ -25,8 +27,8 @@ async def create_fit(
     caller: CallerDep,
     settings: SettingsDep,
     idempotency_key: Annotated[str | None, Header(alias=idempotency.HEADER)] = None,
-):
-    def create(session, tenant):
+) -> JSONResponse:
+    def create(session: Session, tenant: Tenant) -> tuple[int, FitOut, dict[str, str]]:
         fits.ensure_queue_room(session, tenant, settings, adding=1)
         fit = fits.queue_fit(session, tenant, body, settings)
         return 202, fit_out(fit), {"Location": f"/v1/fits/{fit.id}"}
@@ -45,8 +47,8 @@ async def list_fits(
     batch_id: Annotated[str | None, Query(pattern=id_pattern("bat"))] = None,
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
-):
-    def page(session, tenant):
+) -> Page[FitOut]:
+    def page(session: Session, tenant: Tenant) -> Page[FitOut]:
         query = fits.listing(tenant, state=state, layer=layer, dataset_id=dataset_id, batch_id=batch_id)
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
         return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
@@ -55,12 +57,12 @@ async def list_fits(
 
 
 @router.get("/{fit_id}", response_model=FitOut)
-async def get_fit(fit_id: str, caller: CallerDep):
+async def get_fit(fit_id: str, caller: CallerDep) -> FitOut:
     return await caller.run(lambda session, tenant: fit_out(fits.owned_fit(session, tenant, fit_id)))
 
 
 @router.post("/{fit_id}/cancel", response_model=FitOut)
-async def cancel_fit(fit_id: str, caller: CallerDep):
+async def cancel_fit(fit_id: str, caller: CallerDep) -> FitOut:
     """A queued fit is cancelled at once; a running one stops within one iteration."""
 
     return await caller.run(
@@ -69,13 +71,13 @@ async def cancel_fit(fit_id: str, caller: CallerDep):
 
 
 @router.delete("/{fit_id}", status_code=status.HTTP_204_NO_CONTENT)
-async def delete_fit(fit_id: str, caller: CallerDep):
+async def delete_fit(fit_id: str, caller: CallerDep) -> None:
     await caller.run(lambda session, tenant: fits.remove(session, tenant, fit_id), writes=True)
 
 
 @router.get("/{fit_id}/controller", response_model=ControllerOut)
-async def get_controller(fit_id: str, caller: CallerDep):
-    def controller(session, tenant):
+async def get_controller(fit_id: str, caller: CallerDep) -> ControllerOut:
+    def controller(session: Session, tenant: Tenant) -> ControllerOut:
         row = fits.controller(session, tenant, fit_id)
         p = row.parameters
         return ControllerOut(
@@ -110,14 +112,14 @@ DIAGNOSTIC_FIELDS = (
 )
 
 
-def _diagnostics(stored: dict | None) -> dict:
+def _diagnostics(stored: dict[str, Any] | None) -> dict[str, Any]:
     """The controller's diagnostic fields (all null for a result stored before they existed)."""
     return {name: (stored or {}).get(name) for name in DIAGNOSTIC_FIELDS}
 
 
 @router.get("/{fit_id}/metrics", response_model=MetricsOut)
-async def get_metrics(fit_id: str, caller: CallerDep):
-    def metrics(session, tenant):
+async def get_metrics(fit_id: str, caller: CallerDep) -> MetricsOut:
+    def metrics(session: Session, tenant: Tenant) -> MetricsOut:
         fits.owned_fit(session, tenant, fit_id)
         items = [
             MetricOut(
@@ -141,7 +143,7 @@ EVENT_POLL_SECONDS = 0.5
     response_class=StreamingResponse,
     responses={200: {"content": {"text/event-stream": {}}}},
 )
-async def fit_events(fit_id: str, request: Request, caller: CallerDep):
+async def fit_events(fit_id: str, request: Request, caller: CallerDep) -> StreamingResponse:
     """Server-sent events: `progress` (state, iteration and the new losses) as the fit runs,
     then one `end` event with the final state."""
     await caller.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id))
@@ -149,7 +151,7 @@ async def fit_events(fit_id: str, request: Request, caller: CallerDep):
 
     # Asynchronous, so that a stream waits between polls on the event loop, not in one of the
     # thread pool's threads (which every request shares).
-    async def stream():
+    async def stream() -> AsyncIterator[str]:
         seen = 0
         while True:
             fit, losses = await run_in_threadpool(fits.progress_since, database, fit_id, seen)
@@ -168,15 +170,15 @@ async def fit_events(fit_id: str, request: Request, caller: CallerDep):
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
 
-def _event(name: str, data: dict) -> str:
+def _event(name: str, data: dict[str, Any]) -> str:
     return f"event: {name}\ndata: {json.dumps(data)}\n\n"
 
 
 @router.get("/{fit_id}/plot.png", response_class=Response, responses={200: {"content": {"image/png": {}}}})
-async def fit_plot(fit_id: str, caller: CallerDep):
+async def fit_plot(fit_id: str, caller: CallerDep) -> Response:
     """The loss curves so far: training and validation imitation loss per iteration."""
 
-    def plot(session, tenant):
+    def plot(session: Session, tenant: Tenant) -> bytes:
         fit = fits.owned_fit(session, tenant, fit_id)
         return fits.loss_plot(fit, fits.metrics(session, fit_id))
 

@@ -4,6 +4,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TextIO
 
 import httpx
 import torch
@@ -24,7 +25,7 @@ def checked(response: httpx.Response) -> dict:
     return response.json()
 
 
-def watch(client: httpx.Client, fit_id: str, out=sys.stderr) -> dict:
+def watch(client: httpx.Client, fit_id: str, out: TextIO = sys.stderr) -> dict:
     """Poll a fit to its end, drawing a progress bar."""
     while True:
         fit = checked(client.get(f"/v1/fits/{fit_id}"))
@@ -38,7 +39,7 @@ def watch(client: httpx.Client, fit_id: str, out=sys.stderr) -> dict:
         time.sleep(0.5)
 
 
-def watch_to_end(client: httpx.Client, fit_id: str, out=sys.stderr) -> dict:
+def watch_to_end(client: httpx.Client, fit_id: str, out: TextIO = sys.stderr) -> dict:
     """`watch`, then say how it ended: a failed or cancelled fit exits non-zero with its error;
     a succeeded one's warnings are printed."""
     fit = watch(client, fit_id, out)
@@ -88,6 +89,7 @@ def demo(client: httpx.Client, seed: int, iterations: int) -> None:
         sys.exit(f"the fit {fit['state']}: {fit['error']}")
     controller = gain(client, fit["id"])
     K, expert = torch.tensor(controller["K"], dtype=torch.float64), system.K
+    assert expert is not None  # synthetic_expert gives the expert's gain
     print("learned K:\n", K.numpy().round(4), "\nexpert's K*:\n", expert.numpy().round(4))
     print(f"relative error |K - K*| / |K*| = {float((K - expert).norm() / expert.norm()):.4f}")
     print(f"certified worst-case cost {controller['worst_case_cost']:.4f}")
