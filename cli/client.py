@@ -9,9 +9,8 @@ from typing import TextIO
 import httpx
 import torch
 
+from app.models import TERMINAL_STATES, FitState
 from robustlqr.imitation import demonstrations, synthetic_expert
-
-TERMINAL = ("succeeded", "failed", "cancelled")
 
 
 def connect(url: str, key: str | None, key_file: Path) -> httpx.Client:
@@ -33,7 +32,7 @@ def watch(client: httpx.Client, fit_id: str, out: TextIO = sys.stderr) -> dict:
         bar = "#" * int(30 * done / total)
         out.write(f"\r{fit['state']:>9} [{bar:<30}] {done}/{total}")
         out.flush()
-        if fit["state"] in TERMINAL:
+        if fit["state"] in TERMINAL_STATES:
             out.write("\n")
             return fit
         time.sleep(0.5)
@@ -43,7 +42,7 @@ def watch_to_end(client: httpx.Client, fit_id: str, out: TextIO = sys.stderr) ->
     """`watch`, then say how it ended: a failed or cancelled fit exits non-zero with its error;
     a succeeded one's warnings are printed."""
     fit = watch(client, fit_id, out)
-    if fit["state"] != "succeeded":
+    if fit["state"] != FitState.SUCCEEDED:
         sys.exit(f"the fit {fit['state']}" + (f": {fit['error']}" if fit["error"] else ""))
     for warning in gain(client, fit_id)["warnings"]:
         out.write(f"warning: {warning}\n")
@@ -85,7 +84,7 @@ def demo(client: httpx.Client, seed: int, iterations: int) -> None:
     fit = checked(client.post("/v1/fits", json=spec))
     print(f"fit {fit['id']} queued")
     fit = watch(client, fit["id"])
-    if fit["state"] != "succeeded":
+    if fit["state"] != FitState.SUCCEEDED:
         sys.exit(f"the fit {fit['state']}: {fit['error']}")
     controller = gain(client, fit["id"])
     K, expert = torch.tensor(controller["K"], dtype=torch.float64), system.K

@@ -27,14 +27,19 @@ def _settings(args: argparse.Namespace) -> Settings:
     return Settings(**overrides)
 
 
+def _migrated_database(settings: Settings) -> Database:
+    """The settings' database, brought to the newest schema first."""
+    upgrade(settings.database_url)
+    return Database.from_settings(settings)
+
+
 def serve(args: argparse.Namespace) -> None:
     import uvicorn
 
     configure_logging()
     settings = _settings(args)
     os.environ["RLQR_DATABASE_URL"] = settings.database_url  # for the API processes
-    upgrade(settings.database_url)
-    database = Database.from_settings(settings)
+    database = _migrated_database(settings)
     with database.session() as session:
         written = bootstrap(session, args.key_file)
     if written:
@@ -93,8 +98,7 @@ def copy_database(args: argparse.Namespace) -> None:
 
 def keys_create(args: argparse.Namespace) -> None:
     settings = _settings(args)
-    upgrade(settings.database_url)
-    with Database.from_settings(settings).session() as session:
+    with _migrated_database(settings).session() as session:
         print(create_key(session, args.tenant))
 
 
@@ -131,8 +135,7 @@ def fit_gain(args: argparse.Namespace) -> None:
 
 def keys_list(args: argparse.Namespace) -> None:
     settings = _settings(args)
-    upgrade(settings.database_url)
-    with Database.from_settings(settings).session() as session:
+    with _migrated_database(settings).session() as session:
         for tenant, prefix, created, revoked in list_keys(session):
             print(
                 f"{tenant}\t{prefix}...\tcreated {created}\t{'revoked ' + revoked if revoked else 'active'}"
@@ -141,8 +144,7 @@ def keys_list(args: argparse.Namespace) -> None:
 
 def keys_revoke(args: argparse.Namespace) -> None:
     settings = _settings(args)
-    upgrade(settings.database_url)
-    with Database.from_settings(settings).session() as session:
+    with _migrated_database(settings).session() as session:
         try:
             revoke_key(session, args.prefix)
         except ValueError as error:

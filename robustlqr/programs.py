@@ -37,12 +37,12 @@ ROBUST_PARAMETERS = ("D", "muD", "muDmu", "Q", "R")
 
 @functools.cache
 def robust_program(n: int, m: int) -> tuple[CvxpyLayer, cp.Problem]:
-    """The corrected robust SDP of the notes (erratum: the - lambda I term), for sigma = 1, as a
+    """The corrected robust SDP of `docs/robust-program.md` (the - lambda I term), for sigma = 1, as a
     cvxpylayers layer (parameters ROBUST_PARAMETERS, from `robust_program_inputs`; variables Xi,
     lambda) and its cvxpy problem. `robust_lqr` calls it with checks; comparisons of solver
     settings call it directly.
 
-    The program of the notes, with the paper's leading [[I, sigma I], [sigma I, .]] block
+    The program, with the paper's leading [[I, sigma I], [sigma I, .]] block
     eliminated by its Schur complement (exact: it subtracts sigma^2 I = I), is
 
         min trace(blkdiag(Q, R) Xi) s.t. Xi >= 0, lambda >= 0,

@@ -12,7 +12,7 @@ robust layer's section each row and its dare_lqr baseline are timed in alternati
 
 Baselines side by side:
 - the robust layer's SDP through cvxpylayers' default settings (SCS, lsqr derivative), which give
-  wrong gradients (tests/test_gradients.py): what the SDP method's settings are measured against;
+  wrong gradients (tests/library/test_gradients.py): what the SDP method's settings are measured against;
 - mpc.pytorch (locuslab/mpc.pytorch, unconstrained LQR, lqr_iter=1) at T = 10 / 50 / 100 when
   MPC_PYTORCH_DIR names a checkout of it (its PyPI package does not install).
 

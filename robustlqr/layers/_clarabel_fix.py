@@ -5,8 +5,8 @@ triangle, column-wise) to Clarabel's (upper triangle, column-wise), and permutes
 y and s back afterwards. In diffcp 1.1.9, `cone_program.inverse_permute_psd_solution` applies
 the inverse of the permutation it should apply. For sizes up to 3 the permutation is its own
 inverse, so the bug hides; from size 4 on, y and s come back scrambled. Primal values stay
-right, but every derivative (they all use y and s) is wrong: the LMI-LQR gradient of the notes
-came out -21.9 instead of -1.717.
+right, but every derivative (they all use y and s) is wrong: a directional derivative of LMI-LQR's
+cost came out -21.9 instead of -1.717.
 
 The fix is guarded by behaviour, not by a version string: `psd_round_trip_is_identity` maps a
 known vector through diffcp's own forward permutation and its inverse. Only if that round trip

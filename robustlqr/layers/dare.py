@@ -8,7 +8,7 @@ stabilising solution P of
 which converges quadratically when (A, B) is stabilisable and Q > 0.
 Backward: implicit differentiation of that fixed point (`robustlqr.implicit`): at the solution,
 dRic/dP [dP] = A_cl^T dP A_cl with A_cl = A + B K, so the adjoint is one Stein equation in A_cl
-(the adjoint Lyapunov equation of the notes), never an unrolled iteration.
+(an adjoint Lyapunov equation), never an unrolled iteration.
 """
 
 from dataclasses import dataclass

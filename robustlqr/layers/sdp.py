@@ -3,7 +3,7 @@
 Solver choice: Clarabel (an interior-point method) through diffcp, derivatives in diffcp's
 `dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`; both corrections
 are in force only around the solves, `_diffcp_corrections.corrected`). Measured on a
-2-core machine (notes, section 3, and `rlqr experiment table1`):
+2-core machine (`docs/robust-program.md` and `rlqr experiment table1`):
 
 - SCS, cvxpylayers' default, with the default `lsqr` derivative: directional derivatives of the
   robust cost 30 % off, derivatives of K with the wrong sign; the robust layer takes about 6 s
@@ -171,8 +171,8 @@ def _check_robust_solution(
     nominal_cost: torch.Tensor,
     positions: Callable[[int], str],
 ) -> None:
-    """Feasibility (the LMI in the notes' form, Xi, lambda, W > 0) and the nominal lower bound,
-    per batch element."""
+    """Feasibility (the LMI in the form of `docs/robust-program.md`, Xi, lambda, W > 0) and the
+    nominal lower bound, per batch element."""
     D = inputs[0]
     n = mu.shape[-2]
     finite = torch.isfinite(Xi).all(dim=-1).all(dim=-1) & torch.isfinite(lam)

@@ -159,7 +159,7 @@ async def fit_events(fit_id: str, request: Request, caller: CallerDep) -> Stream
                 yield _event("end", {"state": "deleted"})
                 return
             seen = losses[-1]["iteration"] if losses else seen
-            if losses or fit["state"] != "queued":
+            if losses or fit["state"] != FitState.QUEUED:
                 progress = {name: fit[name] for name in ("state", "iteration", "total")}
                 yield _event("progress", progress | {"losses": losses})
             if fit["state"] in TERMINAL_STATES:

@@ -7,7 +7,7 @@ import torch
 
 
 def test_readme_python_example_runs():
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
     (example,) = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
     namespace: dict = {}
     exec(compile(example, "README.md", "exec"), namespace)

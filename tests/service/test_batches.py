@@ -1,0 +1,63 @@
+"""Batches: sweeps run every combination once, a bad fit refuses the whole batch naming it, cancellation."""
+
+from sqlalchemy import func, select
+
+from app.models import Fit, FitAttempt
+from worker.main import run_worker
+
+
+def dataset_id(client, headers, payload) -> str:
+    return client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
+
+
+def test_a_sweep_batch_runs_every_combination_once(client, alice, settings, database, expert_payload):
+    spec = {
+        "dataset_id": dataset_id(client, alice, expert_payload),
+        "learn": ["A_bar", "B_bar"],
+        "iterations": 3,
+    }
+    response = client.post(
+        "/v1/batches",
+        json={"spec": spec, "sweep": {"seed": [0, 1, 2], "layer": ["dare", "lmi"]}},
+        headers=alice,
+    )
+    assert response.status_code == 202, response.text
+    batch = response.json()
+    assert len(batch["fit_ids"]) == 6
+    run_worker(settings, once=True)
+    done = client.get(f"/v1/batches/{batch['id']}", headers=alice).json()
+    assert done["counts"]["succeeded"] == 6
+    assert sorted((f["spec"]["seed"], f["layer"]) for f in done["fits"]) == sorted(
+        (s, l) for s in (0, 1, 2) for l in ("dare", "lmi")
+    )
+    with database.session() as session:
+        assert session.scalar(select(func.count()).select_from(FitAttempt)) == 6
+    listed = client.get(f"/v1/fits?batch_id={batch['id']}&layer=lmi", headers=alice).json()["items"]
+    assert len(listed) == 3
+
+
+def test_a_bad_fit_in_a_batch_rejects_the_batch_naming_it(client, alice, database, expert_payload):
+    ds = dataset_id(client, alice, expert_payload)
+    with database.session() as session:
+        fits_before = session.scalar(select(func.count()).select_from(Fit))
+    body = {
+        "fits": [
+            {"dataset_id": ds, "layer": "dare", "learn": ["A_bar", "B_bar"]},
+            {"dataset_id": ds, "layer": "dare", "known": {"A_bar": [[0.5]]}},
+        ]
+    }
+    response = client.post("/v1/batches", json=body, headers=alice)
+    assert response.status_code == 422 and response.json()["errors"][0]["field"].startswith("fits[1]")
+    with database.session() as session:
+        assert session.scalar(select(func.count()).select_from(Fit)) == fits_before
+
+
+def test_cancel_a_batch(client, alice, expert_payload):
+    spec = {
+        "dataset_id": dataset_id(client, alice, expert_payload),
+        "layer": "dare",
+        "learn": ["A_bar", "B_bar"],
+    }
+    batch = client.post("/v1/batches", json={"spec": spec, "sweep": {"seed": [0, 1]}}, headers=alice).json()
+    cancelled = client.post(f"/v1/batches/{batch['id']}/cancel", headers=alice).json()
+    assert cancelled["counts"]["cancelled"] == 2
