@@ -1,4 +1,5 @@
-"""The paper's SDP programs, LMI-LQR and LMI-Robust-LQR, solved and differentiated by cvxpylayers.
+"""The SDP layers: LMI-LQR and the robust program (`robustlqr.programs`) solved, checked and
+differentiated through cvxpylayers.
 
 Solver choice: Clarabel (an interior-point method) through diffcp, derivatives in diffcp's
 `dense` mode, with diffcp's PSD-permutation bug corrected (`_clarabel_fix`; both corrections
