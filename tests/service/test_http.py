@@ -1,0 +1,22 @@
+"""HTTP semantics beyond the bodies: a method the path does not take is a 405 naming those it does."""
+
+import pytest
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "allowed"),
+    [
+        ("DELETE", "/v1/fits", "GET, POST"),
+        ("PUT", "/v1/fits/fit_0123456789abcdef0123456789abcdef", "DELETE, GET"),
+        ("GET", "/v1/fits/fit_0123456789abcdef0123456789abcdef/cancel", "POST"),
+        ("PATCH", "/v1/datasets", "GET, POST"),
+        ("GET", "/v1/batches", "POST"),
+        ("DELETE", "/v1/evaluations", "POST"),
+        ("POST", "/openapi.json", "GET, HEAD"),
+    ],
+)
+def test_a_method_the_path_does_not_take_is_405_with_allow(client, alice, method, path, allowed):
+    response = client.request(method, path, headers=alice)
+    assert response.status_code == 405
+    assert response.headers["Allow"] == allowed
+    assert response.headers["Content-Type"] == "application/problem+json"
