@@ -329,6 +329,10 @@ paths:
       tags:
       - datasets
       summary: Delete Dataset
+      description: 'Deletes the dataset, its trajectories and its finished fits with
+        their controllers. Refused
+
+        (409) while a fit on it is queued or running: cancel those first.'
       operationId: delete_dataset_v1_datasets__dataset_id__delete
       security:
       - HTTPBearer: []
@@ -774,6 +778,10 @@ paths:
       tags:
       - fits
       summary: Delete Fit
+      description: 'Deletes the fit with its controller and metrics. Refused (409)
+        while it runs: cancel it
+
+        first.'
       operationId: delete_fit_v1_fits__fit_id__delete
       security:
       - HTTPBearer: []

@@ -1,12 +1,13 @@
 """Datasets: demonstrations stored once, fitted many times."""
 
-from sqlalchemy import Select, delete, select
+from sqlalchemy import Select, delete, func, select
 from sqlalchemy.orm import Session
 
 from app.core.config import Settings
-from app.models import Dataset, DatasetTrajectory, Tenant
+from app.models import ACTIVE_STATES, Dataset, DatasetTrajectory, Fit, Tenant
 from app.schemas import GroundTruth, TrajectoryIn
 from app.services import validation
+from app.services.errors import ConflictError
 from app.services.ownership import owned
 
 
@@ -59,7 +60,13 @@ def trajectories_of(dataset: Dataset) -> Select[DatasetTrajectory]:
 
 
 def remove(session: Session, tenant: Tenant, dataset_id: str) -> None:
-    """Delete the dataset, its trajectories and the fits on it."""
+    """Delete the dataset with its trajectories and its finished fits (their results too);
+    refused while a fit on it is queued or running (cancel those first)."""
     owned_dataset(session, tenant, dataset_id)
+    active = session.scalar(
+        select(func.count()).where(Fit.dataset_id == dataset_id, Fit.state.in_(ACTIVE_STATES))
+    )
+    if active:
+        raise ConflictError(f"{active} fits on the dataset are queued or running: cancel them first")
     session.execute(delete(Dataset).where(Dataset.id == dataset_id))
     session.commit()

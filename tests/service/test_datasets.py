@@ -3,6 +3,7 @@
 from sqlalchemy import func, select
 
 from app.models import Dataset, DatasetTrajectory, Fit
+from worker.main import run_worker
 
 
 def counts(database) -> tuple[int, int, int]:
@@ -113,3 +114,19 @@ def test_npz_and_csv_uploads(client, alice, database):
         )
         assert response.status_code == 422 and response.json()["errors"][0]["field"] == "file", response.text
     assert counts(database) == before
+
+
+def test_a_dataset_with_queued_or_running_fits_is_not_deleted(client, alice, settings, expert_payload):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
+    finished = client.post("/v1/fits", json=spec, headers=alice).json()["id"]
+    run_worker(settings, once=True)
+    queued = client.post("/v1/fits", json=spec, headers=alice).json()["id"]
+    refused = client.delete(f"/v1/datasets/{dataset}", headers=alice)
+    assert refused.status_code == 409 and "queued or running" in refused.json()["detail"]
+    assert client.get(f"/v1/fits/{queued}", headers=alice).json()["state"] == "queued"  # nothing lost
+    assert client.get(f"/v1/datasets/{dataset}", headers=alice).status_code == 200
+    client.post(f"/v1/fits/{queued}/cancel", headers=alice)
+    assert client.delete(f"/v1/datasets/{dataset}", headers=alice).status_code == 204
+    for fit in (finished, queued):  # finished fits go with their dataset
+        assert client.get(f"/v1/fits/{fit}", headers=alice).status_code == 404

@@ -97,4 +97,6 @@ async def list_trajectories(
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT)
 async def delete_dataset(dataset_id: str, caller: CallerDep) -> None:
+    """Deletes the dataset, its trajectories and its finished fits with their controllers. Refused
+    (409) while a fit on it is queued or running: cancel those first."""
     await caller.run(lambda session, tenant: datasets.remove(session, tenant, dataset_id), writes=True)

@@ -72,6 +72,8 @@ async def cancel_fit(fit_id: str, caller: CallerDep) -> FitOut:
 
 @router.delete("/{fit_id}", status_code=status.HTTP_204_NO_CONTENT)
 async def delete_fit(fit_id: str, caller: CallerDep) -> None:
+    """Deletes the fit with its controller and metrics. Refused (409) while it runs: cancel it
+    first."""
     await caller.run(lambda session, tenant: fits.remove(session, tenant, fit_id), writes=True)
 
 
