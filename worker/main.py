@@ -116,7 +116,8 @@ class ProgressReports:
                 "iteration": report.iteration,
                 "train_loss": report.train_loss,
                 "validation_loss": _finite(report.validation_loss),
-                "model_losses": report.model_losses,
+                # JSON (and PostgreSQL's json) has no infinity or NaN: such a number is left out.
+                "model_losses": {k: v for k, v in report.model_losses.items() if math.isfinite(v)},
             }
         )
         if time.monotonic() - self.last_written >= self.settings.progress_interval_seconds:

@@ -326,7 +326,8 @@ class _Objective:
 def _model_losses(
     module: LQRParameters, scaling: Scaling, truth: UncertainSystem | None, K: torch.Tensor
 ) -> dict[str, float]:
-    """Relative Frobenius distances of A_bar, B_bar, D and K (user units) to the truth."""
+    """Frobenius distances of A_bar, B_bar, D and K (user units) to the truth, relative to the
+    truth's norm (absolute where the truth is zero: a relative distance to zero is infinite)."""
     if truth is None:
         return {}
     n = K.shape[1]
@@ -336,11 +337,12 @@ def _model_losses(
     if truth.K is not None:
         pairs["K"] = truth.K
     current = values | {"K": K}
-    return {
-        name: float((current[name].detach() - target).norm() / target.norm())
-        for name, target in pairs.items()
-        if name in current
-    }
+    distances = {}
+    for name, target in pairs.items():
+        if name in current:
+            distance, scale = float((current[name].detach() - target).norm()), float(target.norm())
+            distances[name] = distance / scale if scale > 0 else distance
+    return distances
 
 
 def fit(

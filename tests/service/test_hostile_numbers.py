@@ -79,3 +79,18 @@ def test_hostile_fits_fail_with_their_reason_and_the_worker_goes_on(
         assert fit["state"] == "failed", fit
         assert reason in fit["error"], fit["error"]
     assert client.get(f"/v1/fits/{good}", headers=alice).json()["state"] == "succeeded"
+
+
+def test_a_ground_truth_of_zeros_gives_finite_model_losses(client, alice, settings, expert_payload):
+    """A relative distance to a zero matrix is infinite; the metrics give the absolute one (JSON
+    and PostgreSQL's json have no infinity: the fit once failed on every attempt there)."""
+    truth = expert_payload["ground_truth"] | {"A_bar": [[0.0, 0.0], [0.0, 0.0]]}
+    body = expert_payload | {"ground_truth": truth}
+    dataset = client.post("/v1/datasets", json=body, headers=alice).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
+    fit_id = client.post("/v1/fits", json=spec, headers=alice).json()["id"]
+    run_worker(settings, poll_seconds=0.0, once=True)
+    assert client.get(f"/v1/fits/{fit_id}", headers=alice).json()["state"] == "succeeded"
+    metrics = client.get(f"/v1/fits/{fit_id}/metrics", headers=alice).json()["items"]
+    assert metrics and all(set(m["model_losses"]) >= {"A_bar", "B_bar", "D"} for m in metrics)
+    assert all(isinstance(v, float) for m in metrics for v in m["model_losses"].values())
