@@ -4,6 +4,7 @@ process (`served_app`), and its OpenAPI document (`openapi_yaml`)."""
 import gc
 
 from fastapi import Depends, FastAPI
+from starlette.routing import Route
 
 from app.api import problems
 from app.api.deps import checked_parameters
@@ -33,6 +34,12 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
             dependencies=[Depends(checked_parameters)],
         )
     app.include_router(dashboard.router)
+    # What a 405's Allow header is read from: every endpoint, the included routers' among them.
+    app.state.endpoints = [route for route in app.routes if isinstance(route, Route)] + [
+        route
+        for module in (datasets, fits, batches, evaluations, dashboard)
+        for route in module.router.routes
+    ]
     return app
 
 

@@ -11,7 +11,6 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
 
 from app.db import DatabaseBusyError
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError, ServiceError
@@ -178,18 +177,13 @@ def install(app: FastAPI) -> None:
         )
 
 
-HTTP_METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
-
-
 def allowed_methods(request: Request) -> list[str]:
-    """The methods some route answers at this path (Starlette's own 405 names only the first
-    route's), found by asking every route whether it would take the request with each method:
-    routes of included routers are reached through the app's own matching, not by walking them."""
-    return [
-        method
-        for method in HTTP_METHODS
-        if any(
-            route.matches({**request.scope, "method": method})[0] is Match.FULL
-            for route in request.app.routes
-        )
-    ]
+    """The methods of the path the request names, as the OpenAPI document lists them: those of
+    the endpoints with the most specific template that matches it (a literal segment before a
+    parameter: `/v1/datasets/upload`, not `/v1/datasets/{dataset_id}`)."""
+    path = request.scope["path"]
+    matching = [route for route in request.app.state.endpoints if route.path_regex.match(path)]
+    if not matching:
+        return []
+    template = min(matching, key=lambda route: route.path.count("{")).path
+    return sorted(set().union(*(route.methods or set() for route in matching if route.path == template)))

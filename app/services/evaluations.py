@@ -2,14 +2,16 @@
 
 import math
 
+from app.core.config import Settings
 from app.schemas import EvaluationCreate, EvaluationOut
 from app.services.errors import InvalidError
 from robustlqr import evaluate
 from robustlqr.errors import RobustLQRError
 
 
-def evaluation(body: EvaluationCreate) -> EvaluationOut:
-    """The gain's spectral radius, stationary cost and (given D) worst-case bound on the model."""
+def evaluation(body: EvaluationCreate, settings: Settings) -> EvaluationOut:
+    """The gain's spectral radius, stationary cost and (given D) worst-case bound on the model,
+    whose sizes are held to the same limits as a dataset's (n, m)."""
     single = body.A is not None or body.B is not None
     if single == (body.A_bar is not None or body.B_bar is not None) or (
         single and (body.A is None or body.B is None)
@@ -20,6 +22,10 @@ def evaluation(body: EvaluationCreate) -> EvaluationOut:
     A, B = (body.A, body.B) if single else (body.A_bar, body.B_bar)
     assert A is not None and B is not None  # the checks above: the model given has both
     n, m = len(A), len(body.K)
+    if n > settings.max_state_dim:
+        raise InvalidError(f"at most {settings.max_state_dim} states, got {n}", "A" if single else "A_bar")
+    if m > settings.max_action_dim:
+        raise InvalidError(f"at most {settings.max_action_dim} inputs (rows of K), got {m}", "K")
     Q = body.Q if body.Q is not None else [[float(i == j) for j in range(n)] for i in range(n)]
     R = body.R if body.R is not None else [[float(i == j) for j in range(m)] for i in range(m)]
     try:

@@ -13,6 +13,8 @@ import pytest
         ("GET", "/v1/batches", "POST"),
         ("DELETE", "/v1/evaluations", "POST"),
         ("POST", "/openapi.json", "GET, HEAD"),
+        ("OPTIONS", "/v1/datasets/upload", "POST"),  # not the methods of /v1/datasets/{dataset_id}
+        ("PUT", "/v1/datasets/ds_0123456789abcdef0123456789abcdef", "DELETE, GET"),
     ],
 )
 def test_a_method_the_path_does_not_take_is_405_with_allow(client, alice, method, path, allowed):
