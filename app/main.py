@@ -27,7 +27,8 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLog)  # outermost: every response, a 413 included, is logged
-    for api in (datasets, fits, batches, evaluations):
+    apis = (datasets, fits, batches, evaluations)
+    for api in apis:
         app.include_router(
             api.router,
             responses=problems.PROBLEM_RESPONSES,
@@ -36,9 +37,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.include_router(dashboard.router)
     # What a 405's Allow header is read from: every endpoint, the included routers' among them.
     app.state.endpoints = [route for route in app.routes if isinstance(route, Route)] + [
-        route
-        for module in (datasets, fits, batches, evaluations, dashboard)
-        for route in module.router.routes
+        route for module in (*apis, dashboard) for route in module.router.routes
     ]
     return app
 
