@@ -1087,7 +1087,13 @@ paths:
       description: 'Server-sent events: `progress` (state, iteration and the new losses)
         as the fit runs,
 
-        then one `end` event with the final state.'
+        then one `end` event with the final state. If the key that opened the stream
+        is revoked
+
+        while it is open, the stream ends within half a second with one `revoked`
+        event instead,
+
+        `{"error": "the API key was revoked"}`, and nothing more of the fit.'
       operationId: fit_events_v1_fits__fit_id__events_get
       security:
       - HTTPBearer: []

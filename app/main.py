@@ -8,7 +8,7 @@ from starlette.routing import Route
 
 from app.api import problems
 from app.api.deps import checked_parameters
-from app.api.limits import BodySizeLimit, RequestRate
+from app.api.limits import BodySizeLimit, PlainBodies, RequestRate
 from app.api.request_log import RequestLog
 from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
@@ -26,6 +26,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(PlainBodies)
     app.add_middleware(RequestLog)  # outermost: every response, a 413 included, is logged
     apis = (datasets, fits, batches, evaluations)
     for api in apis:

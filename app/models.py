@@ -79,12 +79,14 @@ class ApiKey(Base):
 
 
 class DashboardSession(Base):
-    """A signed-in browser: the cookie holds a random token; only its digest is kept."""
+    """A signed-in browser: the cookie holds a random token; only its digest is kept. It lasts
+    only as long as the key it signed in with: revoked, the key's sessions are no longer valid."""
 
     __tablename__ = "dashboard_sessions"
 
     digest: Mapped[str] = mapped_column(String(64), primary_key=True)
     tenant_id: Mapped[str] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"), index=True)
+    api_key_id: Mapped[str] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True)
     created_at: Mapped[datetime] = mapped_column(default=now)
     expires_at: Mapped[datetime] = mapped_column()
 

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Annotated, TypeVar
 
-from fastapi import Depends, Request
+from fastapi import Depends, Request, params
 from fastapi.concurrency import run_in_threadpool
 from fastapi.dependencies.models import Dependant
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -95,6 +95,29 @@ async def checked_parameters(request: Request) -> None:
     for name, value in [*request.query_params.items(), *request.path_params.items()]:
         if "\x00" in str(value):
             raise Problem(422, "Invalid request", f"{name} contains a NUL character", name)
+    await _check_form_fields(request)
+
+
+async def _check_form_fields(request: Request) -> None:
+    """The same rules for the fields of a form the operation reads (an upload): none unknown,
+    none twice (the last of two files would silently win), and a file field that is a file
+    part, with a filename (without one, the part is a plain text field)."""
+    body = request.scope["route"].dependant.body_params
+    if (
+        not body
+        or request.headers.get("content-type", "").split(";")[0].strip().lower() != "multipart/form-data"
+    ):
+        return
+    form = await request.form()  # FastAPI has parsed it already: this is its cached copy
+    declared = {parameter.alias: parameter for parameter in body}
+    for name in form:
+        if name not in declared:
+            raise Problem(422, "Invalid request", f"unknown form field {name!r}", name)
+        if len(given := form.getlist(name)) > 1:
+            raise Problem(422, "Invalid request", f"form field {name!r} given {len(given)} times", name)
+        if isinstance(declared[name].field_info, params.File) and isinstance(form[name], str):
+            detail = f"{name} must be a file part, with a filename (a part without one is a text field)"
+            raise Problem(422, "Invalid request", detail, name)
 
 
 CallerDep = Annotated[Caller, Depends(current_caller)]

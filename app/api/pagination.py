@@ -10,6 +10,7 @@ from app.api.problems import Problem
 from app.core.config import Settings
 
 Row = TypeVar("Row")
+MAX_OFFSET = 2**31 - 1  # far past any listing here, and an offset every database takes
 
 
 def encode(offset: int) -> str:
@@ -17,16 +18,18 @@ def encode(offset: int) -> str:
 
 
 def decode(token: str | None) -> int:
+    """The offset of a token `encode` wrote; any other string (another spelling of the same
+    number, an offset no database takes) is refused."""
     if not token:
         return 0
     try:
-        offset = int(base64.urlsafe_b64decode(token.encode()).decode())
-    except (ValueError, UnicodeDecodeError):
-        raise Problem(
-            422, "Invalid request", "page_token is not a token this service issued", "page_token"
-        ) from None
-    if offset < 0:
+        text = base64.urlsafe_b64decode(token.encode("ascii")).decode("ascii")
+    except (ValueError, UnicodeError):  # binascii.Error is a ValueError
+        text = ""
+    digits_ok = text.isdigit() and len(text) <= len(str(MAX_OFFSET))  # int() of it is cheap
+    if not (digits_ok and int(text) <= MAX_OFFSET and encode(int(text)) == token):
         raise Problem(422, "Invalid request", "page_token is not a token this service issued", "page_token")
+    offset = int(text)
     return offset
 
 

@@ -5,10 +5,10 @@ import os
 import secrets
 from pathlib import Path
 
-from sqlalchemy import bindparam, select
+from sqlalchemy import bindparam, delete, select
 from sqlalchemy.orm import Session
 
-from app.models import ApiKey, Tenant, now
+from app.models import ApiKey, DashboardSession, Tenant, now
 
 KEY_PREFIX = "rlqr_"
 DEFAULT_TENANT = "default"
@@ -45,13 +45,15 @@ def list_keys(session: Session) -> list[tuple[str, str, str, str | None]]:
 
 
 def revoke_key(session: Session, prefix: str) -> int:
-    """Revoke the (unrevoked) keys that start with `prefix`; refused unless it names exactly one."""
+    """Revoke the (unrevoked) keys that start with `prefix`; refused unless it names exactly one.
+    The dashboard sessions it signed in go with it, in the same transaction."""
     keys = session.scalars(
         select(ApiKey).where(ApiKey.prefix.startswith(prefix), ApiKey.revoked_at.is_(None))
     ).all()
     if len(keys) != 1:
         raise ValueError(f"{len(keys)} active keys start with {prefix!r}; give a prefix that names one")
     keys[0].revoked_at = now()
+    session.execute(delete(DashboardSession).where(DashboardSession.api_key_id == keys[0].id))
     session.commit()
     return 1
 
@@ -66,6 +68,20 @@ TENANT_OF_DIGEST = (
 
 def tenant_for_key(session: Session, token: str) -> Tenant | None:
     return session.scalar(TENANT_OF_DIGEST, {"digest": digest(token)})
+
+
+def active_key(session: Session, token: str) -> ApiKey | None:
+    """The key `token` is, unless it is revoked or unknown."""
+    return session.scalar(select(ApiKey).where(ApiKey.digest == digest(token), ApiKey.revoked_at.is_(None)))
+
+
+def tenant_for_key_id(session: Session, key_id: str) -> Tenant | None:
+    """The tenant of the key with id `key_id`, unless that key is revoked or deleted."""
+    return session.scalar(
+        select(Tenant)
+        .join(ApiKey, ApiKey.tenant_id == Tenant.id)
+        .where(ApiKey.id == key_id, ApiKey.revoked_at.is_(None))
+    )
 
 
 def bootstrap(session: Session, key_file: Path) -> Path | None:

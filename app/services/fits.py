@@ -7,7 +7,6 @@ from sqlalchemy.orm import Session
 
 from app import queue
 from app.core.config import Settings
-from app.db import Database
 from app.models import ACTIVE_STATES, Fit, FitMetric, FitResult, FitState, Tenant
 from app.schemas import FitCreate
 from app.services import datasets
@@ -132,18 +131,17 @@ def metrics(session: Session, fit_id: str, after: int | None = None) -> list[Fit
     return list(session.scalars(query.order_by(FitMetric.iteration)))
 
 
-def progress_since(database: Database, fit_id: str, seen: int) -> tuple[dict, list[dict]]:
+def progress_since(session: Session, fit_id: str, seen: int) -> tuple[dict, list[dict]]:
     """The fit's state now ({"state": "deleted"} if it is gone) and its losses after iteration `seen`."""
-    with database.session() as session:
-        fit = session.get(Fit, fit_id)
-        if fit is None:
-            return {"state": "deleted"}, []
-        losses = [
-            {"iteration": r.iteration, "train_loss": r.train_loss, "validation_loss": r.validation_loss}
-            for r in metrics(session, fit_id, after=seen)
-        ]
-        state = {"state": fit.state, "iteration": fit.iteration, "total": fit.total, "error": fit.error}
-        return state, losses
+    fit = session.get(Fit, fit_id)
+    if fit is None:
+        return {"state": "deleted"}, []
+    losses = [
+        {"iteration": r.iteration, "train_loss": r.train_loss, "validation_loss": r.validation_loss}
+        for r in metrics(session, fit_id, after=seen)
+    ]
+    state = {"state": fit.state, "iteration": fit.iteration, "total": fit.total, "error": fit.error}
+    return state, losses
 
 
 def loss_plot(fit: Fit, rows: list[FitMetric]) -> bytes:

@@ -48,6 +48,9 @@ def trajectories(
         n, m = len(t.states[0]), len(t.actions[0])
         lengths.append(len(t.actions))
     assert n is not None and m is not None  # set by the first of at least one trajectory
+    values = sum((length + 1) * n + length * m for length in lengths)
+    if values > settings.max_dataset_values:
+        raise invalid(field, f"{values} numbers; a dataset holds at most {settings.max_dataset_values}")
     return n, m, lengths
 
 

@@ -1,6 +1,7 @@
 """The catalogue of bad input: each named request gets its 4xx problem+json naming the field at
 fault, and the database holds afterwards exactly what it held before."""
 
+import gzip
 import io
 import json
 
@@ -23,6 +24,7 @@ LIMITS = {
     "max_action_dim": 2,
     "max_batch_fits": 4,
     "max_body_bytes": 64 * 1024,
+    "max_dataset_values": 60,
 }
 I2 = [[1.0, 0.0], [0.0, 1.0]]
 
@@ -307,6 +309,14 @@ CATALOGUE = [
         413,
         "body",
     ),
+    (
+        "a JSON dataset of more numbers than a dataset holds",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(trajectories=[trajectory(n=3, m=2, steps=4)] * 3)},
+        422,
+        "trajectories",
+    ),
     # Uploads
     (
         "an .npz that is not a zip",
@@ -371,6 +381,113 @@ CATALOGUE = [
         "file",
     ),
     ("an upload without a file", "POST", "/v1/datasets/upload", {"data": {"name": "u"}}, 422, "file"),
+    (
+        "an upload with two files",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": [
+                ("file", ("d.npz", npz(states=np.zeros((1, 3, 2)), actions=np.zeros((1, 2, 1))))),
+                ("file", ("e.csv", b"x")),
+            ],
+        },
+        422,
+        "file",
+    ),
+    (
+        "an upload with a field the form does not have",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u", "nmae": "v"},
+            "files": {"file": ("d.npz", npz(states=np.zeros((1, 3, 2)), actions=np.zeros((1, 2, 1))))},
+        },
+        422,
+        "nmae",
+    ),
+    (
+        "an upload naming its dataset twice",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": ["u", "v"]},
+            "files": {"file": ("d.npz", npz(states=np.zeros((1, 3, 2)), actions=np.zeros((1, 2, 1))))},
+        },
+        422,
+        "name",
+    ),
+    (
+        "a file part without a filename",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": {"file": ("", npz(states=np.zeros((1, 3, 2)), actions=np.zeros((1, 2, 1))))},
+        },
+        422,
+        "file",
+    ),
+    (
+        "an .npz of complex numbers",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": {"file": ("d.npz", npz(states=np.zeros((1, 3, 2)) + 1j, actions=np.zeros((1, 2, 1))))},
+        },
+        422,
+        "file",
+    ),
+    (
+        "an .npz of more numbers than a dataset holds, each axis within its limit",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": {"file": ("d.npz", npz(states=np.zeros((3, 5, 3)), actions=np.zeros((3, 4, 2))))},
+        },
+        422,
+        "file",
+    ),
+    (
+        "a CSV with its steps out of order",
+        "POST",
+        "/v1/datasets/upload",
+        {
+            "data": {"name": "u"},
+            "files": {"file": ("d.csv", (CSV_OK_HEADER + "0,1,0.1,0.2,0.0\n0,0,0.1,0.2,\n").encode())},
+        },
+        422,
+        "file",
+    ),
+    (
+        "a gzip-encoded body",
+        "POST",
+        "/v1/datasets",
+        {
+            "content": gzip.compress(json.dumps(dataset()).encode()),
+            "headers": {"Content-Encoding": "gzip", "Content-Type": "application/json"},
+        },
+        415,
+        "Content-Encoding",
+    ),
+    (
+        "a body that claims an encoding it does not have",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(), "headers": {"Content-Encoding": "br"}},
+        415,
+        "Content-Encoding",
+    ),
+    (
+        "a transfer coding other than chunked",
+        "POST",
+        "/v1/datasets",
+        {"json": dataset(), "headers": {"Transfer-Encoding": "gzip, chunked"}},
+        501,
+        "Transfer-Encoding",
+    ),
     # Fit specs
     ("a parameter learned twice", "POST", "/v1/fits", {"json": fit(learn=["A_bar", "A_bar"])}, 422, "learn"),
     (
@@ -587,6 +704,30 @@ CATALOGUE = [
     # Queries and headers
     ("page size of 0", "GET", "/v1/fits?page_size=0", {}, 422, "page_size"),
     ("a page token not issued here", "GET", "/v1/fits?page_token=abc", {}, 422, "page_token"),
+    (
+        "a page token past any offset (21 digits)",
+        "GET",
+        "/v1/fits?page_token=OTk5OTk5OTk5OTk5OTk5OTk5OTk5",
+        {},
+        422,
+        "page_token",
+    ),
+    (
+        "a page token spelling an offset another way (' 10')",
+        "GET",
+        "/v1/fits?page_token=IDEw",
+        {},
+        422,
+        "page_token",
+    ),
+    (
+        "a page token with bytes after its padding",
+        "GET",
+        "/v1/fits?page_token=MA%3D%3DMA%3D%3D",
+        {},
+        422,
+        "page_token",
+    ),
     ("an unknown state filter", "GET", "/v1/fits?state=sleeping", {}, 422, "state"),
     (
         "an idempotency key reused for another body",

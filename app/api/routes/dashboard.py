@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.api.deps import SessionDep
 from app.api.problems import Problem
-from app.core.security import digest, tenant_for_key
+from app.core.security import active_key, digest, tenant_for_key_id
 from app.models import Batch, DashboardSession, Fit, FitResult, Tenant, now
 from app.services import batches, fits
 
@@ -42,7 +42,13 @@ def _tenant(session: Session, token: str | None) -> Tenant | None:
     signed_in = session.get(DashboardSession, digest(token))
     if signed_in is None or signed_in.expires_at < now():
         return None
-    return session.get(Tenant, signed_in.tenant_id)
+    # `revoke_key` deletes a key's sessions as it revokes it; checking the key here as well keeps
+    # a session from outliving a key revoked any other way (an older `rlqr`, SQL by hand).
+    tenant = tenant_for_key_id(session, signed_in.api_key_id)
+    if tenant is None:
+        session.delete(signed_in)
+        session.commit()
+    return tenant
 
 
 def _page(request: Request, template: str, **context: Any) -> HTMLResponse:
@@ -91,15 +97,20 @@ def login(
     csrf_cookie: CsrfCookie = None,
 ) -> Response:
     _require_csrf(csrf_cookie, csrf)
-    tenant = tenant_for_key(session, key)
+    signing_key = active_key(session, key)
     response: Response
-    if tenant is None:
+    if signing_key is None:
         response = _page(request, "login.html", title="sign in", tenant=None, error="That key is not valid.")
         response.status_code = 401
         return response
     token = secrets.token_urlsafe(32)
     session.add(
-        DashboardSession(digest=digest(token), tenant_id=tenant.id, expires_at=now() + SESSION_LIFETIME)
+        DashboardSession(
+            digest=digest(token),
+            tenant_id=signing_key.tenant_id,
+            api_key_id=signing_key.id,
+            expires_at=now() + SESSION_LIFETIME,
+        )
     )
     session.commit()
     response = RedirectResponse("/", status_code=303, headers=SECURITY_HEADERS)

@@ -43,7 +43,7 @@ async def upload_dataset(
     """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
     content = await file.read()
     # Parsed before the write transaction starts: SQLite's write lock is not held meanwhile.
-    trajectories = await run_in_threadpool(uploads.parse, file.filename or "", content)
+    trajectories = await run_in_threadpool(uploads.parse, file.filename or "", content, settings)
 
     def store(session: Session, tenant: Tenant) -> DatasetOut:
         dataset = datasets.store(session, tenant, name, trajectories, None, settings)

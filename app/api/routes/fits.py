@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import fit_out
+from app.core.security import tenant_for_key
 from app.models import TERMINAL_STATES, FitState, Tenant, id_pattern
 from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page
 from app.services import fits
@@ -138,6 +139,7 @@ async def get_metrics(fit_id: str, caller: CallerDep) -> MetricsOut:
 
 
 EVENT_POLL_SECONDS = 0.5
+KEY_REVOKED = {"error": "the API key was revoked"}
 
 
 @router.get(
@@ -147,16 +149,30 @@ EVENT_POLL_SECONDS = 0.5
 )
 async def fit_events(fit_id: str, request: Request, caller: CallerDep) -> StreamingResponse:
     """Server-sent events: `progress` (state, iteration and the new losses) as the fit runs,
-    then one `end` event with the final state."""
+    then one `end` event with the final state. If the key that opened the stream is revoked
+    while it is open, the stream ends within half a second with one `revoked` event instead,
+    `{"error": "the API key was revoked"}`, and nothing more of the fit."""
     await caller.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id))
     database = request.app.state.database
+
+    def poll(seen: int) -> tuple[dict, list[dict]] | None:
+        """`fits.progress_since`, or None once the key is no longer valid: one session and one
+        trip to the thread pool for both."""
+        with database.session() as session:
+            if tenant_for_key(session, caller.key) is None:
+                return None
+            return fits.progress_since(session, fit_id, seen)
 
     # Asynchronous, so that a stream waits between polls on the event loop, not in one of the
     # thread pool's threads (which every request shares).
     async def stream() -> AsyncIterator[str]:
         seen = 0
         while True:
-            fit, losses = await run_in_threadpool(fits.progress_since, database, fit_id, seen)
+            polled = await run_in_threadpool(poll, seen)
+            if polled is None:
+                yield _event("revoked", KEY_REVOKED)
+                return
+            fit, losses = polled
             if fit["state"] == "deleted":
                 yield _event("end", {"state": "deleted"})
                 return
