@@ -1482,6 +1482,13 @@ paths:
       tags:
       - evaluations
       summary: Create Evaluation
+      description: 'The gain''s spectral radius and stationary cost on the model,
+        and with D its certified
+
+        worst-case bound over the set. 503 with Retry-After while this API process
+        has as many
+
+        evaluations queued or running as it takes.'
       operationId: create_evaluation_v1_evaluations_post
       requestBody:
         content:
@@ -2012,7 +2019,15 @@ components:
           - type: 'null'
           title: Worst Case Bound
           description: certified bound over the set (with D); null if no certificate
-            exists
+            exists, or if the solver could not settle it (then worst_case_error says
+            why)
+        worst_case_error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Worst Case Error
+          description: why the certificate could not be computed; null when it was,
+            or without D
       type: object
       required:
       - spectral_radius

@@ -2,6 +2,8 @@
 process (`served_app`), and its OpenAPI document (`openapi_yaml`)."""
 
 import gc
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
 from starlette.routing import Route
@@ -14,14 +16,25 @@ from app.api.routes import batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.core.logging import configure as configure_logging
 from app.db import Database
+from app.services.evaluations import EvaluationPool
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    yield
+    await app.state.evaluations.close()
 
 
 def create_app(settings: Settings | None = None, database: Database | None = None) -> FastAPI:
     settings = settings or get_settings()
     app = FastAPI(
-        title="rlqr", version="0.1.0", description="Learn robust linear controllers from demonstrations."
+        title="rlqr",
+        version="0.1.0",
+        description="Learn robust linear controllers from demonstrations.",
+        lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.evaluations = EvaluationPool(settings)
     app.state.database = database or Database.from_settings(settings)
     app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)

@@ -206,5 +206,10 @@ class EvaluationOut(BaseModel):
         description="average cost per step on the nominal model; null if unstable"
     )
     worst_case_bound: float | None = Field(
-        default=None, description="certified bound over the set (with D); null if no certificate exists"
+        default=None,
+        description="certified bound over the set (with D); null if no certificate exists, or if"
+        " the solver could not settle it (then worst_case_error says why)",
+    )
+    worst_case_error: str | None = Field(
+        default=None, description="why the certificate could not be computed; null when it was, or without D"
     )

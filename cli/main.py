@@ -1,8 +1,8 @@
 """The `rlqr` command: the service, its workers, keys, and the paper's experiments."""
 
 import argparse
+import logging
 import os
-import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +20,9 @@ if TYPE_CHECKING:
 
 DEFAULT_KEY_FILE = Path("rlqr-default.key")
 GRACEFUL_SHUTDOWN_SECONDS = 30  # requests in flight at SIGTERM get this long to finish
+# A worker at SIGTERM stops its fit within one iteration and gives it back to the queue; the
+# largest fits' iterations take seconds, a database that is busy a few more.
+WORKER_GRACEFUL_SECONDS = 30
 
 
 def _settings(args: argparse.Namespace) -> Settings:
@@ -36,6 +39,8 @@ def _migrated_database(settings: Settings) -> Database:
 def serve(args: argparse.Namespace) -> None:
     import uvicorn
 
+    from cli.http_protocol import GuardedH11Protocol, connection_limits
+
     configure_logging()
     settings = _settings(args)
     os.environ["RLQR_DATABASE_URL"] = settings.database_url  # for the API processes
@@ -47,26 +52,59 @@ def serve(args: argparse.Namespace) -> None:
             f"created tenant 'default'; its API key is in {written.resolve()} (readable by you only)",
             flush=True,
         )
-    worker = None
+    database.engine.dispose()  # the API processes and the worker open their own
     if args.with_worker:
-        environment = os.environ | {"RLQR_DATABASE_URL": settings.database_url}
-        worker = subprocess.Popen([sys.executable, "-m", "cli", "worker"], env=environment)
-    try:
-        # Our JSON-lines logging, uvicorn's own access log off (RequestLog writes one line per request).
-        uvicorn.run(
-            "app.main:served_app",
-            factory=True,
-            workers=args.processes,
-            host=args.host,
-            port=args.port,
-            log_config=None,
-            access_log=False,
-            timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_SECONDS,
-        )
-    finally:
-        if worker is not None:
-            worker.terminate()
-            worker.wait(timeout=30)
+        sys.exit(_serve_with_worker(args))
+    limits = connection_limits()
+    logging.getLogger("rlqr.serve").info(
+        "limits per API process: %d connections, 503 past %d in flight, request heads within %g s"
+        " and %d bytes",
+        limits.max_connections,
+        settings.http_limit_concurrency,
+        limits.header_timeout_seconds,
+        settings.http_max_header_bytes,
+    )
+    # Our JSON-lines logging, uvicorn's own access log off (RequestLog writes one line per request).
+    uvicorn.run(
+        "app.main:served_app",
+        factory=True,
+        workers=args.processes,
+        host=args.host,
+        port=args.port,
+        log_config=None,
+        access_log=False,
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_SECONDS,
+        http=GuardedH11Protocol,
+        limit_concurrency=settings.http_limit_concurrency,
+        timeout_keep_alive=settings.http_keep_alive_seconds,
+        h11_max_incomplete_event_size=settings.http_max_header_bytes,
+        backlog=settings.http_backlog,
+    )
+
+
+def _serve_with_worker(args: argparse.Namespace) -> int:
+    """The API (this command without --with-worker) and a worker as supervised child processes."""
+    from cli.supervisor import Child, Supervisor
+
+    command = [sys.executable, "-m", "cli"]
+    api = Child(
+        "API",
+        [
+            *command,
+            "serve",
+            "--host",
+            args.host,
+            "--port",
+            str(args.port),
+            "--processes",
+            str(args.processes),
+            "--key-file",
+            str(args.key_file),
+        ],
+        graceful_seconds=GRACEFUL_SHUTDOWN_SECONDS + 5,  # uvicorn's drain, then its own shutdown
+    )
+    worker = Child("worker", [*command, "worker"], graceful_seconds=WORKER_GRACEFUL_SECONDS)
+    return Supervisor(api, worker, dict(os.environ)).run()
 
 
 def worker(args: argparse.Namespace) -> None:

@@ -7,9 +7,11 @@ COPY pyproject.toml README.md ./
 COPY robustlqr ./robustlqr
 COPY app ./app
 COPY worker ./worker
+COPY cli ./cli
 RUN pip install --no-cache-dir .
 
 ENV RLQR_DATABASE_URL=sqlite:////data/rlqr.db
 VOLUME /data
+# Port 8000 is for the proxy (docker/nginx.conf), which compose.yaml publishes in its place.
 EXPOSE 8000
 CMD ["rlqr", "serve", "--host", "0.0.0.0", "--port", "8000", "--key-file", "/data/rlqr-default.key"]

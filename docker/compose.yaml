@@ -1,12 +1,13 @@
 # Untested here: this machine kind runs no Docker engine.
 #
-# Embedded (SQLite on a volume), API and one worker:
+# Embedded (SQLite on a volume), the proxy, the API and one worker:
 #   docker compose -f docker/compose.yaml up
-# Scale-out (PostgreSQL, the API and four workers):
+# Scale-out (PostgreSQL, the proxy, the API and four workers):
 #   RLQR_DATABASE_URL=postgresql+psycopg://rlqr:rlqr@postgres:5432/rlqr \
 #     docker compose -f docker/compose.yaml --profile postgres up --scale worker=4
 # The first start writes tenant 'default''s key to the volume:
 #   docker compose -f docker/compose.yaml exec api cat /data/rlqr-default.key
+# The API answers on port 8000 of the host, through the proxy (nginx.conf) only.
 x-rlqr: &rlqr
   build: {context: .., dockerfile: docker/Dockerfile}
   environment:
@@ -14,10 +15,22 @@ x-rlqr: &rlqr
   volumes: [rlqr-data:/data]
   depends_on:
     postgres: {condition: service_healthy, required: false}
+  restart: unless-stopped
+  # Docker's default of 10 s before SIGKILL is shorter than the API's drain and a worker's
+  # stop (up to 30 s each: a killed worker's fit waits out its lease instead of going back).
+  stop_grace_period: 40s
 services:
+  proxy:
+    image: nginx:1.28-alpine
+    ports: ["8000:80"]
+    volumes: ["./nginx.conf:/etc/nginx/nginx.conf:ro"]
+    # nginx resolves `api` once, at start: restarted with the API, it follows a new address.
+    depends_on:
+      api: {condition: service_started, restart: true}
+    restart: unless-stopped
   api:
     <<: *rlqr
-    ports: ["8000:8000"]
+    expose: ["8000"]
   worker:
     <<: *rlqr
     command: ["rlqr", "worker"]

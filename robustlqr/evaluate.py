@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 import torch
+from cvxpy.atoms.affine.reshape import reshape
+from cvxpy.atoms.affine.vec import vec
 
 from robustlqr import _checks
 from robustlqr._checks import ArrayLike
@@ -85,6 +87,20 @@ def _certificate_problem(n: int, m: int) -> cp.Problem:
     return cp.Problem(robust_objective(parameters, Xi), constraints)
 
 
+def _lifted_certificate_problem(inputs: dict[str, np.ndarray], K: np.ndarray) -> cp.Problem:
+    """The same program over W alone, Xi = L W L^T with L = [I; K] as vec(Xi) = (L kron L)
+    vec(W), built from constants (a parameter lift would not be DPP). Clarabel solves it where
+    the equality form fails (n = 10, m = 5 and n = 20, m = 10 experts: Xi = L W L^T has rank n
+    of n + m, and the equality form has no interior), at several times the cost."""
+    m, n = K.shape
+    L = np.vstack([np.eye(n), K])
+    W = cp.Variable((n, n), symmetric=True)
+    lam = cp.Variable(nonneg=True)
+    Xi = reshape(cp.Constant(np.kron(L, L)) @ vec(W, order="F"), (n + m, n + m), order="F")
+    constants = {name: cp.Constant(value) for name, value in inputs.items()}
+    return cp.Problem(robust_objective(constants, Xi), [robust_lmi(constants, Xi, lam), W >> 0])
+
+
 def worst_case_bound(
     A_bar: ArrayLike,
     B_bar: ArrayLike,
@@ -99,7 +115,8 @@ def worst_case_bound(
     The optimal value of the robust SDP with K fixed (sigma^2 times the sigma = 1 value, which
     is exact). +inf where the program is infeasible: then no quadratic certificate exists, and
     the set may contain models that the gain does not stabilise. A certificate, not a layer:
-    the result carries no gradient. Shape (...).
+    the result carries no gradient. Shape (...). Solved in the fast equality form first, in
+    the lifted form where that fails; InaccurateSolutionError where both do.
     """
     A_bar, B_bar, D, n, m = uncertainty_set(A_bar, B_bar, D)
     K = _checks.matrix("K", K, rows=m, cols=n)
@@ -117,42 +134,67 @@ def worst_case_bound(
         "R": R.detach().expand(*batch, m, m).reshape(-1, m, m),
     }
     data = dict(zip(ROBUST_PARAMETERS, robust_program_inputs(**flat), strict=True))
-    data["K"] = K.detach().expand(*batch, m, n).reshape(-1, m, n)
-    problem = _certificate_problem(n, m)
-    parameters = {p.name(): p for p in problem.parameters()}
-    bounds: list[float] = []
-    for index in range(data["D"].shape[0]):
-        where = _checks.at_flat_index(index, batch)
-        for name, parameter in parameters.items():
-            parameter.value = data[name][index].numpy()
-        try:
-            with warnings.catch_warnings():
-                # cvxpy warns on OPTIMAL_INACCURATE; such a solution is checked below instead.
-                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-                problem.solve(solver=cp.CLARABEL)  # type: ignore[no-untyped-call]
-        except cp.error.SolverError as error:
-            raise InaccurateSolutionError(f"certificate SDP failed{where}: {error}") from None
-        if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            bounds.append(float("inf"))
-        elif problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and _certificate_is_feasible(problem):
-            bounds.append(problem.value)
-        else:
-            raise InaccurateSolutionError(
-                f"certificate SDP not solved to tolerance{where}: status {problem.status}"
-            )
+    gains = K.detach().expand(*batch, m, n).reshape(-1, m, n)
+    bounds = [
+        _certificate_value(
+            {name: values[index].numpy() for name, values in data.items()},
+            gains[index].numpy(),
+            _checks.at_flat_index(index, batch),
+        )
+        for index in range(gains.shape[0])
+    ]
     unit = torch.tensor(bounds, dtype=torch.float64).reshape(batch)
     return (sigma.detach() ** 2).expand(batch) * unit
 
 
-def _certificate_is_feasible(problem: cp.Problem) -> bool:
-    """Every constraint's violation small relative to the size of its own terms (the LMI's
+def _certificate_value(inputs: dict[str, np.ndarray], K: np.ndarray, where: str) -> float:
+    """The certificate program's value for one gain: the equality form, else the lifted one."""
+    m, n = K.shape
+    fast = _solve_certificate(_certificate_problem(n, m), inputs | {"K": K})
+    if isinstance(fast, float):
+        return fast
+    lifted = _solve_certificate(_lifted_certificate_problem(inputs, K), {})
+    if isinstance(lifted, float):
+        return lifted
+    raise InaccurateSolutionError(
+        f"the certificate SDP could not be solved{where}: in the equality form Clarabel {fast};"
+        f" in the lifted form it {lifted}"
+    )
+
+
+def _solve_certificate(problem: cp.Problem, values: dict[str, np.ndarray]) -> float | str:
+    """The program's optimal value (+inf if infeasible), or what went wrong, in words."""
+    for parameter in problem.parameters():
+        parameter.value = values[parameter.name()]
+    try:
+        with warnings.catch_warnings():
+            # cvxpy warns on OPTIMAL_INACCURATE; such a solution is checked below instead.
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            problem.solve(solver=cp.CLARABEL)  # type: ignore[no-untyped-call]
+    except cp.error.SolverError:
+        return "stopped on a numerical error"
+    if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        return float("inf")
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return f"ended with status {problem.status}"
+    violation = _relative_violation(problem)
+    if violation > CERTIFICATE_FEASIBILITY_TOLERANCE:
+        return (
+            f"returned a point violating its constraints by {violation:.1e} of their scale"
+            f" (above {CERTIFICATE_FEASIBILITY_TOLERANCE:.0e}; status {problem.status})"
+        )
+    return float(problem.value)
+
+
+def _relative_violation(problem: cp.Problem) -> float:
+    """The largest constraint violation relative to the size of its own terms (the LMI's
     entries grow like lambda D, so an absolute tolerance would reject small sets)."""
+    worst = 0.0
     for constraint in problem.constraints:
         scale = max(float(np.max(np.abs(arg.value))) for arg in constraint.args)
         violation = float(np.max(np.abs(constraint.violation())))  # type: ignore[no-untyped-call]
-        if not violation <= CERTIFICATE_FEASIBILITY_TOLERANCE * max(scale, np.finfo(float).tiny):
-            return False
-    return True
+        worst = max(worst, violation / max(scale, np.finfo(float).tiny))
+    return worst
 
 
 def sample_models(

@@ -4,6 +4,7 @@ which the certificate of `robustlqr.evaluate` reuses with the gain fixed. Built 
 Solving and checking them is the layers' work (`robustlqr.layers.sdp`)."""
 
 import functools
+from collections.abc import Mapping
 from typing import cast
 
 import cvxpy as cp
@@ -71,13 +72,13 @@ def robust_parameters(n: int, m: int) -> dict[str, cp.Parameter]:
     return {name: cp.Parameter(shapes[name], name=name) for name in ROBUST_PARAMETERS}
 
 
-def robust_objective(parameters: dict[str, cp.Parameter], Xi: cp.Variable) -> cp.Minimize:
+def robust_objective(parameters: Mapping[str, cp.Expression], Xi: cp.Expression) -> cp.Minimize:
     """trace(blkdiag(Q, R) Xi)."""
     n = parameters["Q"].shape[0]
     return cp.Minimize(trace(parameters["Q"] @ Xi[:n, :n]) + trace(parameters["R"] @ Xi[n:, n:]))  # type: ignore[no-untyped-call]
 
 
-def robust_lmi(parameters: dict[str, cp.Parameter], Xi: cp.Variable, lam: cp.Variable) -> cp.Constraint:
+def robust_lmi(parameters: Mapping[str, cp.Expression], Xi: cp.Expression, lam: cp.Variable) -> cp.Constraint:
     """The robust LMI in congruence form (see `robust_program`), for sigma = 1."""
     D, muD, muDmu = parameters["D"], parameters["muD"], parameters["muDmu"]
     n = muD.shape[0]

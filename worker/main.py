@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 
 import torch
 from sqlalchemy import select
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DBAPIError, OperationalError
 
 from app import queue
 from app.core.config import Settings
@@ -189,7 +189,17 @@ def run_one(
 
         retrying(release, stopping, f"fit {fit_id}")
         return AttemptOutcome.RELEASED
-    return FitState.SUCCEEDED if end(FitState.SUCCEEDED, result=stored_result(result)) else Verdict.LOST
+    try:
+        stored = end(FitState.SUCCEEDED, result=stored_result(result))
+    except DBAPIError as error:
+        if isinstance(error, OperationalError):
+            raise  # the database is away (the worker was told to stop meanwhile): retried later
+        # The database refuses this result for good: said so, instead of the lease running out on
+        # every attempt and the fit failing as if its workers had died.
+        log.exception("fit %s: its result could not be stored", fit_id)
+        end(FitState.FAILED, error=f"the result could not be stored: {error.orig}")
+        return FitState.FAILED
+    return FitState.SUCCEEDED if stored else Verdict.LOST
 
 
 def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False) -> None:

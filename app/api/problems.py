@@ -13,7 +13,15 @@ from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.db import DatabaseBusyError
-from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError, ServiceError
+from app.services.errors import (
+    BusyError,
+    ConflictError,
+    InvalidError,
+    NotFoundError,
+    QueueFullError,
+    RetryLaterError,
+    ServiceError,
+)
 from robustlqr.errors import RobustLQRError
 
 PROBLEM_JSON = "application/problem+json"
@@ -53,7 +61,13 @@ PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-SERVICE_ERROR_STATUSES = {InvalidError: 422, NotFoundError: 404, ConflictError: 409, QueueFullError: 429}
+SERVICE_ERROR_STATUSES = {
+    InvalidError: 422,
+    NotFoundError: 404,
+    ConflictError: 409,
+    QueueFullError: 429,
+    BusyError: 503,
+}
 
 
 class Problem(Exception):  # noqa: N818 (RFC 9457 calls it a problem)
@@ -132,7 +146,7 @@ def install(app: FastAPI) -> None:
     async def _refused(request: Request, error: ServiceError) -> JSONResponse:
         errors = [{"field": error.field, "message": error.detail}] if error.field is not None else []
         headers = None
-        if isinstance(error, QueueFullError):
+        if isinstance(error, RetryLaterError):
             headers = {"Retry-After": str(error.retry_after_seconds)}
         status = SERVICE_ERROR_STATUSES[type(error)]
         return problem_response(status, error.title, error.detail, errors, request.url.path, headers)

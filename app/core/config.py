@@ -38,6 +38,20 @@ class Settings(BaseSettings):
     # one torch thread each (the layers' matrices are small; run more workers instead).
     worker_niceness: int = 10
     worker_threads: int = 1
+    # Evaluations (POST /v1/evaluations), per API process: processes of their own at the
+    # workers' priority (0: a thread of the API's, no process), and how many may be queued or
+    # running before the next is refused (503). The processes are spawned: an app embedded in
+    # a script needs the script's `if __name__ == "__main__":` guard, or 0 here.
+    evaluation_processes: int = 1
+    evaluation_queue: int = 8
+    # `rlqr serve`'s HTTP server, per API process: its own guard against slow or piled-up
+    # clients where no proxy stands in front (docs/reliability.md, "Connections").
+    http_limit_concurrency: int = 1000  # connections or requests in flight past which: 503
+    http_max_connections: int = 2000  # open connections past which new ones are closed at once
+    http_header_timeout_seconds: float = 10.0  # a request head not whole by then: connection closed
+    http_keep_alive_seconds: int = 5
+    http_max_header_bytes: int = 16 * 1024  # a request head larger: 400
+    http_backlog: int = 2048  # connections the kernel queues before the server accepts them
 
 
 @lru_cache

@@ -11,13 +11,14 @@ from app import queue
 from app.core.config import Settings
 from app.models import ACTIVE_STATES, Batch, Fit, FitState, Tenant
 from app.schemas import BatchCreate, FitCreate
-from app.services import fits
+from app.services import datasets, fits
 from app.services.errors import InvalidError, ServiceError
 from app.services.ownership import owned
 
 
 def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
-    """The batch's fits: those listed, or one per combination of the sweep's values."""
+    """The batch's fits: those listed, or one per combination of the sweep's values. A sweep's
+    fits leave out the spec's inline trajectories: `create` stores them once for all."""
     if (body.fits is None) == (body.spec is None):
         raise InvalidError("give either fits, or spec with an optional sweep", "fits")
     if body.fits is not None:
@@ -27,6 +28,9 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
         for name in sweep:
             if name not in FitCreate.model_fields:
                 raise InvalidError(f"sweep.{name}: not a field of a fit spec", f"sweep.{name}")
+            if name == "trajectories":
+                detail = "sweep.trajectories: store each set as a dataset and sweep dataset_id"
+                raise InvalidError(detail, "sweep.trajectories")
         count, field = math.prod(len(values) for values in sweep.values()), "sweep"
     # Counted before expanding: a sweep's product can be astronomically large.
     if not 1 <= count <= limit:
@@ -35,9 +39,10 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
         return body.fits
     assert body.spec is not None  # no fits: a spec (checked above)
     names, specs = list(sweep), []
+    common = body.spec.model_dump(exclude={"trajectories"})
     for values in itertools.product(*(sweep[name] for name in names)):
         try:
-            specs.append(FitCreate(**(body.spec.model_dump() | dict(zip(names, values, strict=True)))))
+            specs.append(FitCreate(**(common | dict(zip(names, values, strict=True)))))
         except ValueError as error:
             raise InvalidError(f"sweep: {error}", "sweep") from None
     return specs
@@ -46,12 +51,27 @@ def expand(body: BatchCreate, limit: int) -> list[FitCreate]:
 def create(
     session: Session, tenant: Tenant, body: BatchCreate, settings: Settings
 ) -> tuple[Batch, list[str]]:
-    """Validate and add (not commit) the batch and its queued fits; (batch, fit ids)."""
+    """Validate and add (not commit) the batch and its queued fits; (batch, fit ids). A sweep's
+    inline trajectories are stored once, as one dataset every fit of the sweep uses (stored per
+    fit, 100 points over 6.9 MiB were 1.4 GB and a 50 s write transaction)."""
     specs = expand(body, settings.max_batch_fits)
     fits.ensure_queue_room(session, tenant, settings, adding=len(specs))
-    batch = Batch(tenant_id=tenant.id, request=body.model_dump(mode="json"))
+    # The request as sent, less its trajectories: those are in the fits' datasets.
+    request = body.model_dump(
+        mode="json", exclude={"spec": {"trajectories"}, "fits": {"__all__": {"trajectories"}}}
+    )
+    batch = Batch(tenant_id=tenant.id, request=request)
     session.add(batch)
     session.flush()
+    if body.spec is not None and body.spec.trajectories is not None:
+        shared = datasets.store(
+            session, tenant, "inline trajectories", body.spec.trajectories, None, settings
+        )
+        for i, spec in enumerate(specs):
+            if spec.dataset_id is not None:
+                error = InvalidError("give exactly one of dataset_id and trajectories", "dataset_id")
+                raise error.within(f"fits[{i}]")
+            specs[i] = spec.model_copy(update={"dataset_id": shared.id})
     fit_ids = []
     for i, spec in enumerate(specs):
         try:

@@ -1,17 +1,48 @@
-"""Evaluations: how a given gain behaves on a given system, answered at once."""
+"""Evaluations: how a given gain behaves on a given system, answered at once.
 
+The checks that need no numerics (which model was given, the size limits) run where the
+request is; the numerics run in `EvaluationPool`, a small pool of processes of their own, at
+the workers' lower CPU priority. A certificate at n = 20 takes seconds of solver time; run in
+the API's own thread pool, four at once took the GIL and both cores from every other request
+(docs/reliability.md, "Evaluations", has the measurements).
+"""
+
+import asyncio
 import math
+import multiprocessing
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+
+import torch
 
 from app.core.config import Settings
-from app.schemas import EvaluationCreate, EvaluationOut
-from app.services.errors import InvalidError
+from app.core.processes import exit_when_orphaned
+from app.schemas import EvaluationCreate, EvaluationOut, Matrix
+from app.services.errors import BusyError, InvalidError
 from robustlqr import evaluate
-from robustlqr.errors import RobustLQRError
+from robustlqr.errors import RobustLQRError, SolverError
+
+RETRY_AFTER_SECONDS = 5
 
 
-def evaluation(body: EvaluationCreate, settings: Settings) -> EvaluationOut:
-    """The gain's spectral radius, stationary cost and (given D) worst-case bound on the model,
-    whose sizes are held to the same limits as a dataset's (n, m)."""
+@dataclass(frozen=True)
+class Model:
+    """What an evaluation computes on: the model, the gain, the weights, and D if given."""
+
+    A: Matrix
+    B: Matrix
+    K: Matrix
+    Q: Matrix
+    R: Matrix
+    D: Matrix | None
+    sigma: float
+    nominal: bool  # given as A_bar, B_bar (and D): errors name those fields
+
+
+def checked_model(body: EvaluationCreate, settings: Settings) -> Model:
+    """The model of the request, whose sizes are held to the same limits as a dataset's (n, m)."""
     single = body.A is not None or body.B is not None
     if single == (body.A_bar is not None or body.B_bar is not None) or (
         single and (body.A is None or body.B is None)
@@ -28,24 +59,90 @@ def evaluation(body: EvaluationCreate, settings: Settings) -> EvaluationOut:
         raise InvalidError(f"at most {settings.max_action_dim} inputs (rows of K), got {m}", "K")
     Q = body.Q if body.Q is not None else [[float(i == j) for j in range(n)] for i in range(n)]
     R = body.R if body.R is not None else [[float(i == j) for j in range(m)] for i in range(m)]
+    return Model(A, B, body.K, Q, R, body.D, body.sigma, nominal=not single)
+
+
+def evaluated(model: Model) -> EvaluationOut:
+    """Spectral radius, stationary cost and (given D) the worst-case bound. A certificate the
+    solver cannot settle is reported in `worst_case_error`, beside the rest, not as a refusal:
+    the request was valid."""
+    A, B, K, Q, R = model.A, model.B, model.K, model.Q, model.R
     try:
-        radius = float(evaluate.spectral_radius(A, B, body.K))
-        cost = float(evaluate.stationary_cost(A, B, body.K, Q, R, body.sigma))
-        bound = None
-        if body.D is not None:
-            bound = float(evaluate.worst_case_bound(A, B, body.K, Q, R, body.D, body.sigma))
-    except RobustLQRError as error:
-        field = error.field
-        if not single and field is not None:
+        radius = float(evaluate.spectral_radius(A, B, K))
+        cost = float(evaluate.stationary_cost(A, B, K, Q, R, model.sigma))
+        bound, error = None, None
+        if model.D is not None:
+            try:
+                bound = float(evaluate.worst_case_bound(A, B, K, Q, R, model.D, model.sigma))
+            except SolverError as failure:
+                error = str(failure)
+    except RobustLQRError as error_:
+        field = error_.field
+        if model.nominal and field is not None:
             field = {"A": "A_bar", "B": "B_bar"}.get(field, field)
-        raise InvalidError(str(error), field) from None
+        raise InvalidError(str(error_), field) from None
     return EvaluationOut(
         spectral_radius=radius,
         stable=radius < 1,
         stationary_cost=_finite(cost),
         worst_case_bound=_finite(bound),
+        worst_case_error=error,
     )
 
 
 def _finite(value: float | None) -> float | None:
     return value if value is not None and not math.isinf(value) else None
+
+
+def _start_evaluator(parent: int, niceness: int, threads: int) -> None:
+    exit_when_orphaned(parent)  # an API killed outright leaves no evaluation process behind
+    os.nice(niceness)
+    torch.set_num_threads(threads)
+
+
+class EvaluationPool:
+    """Runs `evaluated` in `evaluation_processes` processes of their own (0: in a thread of
+    this one, for an embedded use that wants no extra process), with at most
+    `evaluation_queue` evaluations queued or running per API process; past that a BusyError
+    (503, Retry-After). A process starts with the first evaluation, not with the API: it holds
+    torch and cvxpy (some 650 MB), which an API whose users never evaluate need not pay for;
+    that first evaluation waits for the imports (8 s on the 2-core machine)."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.in_flight = 0
+        self.executor = self._new_executor()
+
+    def _new_executor(self) -> Executor:
+        if self.settings.evaluation_processes == 0:
+            return ThreadPoolExecutor(max_workers=1, thread_name_prefix="evaluation")
+        return ProcessPoolExecutor(
+            max_workers=self.settings.evaluation_processes,
+            # spawn, not fork: a fork of a process running threads (uvicorn's, torch's) can hang
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_start_evaluator,
+            initargs=(os.getpid(), self.settings.worker_niceness, self.settings.worker_threads),
+        )
+
+    async def run(self, model: Model) -> EvaluationOut:
+        if self.in_flight >= self.settings.evaluation_queue:
+            raise BusyError(
+                f"{self.in_flight} evaluations are queued or running here; retry later", RETRY_AFTER_SECONDS
+            )
+        self.in_flight += 1
+        try:
+            for _ in range(2):
+                try:
+                    return await asyncio.get_running_loop().run_in_executor(self.executor, evaluated, model)
+                except BrokenProcessPool:
+                    # A process of the pool died (the OOM killer, a signal), before this
+                    # evaluation or during it: a new pool, and this evaluation once more there.
+                    self.executor = self._new_executor()
+            raise BusyError("the evaluation's process died twice; retry later", RETRY_AFTER_SECONDS)
+        finally:
+            self.in_flight -= 1
+
+    async def close(self) -> None:
+        """Queued evaluations dropped, the running one finished (the API's graceful time covers
+        it), the processes joined."""
+        await asyncio.to_thread(self.executor.shutdown, wait=True, cancel_futures=True)

@@ -6,9 +6,17 @@ import pytest
 import torch
 
 from robustlqr.errors import InfeasibleError
-from robustlqr.evaluate import sampled_worst_case, stationary_cost, worst_case_bound
+from robustlqr.evaluate import (
+    _certificate_problem,
+    _solve_certificate,
+    sampled_worst_case,
+    stationary_cost,
+    worst_case_bound,
+)
 from robustlqr.experiments.problems import stable_system
+from robustlqr.imitation import synthetic_expert
 from robustlqr.layers import dare_lqr, robust_lqr
+from robustlqr.programs import ROBUST_PARAMETERS, robust_program_inputs
 from tests.systems import F64, eye
 
 SIGMA = 0.1
@@ -107,3 +115,18 @@ def test_the_papers_printed_sdp_is_no_bound(generator):
     robust = robust_lqr(A, B, eye(2), eye(1), D, sigma)
     corrected = sampled_worst_case(A, B, robust.K, eye(2), eye(1), D, sigma, count=600, generator=generator)
     assert float(corrected.worst) <= float(robust.cost)
+
+
+@pytest.mark.parametrize(("n", "m"), [(10, 5), (20, 10)])
+def test_certificate_of_the_robust_gain_where_its_equality_form_has_no_interior(n, m):
+    """Experts of these sizes: Clarabel fails on the certificate's equality form (Xi = L W L^T
+    has rank n of n + m), and the lifted form gives the layer's own bound."""
+    system = synthetic_expert(n, m, seed=1, D_range=(20.0, 40.0))
+    A, B, D = system.A_bar, system.B_bar, system.D
+    robust = robust_lqr(A, B, eye(n), eye(m), D, SIGMA)
+    inputs = robust_program_inputs(torch.cat([A, B], dim=-1), D, eye(n), eye(m))
+    values = {name: v.numpy() for name, v in zip(ROBUST_PARAMETERS, inputs, strict=True)}
+    fast = _solve_certificate(_certificate_problem(n, m), values | {"K": robust.K.numpy()})
+    assert isinstance(fast, str)  # the failure the lifted form exists for; if Clarabel mends it, drop this
+    certified = worst_case_bound(A, B, robust.K, eye(n), eye(m), D, SIGMA)
+    assert float(certified) == pytest.approx(float(robust.cost), rel=1e-5)

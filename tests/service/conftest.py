@@ -60,7 +60,9 @@ def fresh_postgres_url(postgres_template):
 
 @pytest.fixture
 def settings(database_url):
-    return Settings(database_url=database_url, progress_interval_seconds=0.0)
+    # Evaluations in a thread: a process of their own costs each app ~10 s to start, and the
+    # tests of that process (test_evaluations.py, test_serve.py) ask for it.
+    return Settings(database_url=database_url, progress_interval_seconds=0.0, evaluation_processes=0)
 
 
 @pytest.fixture

@@ -1,9 +1,18 @@
-"""Workers as processes, and waiting on what they do: shared by the process-level tests."""
+"""Workers and `rlqr serve` as processes, and waiting on what they do: shared by the
+process-level tests."""
 
 import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+
+from tests.service.conftest import free_port
+
+RLQR = str(Path(sys.executable).with_name("rlqr"))  # the console script beside the interpreter
 
 
 def start_worker(
@@ -76,3 +85,77 @@ def run_batch(client, headers, batch: dict, workers: list, timeout: float) -> No
         )
     finally:
         stop(*workers)
+
+
+def short_fit(client, headers, payload) -> str:
+    """A new dataset from `payload` and a five-iteration dare fit of it, queued (its id)."""
+    dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}
+    fit = client.post("/v1/fits", json=spec, headers=headers)
+    assert fit.status_code == 202, fit.text
+    return fit.json()["id"]
+
+
+@dataclass
+class Served:
+    """A running `rlqr serve`: its process, a client of its API, the default tenant's key."""
+
+    process: subprocess.Popen
+    client: httpx.Client
+    headers: dict
+
+
+def start_serve(directory: Path, *arguments: str, log=subprocess.DEVNULL, **environment) -> Served:
+    """`rlqr serve` (the console script) on a free port and a fresh SQLite file in `directory`,
+    once it answers; `environment`: more RLQR_* values."""
+    port, key_file = free_port(), directory / "rlqr.key"
+    environment = os.environ | {"RLQR_DATABASE_URL": f"sqlite:///{directory / 'rlqr.db'}"} | environment
+    command = [RLQR, "serve", "--port", str(port), "--key-file", str(key_file), *arguments]
+    process = subprocess.Popen(command, env=environment, cwd=directory, stdout=log, stderr=subprocess.STDOUT)
+    client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
+
+    def answering() -> bool:
+        try:
+            return key_file.exists() and client.get("/v1/fits").status_code == 401
+        except httpx.TransportError:
+            return False
+
+    try:
+        wait_for(answering, 60, "rlqr serve to answer")
+    except AssertionError:
+        process.kill()
+        process.wait()
+        raise
+    return Served(process, client, {"Authorization": f"Bearer {key_file.read_text().strip()}"})
+
+
+def _stat(pid: int) -> list[str] | None:
+    """/proc/PID/stat's fields after the command name (state, parent pid, ...), None if no such pid."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return stat[stat.rindex(")") + 2 :].split()  # the name, in parentheses, may hold spaces
+
+
+def children(pid: int) -> dict[int, str]:
+    """The living child processes of `pid`, each with its command line."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and (stat := _stat(int(entry.name))) and stat[1] == str(pid):
+            if stat[0] != "Z":
+                found[int(entry.name)] = command_line(int(entry.name))
+    return found
+
+
+def command_line(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
+def gone(pid: int) -> bool:
+    """No such process any more, or only its zombie, left for its parent to reap."""
+    stat = _stat(pid)
+    return stat is None or stat[0] == "Z"

@@ -2,7 +2,7 @@
 
 from sqlalchemy import func, select
 
-from app.models import Fit, FitAttempt
+from app.models import Batch, Dataset, DatasetTrajectory, Fit, FitAttempt
 from worker.main import run_worker
 
 
@@ -61,3 +61,49 @@ def test_cancel_a_batch(client, alice, expert_payload):
     batch = client.post("/v1/batches", json={"spec": spec, "sweep": {"seed": [0, 1]}}, headers=alice).json()
     cancelled = client.post(f"/v1/batches/{batch['id']}/cancel", headers=alice).json()
     assert cancelled["counts"]["cancelled"] == 2
+
+
+def test_a_sweep_over_inline_trajectories_stores_them_once(client, alice, database, expert_payload):
+    spec = {"trajectories": expert_payload["trajectories"], "learn": ["A_bar", "B_bar"], "iterations": 3}
+    response = client.post(
+        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(20))}}, headers=alice
+    )
+    assert response.status_code == 202, response.text
+    with database.session() as session:
+        assert session.scalar(select(func.count()).select_from(Dataset)) == 1
+        assert session.scalar(select(func.count()).select_from(DatasetTrajectory)) == len(
+            spec["trajectories"]
+        )
+        used = set(session.scalars(select(Fit.dataset_id)))
+        (batch,) = session.scalars(select(Batch))
+        assert "trajectories" not in batch.request["spec"] and batch.request["sweep"] == {
+            "seed": list(range(20))
+        }
+    assert len(used) == 1 and len(response.json()["fit_ids"]) == 20
+
+
+def test_a_sweep_that_names_its_data_twice_is_refused(client, alice, database, expert_payload):
+    dataset = dataset_id(client, alice, expert_payload)
+    trajectories = expert_payload["trajectories"]
+    base = {"learn": ["A_bar", "B_bar"], "iterations": 3}
+    for body, field in (
+        (
+            {"spec": base | {"trajectories": trajectories}, "sweep": {"trajectories": [trajectories]}},
+            "sweep.trajectories",
+        ),
+        ({"spec": base | {"trajectories": trajectories, "dataset_id": dataset}}, "fits[0].dataset_id"),
+        (
+            {"spec": base | {"trajectories": trajectories}, "sweep": {"dataset_id": [dataset]}},
+            "fits[0].dataset_id",
+        ),
+        (
+            {"spec": base | {"trajectories": [{"states": [[0.0], [1.0]], "actions": []}]}},
+            "spec.trajectories[0].actions",
+        ),
+    ):
+        response = client.post("/v1/batches", json=body, headers=alice)
+        assert response.status_code == 422, response.text
+        assert [e["field"] for e in response.json()["errors"]] == [field], response.text
+    with database.session() as session:
+        assert session.scalar(select(func.count()).select_from(Dataset)) == 1
+        assert session.scalar(select(func.count()).select_from(Batch)) == 0

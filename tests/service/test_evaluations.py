@@ -1,7 +1,20 @@
-"""Evaluations of a given gain, answered at once."""
+"""Evaluations of a given gain, answered at once: in a process of their own, bounded."""
 
+import os
+import signal
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.services import evaluations
+from robustlqr.errors import InaccurateSolutionError
 from robustlqr.experiments.problems import stable_system
+from robustlqr.imitation import synthetic_expert
 from robustlqr.layers import dare_lqr
+from tests.service.processes import children, gone, wait_for
 
 
 def test_evaluation_of_a_gain(client, alice):
@@ -34,3 +47,93 @@ def test_evaluation_of_a_gain(client, alice):
         headers=alice,
     )
     assert unstable.json()["stable"] is False and unstable.json()["stationary_cost"] is None
+
+
+def expert_evaluation(n: int, m: int) -> dict:
+    expert = synthetic_expert(n, m, seed=1, D_range=(20.0, 40.0)).as_dict()
+    return {key: expert[key] for key in ("A_bar", "B_bar", "D", "K")}
+
+
+def test_a_certificate_past_the_equality_forms_reach_is_computed(client, alice):
+    """n = 10, m = 5: the certificate's fast form fails there (Clarabel stops on a numerical
+    error); the answer is still the bound, from the lifted form, equal to the expert's own."""
+    response = client.post("/v1/evaluations", json=expert_evaluation(10, 5), headers=alice)
+    assert response.status_code == 200, response.text
+    assert response.json()["worst_case_bound"] == pytest.approx(23.552, rel=1e-3)
+    assert response.json()["worst_case_error"] is None
+
+
+@pytest.fixture
+def in_thread_client(settings, database):
+    """The service with its evaluations in a thread of this process (monkeypatch reaches it),
+    one at a time."""
+    in_thread = settings.model_copy(update={"evaluation_processes": 0, "evaluation_queue": 1})
+    with TestClient(create_app(in_thread, database)) as test_client:
+        yield test_client
+
+
+@pytest.fixture
+def pooled_client(settings, database):
+    """The service with its evaluations in a process of their own, as `rlqr serve` runs them."""
+    with TestClient(
+        create_app(settings.model_copy(update={"evaluation_processes": 1}), database)
+    ) as test_client:
+        yield test_client
+
+
+def test_a_certificate_the_solver_cannot_settle_is_reported_beside_the_rest(
+    in_thread_client, alice, monkeypatch
+):
+    def failing(*args, **kwargs):
+        raise InaccurateSolutionError("the certificate SDP could not be solved: (as Clarabel said)")
+
+    monkeypatch.setattr(evaluations.evaluate, "worst_case_bound", failing)
+    response = in_thread_client.post("/v1/evaluations", json=expert_evaluation(2, 1), headers=alice)
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["worst_case_bound"] is None and "as Clarabel said" in body["worst_case_error"]
+    assert body["stable"] and body["stationary_cost"] > 0
+
+
+def test_evaluations_past_the_queue_are_refused_with_retry_after(in_thread_client, alice, monkeypatch):
+    release, started = threading.Event(), threading.Event()
+    computed = evaluations.evaluated
+
+    def held(model):
+        started.set()
+        release.wait(timeout=30)
+        return computed(model)
+
+    monkeypatch.setattr(evaluations, "evaluated", held)
+    body = expert_evaluation(2, 1)
+    with ThreadPoolExecutor(1) as pool:
+        first = pool.submit(in_thread_client.post, "/v1/evaluations", json=body, headers=alice)
+        assert started.wait(timeout=30)
+        refused = in_thread_client.post("/v1/evaluations", json=body, headers=alice)
+        release.set()
+        assert first.result().status_code == 200
+    assert refused.status_code == 503 and refused.headers["Retry-After"] == str(
+        evaluations.RETRY_AFTER_SECONDS
+    )
+    assert refused.headers["content-type"] == "application/problem+json"
+    assert in_thread_client.post("/v1/evaluations", json=body, headers=alice).status_code == 200
+
+
+def test_evaluations_in_a_process_answer_as_in_the_api_and_a_dead_process_is_replaced_unseen(
+    pooled_client, alice
+):
+    body = expert_evaluation(2, 1)
+    first = pooled_client.post("/v1/evaluations", json=body, headers=alice)
+    assert first.status_code == 200 and first.json()["worst_case_bound"] > first.json()["stationary_cost"]
+    ragged = pooled_client.post("/v1/evaluations", json=body | {"K": [[0.0], [0.0, 0.0]]}, headers=alice)
+    assert ragged.status_code == 422 and [e["field"] for e in ragged.json()["errors"]] == [
+        "K"
+    ]  # pickled whole
+    pool = [pid for pid, command in children(os.getpid()).items() if "spawn_main" in command]
+    assert len(pool) == 1, children(os.getpid())
+    os.kill(pool[0], signal.SIGKILL)
+    wait_for(lambda: gone(pool[0]), 10, "the evaluation process to die")
+    again = pooled_client.post("/v1/evaluations", json=body, headers=alice)
+    assert again.status_code == 200 and again.json() == first.json(), again.text
+    replaced = [pid for pid, command in children(os.getpid()).items() if "spawn_main" in command]
+    assert len(replaced) == 1 and replaced != pool

@@ -5,7 +5,10 @@ import signal
 
 import numpy as np
 import pytest
+from sqlalchemy.exc import DataError
 
+from app import queue
+from app.models import FitState
 from worker.main import run_worker
 
 
@@ -94,3 +97,26 @@ def test_a_ground_truth_of_zeros_gives_finite_model_losses(client, alice, settin
     metrics = client.get(f"/v1/fits/{fit_id}/metrics", headers=alice).json()["items"]
     assert metrics and all(set(m["model_losses"]) >= {"A_bar", "B_bar", "D"} for m in metrics)
     assert all(isinstance(v, float) for m in metrics for v in m["model_losses"].values())
+
+
+def test_a_result_the_database_refuses_fails_the_fit_saying_so(
+    client, alice, settings, expert_payload, monkeypatch
+):
+    """Not "lease expired on each of 3 attempts": the refusal is the fit's failure, at once."""
+    finish = queue.finish
+
+    def refusing(session, fit_id, worker_id, state, **outcome):
+        if state == FitState.SUCCEEDED:
+            raise DataError(
+                "INSERT INTO fit_results ...", None, ValueError("invalid input syntax for type json")
+            )
+        return finish(session, fit_id, worker_id, state, **outcome)
+
+    monkeypatch.setattr(queue, "finish", refusing)
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 3}
+    fit_id = client.post("/v1/fits", json=spec, headers=alice).json()["id"]
+    run_worker(settings, poll_seconds=0.0, once=True)
+    fit = client.get(f"/v1/fits/{fit_id}", headers=alice).json()
+    assert fit["state"] == "failed" and fit["attempts"] == 1, fit
+    assert fit["error"] == "the result could not be stored: invalid input syntax for type json"

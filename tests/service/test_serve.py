@@ -1,9 +1,29 @@
-"""The app as `rlqr serve` builds it in each API process."""
+"""`rlqr serve` as it runs: the app each API process builds; with --with-worker, the API and a
+worker supervised (a dead worker restarted, both stopped with the API or with serve); the
+HTTP server's guards against clients that never finish their request head."""
 
 import gc
 import logging
+import os
+import signal
+import socket
+import time
 
+import pytest
+from sqlalchemy import select
+
+from app.db import Database
 from app.main import served_app
+from app.models import FitAttempt
+from tests.service.processes import (
+    children,
+    command_line,
+    gone,
+    long_robust_fit,
+    short_fit,
+    start_serve,
+    wait_for,
+)
 
 
 def test_the_served_app_leaves_its_start_up_objects_out_of_garbage_collection():
@@ -16,3 +36,171 @@ def test_the_served_app_leaves_its_start_up_objects_out_of_garbage_collection():
         gc.unfreeze()
         logging.getLogger().handlers[:] = handlers
     assert frozen > 100_000  # torch, SQLAlchemy, FastAPI and the app: a 150 ms full collection
+
+
+class Supervised:
+    """`rlqr serve --with-worker`, and the pids of its two children as they come and go."""
+
+    def __init__(self, directory):
+        self.log_path = directory / "serve.log"
+        with open(self.log_path, "w") as log:
+            self.served = start_serve(directory, "--with-worker", log=log)
+        self.database_url = f"sqlite:///{directory / 'rlqr.db'}"
+        self.seen: set[int] = set()
+
+    def roles(self) -> dict[str, int]:
+        """{"api": pid, "worker": pid} of the children alive now (either may be missing)."""
+        found = {}
+        for pid, command in children(self.served.process.pid).items():
+            self.seen.add(pid)
+            found["worker" if command.endswith(" worker") else "api"] = pid
+        return found
+
+    def both(self) -> dict[str, int]:
+        return wait_for(lambda: len(roles := self.roles()) == 2 and roles, 60, "the API and a worker")
+
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+
+@pytest.fixture
+def supervised(tmp_path):
+    supervised = Supervised(tmp_path)
+    try:
+        supervised.both()
+        yield supervised
+    finally:
+        supervised.served.client.close()
+        supervised.served.process.terminate()
+        supervised.served.process.wait(timeout=90)
+        for pid in supervised.seen:  # only if the test failed: none should be left
+            if not gone(pid) and " -m cli " in command_line(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_a_killed_worker_is_restarted_and_runs_the_queued_fit(supervised, expert_payload):
+    served, before = supervised.served, supervised.both()
+    os.kill(before["worker"], signal.SIGKILL)
+    fit_id = short_fit(served.client, served.headers, expert_payload)  # queued, with no worker
+    after = wait_for(
+        lambda: (roles := supervised.roles()).get("worker") not in (None, before["worker"]) and roles,
+        30,
+        "a new worker",
+    )
+    assert after["api"] == before["api"]
+    wait_for(
+        lambda: (
+            served.client.get(f"/v1/fits/{fit_id}", headers=served.headers).json()["state"] == "succeeded"
+        ),
+        60,
+        "the restarted worker to run the fit",
+    )
+    assert f"the worker (pid {before['worker']}) was killed by SIGKILL" in supervised.log()
+    assert "restarting it in 1 s" in supervised.log()
+
+
+def test_sigterm_to_serve_stops_the_api_and_the_worker_gracefully(supervised, expert_payload):
+    served, pids = supervised.served, supervised.both()
+    fit_id = long_robust_fit(served.client, served.headers, expert_payload)
+
+    def iteration() -> int:
+        return served.client.get(f"/v1/fits/{fit_id}", headers=served.headers).json()["progress"]["iteration"]
+
+    wait_for(iteration, 60, "the worker to run the fit")
+    served.process.send_signal(signal.SIGTERM)
+    assert served.process.wait(timeout=60) == -signal.SIGTERM  # died by it, once its children had stopped
+    assert gone(pids["api"]) and gone(pids["worker"])
+    with Database(supervised.database_url).session() as session:  # SIGTERM, not SIGKILL: given back
+        assert session.scalars(select(FitAttempt.outcome)).all() == ["released"]
+
+
+def test_the_api_killed_stops_the_worker_and_serve(supervised):
+    pids = supervised.both()
+    os.kill(pids["api"], signal.SIGKILL)
+    wait_for(lambda: gone(pids["worker"]), 30, "the worker to stop")
+    assert supervised.served.process.wait(timeout=30) == 1
+    assert f"the API (pid {pids['api']}) was killed by SIGKILL; stopping the worker" in supervised.log()
+
+
+def test_serve_killed_takes_the_api_and_the_worker_with_it(supervised):
+    pids = supervised.both()
+    supervised.served.process.kill()  # nothing of serve runs: the kernel signals its children
+    supervised.served.process.wait(timeout=10)
+    wait_for(lambda: gone(pids["api"]) and gone(pids["worker"]), 30, "the API and the worker to stop")
+
+
+@pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGKILL])
+def test_an_api_stopped_or_killed_leaves_no_evaluation_process_behind(tmp_path, stop):
+    served = start_serve(tmp_path)
+    try:
+        body = {
+            "K": [[0.1, 0.2]],
+            "A_bar": [[0.5, 0.0], [0.0, 0.5]],
+            "B_bar": [[1.0], [0.0]],
+            "D": [[50.0, 0, 0], [0, 50.0, 0], [0, 0, 50.0]],
+        }
+        assert served.client.post("/v1/evaluations", json=body, headers=served.headers).status_code == 200
+        pool = [pid for pid, command in children(served.process.pid).items() if "spawn_main" in command]
+        assert len(pool) == 1, children(served.process.pid)
+        os.kill(served.process.pid, stop)
+        served.process.wait(timeout=40)
+        wait_for(lambda: gone(pool[0]), 10, "the evaluation process to end with the API")
+    finally:
+        served.process.kill()
+        served.process.wait()
+
+
+HEADER_TIMEOUT_SECONDS = 6
+SLOW_CLIENTS = 50
+ROOM = 5  # connections the cap leaves beside the slow clients
+
+
+def test_connections_that_never_finish_their_request_head_are_closed_and_capped(tmp_path):
+    log_path = tmp_path / "serve.log"
+    with open(log_path, "w") as log:
+        served = start_serve(
+            tmp_path,
+            log=log,
+            RLQR_HTTP_HEADER_TIMEOUT_SECONDS=str(HEADER_TIMEOUT_SECONDS),
+            RLQR_HTTP_MAX_CONNECTIONS=str(SLOW_CLIENTS + ROOM),
+        )
+    address = ("127.0.0.1", served.client.base_url.port)
+    opened = []
+    try:
+        slow = [socket.create_connection(address) for _ in range(SLOW_CLIENTS)]
+        opened += slow
+        for connection in slow:
+            connection.sendall(b"GET /v1/fits HTTP/1.1\r\nHost: x\r\n")  # and never the empty line
+        # A fresh connection (closed after it) answers while they hang.
+        assert (
+            served.client.get("/v1/fits", headers=served.headers | {"Connection": "close"}).status_code == 200
+        )
+        time.sleep(0.5)  # the server has seen that connection close
+        extra = [socket.create_connection(address) for _ in range(2 * ROOM)]
+        opened += extra
+        time.sleep(1.0)  # the server has accepted them, and closed those past the cap
+        assert [_closed_by_server(c) for c in extra] == [False] * ROOM + [True] * ROOM
+        assert not any(_closed_by_server(c) for c in slow)  # not before their time
+        for connection in [*slow, *extra[:ROOM]]:  # then every one, those that sent nothing included
+            connection.setblocking(True)
+            connection.settimeout(HEADER_TIMEOUT_SECONDS + 30)
+            assert connection.recv(1) == b""
+        assert served.client.get("/v1/fits", headers=served.headers).status_code == 200
+    finally:
+        for connection in opened:
+            connection.close()
+        served.client.close()
+        served.process.terminate()
+        served.process.wait(timeout=60)
+    log_text = log_path.read_text()
+    assert "closed 1 new connection(s) at once" in log_text
+    assert "closed 1 connection(s) whose request head was not whole" in log_text
+
+
+def _closed_by_server(connection: socket.socket) -> bool:
+    """Whether the server has closed it (end of stream), looking without waiting."""
+    connection.setblocking(False)
+    try:
+        return connection.recv(1) == b""
+    except BlockingIOError:
+        return False
