@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
 from app.core.config import Settings
 from app.schemas import TrajectoryIn
@@ -181,7 +182,18 @@ def _trajectory(states: NDArray[np.float64], actions: NDArray[np.float64], where
         if len(bad):
             index = tuple(int(i) for i in bad[0])
             raise invalid("file", f"{where}: {name}{list(index)} is {values[index]}; numbers must be finite")
-    return TrajectoryIn(states=states.tolist(), actions=actions.tolist())
+    return _trajectory_in(states.tolist(), actions.tolist(), where)
+
+
+def _trajectory_in(states: list[list[float]], actions: list[list[float]], where: str) -> TrajectoryIn:
+    """The trajectory as the JSON body's, refused naming `file` where it is not one (a file cut
+    after a trajectory's first step left one state and no action: that was a 500)."""
+    if not actions:
+        raise invalid("file", f"{where}: a trajectory needs at least two steps (one action)")
+    try:
+        return TrajectoryIn(states=states, actions=actions)
+    except ValidationError as error:
+        raise invalid("file", f"{where}: {error.errors()[0]['msg']}") from None
 
 
 # --- CSV ----------------------------------------------------------------------------------
@@ -267,7 +279,9 @@ def from_csv(content: bytes, settings: Settings) -> list[TrajectoryIn]:
     for name, trajectory in grouped.items():
         if trajectory.last_line_without_action is None:
             raise invalid("file", f"trajectory {_echo(name)}: the last step's u cells must be empty")
-        trajectories.append(TrajectoryIn(states=trajectory.states, actions=trajectory.actions))
+        trajectories.append(
+            _trajectory_in(trajectory.states, trajectory.actions, f"trajectory {_echo(name)}")
+        )
     return trajectories
 
 

@@ -258,6 +258,8 @@ def test_npy_format_2_and_every_zip_compression_method_python_reads_are_accepted
         ({"states_0": GOOD_STATES, "actions_0": GOOD_ACTIONS}, "it must be (T+1, n)"),
         ({"states": GOOD_STATES, "actions": GOOD_ACTIONS[:1]}, "2 trajectories of states but 1 of actions"),
         ({"states": GOOD_STATES[..., None], "actions": GOOD_ACTIONS}, "it must be (N, T+1, n)"),
+        ({"states": GOOD_STATES[:, :1], "actions": GOOD_ACTIONS[:, :0]}, "needs at least two steps"),
+        ({"states": GOOD_STATES[:, :, :0], "actions": GOOD_ACTIONS}, "trajectory 0: "),
     ],
 )
 def test_archives_with_other_arrays_than_the_formats_are_refused(members, expected):
@@ -333,6 +335,7 @@ def test_csv_as_spreadsheets_write_it_is_read():
         (CSV_HEADER + "a,0,0,,0\na,1,0,0,\n", "line 2, x2: '' is not a number"),
         (CSV_HEADER + "a,0,0,0x1,0\na,1,0,0,\n", "line 2, x2: '0x1' is not a number"),
         (CSV_HEADER + "a,0,0,0\n", "line 2: 4 cells, the header has 5"),
+        (CSV_HEADER + "a,0,1,2,\n", "trajectory 'a': a trajectory needs at least two steps"),
         ("trajectory,step,x2,x1,u1\na,0,0,0,0\n", "the CSV header must be"),
         ("trajectory,step,x1,u1,x2\na,0,0,0,0\n", "the CSV header must be"),
         ("trajectory,step,x1,x2\na,0,0,0\n", "the CSV header must be"),
