@@ -2,9 +2,10 @@
 
 The checks that need no numerics (which model was given, the size limits) run where the
 request is; the numerics run in `EvaluationPool`, a small pool of processes of their own, at
-the workers' lower CPU priority. A certificate at n = 20 takes seconds of solver time; run in
-the API's own thread pool, four at once took the GIL and both cores from every other request
-(docs/reliability.md, "Evaluations", has the measurements).
+the workers' lower CPU priority. A certificate at n = 20 takes seconds of solver time, which
+there is off the API's GIL and cores (docs/reliability.md, "Evaluations", has the
+measurements: with n <= 20 a single thread already kept the API answering; the process
+cuts what four evaluations at once add to others' latency).
 """
 
 import asyncio
@@ -70,23 +71,23 @@ def evaluated(model: Model) -> EvaluationOut:
     try:
         radius = float(evaluate.spectral_radius(A, B, K))
         cost = float(evaluate.stationary_cost(A, B, K, Q, R, model.sigma))
-        bound, error = None, None
+        bound, certificate_error = None, None
         if model.D is not None:
             try:
                 bound = float(evaluate.worst_case_bound(A, B, K, Q, R, model.D, model.sigma))
-            except SolverError as failure:
-                error = str(failure)
-    except RobustLQRError as error_:
-        field = error_.field
+            except SolverError as unsettled:
+                certificate_error = str(unsettled)
+    except RobustLQRError as invalid:
+        field = invalid.field
         if model.nominal and field is not None:
             field = {"A": "A_bar", "B": "B_bar"}.get(field, field)
-        raise InvalidError(str(error_), field) from None
+        raise InvalidError(str(invalid), field) from None
     return EvaluationOut(
         spectral_radius=radius,
         stable=radius < 1,
         stationary_cost=_finite(cost),
         worst_case_bound=_finite(bound),
-        worst_case_error=error,
+        worst_case_error=certificate_error,
     )
 
 
