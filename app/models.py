@@ -5,8 +5,9 @@ from datetime import UTC, datetime
 from enum import StrEnum
 
 from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text, TypeDecorator
+from sqlalchemy import false as sa_false
 from sqlalchemy.engine import Dialect
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 
 class FitState(StrEnum):
@@ -114,16 +115,45 @@ class DatasetTrajectory(Base):
     actions: Mapped[list] = mapped_column(JSON)
 
 
-class Batch(Base):
+class Labelled:
+    """A user's labels on a fit or a batch: a name, notes, and tags (`tag_rows`, rows of a tag
+    table, so that a filter by tag is an indexed lookup on every database)."""
+
+    name: Mapped[str | None] = mapped_column(String(200), default=None)
+    notes: Mapped[str] = mapped_column(Text, default="", server_default="")
+
+
+class BatchTag(Base):
+    __tablename__ = "batch_tags"
+
+    batch_id: Mapped[str] = mapped_column(ForeignKey("batches.id", ondelete="CASCADE"), primary_key=True)
+    tag: Mapped[str] = mapped_column(String(64), primary_key=True, index=True)
+
+
+class FitTag(Base):
+    __tablename__ = "fit_tags"
+
+    fit_id: Mapped[str] = mapped_column(ForeignKey("fits.id", ondelete="CASCADE"), primary_key=True)
+    tag: Mapped[str] = mapped_column(String(64), primary_key=True, index=True)
+
+
+class Batch(Labelled, Base):
     __tablename__ = "batches"
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("bat"))
     tenant_id: Mapped[str] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"), index=True)
     request: Mapped[dict] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(default=now)
+    tag_rows: Mapped[list[BatchTag]] = relationship(
+        lazy="selectin", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+    @property
+    def tags(self) -> list[str]:
+        return sorted(row.tag for row in self.tag_rows)
 
 
-class Fit(Base):
+class Fit(Labelled, Base):
     __tablename__ = "fits"
     __table_args__ = (Index("ix_fits_queue", "state", "priority", "created_at"),)
 
@@ -146,6 +176,13 @@ class Fit(Base):
     created_at: Mapped[datetime] = mapped_column(default=now)
     started_at: Mapped[datetime | None] = mapped_column(default=None)
     finished_at: Mapped[datetime | None] = mapped_column(default=None)
+    tag_rows: Mapped[list[FitTag]] = relationship(
+        lazy="selectin", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+    @property
+    def tags(self) -> list[str]:
+        return sorted(row.tag for row in self.tag_rows)
 
 
 class FitAttempt(Base):
@@ -185,6 +222,21 @@ class FitResult(Base):
     # (robustlqr's FitResult.diagnostics()); None for results stored before they existed.
     warnings: Mapped[list] = mapped_column(JSON, default=list, server_default="[]")
     diagnostics: Mapped[dict | None] = mapped_column(JSON, default=None)
+    # A cancelled fit's controller: what it had learned when it stopped.
+    partial: Mapped[bool] = mapped_column(Boolean, default=False, server_default=sa_false())
+
+
+class Evaluation(Base):
+    """An evaluation as asked (the request) and answered (the result), of a fit's gain or any."""
+
+    __tablename__ = "evaluations"
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("ev"))
+    tenant_id: Mapped[str] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"), index=True)
+    fit_id: Mapped[str | None] = mapped_column(ForeignKey("fits.id", ondelete="CASCADE"), index=True)
+    request: Mapped[dict] = mapped_column(JSON)
+    result: Mapped[dict] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(default=now)
 
 
 class IdempotencyRecord(Base):

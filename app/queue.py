@@ -162,10 +162,13 @@ def finish(
     if fit is None or fit.worker_id != worker_id or fit.state != FitState.RUNNING:
         session.rollback()
         return False
+    metrics = list(metrics)
     session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
     if result is not None:
         session.add(FitResult(fit_id=fit_id, **result))
         fit.iteration = result["iterations"]
+    elif metrics:  # a fit that fails keeps how far it got
+        fit.iteration = max(fit.iteration, max(m["iteration"] for m in metrics))
     _end_attempt(session, fit, AttemptOutcome(state))
     fit.state, fit.error, fit.finished_at = state, error, now()
     fit.worker_id, fit.lease_expires_at = None, None

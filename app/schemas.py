@@ -1,12 +1,13 @@
 """Request and response bodies (pydantic v2). The fit spec itself is robustlqr's `FitSpec`."""
 
 from datetime import datetime
-from typing import Annotated, Generic, TypeVar
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
 from app.models import FitState
 from robustlqr.imitation import FitSpec
+from robustlqr.params import Layer
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
 # Text stored in the database: PostgreSQL's text cannot hold NUL characters.
@@ -17,6 +18,36 @@ T = TypeVar("T")
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+Name = Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL)]
+Tag = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[^\x00\s]([^\x00]*[^\x00\s])?$")]
+Tags = Annotated[list[Tag], Field(max_length=20, description="labels to find it by; kept sorted, once each")]
+Notes = Annotated[str, Field(max_length=10_000, pattern=NO_NUL)]
+
+
+def _unique_sorted(tags: list[str] | None) -> list[str] | None:
+    return None if tags is None else sorted(set(tags))
+
+
+class Labels(BaseModel):
+    """What a user calls a fit or a batch; no effect on what it computes."""
+
+    name: Name | None = Field(default=None, description="a name to show and sort by")
+    tags: Tags = Field(default_factory=list)
+    notes: Notes = Field(default="", description="free text")
+
+    _tags = field_validator("tags")(_unique_sorted)
+
+
+class LabelsUpdate(Strict):
+    """New labels: the fields given replace the old ones (name null clears it), the rest stay."""
+
+    name: Name | None = None
+    tags: Tags | None = None
+    notes: Notes | None = None
+
+    _tags = field_validator("tags")(_unique_sorted)
 
 
 class TrajectoryIn(Strict):
@@ -58,8 +89,9 @@ class Page(BaseModel, Generic[T]):
     next_page_token: str | None = None
 
 
-class FitCreate(FitSpec):
-    """A fit spec plus where its data is: a stored dataset, or trajectories inline."""
+class FitCreate(FitSpec, Labels):
+    """A fit spec plus where its data is (a stored dataset, or trajectories inline), its queue
+    priority and its labels."""
 
     dataset_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = None
     trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)] | None = None
@@ -73,18 +105,24 @@ class Progress(BaseModel):
 
 class FitOut(BaseModel):
     id: str
+    name: str | None
+    tags: list[str]
+    notes: str
     state: FitState
-    layer: str
+    layer: Layer
     dataset_id: str
     batch_id: str | None
-    progress: Progress
+    progress: Progress = Field(
+        description="iterations run of total; on a failed or cancelled fit, how far it got"
+    )
     attempts: int
     max_attempts: int
     error: str | None
-    spec: dict
+    spec: FitSpec = Field(description="the spec as run: every field, defaults filled in")
     created_at: datetime
-    started_at: datetime | None
+    started_at: datetime | None = Field(description="when its last attempt started")
     finished_at: datetime | None
+    duration_seconds: float | None = Field(description="finished_at - started_at, once finished")
 
 
 class IdentificationOut(BaseModel):
@@ -117,7 +155,11 @@ class BaselinesOut(BaseModel):
 
 class ControllerOut(BaseModel):
     fit_id: str
-    layer: str
+    layer: Layer
+    partial: bool = Field(
+        description="true for a cancelled fit's controller: what it had learned when it stopped (the"
+        " best iterate on the held-out demonstrations so far)"
+    )
     K: list[list[float]]
     A_bar: list[list[float]]
     B_bar: list[list[float]]
@@ -165,12 +207,31 @@ class MetricsOut(BaseModel):
     items: list[MetricOut]
 
 
-class BatchCreate(Strict):
+def _sweep_model() -> type[BaseModel]:
+    """The fields of a fit a sweep can vary, each a list of the values to try."""
+    fixed = {"trajectories", "name", "tags", "notes"}
+    fields: dict[str, Any] = {
+        name: (list[field.annotation] | None, Field(default=None, min_length=1))  # type: ignore[name-defined]
+        for name, field in FitCreate.model_fields.items()
+        if name not in fixed
+    }
+    return create_model(
+        "Sweep",
+        __config__=ConfigDict(extra="forbid"),
+        __doc__="Each field a list of values; the batch has one fit per combination, in field order.",
+        **fields,
+    )
+
+
+Sweep = _sweep_model()
+
+
+class BatchCreate(Labels, Strict):
     """Either explicit fits, or one spec and a sweep whose cartesian product gives the fits."""
 
     fits: Annotated[list[FitCreate], Field(min_length=1)] | None = None
     spec: FitCreate | None = None
-    sweep: dict[str, Annotated[list, Field(min_length=1)]] | None = None
+    sweep: Sweep | None = None  # type: ignore[valid-type]
 
 
 class BatchCreated(BaseModel):
@@ -178,17 +239,72 @@ class BatchCreated(BaseModel):
     fit_ids: list[str]
 
 
+class StateCounts(BaseModel):
+    """How many of the batch's fits are in each state."""
+
+    queued: int
+    running: int
+    succeeded: int
+    failed: int
+    cancelled: int
+
+
 class BatchOut(BaseModel):
     id: str
+    name: str | None
+    tags: list[str]
+    notes: str
     created_at: datetime
-    counts: dict[str, int]
+    counts: StateCounts
+    fit_count: int
+
+
+class BatchDetail(BatchOut):
     fits: list[FitOut]
 
 
-class EvaluationCreate(Strict):
-    """A gain and a system: one model [A, B], or a nominal model with its uncertainty D."""
+Metric = Literal[
+    "train_loss",
+    "validation_loss",
+    "worst_case_cost",
+    "validation_cost",
+    "spectral_radius",
+    "duration_seconds",
+]
 
-    K: Matrix
+
+class SummaryRow(BaseModel):
+    fit_id: str
+    name: str | None
+    state: FitState
+    values: dict[str, Any] = Field(description="this fit's value of each swept field")
+    K: list[list[float]] | None = Field(description="the gain (null until the fit has a controller)")
+    train_loss: float | None = Field(description="the training loss at the last iteration recorded")
+    validation_loss: float | None = Field(description="the validation loss at the last iteration recorded")
+    worst_case_cost: float | None
+    validation_cost: float | None
+    spectral_radius: float | None
+    duration_seconds: float | None
+    iterations: int = Field(description="iterations run")
+
+
+class BatchSummary(BaseModel):
+    """One row per fit of the batch, the fields its fits differ in, and its best fit."""
+
+    batch_id: str
+    swept: list[str] = Field(description="the spec fields whose values differ between the batch's fits")
+    best_by: Metric
+    best_fit_id: str | None = Field(description="the fit with the lowest best_by (null: none has it yet)")
+    rows: list[SummaryRow]
+
+
+class EvaluationCreate(Strict):
+    """A gain and a system: one model [A, B], or a nominal model A_bar, B_bar with its uncertainty
+    D. With fit_id, what is not given is that fit's: its K, and its model A_bar, B_bar, D (when
+    neither A nor B is given), Q, R and sigma."""
+
+    fit_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = None
+    K: Matrix | None = None
     A: Matrix | None = None
     B: Matrix | None = None
     A_bar: Matrix | None = None
@@ -196,10 +312,12 @@ class EvaluationCreate(Strict):
     D: Matrix | None = None
     Q: Matrix | None = None
     R: Matrix | None = None
-    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        default=None, description="the noise's scale; default: the fit's, or 1"
+    )
 
 
-class EvaluationOut(BaseModel):
+class EvaluationResult(BaseModel):
     spectral_radius: float
     stable: bool
     stationary_cost: float | None = Field(
@@ -212,4 +330,103 @@ class EvaluationOut(BaseModel):
     )
     worst_case_error: str | None = Field(
         default=None, description="why the certificate could not be computed; null when it was, or without D"
+    )
+
+
+class EvaluationOut(EvaluationResult):
+    """A stored evaluation: its answer, what it was of, and when."""
+
+    id: str
+    fit_id: str | None
+    created_at: datetime
+    request: dict[str, Any] = Field(
+        description="the model and gain evaluated, as given or taken from the fit"
+    )
+
+
+# Controller views (app/services/analysis.py)
+
+Pole = Annotated[list[float], Field(min_length=2, max_length=2, description="[real part, imaginary part]")]
+
+
+class ResponseSeriesOut(BaseModel):
+    """One unit experiment of u = K x, run for `horizon` steps without noise: norms per step on
+    the fit's model, and their percentiles over the models sampled from the set D."""
+
+    index: int = Field(
+        description="the state coordinate i of x_0 = e_i (initial_state), or the input j of the"
+        " constant disturbance d = e_j added to u from x_0 = 0 (input_step); from 0"
+    )
+    nominal: list[float | None] = Field(
+        description="|x_t| (Euclidean norm), t = 0..horizon, on the fit's model (A_bar, B_bar);"
+        " null where it overflows float64"
+    )
+    nominal_input: list[float | None] = Field(
+        description="|u_t|, t = 0..horizon-1, on the fit's model: |K x_t|, or |K x_t + d| for a step"
+    )
+    p5: list[float | None] | None = Field(
+        description="the 5th percentile of |x_t| over the sampled models, per step (null without D)"
+    )
+    p50: list[float | None] | None = Field(
+        description="the median of |x_t| over the sampled models, per step (null without D)"
+    )
+    p95: list[float | None] | None = Field(
+        description="the 95th percentile of |x_t| over the sampled models, per step (null without"
+        " D; null entries where models diverge past float64)"
+    )
+
+
+class ResponsesOut(BaseModel):
+    initial_state: list[ResponseSeriesOut] = Field(
+        description="one per state coordinate i: the response from x_0 = e_i"
+    )
+    input_step: list[ResponseSeriesOut] = Field(
+        description="one per input j: the response from x_0 = 0 to u_t = K x_t + e_j"
+    )
+
+
+class SpreadOut(BaseModel):
+    """The gain on models drawn from the fit's set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I},
+    mu = [A_bar, B_bar] (robustlqr.evaluate.sample_models, interior draws, a fixed seed)."""
+
+    samples: int = Field(description="models drawn")
+    seed: int = Field(description="the seed of the draws: the same models on every call")
+    fraction_stable: float = Field(description="share of the models whose closed loop A + B K is stable")
+    spectral_radius_min: float = Field(description="smallest spectral radius of A + B K over the models")
+    spectral_radius_median: float = Field(
+        description="median spectral radius (the lower middle value for an even count)"
+    )
+    spectral_radius_max: float = Field(description="largest spectral radius of A + B K over the models")
+
+
+class ExpertOut(BaseModel):
+    """The learned gain beside the expert's, from the dataset's ground truth."""
+
+    K_expert: list[list[float]] = Field(description="the ground truth's gain K* (u = K* x)")
+    relative_error: float = Field(description="|K - K*| / |K*| (Frobenius norms; |K - K*| if K* = 0)")
+    expert_poles: list[Pole] = Field(
+        description="eigenvalues of A* + B* K* on the true nominal model, largest modulus first"
+    )
+    poles_on_true_model: list[Pole] = Field(
+        description="eigenvalues of A* + B* K, the learned gain on the true nominal model"
+    )
+    spectral_radius_on_true_model: float = Field(description="largest modulus of poles_on_true_model")
+
+
+class AnalysisOut(BaseModel):
+    """How the fit's controller u = K x behaves: on the fit's own model (A_bar, B_bar of its
+    result, in the data's units), on models sampled from its set D, and beside the expert."""
+
+    fit_id: str = Field(description="the fit")
+    layer: str = Field(description="the layer that produced K")
+    partial: bool = Field(description="true for a cancelled fit's controller (its last iteration's)")
+    K: list[list[float]] = Field(description="the gain (m x n)")
+    poles: list[Pole] = Field(description="eigenvalues of A_bar + B_bar K, largest modulus first")
+    spectral_radius: float = Field(description="largest modulus of the poles")
+    stable: bool = Field(description="spectral_radius < 1")
+    horizon: int = Field(description="steps of each response")
+    responses: ResponsesOut = Field(description="unit responses on the fit's model and their spread")
+    spread: SpreadOut | None = Field(description="the gain on sampled models; null when the fit has no D")
+    expert: ExpertOut | None = Field(
+        description="null unless the fit's dataset has ground truth with the expert's gain K"
     )

@@ -179,7 +179,8 @@ def run_one(
     if reports.verdict == Verdict.LOST:
         return Verdict.LOST
     if reports.verdict == Verdict.CANCEL:
-        end(FitState.CANCELLED)
+        # What it had learned when it stopped (the best iterate so far), kept as a partial controller.
+        end(FitState.CANCELLED, result=stored_result(result) | {"partial": True})
         return FitState.CANCELLED
     if stopping.is_set() and result.iterations < spec.iterations:
 

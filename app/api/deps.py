@@ -8,7 +8,7 @@ trips cost more than the queries (measured: benchmarks/load.py, README "Reliabil
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Annotated, TypeVar
+from typing import Annotated, TypeVar, get_origin
 
 from fastapi import Depends, Request, params
 from fastapi.concurrency import run_in_threadpool
@@ -74,10 +74,16 @@ async def request_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def query_parameter_names(dependant: Dependant) -> set[str]:
-    names = {parameter.alias for parameter in dependant.query_params}
+def query_parameter_names(dependant: Dependant, repeatable: bool = False) -> set[str]:
+    """The operation's query parameters (only the lists, which may be given more than once, if
+    `repeatable`)."""
+    names = {
+        parameter.alias
+        for parameter in dependant.query_params
+        if not repeatable or get_origin(parameter.field_info.annotation) is list
+    }
     for dependency in dependant.dependencies:
-        names |= query_parameter_names(dependency)
+        names |= query_parameter_names(dependency, repeatable)
     return names
 
 
@@ -86,11 +92,12 @@ async def checked_parameters(request: Request) -> None:
     a misspelt filter (`?stat=failed`) would otherwise silently return everything. So is one
     given twice (`?state=queued&state=failed` would otherwise mean only the last), and a NUL
     character in a path or query value (PostgreSQL's text cannot hold one)."""
-    declared = query_parameter_names(request.scope["route"].dependant)
+    dependant = request.scope["route"].dependant
+    declared, lists = query_parameter_names(dependant), query_parameter_names(dependant, repeatable=True)
     for name in request.query_params:
         if name not in declared:
             raise Problem(422, "Invalid request", f"unknown query parameter {name!r}", name)
-        if len(given := request.query_params.getlist(name)) > 1:  # every parameter here is one value
+        if len(given := request.query_params.getlist(name)) > 1 and name not in lists:
             raise Problem(422, "Invalid request", f"query parameter {name!r} given {len(given)} times", name)
     for name, value in [*request.query_params.items(), *request.path_params.items()]:
         if "\x00" in str(value):

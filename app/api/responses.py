@@ -1,27 +1,36 @@
 """The API's answers built from the models (the shapes both a route and its neighbours return)."""
 
+from collections.abc import Sequence
+from typing import cast
+
 from sqlalchemy.orm import Session
 
 from app.models import Batch, Dataset, Fit, FitState
-from app.schemas import BatchOut, DatasetOut, FitOut, Progress
-from app.services import batches
+from app.schemas import BatchDetail, BatchOut, DatasetOut, FitOut, Progress, StateCounts
+from app.services import batches, fits
+from robustlqr.imitation import FitSpec
+from robustlqr.params import Layer
 
 
 def fit_out(fit: Fit) -> FitOut:
     return FitOut(
         id=fit.id,
+        name=fit.name,
+        tags=fit.tags,
+        notes=fit.notes,
         state=FitState(fit.state),
-        layer=fit.layer,
+        layer=cast(Layer, fit.layer),
         dataset_id=fit.dataset_id,
         batch_id=fit.batch_id,
         progress=Progress(iteration=fit.iteration, total=fit.total),
         attempts=fit.attempts,
         max_attempts=fit.max_attempts,
         error=fit.error,
-        spec=fit.spec,
+        spec=FitSpec.model_validate(fit.spec),
         created_at=fit.created_at,
         started_at=fit.started_at,
         finished_at=fit.finished_at,
+        duration_seconds=fits.duration_seconds(fit),
     )
 
 
@@ -38,9 +47,23 @@ def dataset_out(dataset: Dataset) -> DatasetOut:
     )
 
 
-def batch_out(session: Session, batch: Batch) -> BatchOut:
-    members = batches.fits_of(session, batch)
-    counts = batches.state_counts(f.state for f in members)
-    return BatchOut(
-        id=batch.id, created_at=batch.created_at, counts=counts, fits=[fit_out(f) for f in members]
-    )
+def batch_outs(session: Session, listed: Sequence[Batch]) -> list[BatchOut]:
+    """The batches with their fits counted by state (one query for all)."""
+    counts = batches.counts_of(session, [batch.id for batch in listed])
+    return [
+        BatchOut(
+            id=batch.id,
+            name=batch.name,
+            tags=batch.tags,
+            notes=batch.notes,
+            created_at=batch.created_at,
+            counts=StateCounts(**counts[batch.id]),
+            fit_count=sum(counts[batch.id].values()),
+        )
+        for batch in listed
+    ]
+
+
+def batch_detail(session: Session, batch: Batch) -> BatchDetail:
+    (out,) = batch_outs(session, [batch])
+    return BatchDetail(**dict(out), fits=[fit_out(f) for f in batches.fits_of(session, batch)])

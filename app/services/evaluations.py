@@ -17,11 +17,15 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import torch
+from sqlalchemy import Select, select
+from sqlalchemy.orm import Session
 
 from app.core.config import Settings
 from app.core.processes import exit_when_orphaned
-from app.schemas import EvaluationCreate, EvaluationOut, Matrix
+from app.models import Evaluation, Tenant
+from app.schemas import ControllerOut, EvaluationCreate, EvaluationOut, EvaluationResult, Matrix
 from app.services.errors import BusyError, InvalidError
+from app.services.ownership import owned
 from robustlqr import evaluate
 from robustlqr.errors import RobustLQRError, SolverError
 
@@ -42,28 +46,83 @@ class Model:
     nominal: bool  # given as A_bar, B_bar (and D): errors name those fields
 
 
-def checked_model(body: EvaluationCreate, settings: Settings) -> Model:
-    """The model of the request, whose sizes are held to the same limits as a dataset's (n, m)."""
+def checked_model(body: EvaluationCreate, settings: Settings, fit: ControllerOut | None = None) -> Model:
+    """The model of the request, with what it leaves out taken from `fit` (the controller of
+    its fit_id) if given; sizes held to the same limits as a dataset's (n, m)."""
     single = body.A is not None or body.B is not None
-    if single == (body.A_bar is not None or body.B_bar is not None) or (
-        single and (body.A is None or body.B is None)
-    ):
-        raise InvalidError("give either A and B, or A_bar, B_bar and D", "A")
-    if not single and (body.A_bar is None or body.B_bar is None):
-        raise InvalidError("a nominal model needs A_bar and B_bar", "A_bar")
-    A, B = (body.A, body.B) if single else (body.A_bar, body.B_bar)
+    nominal = body.A_bar is not None or body.B_bar is not None
+    if single and nominal:
+        raise InvalidError("give either A and B, or A_bar, B_bar and D: not both", "A")
+    if single and body.D is not None:
+        detail = "D is the uncertainty set of a nominal model: give it with A_bar and B_bar, not with A and B"
+        raise InvalidError(detail, "D")
+    if single and (body.A is None or body.B is None):
+        raise InvalidError("a model needs both A and B", "A" if body.A is None else "B")
+    K = body.K if body.K is not None else (fit.K if fit else None)
+    if K is None:
+        raise InvalidError("give the gain K, or the fit_id of a fit whose gain to evaluate", "K")
+    if single:
+        A, B, D = body.A, body.B, None
+    else:
+        A = body.A_bar if body.A_bar is not None else (fit.A_bar if fit else None)
+        B = body.B_bar if body.B_bar is not None else (fit.B_bar if fit else None)
+        D = body.D if body.D is not None else (fit.D if fit and not nominal else None)
+        if A is None or B is None:
+            detail = "give A and B, or A_bar and B_bar (optionally with D), or the fit_id of a fit"
+            raise InvalidError(detail, "A_bar" if nominal else "A")
     assert A is not None and B is not None  # the checks above: the model given has both
-    n, m = len(A), len(body.K)
+    n, m = len(A), len(K)
     if n > settings.max_state_dim:
         raise InvalidError(f"at most {settings.max_state_dim} states, got {n}", "A" if single else "A_bar")
     if m > settings.max_action_dim:
         raise InvalidError(f"at most {settings.max_action_dim} inputs (rows of K), got {m}", "K")
-    Q = body.Q if body.Q is not None else [[float(i == j) for j in range(n)] for i in range(n)]
-    R = body.R if body.R is not None else [[float(i == j) for j in range(m)] for i in range(m)]
-    return Model(A, B, body.K, Q, R, body.D, body.sigma, nominal=not single)
+    Q = body.Q if body.Q is not None else (fit.Q if fit else _identity(n))
+    R = body.R if body.R is not None else (fit.R if fit else _identity(m))
+    sigma = body.sigma if body.sigma is not None else (fit.sigma if fit and fit.sigma else 1.0)
+    return Model(A, B, K, Q, R, D, sigma, nominal=not single)
 
 
-def evaluated(model: Model) -> EvaluationOut:
+def _identity(size: int) -> Matrix:
+    return [[float(i == j) for j in range(size)] for i in range(size)]
+
+
+def stored(
+    session: Session, tenant: Tenant, fit_id: str | None, model: Model, result: EvaluationResult
+) -> EvaluationOut:
+    """Keep the evaluation (what was evaluated, and the answer); the caller commits."""
+    names = ("A_bar", "B_bar") if model.nominal else ("A", "B")
+    request = {names[0]: model.A, names[1]: model.B, "K": model.K, "Q": model.Q, "R": model.R}
+    request |= {"D": model.D} if model.D is not None else {}
+    row = Evaluation(
+        tenant_id=tenant.id,
+        fit_id=fit_id,
+        request=request | {"sigma": model.sigma},
+        result=result.model_dump(),
+    )
+    session.add(row)
+    session.flush()
+    return evaluation_out(row)
+
+
+def evaluation_out(row: Evaluation) -> EvaluationOut:
+    return EvaluationOut(
+        **row.result, id=row.id, fit_id=row.fit_id, created_at=row.created_at, request=row.request
+    )
+
+
+def owned_evaluation(session: Session, tenant: Tenant, evaluation_id: str) -> Evaluation:
+    return owned(session, tenant, Evaluation, evaluation_id, "evaluation")
+
+
+def listing(tenant: Tenant, fit_id: str | None = None) -> Select[Evaluation]:
+    """The tenant's evaluations (of one fit, if given), oldest first."""
+    query = select(Evaluation).where(Evaluation.tenant_id == tenant.id)
+    if fit_id is not None:
+        query = query.where(Evaluation.fit_id == fit_id)
+    return query.order_by(Evaluation.created_at, Evaluation.id)
+
+
+def evaluated(model: Model) -> EvaluationResult:
     """Spectral radius, stationary cost and (given D) the worst-case bound. A certificate the
     solver cannot settle is reported in `worst_case_error`, beside the rest, not as a refusal:
     the request was valid."""
@@ -82,7 +141,7 @@ def evaluated(model: Model) -> EvaluationOut:
         if model.nominal and field is not None:
             field = {"A": "A_bar", "B": "B_bar"}.get(field, field)
         raise InvalidError(str(invalid), field) from None
-    return EvaluationOut(
+    return EvaluationResult(
         spectral_radius=radius,
         stable=radius < 1,
         stationary_cost=_finite(cost),
@@ -125,7 +184,7 @@ class EvaluationPool:
             initargs=(os.getpid(), self.settings.worker_niceness, self.settings.worker_threads),
         )
 
-    async def run(self, model: Model) -> EvaluationOut:
+    async def run(self, model: Model) -> EvaluationResult:
         if self.in_flight >= self.settings.evaluation_queue:
             raise BusyError(
                 f"{self.in_flight} evaluations are queued or running here; retry later", RETRY_AFTER_SECONDS

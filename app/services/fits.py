@@ -1,24 +1,37 @@
 """Fits: queued here, run by the worker (worker/), read back here."""
 
 import io
+from collections.abc import Sequence
 
 from sqlalchemy import Row, Select, bindparam, delete, func, select
 from sqlalchemy.orm import Session
 
 from app import queue
 from app.core.config import Settings
-from app.models import ACTIVE_STATES, Fit, FitMetric, FitResult, FitState, Tenant
-from app.schemas import FitCreate
-from app.services import datasets
+from app.models import (
+    ACTIVE_STATES,
+    TERMINAL_STATES,
+    Batch,
+    BatchTag,
+    Fit,
+    FitMetric,
+    FitResult,
+    FitState,
+    FitTag,
+    Tenant,
+)
+from app.schemas import ControllerOut, FitCreate, LabelsUpdate
+from app.services import datasets, queries
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
 from app.services.ownership import owned
 from robustlqr.imitation import FitSpec, SpecError
 
-PLACEMENT_FIELDS = {"dataset_id", "trajectories", "priority"}
+# What a FitCreate holds beside the spec: where the data is, the priority, the labels.
+NOT_SPEC_FIELDS = {"dataset_id", "trajectories", "priority", "name", "tags", "notes"}
 
 
-def owned_fit(session: Session, tenant: Tenant, fit_id: str) -> Fit:
-    return owned(session, tenant, Fit, fit_id, "fit")
+def owned_fit(session: Session, tenant: Tenant, fit_id: str, field: str | None = None) -> Fit:
+    return owned(session, tenant, Fit, fit_id, "fit", field)
 
 
 def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, adding: int) -> None:
@@ -46,7 +59,7 @@ def queue_fit(
     else:
         assert body.trajectories is not None  # exactly one of the two (checked above)
         dataset = datasets.store(session, tenant, "inline trajectories", body.trajectories, None, settings)
-    spec = FitSpec(**body.model_dump(exclude=PLACEMENT_FIELDS))
+    spec = FitSpec(**body.model_dump(exclude=NOT_SPEC_FIELDS))
     try:
         spec.check_dimensions(dataset.n, dataset.m)
     except SpecError as error:
@@ -60,24 +73,68 @@ def queue_fit(
         priority=body.priority,
         max_attempts=settings.max_attempts,
         total=spec.iterations,
+        name=body.name,
+        notes=body.notes,
+        tag_rows=[FitTag(tag=tag) for tag in body.tags],
     )
     session.add(fit)
     session.flush()
     return fit
 
 
-def listing(tenant: Tenant, **equal_to: object) -> Select[Fit]:
-    """The tenant's fits, oldest first, where each given column (state, layer, dataset_id,
-    batch_id) has the given value (None: any)."""
+def listing(
+    tenant: Tenant,
+    *,
+    state: FitState | None = None,
+    layer: str | None = None,
+    dataset_id: str | None = None,
+    batch_id: str | None = None,
+    tags: Sequence[str] = (),
+    filters: Sequence[str] = (),
+    sort: str = "created_at",
+) -> Select[Fit]:
+    """The tenant's fits with each given column value, every tag, and every filter
+    (`queries.where`), in `sort` order (`queries.ordered`)."""
     query = select(Fit).where(Fit.tenant_id == tenant.id)
-    for column, value in equal_to.items():
+    for column, value in (
+        ("state", state),
+        ("layer", layer),
+        ("dataset_id", dataset_id),
+        ("batch_id", batch_id),
+    ):
         if value is not None:
             query = query.where(getattr(Fit, column) == value)
-    return query.order_by(Fit.created_at, Fit.id)
+    for tag in tags:
+        query = query.where(Fit.id.in_(select(FitTag.fit_id).where(FitTag.tag == tag)))
+    return queries.ordered(query.where(*queries.where(filters)), sort)
+
+
+def relabel(session: Session, labelled: Fit | Batch, update: LabelsUpdate) -> None:
+    """Replace the labels `update` gives (`model_fields_set`); the caller commits."""
+    given = update.model_fields_set
+    if "name" in given:
+        labelled.name = update.name
+    if "notes" in given and update.notes is not None:
+        labelled.notes = update.notes
+    if "tags" in given and update.tags is not None:
+        if isinstance(labelled, Fit):
+            labelled.tag_rows = [FitTag(tag=tag) for tag in update.tags]
+        else:
+            labelled.tag_rows = [BatchTag(tag=tag) for tag in update.tags]
+
+
+def duration_seconds(fit: Fit) -> float | None:
+    """How long its last attempt ran, once it has finished."""
+    if fit.started_at is None or fit.finished_at is None:
+        return None
+    return (fit.finished_at - fit.started_at).total_seconds()
 
 
 def cancel(session: Session, tenant: Tenant, fit_id: str) -> Fit:
+    """`queue.cancel`; a fit that has finished is refused (409)."""
     fit = owned_fit(session, tenant, fit_id)
+    if fit.state in TERMINAL_STATES:
+        raise ConflictError(f"the fit has already {fit.state}: there is nothing to cancel")
     queue.cancel(session, fit)
     session.commit()
     return fit
@@ -107,6 +164,7 @@ CONTROLLER_OF_FIT = (
         _results.c.validation_cost,
         _results.c.warnings,
         _results.c.diagnostics,
+        _results.c.partial,
     )
     .select_from(_fits.outerjoin(_results))
     .where(_fits.c.id == bindparam("fit_id"), _fits.c.tenant_id == bindparam("tenant_id"))
@@ -114,13 +172,52 @@ CONTROLLER_OF_FIT = (
 
 
 def controller(session: Session, tenant: Tenant, fit_id: str) -> Row:
-    """The succeeded fit's state, layer and result columns (CONTROLLER_OF_FIT)."""
+    """The fit's state, layer and result columns (CONTROLLER_OF_FIT), once it has a controller:
+    succeeded, or cancelled after it ran (a partial one)."""
     row = session.connection().execute(CONTROLLER_OF_FIT, {"fit_id": fit_id, "tenant_id": tenant.id}).first()
     if row is None:
         raise NotFoundError(f"no fit {fit_id}")
-    if row.state != FitState.SUCCEEDED or row.result_id is None:
-        raise ConflictError(f"the fit is {row.state}: a controller exists once it has succeeded")
+    if row.result_id is None:
+        raise ConflictError(
+            f"the fit is {row.state}: a controller exists once it has succeeded (or, partial, once"
+            " it was cancelled while running)"
+        )
     return row
+
+
+DIAGNOSTIC_FIELDS = (
+    "action_error",
+    "action_error_on",
+    "baselines",
+    "identification",
+    "uncertainty_radius",
+    "relative_uncertainty_radius",
+    "D_shrink_factor",
+    "started_from",
+)
+
+
+def controller_out(row: Row, fit_id: str) -> ControllerOut:
+    """The controller of a `controller` row; diagnostics are null for results stored before
+    they existed."""
+    p, diagnostics = row.parameters, row.diagnostics or {}
+    return ControllerOut(
+        fit_id=fit_id,
+        layer=row.layer,
+        partial=row.partial,
+        K=row.K,
+        A_bar=p["A_bar"],
+        B_bar=p["B_bar"],
+        D=p.get("D"),
+        sigma=p.get("sigma"),
+        Q=p["Q"],
+        R=p["R"],
+        worst_case_cost=row.worst_case_cost,
+        spectral_radius=row.spectral_radius,
+        validation_cost=row.validation_cost,
+        warnings=row.warnings,
+        **{name: diagnostics.get(name) for name in DIAGNOSTIC_FIELDS},
+    )
 
 
 def metrics(session: Session, fit_id: str, after: int | None = None) -> list[FitMetric]:

@@ -4,11 +4,11 @@ from typing import TypeVar
 
 from sqlalchemy.orm import Session
 
-from app.models import Batch, Dataset, Fit, Tenant
+from app.models import Batch, Dataset, Evaluation, Fit, Tenant
 from app.services.errors import NotFoundError
 
 # What a tenant owns.
-Owned = TypeVar("Owned", Dataset, Fit, Batch)
+Owned = TypeVar("Owned", Dataset, Fit, Batch, Evaluation)
 
 
 def owned(

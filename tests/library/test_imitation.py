@@ -163,7 +163,7 @@ def test_spec_validation(expert):
         fit(spec, trajectories)
     assert error.value.field == "known.A_bar"
     for layer, learn in (("robust", ["sigma"]), ("dare", ["D"]), ("dare", ["D", "sigma"])):
-        with pytest.raises(SpecError, match="depends on none of") as error:
+        with pytest.raises(SpecError, match="does not depend on") as error:
             fit(FitSpec(layer=layer, learn=learn), trajectories)
         assert error.value.field == "learn"
     # What is neither known nor learned comes from the identification (sigma here).

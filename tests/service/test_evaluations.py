@@ -134,6 +134,8 @@ def test_evaluations_in_a_process_answer_as_in_the_api_and_a_dead_process_is_rep
     os.kill(pool[0], signal.SIGKILL)
     wait_for(lambda: gone(pool[0]), 10, "the evaluation process to die")
     again = pooled_client.post("/v1/evaluations", json=body, headers=alice)
-    assert again.status_code == 200 and again.json() == first.json(), again.text
+    answer = ("spectral_radius", "stationary_cost", "worst_case_bound", "request")
+    assert again.status_code == 200, again.text
+    assert {k: again.json()[k] for k in answer} == {k: first.json()[k] for k in answer}
     replaced = [pid for pid, command in children(os.getpid()).items() if "spawn_main" in command]
     assert len(replaced) == 1 and replaced != pool

@@ -15,7 +15,18 @@ from app.core.security import create_key
 from app.db import Database
 from app.main import create_app
 from app.migrate import upgrade
-from app.models import ApiKey, Batch, Dataset, DatasetTrajectory, Fit, IdempotencyRecord, Tenant
+from app.models import (
+    ApiKey,
+    Batch,
+    BatchTag,
+    Dataset,
+    DatasetTrajectory,
+    Evaluation,
+    Fit,
+    FitTag,
+    IdempotencyRecord,
+    Tenant,
+)
 
 LIMITS = {
     "max_trajectories": 3,
@@ -676,7 +687,75 @@ CATALOGUE = [
     ("a NUL in a path", "GET", "/v1/fits/fit%00", {}, 422, "fit_id"),
     ("a NUL in a name", "POST", "/v1/datasets", {"json": dataset(name="a\u0000b")}, 422, "name"),
     ("a query parameter given twice", "GET", "/v1/fits?state=queued&state=failed", {}, 422, "state"),
-    ("A without B", "POST", "/v1/evaluations", {"json": {"K": [[1.0, 0.0]], "A": I2}}, 422, "A"),
+    ("A without B", "POST", "/v1/evaluations", {"json": {"K": [[1.0, 0.0]], "A": I2}}, 422, "B"),
+    (
+        "an evaluation with both a model and a nominal model",
+        "POST",
+        "/v1/evaluations",
+        {"json": {"K": [[1.0, 0.0]], "A": I2, "B": [[0.0], [1.0]], "A_bar": I2, "B_bar": [[0.0], [1.0]]}},
+        422,
+        "A",
+    ),
+    (
+        "an evaluation with D beside a single model",
+        "POST",
+        "/v1/evaluations",
+        {
+            "json": {
+                "K": [[1.0, 0.0]],
+                "A": I2,
+                "B": [[0.0], [1.0]],
+                "D": [[50.0, 0, 0], [0, 50.0, 0], [0, 0, 50.0]],
+            }
+        },
+        422,
+        "D",
+    ),
+    (
+        "an evaluation without a gain",
+        "POST",
+        "/v1/evaluations",
+        {"json": {"A": I2, "B": [[0.0], [1.0]]}},
+        422,
+        "K",
+    ),
+    (
+        "an evaluation of another tenant's or no fit",
+        "POST",
+        "/v1/evaluations",
+        {"json": {"fit_id": "fit_00000000000000000000000000000000"}},
+        404,
+        "fit_id",
+    ),
+    (
+        "a fit listing filter that is not FIELD OP VALUE",
+        "GET",
+        "/v1/fits?filter=worst_case_cost",
+        {},
+        422,
+        "filter",
+    ),
+    ("a fit listing filter on no field", "GET", "/v1/fits?filter=colour%3Dred", {}, 422, "filter"),
+    (
+        "a fit listing filter on a matrix of the spec",
+        "GET",
+        "/v1/fits?filter=spec.known%3D1",
+        {},
+        422,
+        "filter",
+    ),
+    ("a number filter compared with a word", "GET", "/v1/fits?filter=spec.seed%3Dabc", {}, 422, "filter"),
+    ("a word filter compared by order", "GET", "/v1/fits?filter=spec.loss%3Caction", {}, 422, "filter"),
+    ("a fit listing sort on no field", "GET", "/v1/fits?sort=-colour", {}, 422, "sort"),
+    ("a batch listing sort that is not one", "GET", "/v1/batches?sort=fits", {}, 422, "sort"),
+    ("a summary best by no metric", "GET", "/v1/batches/$BATCH/summary?best_by=colour", {}, 422, "best_by"),
+    ("a controller in no format", "GET", "/v1/fits/$FIT/controller?format=xlsx", {}, 422, "format"),
+    ("a tag that is empty", "PATCH", "/v1/fits/$FIT", {"json": {"tags": [""]}}, 422, "tags[0]"),
+    ("a tag with spaces around it", "PATCH", "/v1/fits/$FIT", {"json": {"tags": [" a"]}}, 422, "tags[0]"),
+    ("too many tags", "PATCH", "/v1/fits/$FIT", {"json": {"tags": [str(i) for i in range(21)]}}, 422, "tags"),
+    ("a label that is not one", "PATCH", "/v1/fits/$FIT", {"json": {"colour": "red"}}, 422, "colour"),
+    ("notes with a NUL", "PATCH", "/v1/batches/$BATCH", {"json": {"notes": "a\u0000b"}}, 422, "notes"),
+    ("a name too long", "POST", "/v1/fits", {"json": fit(name="x" * 201)}, 422, "name"),
     (
         "an evaluation beyond the state limit",
         "POST",
@@ -752,14 +831,34 @@ def environment(tmp_path_factory):
     with TestClient(create_app(settings, database)) as client:
         ours = client.post("/v1/datasets", json=dataset(), headers=alice | {"Idempotency-Key": "used"}).json()
         theirs = client.post("/v1/datasets", json=dataset(), headers=bob).json()
-        client.post("/v1/fits", json=fit(dataset_id=ours["id"]), headers=alice)
-        placeholders = {"$DATASET": ours["id"], "$BOBS_DATASET": theirs["id"], "$USED_KEY": "used"}
+        queued = client.post("/v1/fits", json=fit(dataset_id=ours["id"], tags=["kept"]), headers=alice).json()
+        batch = client.post(
+            "/v1/batches", json={"fits": [fit(dataset_id=ours["id"])], "tags": ["kept"]}, headers=alice
+        )
+        placeholders = {
+            "$DATASET": ours["id"],
+            "$BOBS_DATASET": theirs["id"],
+            "$USED_KEY": "used",
+            "$FIT": queued["id"],
+            "$BATCH": batch.json()["id"],
+        }
         yield client, database, alice, placeholders, snapshot(database)
 
 
 def snapshot(database) -> tuple:
     """Every row of every table, for an exact before / after comparison."""
-    tables = (Tenant, ApiKey, Dataset, DatasetTrajectory, Fit, Batch, IdempotencyRecord)
+    tables = (
+        Tenant,
+        ApiKey,
+        Dataset,
+        DatasetTrajectory,
+        Fit,
+        FitTag,
+        Batch,
+        BatchTag,
+        Evaluation,
+        IdempotencyRecord,
+    )
     with database.session() as session:
         return tuple(
             tuple(sorted(str(columns(row)) for row in session.scalars(select(table)))) for table in tables
@@ -767,7 +866,7 @@ def snapshot(database) -> tuple:
 
 
 def columns(row) -> list:
-    return sorted((name, value) for name, value in vars(row).items() if not name.startswith("_"))
+    return sorted((column.key, getattr(row, column.key)) for column in row.__table__.columns)
 
 
 def substitute(value, placeholders):

@@ -1,12 +1,8 @@
 """Fits: queued by the API, run by workers, read back here."""
 
-import asyncio
-import json
-from collections.abc import AsyncIterator
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request, Response, status
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 from sqlalchemy.orm import Session
 
@@ -14,9 +10,10 @@ from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import fit_out
 from app.core.security import tenant_for_key
-from app.models import TERMINAL_STATES, FitState, Tenant, id_pattern
-from app.schemas import ControllerOut, FitCreate, FitOut, MetricOut, MetricsOut, Page
-from app.services import fits
+from app.models import FitState, Tenant, id_pattern
+from app.schemas import ControllerOut, FitCreate, FitOut, LabelsUpdate, MetricOut, MetricsOut, Page
+from app.services import events, exports, fits
+from app.services.exports import ControllerFormat
 from robustlqr.params import Layer
 
 router = APIRouter(prefix="/v1/fits", tags=["fits"])
@@ -46,11 +43,37 @@ async def list_fits(
     layer: Layer | None = None,
     dataset_id: Annotated[str | None, Query(pattern=id_pattern("ds"))] = None,
     batch_id: Annotated[str | None, Query(pattern=id_pattern("bat"))] = None,
+    tag: Annotated[list[str], Query(description="fits with this tag; repeat it for fits with all")] = [],  # noqa: B006
+    filter: Annotated[
+        list[str],
+        Query(
+            description="FIELD OP VALUE, OP one of = != < <= > >=; FIELD a final metric (train_loss,"
+            " validation_loss, worst_case_cost, validation_cost, spectral_radius) or spec.PATH (a"
+            " number or word of the spec: spec.seed, spec.optimizer.lr, spec.loss); repeat it for all"
+        ),
+    ] = [],  # noqa: B006
+    sort: Annotated[
+        str,
+        Query(
+            description="a FIELD as in filter, or created_at, name, state, layer; - first for"
+            " descending; fits without the value come last",
+            max_length=200,
+        ),
+    ] = "created_at",
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ) -> Page[FitOut]:
     def page(session: Session, tenant: Tenant) -> Page[FitOut]:
-        query = fits.listing(tenant, state=state, layer=layer, dataset_id=dataset_id, batch_id=batch_id)
+        query = fits.listing(
+            tenant,
+            state=state,
+            layer=layer,
+            dataset_id=dataset_id,
+            batch_id=batch_id,
+            tags=tag,
+            filters=filter,
+            sort=sort,
+        )
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
         return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
 
@@ -62,9 +85,23 @@ async def get_fit(fit_id: str, caller: CallerDep) -> FitOut:
     return await caller.run(lambda session, tenant: fit_out(fits.owned_fit(session, tenant, fit_id)))
 
 
+@router.patch("/{fit_id}", response_model=FitOut)
+async def update_fit(fit_id: str, body: LabelsUpdate, caller: CallerDep) -> FitOut:
+    """Rename, retag or annotate a fit (in any state): the fields given replace the old ones."""
+
+    def update(session: Session, tenant: Tenant) -> FitOut:
+        fit = fits.owned_fit(session, tenant, fit_id)
+        fits.relabel(session, fit, body)
+        session.commit()
+        return fit_out(fit)
+
+    return await caller.run(update, writes=True)
+
+
 @router.post("/{fit_id}/cancel", response_model=FitOut)
 async def cancel_fit(fit_id: str, caller: CallerDep) -> FitOut:
-    """A queued fit is cancelled at once; a running one stops within one iteration."""
+    """A queued fit is cancelled at once; a running one stops within one iteration and keeps
+    its parameters then as a partial controller. A finished fit is refused (409)."""
 
     return await caller.run(
         lambda session, tenant: fit_out(fits.cancel(session, tenant, fit_id)), writes=True
@@ -78,46 +115,37 @@ async def delete_fit(fit_id: str, caller: CallerDep) -> None:
     await caller.run(lambda session, tenant: fits.remove(session, tenant, fit_id), writes=True)
 
 
-@router.get("/{fit_id}/controller", response_model=ControllerOut)
-async def get_controller(fit_id: str, caller: CallerDep) -> ControllerOut:
-    def controller(session: Session, tenant: Tenant) -> ControllerOut:
-        row = fits.controller(session, tenant, fit_id)
-        p = row.parameters
-        return ControllerOut(
-            fit_id=fit_id,
-            layer=row.layer,
-            K=row.K,
-            A_bar=p["A_bar"],
-            B_bar=p["B_bar"],
-            D=p.get("D"),
-            sigma=p.get("sigma"),
-            Q=p["Q"],
-            R=p["R"],
-            worst_case_cost=row.worst_case_cost,
-            spectral_radius=row.spectral_radius,
-            validation_cost=row.validation_cost,
-            warnings=row.warnings,
-            **_diagnostics(row.diagnostics),
-        )
-
-    return await caller.run(controller)
-
-
-DIAGNOSTIC_FIELDS = (
-    "action_error",
-    "action_error_on",
-    "baselines",
-    "identification",
-    "uncertainty_radius",
-    "relative_uncertainty_radius",
-    "D_shrink_factor",
-    "started_from",
+@router.get(
+    "/{fit_id}/controller",
+    response_model=ControllerOut,
+    responses={
+        200: {
+            "content": {
+                exports.MEDIA_TYPES[ControllerFormat.NPZ]: {},
+                exports.MEDIA_TYPES[ControllerFormat.MAT]: {},
+            }
+        }
+    },
 )
+async def get_controller(
+    fit_id: str, caller: CallerDep, format: ControllerFormat = ControllerFormat.JSON
+) -> Response:
+    """The learned gain and model. `format=npz` (numpy.load) or `format=mat` (MATLAB, scipy.io):
+    the same as a file of arrays K, A_bar, B_bar, Q, R (D, sigma and worst_case_cost when the
+    fit has them), partial and spectral_radius."""
 
+    def controller(session: Session, tenant: Tenant) -> ControllerOut:
+        return fits.controller_out(fits.controller(session, tenant, fit_id), fit_id)
 
-def _diagnostics(stored: dict[str, Any] | None) -> dict[str, Any]:
-    """The controller's diagnostic fields (all null for a result stored before they existed)."""
-    return {name: (stored or {}).get(name) for name in DIAGNOSTIC_FIELDS}
+    found = await caller.run(controller)
+    if format is ControllerFormat.JSON:
+        return JSONResponse(found.model_dump(mode="json"))
+    filename = f"{fit_id}-controller.{format.value}"
+    return Response(
+        exports.controller_file(found, format),
+        media_type=exports.MEDIA_TYPES[format],
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
 
 
 @router.get("/{fit_id}/metrics", response_model=MetricsOut)
@@ -138,10 +166,6 @@ async def get_metrics(fit_id: str, caller: CallerDep) -> MetricsOut:
     return await caller.run(metrics)
 
 
-EVENT_POLL_SECONDS = 0.5
-KEY_REVOKED = {"error": "the API key was revoked"}
-
-
 @router.get(
     "/{fit_id}/events",
     response_class=StreamingResponse,
@@ -153,43 +177,10 @@ async def fit_events(fit_id: str, request: Request, caller: CallerDep) -> Stream
     while it is open, the stream ends within half a second with one `revoked` event instead,
     `{"error": "the API key was revoked"}`, and nothing more of the fit."""
     await caller.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id))
-    database = request.app.state.database
-
-    def poll(seen: int) -> tuple[dict, list[dict]] | None:
-        """`fits.progress_since`, or None once the key is no longer valid: one session and one
-        trip to the thread pool for both."""
-        with database.session() as session:
-            if tenant_for_key(session, caller.key) is None:
-                return None
-            return fits.progress_since(session, fit_id, seen)
-
-    # Asynchronous, so that a stream waits between polls on the event loop, not in one of the
-    # thread pool's threads (which every request shares).
-    async def stream() -> AsyncIterator[str]:
-        seen = 0
-        while True:
-            polled = await run_in_threadpool(poll, seen)
-            if polled is None:
-                yield _event("revoked", KEY_REVOKED)
-                return
-            fit, losses = polled
-            if fit["state"] == "deleted":
-                yield _event("end", {"state": "deleted"})
-                return
-            seen = losses[-1]["iteration"] if losses else seen
-            if losses or fit["state"] != FitState.QUEUED:
-                progress = {name: fit[name] for name in ("state", "iteration", "total")}
-                yield _event("progress", progress | {"losses": losses})
-            if fit["state"] in TERMINAL_STATES:
-                yield _event("end", {"state": fit["state"], "error": fit["error"]})
-                return
-            await asyncio.sleep(EVENT_POLL_SECONDS)
-
-    return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
-
-
-def _event(name: str, data: dict[str, Any]) -> str:
-    return f"event: {name}\ndata: {json.dumps(data)}\n\n"
+    stream = events.fit_events(
+        request.app.state.database, fit_id, lambda session: tenant_for_key(session, caller.key) is not None
+    )
+    return StreamingResponse(stream, media_type="text/event-stream", headers={"Cache-Control": "no-cache"})
 
 
 @router.get("/{fit_id}/plot.png", response_class=Response, responses={200: {"content": {"image/png": {}}}})

@@ -1,0 +1,124 @@
+"""What the fit listing filters and sorts by: a final metric, a spec field, or a column.
+
+A filter is `FIELD OP VALUE` (OP one of = != < <= > >=), a sort a FIELD with `-` for descending.
+FIELD is a metric (`METRICS`), `spec.PATH` for a number or a word of the spec (`spec.seed`,
+`spec.optimizer.lr`, `spec.layer`), or one of `COLUMNS`. A metric a fit does not have yet (null)
+matches no filter and sorts last either way.
+"""
+
+import re
+import types
+import typing
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, get_args, get_origin
+
+from pydantic import BaseModel
+from sqlalchemy import ColumnElement, Select, select
+from sqlalchemy.sql.elements import KeyedColumnElement
+
+from app.models import Fit, FitMetric, FitResult
+from app.services.errors import InvalidError
+from robustlqr.imitation import FitSpec
+
+COLUMNS = ("created_at", "name", "state", "layer")
+METRICS = ("train_loss", "validation_loss", "worst_case_cost", "validation_cost", "spectral_radius")
+FILTER = re.compile(r"^\s*(?P<field>[A-Za-z_][\w.]*)\s*(?P<op><=|>=|!=|=|<|>)\s*(?P<value>.*?)\s*$")
+
+
+@dataclass(frozen=True)
+class FieldExpression:
+    expression: ColumnElement[Any]
+    numeric: bool
+
+
+def _last_metric(column: KeyedColumnElement[Any]) -> ColumnElement[Any]:
+    """The value at the fit's last recorded iteration."""
+    return (
+        select(column)
+        .where(FitMetric.fit_id == Fit.id)
+        .order_by(FitMetric.iteration.desc())
+        .limit(1)
+        .scalar_subquery()
+    )
+
+
+def _result(column: KeyedColumnElement[Any]) -> ColumnElement[Any]:
+    return select(column).where(FitResult.fit_id == Fit.id).scalar_subquery()
+
+
+def _spec_leaf(path: list[str], where: str) -> type:
+    """The type of the spec field at `path` (a number or a word), or InvalidError."""
+    model: type[BaseModel] = FitSpec
+    for i, name in enumerate(path):
+        if name not in model.model_fields:
+            raise InvalidError(f"{where}: the spec has no field {'.'.join(path[: i + 1])}", where)
+        annotation = model.model_fields[name].annotation
+        if get_origin(annotation) in (typing.Union, types.UnionType):  # T | None
+            annotation = next(a for a in get_args(annotation) if a is not type(None))
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel) and i < len(path) - 1:
+            model = annotation
+            continue
+        if i == len(path) - 1:
+            if annotation in (int, float):
+                return float
+            if annotation is str or get_origin(annotation) is typing.Literal:
+                return str
+        break
+    raise InvalidError(f"{where}: spec.{'.'.join(path)} is not a number or a word of the spec", where)
+
+
+def field(name: str, where: str) -> FieldExpression:
+    if name in METRICS:
+        if name in ("train_loss", "validation_loss"):
+            return FieldExpression(_last_metric(getattr(FitMetric, name)), numeric=True)
+        return FieldExpression(_result(getattr(FitResult, name)), numeric=True)
+    if name in COLUMNS:
+        return FieldExpression(getattr(Fit, name), numeric=False)
+    if name.startswith("spec."):
+        path = name.removeprefix("spec.").split(".")
+        leaf = _spec_leaf(path, where)
+        value = Fit.spec[tuple(path)]
+        return FieldExpression(
+            value.as_float() if leaf is float else value.as_string(), numeric=leaf is float
+        )
+    known = ", ".join((*METRICS, *COLUMNS, "spec.<field>"))
+    raise InvalidError(f"{where}: {name!r} is not a field to {where} by (one of {known})", where)
+
+
+def where(filters: Sequence[str]) -> list[ColumnElement[bool]]:
+    """The conditions of `FIELD OP VALUE` filters (all must hold)."""
+    conditions = []
+    for text in filters:
+        match = FILTER.match(text)
+        if match is None:
+            raise InvalidError(f"filter: {text!r} is not FIELD OP VALUE (OP: = != < <= > >=)", "filter")
+        found = field(match["field"], "filter")
+        value: Any = match["value"]
+        if found.numeric:
+            try:
+                value = float(value)
+            except ValueError:
+                raise InvalidError(f"filter: {match['field']} is a number, not {value!r}", "filter") from None
+        elif match["op"] not in ("=", "!="):
+            raise InvalidError(f"filter: {match['field']} is a word: compare it with = or !=", "filter")
+        column = found.expression
+        conditions.append(
+            {
+                "=": column == value,
+                "!=": column != value,
+                "<": column < value,
+                "<=": column <= value,
+                ">": column > value,
+                ">=": column >= value,
+            }[match["op"]]
+        )
+    return conditions
+
+
+def ordered(query: Select[Any], sort: str) -> Select[Any]:
+    """The query in `sort` order (`-` first: descending), nulls last, then oldest first."""
+    descending = sort.startswith("-")
+    found = field(sort.removeprefix("-"), "sort").expression
+    key = found.desc() if descending else found.asc()
+    return query.order_by(key.nulls_last(), Fit.created_at, Fit.id)
