@@ -76,17 +76,19 @@ class DatasetCreate(Strict):
 class DatasetOut(BaseModel):
     id: str
     name: str
-    n: int
-    m: int
+    n: int = Field(description="states per step")
+    m: int = Field(description="actions per step")
     trajectory_count: int
-    lengths: list[int]
-    has_ground_truth: bool
+    lengths: list[int] = Field(description="each trajectory's number of actions T")
+    has_ground_truth: bool = Field(description="whether the true system was given (synthetic benchmarks)")
     created_at: datetime
 
 
 class Page(BaseModel, Generic[T]):
     items: list[T]
-    next_page_token: str | None = None
+    next_page_token: str | None = Field(
+        default=None, description="pass as page_token for the next page; null on the last page"
+    )
 
 
 class FitCreate(FitSpec, Labels):
@@ -99,11 +101,13 @@ class FitCreate(FitSpec, Labels):
 
 
 class Progress(BaseModel):
-    iteration: int
-    total: int
+    iteration: int = Field(description="iterations run")
+    total: int = Field(description="iterations asked for (spec.iterations)")
 
 
 class FitOut(BaseModel):
+    """A fit: its spec, labels, state and progress (the result is at /controller)."""
+
     id: str
     name: str | None
     tags: list[str]
@@ -115,9 +119,9 @@ class FitOut(BaseModel):
     progress: Progress = Field(
         description="iterations run of total; on a failed or cancelled fit, how far it got"
     )
-    attempts: int
-    max_attempts: int
-    error: str | None
+    attempts: int = Field(description="workers' claims of it so far; a worker that dies costs one")
+    max_attempts: int = Field(description="claims lost to dead workers after which it fails")
+    error: str | None = Field(description="why it failed; null otherwise")
     spec: FitSpec = Field(description="the spec as run: every field, defaults filled in")
     created_at: datetime
     started_at: datetime | None = Field(description="when its last attempt started")
@@ -154,22 +158,38 @@ class BaselinesOut(BaseModel):
 
 
 class ControllerOut(BaseModel):
+    """The learned gain (u = K x, in the demonstrations' units) and the model it was computed
+    from: the iterate with the lowest held-out loss, not necessarily the last."""
+
     fit_id: str
     layer: Layer
     partial: bool = Field(
         description="true for a cancelled fit's controller: what it had learned when it stopped (the"
         " best iterate on the held-out demonstrations so far)"
     )
-    K: list[list[float]]
-    A_bar: list[list[float]]
-    B_bar: list[list[float]]
-    D: list[list[float]] | None
-    sigma: float | None
-    Q: list[list[float]]
-    R: list[list[float]]
-    worst_case_cost: float | None
-    spectral_radius: float
-    validation_cost: float | None
+    K: list[list[float]] = Field(description="the gain, m x n: u = K x")
+    A_bar: list[list[float]] = Field(description="the learned (or known) nominal model's A, n x n")
+    B_bar: list[list[float]] = Field(description="the learned (or known) nominal model's B, n x m")
+    D: list[list[float]] | None = Field(
+        description="the uncertainty set {[A, B] : ([A, B] - [A_bar, B_bar]) D ([A, B] - [A_bar, B_bar])^T"
+        " <= I}, (n + m) x (n + m); null when the fit has none"
+    )
+    sigma: float | None = Field(description="the noise scale: x' = A x + B u + sigma w, w ~ N(0, I)")
+    Q: list[list[float]] = Field(description="the state cost weight, n x n")
+    R: list[list[float]] = Field(description="the action cost weight, m x m")
+    worst_case_cost: float | None = Field(
+        description="a certified bound on the stationary (average per step) cost of u = K x on every"
+        " model in D: the robust layer's own bound, or for another layer the certificate of its gain"
+        " over D; null without D or if the gain has no finite bound"
+    )
+    spectral_radius: float = Field(
+        description="the largest |eigenvalue| of A_bar + B_bar K, the nominal closed loop (< 1: stable)"
+    )
+    validation_cost: float | None = Field(
+        description="only with a dataset's ground truth: the summed cost over 50 steps of u = K x on the"
+        " true system, averaged over 200 runs, each with a model drawn from the true set, x_0 ~ N(0, I)"
+        " and noise sigma w (the same draws for every gain: the paper's Table 2 measure)"
+    )
     warnings: list[str] = Field(
         description="what to know about the gain: worse than both baselines, destabilising the identified"
         " model, never moved, data that do not identify [A, B], a confidence set shrunk to be solvable"
@@ -196,10 +216,15 @@ class ControllerOut(BaseModel):
 
 
 class MetricOut(BaseModel):
-    iteration: int
-    train_loss: float
-    validation_loss: float | None
-    model_losses: dict[str, float]
+    iteration: int = Field(description="1, 2, ...: the losses after this many optimiser steps")
+    train_loss: float = Field(description="the spec's loss on the training demonstrations")
+    validation_loss: float | None = Field(
+        description="the same loss on the held-out demonstrations; null when none are held out"
+    )
+    model_losses: dict[str, float] = Field(
+        description="only with ground truth: each learned parameter's distance to the true one"
+        " (relative Frobenius norm; absolute when the true one is zero)"
+    )
 
 
 class MetricsOut(BaseModel):
@@ -236,7 +261,7 @@ class BatchCreate(Labels, Strict):
 
 class BatchCreated(BaseModel):
     id: str
-    fit_ids: list[str]
+    fit_ids: list[str] = Field(description="the batch's fits, in the order of fits or of the sweep's product")
 
 
 class StateCounts(BaseModel):
@@ -256,7 +281,7 @@ class BatchOut(BaseModel):
     notes: str
     created_at: datetime
     counts: StateCounts
-    fit_count: int
+    fit_count: int = Field(description="fits in the batch (deleted ones no longer count)")
 
 
 class BatchDetail(BatchOut):
@@ -318,8 +343,8 @@ class EvaluationCreate(Strict):
 
 
 class EvaluationResult(BaseModel):
-    spectral_radius: float
-    stable: bool
+    spectral_radius: float = Field(description="the largest |eigenvalue| of A + B K on the model given")
+    stable: bool = Field(description="spectral_radius < 1")
     stationary_cost: float | None = Field(
         description="average cost per step on the nominal model; null if unstable"
     )

@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 from app.models import Dataset, Fit, FitMetric, Tenant
 from app.schemas import AnalysisOut, ExpertOut, ResponseSeriesOut, ResponsesOut, SpreadOut
 from app.services import fits
+from app.services.drawing import one_at_a_time
 from app.services.errors import InvalidError
 from robustlqr import F64, analysis
 
@@ -229,6 +230,7 @@ def _message(axis: Any, text: str) -> None:
     axis.set_yticks([])
 
 
+@one_at_a_time
 def model_error_plot(fit: Fit, rows: Sequence[FitMetric]) -> bytes:
     """Each model error of the metrics rows (the fit's parameters' and gain's distances to the
     dataset's ground truth, relative to its norm) per iteration, one curve each."""
@@ -253,6 +255,7 @@ def model_error_plot(fit: Fit, rows: Sequence[FitMetric]) -> bytes:
     return _png(figure)
 
 
+@one_at_a_time
 def response_plot(v: Views) -> bytes:
     """|x_t| from each unit initial state and for each unit input step on the fit's model
     (solid), with the 5-95 % band and the median (dashed) over the sampled models."""
@@ -300,6 +303,7 @@ def _finite_max(values: torch.Tensor) -> float:
     return float(finite.max()) if finite.numel() else 0.0
 
 
+@one_at_a_time
 def pole_plot(v: Views) -> bytes:
     """The closed-loop poles in the complex plane with the unit circle: the fit's model's, the
     sampled models', and (with ground truth) the expert's and the learned gain's on the true

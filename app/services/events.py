@@ -5,7 +5,7 @@ import json
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
-from fastapi.concurrency import run_in_threadpool
+import anyio.to_thread
 from sqlalchemy.orm import Session
 
 from app.db import Database
@@ -35,7 +35,7 @@ async def fit_events(
     while True:
         # Waiting between polls happens on the event loop, not in one of the thread pool's
         # threads (which every request shares).
-        polled = await run_in_threadpool(poll, seen)
+        polled = await anyio.to_thread.run_sync(poll, seen)
         if polled is None:
             yield _event("revoked", REVOKED)
             return

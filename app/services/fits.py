@@ -22,6 +22,7 @@ from app.models import (
 )
 from app.schemas import ControllerOut, FitCreate, LabelsUpdate
 from app.services import datasets, queries
+from app.services.drawing import one_at_a_time
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
 from app.services.ownership import owned
 from robustlqr.imitation import FitSpec, SpecError
@@ -241,6 +242,7 @@ def progress_since(session: Session, fit_id: str, seen: int) -> tuple[dict, list
     return state, losses
 
 
+@one_at_a_time
 def loss_plot(fit: Fit, rows: list[FitMetric]) -> bytes:
     """The loss curves as a PNG: training and validation imitation loss per iteration."""
     import matplotlib

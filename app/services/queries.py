@@ -6,6 +6,7 @@ FIELD is a metric (`METRICS`), `spec.PATH` for a number or a word of the spec (`
 matches no filter and sorts last either way.
 """
 
+import math
 import re
 import types
 import typing
@@ -99,7 +100,10 @@ def where(filters: Sequence[str]) -> list[ColumnElement[bool]]:
             try:
                 value = float(value)
             except ValueError:
-                raise InvalidError(f"filter: {match['field']} is a number, not {value!r}", "filter") from None
+                value = math.nan
+            if not math.isfinite(value):
+                detail = f"filter: {match['field']} is compared with a finite number, not {match['value']!r}"
+                raise InvalidError(detail, "filter")
         elif match["op"] not in ("=", "!="):
             raise InvalidError(f"filter: {match['field']} is a word: compare it with = or !=", "filter")
         column = found.expression

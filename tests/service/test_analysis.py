@@ -228,3 +228,30 @@ def test_the_service_functions_check_their_bounds_too(
             with pytest.raises(InvalidError) as error:
                 analysis.of_fit(session, tenant, fit_id, **keywords)
             assert error.value.field == field
+
+
+def test_plots_drawn_from_many_threads_at_once_are_all_whole():
+    """pyplot is not thread-safe; requests draw in a thread pool (`drawing.one_at_a_time`)."""
+    from concurrent.futures import ThreadPoolExecutor
+    from types import SimpleNamespace
+
+    from app.services import analysis, fits
+
+    fit = SimpleNamespace(id="fit_x", layer="robust", state="running")
+    rows = [
+        SimpleNamespace(
+            iteration=i,
+            train_loss=1.0 / i,
+            validation_loss=2.0 / i,
+            model_losses={"A_bar": 0.5 / i, "$\\mathrm{K}$": 0.1 / i},
+        )
+        for i in range(1, 40)
+    ]
+
+    def draw(i: int) -> bytes:
+        return (fits.loss_plot if i % 2 else analysis.model_error_plot)(fit, rows)
+
+    with ThreadPoolExecutor(8) as pool:
+        drawn = list(pool.map(draw, range(32)))
+    assert all(png.startswith(b"\x89PNG\r\n\x1a\n") for png in drawn)
+    assert len({png for i, png in enumerate(drawn) if i % 2}) == 1  # the same plot, drawn alike

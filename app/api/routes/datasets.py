@@ -40,7 +40,22 @@ async def upload_dataset(
     name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL)],
     file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
 ) -> JSONResponse:
-    """A dataset from a NumPy .npz or a CSV file (multipart form: name, file)."""
+    """A dataset from a NumPy `.npz` or a CSV file: a multipart form with `name` and `file`,
+    whose filename's extension decides the format.
+
+    - `.npz` (`numpy.savez` or `savez_compressed`): either two arrays `states` (N, T+1, n) and
+      `actions` (N, T, m), N trajectories of one length; or one pair per trajectory,
+      `states_0`, `actions_0`, `states_1`, ... (lengths may differ, numbered from 0 without
+      gaps). No other arrays; integers or floats, read as float64 (bool, complex, strings,
+      dates and objects are refused). Each array's header is checked against the limits
+      before its data is read.
+    - `.csv` (UTF-8, a byte-order mark and CRLF allowed): the header
+      `trajectory,step,x1..xn,u1..um`, one row per step t = 0..T of each trajectory, `step`
+      counting 0, 1, 2, ... within it; the last row of a trajectory (step T) has empty action
+      cells. A row out of order, repeated or missing is refused with its line.
+
+    Every number must be finite; the limits are those of `POST /v1/datasets`. A refusal (422)
+    names `file` or `name` and stores nothing."""
     content = await file.read()
     # Parsed before the write transaction starts: SQLite's write lock is not held meanwhile.
     trajectories = await run_in_threadpool(uploads.parse, file.filename or "", content, settings)

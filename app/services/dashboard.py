@@ -1,0 +1,129 @@
+"""What the dashboard's pages read beside the API's listings: a page of fits with their
+datasets, results and last losses; counts of fits by dataset and by batch; a fit with all that
+its page shows."""
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import Select, func, select
+from sqlalchemy.orm import Session
+
+from app.models import Batch, Dataset, Fit, FitAttempt, FitMetric, FitResult, Tenant
+from app.services import batches, datasets, fits
+
+
+@dataclass(frozen=True)
+class Losses:
+    """A fit's last metrics row: its iteration and losses (None before the first)."""
+
+    iteration: int | None = None
+    train_loss: float | None = None
+    validation_loss: float | None = None
+
+
+@dataclass(frozen=True)
+class FitRow:
+    """One line of a table of fits."""
+
+    fit: Fit
+    dataset_name: str | None
+    result: FitResult | None
+    losses: Losses
+
+
+@dataclass(frozen=True)
+class FitDetail:
+    """All that a fit's page shows of it."""
+
+    fit: Fit
+    dataset: Dataset
+    batch: Batch | None
+    result: FitResult | None
+    attempts: list[FitAttempt]
+    losses: Losses
+    duration_seconds: float | None
+
+    @property
+    def controller_exists(self) -> bool:
+        """A result is stored once the fit has succeeded, or was cancelled after an iteration
+        (a partial controller)."""
+        return self.result is not None
+
+
+def newest_datasets(tenant: Tenant) -> Select[Dataset]:
+    """The tenant's datasets, newest first (the API lists them oldest first)."""
+    return datasets.listing(tenant).order_by(None).order_by(Dataset.created_at.desc(), Dataset.id.desc())
+
+
+def choices(session: Session, tenant: Tenant, limit: int = 200) -> tuple[list[Dataset], list[Batch]]:
+    """The tenant's newest datasets and batches, for the fits page's filter menus."""
+    recent_datasets = list(session.scalars(newest_datasets(tenant).limit(limit)))
+    recent_batches = list(
+        session.scalars(batches.listing(tenant, sort=batches.BatchSort.NEWEST).limit(limit))
+    )
+    return recent_datasets, recent_batches
+
+
+def last_losses(session: Session, fit_ids: Sequence[str]) -> dict[str, Losses]:
+    """Each fit's last metrics row (fits without one are left out)."""
+    if not fit_ids:
+        return {}
+    last = (
+        select(FitMetric.fit_id, func.max(FitMetric.iteration).label("iteration"))
+        .where(FitMetric.fit_id.in_(fit_ids))
+        .group_by(FitMetric.fit_id)
+        .subquery()
+    )
+    rows = session.execute(
+        select(FitMetric.fit_id, FitMetric.iteration, FitMetric.train_loss, FitMetric.validation_loss).join(
+            last, (FitMetric.fit_id == last.c.fit_id) & (FitMetric.iteration == last.c.iteration)
+        )
+    )
+    return {row.fit_id: Losses(row.iteration, row.train_loss, row.validation_loss) for row in rows}
+
+
+def fit_rows(session: Session, page: Sequence[Fit]) -> list[FitRow]:
+    """The page's fits with their datasets' names, their results and their last losses (three
+    queries for the page, not three per fit)."""
+    ids = [f.id for f in page]
+    dataset_ids = {f.dataset_id for f in page}
+    names: dict[str, str] = {}
+    if dataset_ids:
+        query = select(Dataset.id, Dataset.name).where(Dataset.id.in_(dataset_ids))
+        names = {dataset_id: name for dataset_id, name in session.execute(query)}
+    results = (
+        {r.fit_id: r for r in session.scalars(select(FitResult).where(FitResult.fit_id.in_(ids)))}
+        if ids
+        else {}
+    )
+    losses = last_losses(session, ids)
+    return [FitRow(f, names.get(f.dataset_id), results.get(f.id), losses.get(f.id, Losses())) for f in page]
+
+
+def fit_counts(session: Session, column: Any, ids: Iterable[str]) -> dict[str, int]:
+    """How many fits have each of the given values of `column` (Fit.dataset_id, Fit.batch_id)."""
+    ids = list(ids)
+    if not ids:
+        return {}
+    query = select(column, func.count()).where(column.in_(ids)).group_by(column)
+    counted: dict[str, int] = {value: count for value, count in session.execute(query)}
+    return {i: counted.get(i, 0) for i in ids}
+
+
+def fit_detail(session: Session, tenant: Tenant, fit_id: str) -> FitDetail:
+    """The tenant's fit with its dataset, batch, result, attempts and last losses."""
+    fit = fits.owned_fit(session, tenant, fit_id)
+    dataset = datasets.owned_dataset(session, tenant, fit.dataset_id)
+    attempts = list(
+        session.scalars(select(FitAttempt).where(FitAttempt.fit_id == fit.id).order_by(FitAttempt.attempt))
+    )
+    return FitDetail(
+        fit=fit,
+        dataset=dataset,
+        batch=session.get(Batch, fit.batch_id) if fit.batch_id else None,
+        result=session.get(FitResult, fit.id),
+        attempts=attempts,
+        losses=last_losses(session, [fit.id]).get(fit.id, Losses()),
+        duration_seconds=fits.duration_seconds(fit),
+    )
