@@ -8,11 +8,11 @@ from contextlib import asynccontextmanager
 from fastapi import Depends, FastAPI
 from starlette.routing import Route
 
-from app.api import problems
+from app.api import openapi, problems
 from app.api.deps import checked_parameters
 from app.api.limits import BodySizeLimit, PlainBodies, RequestRate
 from app.api.request_log import RequestLog
-from app.api.routes import batches, dashboard, datasets, evaluations, fits
+from app.api.routes import analysis, batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.core.logging import configure as configure_logging
 from app.db import Database
@@ -32,22 +32,22 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         version="0.1.0",
         description="Learn robust linear controllers from demonstrations.",
         lifespan=lifespan,
+        generate_unique_id_function=openapi.operation_id,
+        docs_url=None,  # served by openapi.install, with their assets (no CDN)
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.evaluations = EvaluationPool(settings)
     app.state.database = database or Database.from_settings(settings)
     app.state.request_rate = RequestRate(settings.rate_limit)
     problems.install(app)
+    openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(PlainBodies)
     app.add_middleware(RequestLog)  # outermost: every response, a 413 included, is logged
-    apis = (datasets, fits, batches, evaluations)
+    apis = (datasets, fits, analysis, batches, evaluations)
     for api in apis:
-        app.include_router(
-            api.router,
-            responses=problems.PROBLEM_RESPONSES,
-            dependencies=[Depends(checked_parameters)],
-        )
+        app.include_router(api.router, dependencies=[Depends(checked_parameters)])
     app.include_router(dashboard.router)
     # What a 405's Allow header is read from: every endpoint, the included routers' among them.
     app.state.endpoints = [route for route in app.routes if isinstance(route, Route)] + [
@@ -72,5 +72,12 @@ def openapi_yaml() -> str:
     """The API's OpenAPI document as YAML (what openapi.yaml at the repository root holds)."""
     import yaml
 
+    class Dumper(yaml.SafeDumper):
+        """Text of several lines (descriptions) as a block, as written (where YAML allows it)."""
+
+    def text(dumper: yaml.SafeDumper, value: str) -> yaml.ScalarNode:
+        return dumper.represent_scalar("tag:yaml.org,2002:str", value, style="|" if "\n" in value else None)
+
+    Dumper.add_representer(str, text)
     app = create_app(Settings(database_url="sqlite://"))
-    return yaml.safe_dump(app.openapi(), sort_keys=False, allow_unicode=True)
+    return yaml.dump(app.openapi(), Dumper=Dumper, sort_keys=False, allow_unicode=True)

@@ -58,34 +58,36 @@ class TrajectoryIn(Strict):
 class GroundTruth(Strict):
     """The true uncertain system, for synthetic benchmarks (validation cost, model losses)."""
 
-    A_bar: Matrix
-    B_bar: Matrix
-    D: Matrix
-    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)]
-    Q: Matrix | None = None
-    R: Matrix | None = None
+    A_bar: Matrix = Field(description="the true nominal A, n x n")
+    B_bar: Matrix = Field(description="the true nominal B, n x m")
+    D: Matrix = Field(description="the true uncertainty set, (n + m) x (n + m), positive definite")
+    sigma: Annotated[float, Field(gt=0, allow_inf_nan=False, description="the true noise scale")]
+    Q: Matrix | None = Field(default=None, description="the state cost weight (default identity)")
+    R: Matrix | None = Field(default=None, description="the action cost weight (default identity)")
     K: Matrix | None = Field(default=None, description="the expert's gain, if known")
 
 
 class DatasetCreate(Strict):
-    name: Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL)]
-    trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)]
-    ground_truth: GroundTruth | None = None
+    name: Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL, description="a name to show")]
+    trajectories: Annotated[list[TrajectoryIn], Field(min_length=1, description="the demonstrations")]
+    ground_truth: GroundTruth | None = Field(
+        default=None, description="the system they came from, if known (synthetic benchmarks)"
+    )
 
 
 class DatasetOut(BaseModel):
-    id: str
-    name: str
+    id: str = Field(description="ds_...")
+    name: str = Field(description="as given")
     n: int = Field(description="states per step")
     m: int = Field(description="actions per step")
-    trajectory_count: int
+    trajectory_count: int = Field(description="how many trajectories")
     lengths: list[int] = Field(description="each trajectory's number of actions T")
     has_ground_truth: bool = Field(description="whether the true system was given (synthetic benchmarks)")
-    created_at: datetime
+    created_at: datetime = Field(description="when it was stored (UTC)")
 
 
 class Page(BaseModel, Generic[T]):
-    items: list[T]
+    items: list[T] = Field(description="this page's objects, in the listing's order")
     next_page_token: str | None = Field(
         default=None, description="pass as page_token for the next page; null on the last page"
     )
@@ -95,9 +97,15 @@ class FitCreate(FitSpec, Labels):
     """A fit spec plus where its data is (a stored dataset, or trajectories inline), its queue
     priority and its labels."""
 
-    dataset_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = None
-    trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)] | None = None
-    priority: Annotated[int, Field(ge=-100, le=100)] = 0
+    dataset_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = Field(
+        default=None, description="the stored dataset to fit (or give trajectories)"
+    )
+    trajectories: Annotated[list[TrajectoryIn], Field(min_length=1)] | None = Field(
+        default=None, description="demonstrations inline, stored as a dataset (or give dataset_id)"
+    )
+    priority: Annotated[int, Field(ge=-100, le=100)] = Field(
+        default=0, description="workers take higher priorities first, then the oldest"
+    )
 
 
 class Progress(BaseModel):
@@ -105,17 +113,20 @@ class Progress(BaseModel):
     total: int = Field(description="iterations asked for (spec.iterations)")
 
 
-class FitOut(BaseModel):
+class LabelsOut(BaseModel):
+    name: str | None = Field(description="its label")
+    tags: list[str] = Field(description="its tags, sorted")
+    notes: str = Field(description="free text")
+
+
+class FitOut(LabelsOut):
     """A fit: its spec, labels, state and progress (the result is at /controller)."""
 
-    id: str
-    name: str | None
-    tags: list[str]
-    notes: str
-    state: FitState
-    layer: Layer
-    dataset_id: str
-    batch_id: str | None
+    id: str = Field(description="fit_...")
+    state: FitState = Field(description="queued, running, succeeded, failed or cancelled")
+    layer: Layer = Field(description="the layer the spec asks for")
+    dataset_id: str = Field(description="the demonstrations it fits")
+    batch_id: str | None = Field(description="the batch it belongs to, if any")
     progress: Progress = Field(
         description="iterations run of total; on a failed or cancelled fit, how far it got"
     )
@@ -123,9 +134,9 @@ class FitOut(BaseModel):
     max_attempts: int = Field(description="claims lost to dead workers after which it fails")
     error: str | None = Field(description="why it failed; null otherwise")
     spec: FitSpec = Field(description="the spec as run: every field, defaults filled in")
-    created_at: datetime
+    created_at: datetime = Field(description="when it was queued (UTC)")
     started_at: datetime | None = Field(description="when its last attempt started")
-    finished_at: datetime | None
+    finished_at: datetime | None = Field(description="when it ended (UTC)")
     duration_seconds: float | None = Field(description="finished_at - started_at, once finished")
 
 
@@ -134,20 +145,22 @@ class IdentificationOut(BaseModel):
     probability `confidence` (under x' = A x + B u + sigma w, w ~ N(0, I)), [A, B] lies in
     {X : (X - [A_hat, B_hat]) D_hat (X - [A_hat, B_hat])^T <= I}."""
 
-    A_hat: list[list[float]]
-    B_hat: list[list[float]]
-    sigma_hat: float
-    D_hat: list[list[float]]
+    A_hat: list[list[float]] = Field(description="the least-squares A")
+    B_hat: list[list[float]] = Field(description="the least-squares B")
+    sigma_hat: float = Field(description="the residuals' noise scale")
+    D_hat: list[list[float]] = Field(description="the confidence set's matrix, (n + m) x (n + m)")
     D_condition: float | None = Field(description="condition number of D_hat")
-    confidence: float
+    confidence: float = Field(description="the probability of the set")
     samples: int = Field(description="steps x_t -> x_(t+1) used")
     rank: int = Field(description="rank of the regressor [x_t; u_t]; n + m when the data identify [A, B]")
-    identifiable: bool
+    identifiable: bool = Field(description="whether rank == n + m")
 
 
 class BaselineOut(BaseModel):
     K: list[list[float]] | None = Field(description="null when the method has no gain for these data")
-    action_error: float | None
+    action_error: float | None = Field(
+        description="the same measure as the controller's action_error, for this gain"
+    )
 
 
 class BaselinesOut(BaseModel):
@@ -161,8 +174,8 @@ class ControllerOut(BaseModel):
     """The learned gain (u = K x, in the demonstrations' units) and the model it was computed
     from: the iterate with the lowest held-out loss, not necessarily the last."""
 
-    fit_id: str
-    layer: Layer
+    fit_id: str = Field(description="the fit this is the controller of")
+    layer: Layer = Field(description="the layer that computed K")
     partial: bool = Field(
         description="true for a cancelled fit's controller: what it had learned when it stopped (the"
         " best iterate on the held-out demonstrations so far)"
@@ -228,8 +241,8 @@ class MetricOut(BaseModel):
 
 
 class MetricsOut(BaseModel):
-    fit_id: str
-    items: list[MetricOut]
+    fit_id: str = Field(description="the fit")
+    items: list[MetricOut] = Field(description="one per iteration, in order")
 
 
 def _sweep_model() -> type[BaseModel]:
@@ -267,25 +280,22 @@ class BatchCreated(BaseModel):
 class StateCounts(BaseModel):
     """How many of the batch's fits are in each state."""
 
-    queued: int
-    running: int
-    succeeded: int
-    failed: int
-    cancelled: int
+    queued: int = Field(description="fits waiting for a worker")
+    running: int = Field(description="fits a worker is running")
+    succeeded: int = Field(description="fits with a controller")
+    failed: int = Field(description="fits that ended with an error")
+    cancelled: int = Field(description="fits cancelled (a running one keeps a partial controller)")
 
 
-class BatchOut(BaseModel):
-    id: str
-    name: str | None
-    tags: list[str]
-    notes: str
-    created_at: datetime
-    counts: StateCounts
+class BatchOut(LabelsOut):
+    id: str = Field(description="bat_...")
+    created_at: datetime = Field(description="when it was submitted (UTC)")
+    counts: StateCounts = Field(description="its fits by state")
     fit_count: int = Field(description="fits in the batch (deleted ones no longer count)")
 
 
 class BatchDetail(BatchOut):
-    fits: list[FitOut]
+    fits: list[FitOut] = Field(description="its fits, in submission order")
 
 
 Metric = Literal[
@@ -299,28 +309,28 @@ Metric = Literal[
 
 
 class SummaryRow(BaseModel):
-    fit_id: str
-    name: str | None
-    state: FitState
+    fit_id: str = Field(description="the fit")
+    name: str | None = Field(description="its label")
+    state: FitState = Field(description="its state")
     values: dict[str, Any] = Field(description="this fit's value of each swept field")
     K: list[list[float]] | None = Field(description="the gain (null until the fit has a controller)")
     train_loss: float | None = Field(description="the training loss at the last iteration recorded")
     validation_loss: float | None = Field(description="the validation loss at the last iteration recorded")
-    worst_case_cost: float | None
-    validation_cost: float | None
-    spectral_radius: float | None
-    duration_seconds: float | None
+    worst_case_cost: float | None = Field(description="the controller's (see ControllerOut)")
+    validation_cost: float | None = Field(description="the controller's (see ControllerOut)")
+    spectral_radius: float | None = Field(description="the controller's (see ControllerOut)")
+    duration_seconds: float | None = Field(description="how long it ran, once finished")
     iterations: int = Field(description="iterations run")
 
 
 class BatchSummary(BaseModel):
     """One row per fit of the batch, the fields its fits differ in, and its best fit."""
 
-    batch_id: str
+    batch_id: str = Field(description="the batch")
     swept: list[str] = Field(description="the spec fields whose values differ between the batch's fits")
-    best_by: Metric
+    best_by: Metric = Field(description="the metric best_fit_id is lowest in")
     best_fit_id: str | None = Field(description="the fit with the lowest best_by (null: none has it yet)")
-    rows: list[SummaryRow]
+    rows: list[SummaryRow] = Field(description="one per fit, in submission order")
 
 
 class EvaluationCreate(Strict):
@@ -328,15 +338,25 @@ class EvaluationCreate(Strict):
     D. With fit_id, what is not given is that fit's: its K, and its model A_bar, B_bar, D (when
     neither A nor B is given), Q, R and sigma."""
 
-    fit_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = None
-    K: Matrix | None = None
-    A: Matrix | None = None
-    B: Matrix | None = None
-    A_bar: Matrix | None = None
-    B_bar: Matrix | None = None
-    D: Matrix | None = None
-    Q: Matrix | None = None
-    R: Matrix | None = None
+    fit_id: Annotated[str, Field(max_length=100, pattern=NO_NUL)] | None = Field(
+        default=None, description="evaluate this fit's gain: what is not given is the fit's"
+    )
+    K: Matrix | None = Field(default=None, description="the gain, m x n (u = K x); default: the fit's")
+    A: Matrix | None = Field(default=None, description="one model's A (with B)")
+    B: Matrix | None = Field(default=None, description="one model's B (with A)")
+    A_bar: Matrix | None = Field(
+        default=None, description="a nominal model's A (with B_bar, and D for the certificate)"
+    )
+    B_bar: Matrix | None = Field(default=None, description="a nominal model's B")
+    D: Matrix | None = Field(
+        default=None, description="the uncertainty set of A_bar, B_bar: gives the certified worst-case bound"
+    )
+    Q: Matrix | None = Field(
+        default=None, description="the state cost weight (default: the fit's, or identity)"
+    )
+    R: Matrix | None = Field(
+        default=None, description="the action cost weight (default: the fit's, or identity)"
+    )
     sigma: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
         default=None, description="the noise's scale; default: the fit's, or 1"
     )
@@ -361,9 +381,9 @@ class EvaluationResult(BaseModel):
 class EvaluationOut(EvaluationResult):
     """A stored evaluation: its answer, what it was of, and when."""
 
-    id: str
-    fit_id: str | None
-    created_at: datetime
+    id: str = Field(description="ev_...")
+    fit_id: str | None = Field(description="the fit whose gain (and model) it evaluated, if any")
+    created_at: datetime = Field(description="when it was made (UTC)")
     request: dict[str, Any] = Field(
         description="the model and gain evaluated, as given or taken from the fit"
     )

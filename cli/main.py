@@ -6,17 +6,15 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from types import ModuleType
-from typing import TYPE_CHECKING
+
+from sqlalchemy import make_url
 
 from app.core.config import Settings
 from app.core.logging import configure as configure_logging
 from app.core.security import bootstrap, create_key, list_keys, revoke_key
 from app.db import Database
 from app.migrate import upgrade
-
-if TYPE_CHECKING:
-    import httpx
+from cli.client import add_commands as add_client_commands
 
 DEFAULT_KEY_FILE = Path("rlqr-default.key")
 GRACEFUL_SHUTDOWN_SECONDS = 30  # requests in flight at SIGTERM get this long to finish
@@ -140,39 +138,21 @@ def keys_create(args: argparse.Namespace) -> None:
         print(create_key(session, args.tenant))
 
 
-def _client(args: argparse.Namespace) -> "tuple[ModuleType, httpx.Client]":
-    from cli import client
-
-    return client, client.connect(args.url, args.key, args.key_file)
-
-
-def demo(args: argparse.Namespace) -> None:
-    client, connection = _client(args)
-    client.demo(connection, args.seed, args.iterations)
-
-
-def fit_submit(args: argparse.Namespace) -> None:
-    client, connection = _client(args)
-    fit = client.submit(connection, args.spec)
-    print(fit["id"])
-    if args.watch:
-        client.watch_to_end(connection, fit["id"])
-
-
-def fit_watch(args: argparse.Namespace) -> None:
-    client, connection = _client(args)
-    print(client.watch_to_end(connection, args.fit_id)["state"])
-
-
-def fit_gain(args: argparse.Namespace) -> None:
-    import json
-
-    client, connection = _client(args)
-    print(json.dumps(client.gain(connection, args.fit_id), indent=1))
+def _existing_database(settings: Settings) -> Settings:
+    """The settings, once their database is known to exist: an SQLite file that does not is
+    refused (opening it would create an empty database there)."""
+    url = make_url(settings.database_url)
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+        if not Path(url.database).exists():
+            sys.exit(
+                f"rlqr: no database at {Path(url.database).resolve()}"
+                " (give --database-url or RLQR_DATABASE_URL, or run where rlqr serve runs)"
+            )
+    return settings
 
 
 def keys_list(args: argparse.Namespace) -> None:
-    settings = _settings(args)
+    settings = _existing_database(_settings(args))
     with _migrated_database(settings).session() as session:
         for tenant, prefix, created, revoked in list_keys(session):
             print(
@@ -181,7 +161,7 @@ def keys_list(args: argparse.Namespace) -> None:
 
 
 def keys_revoke(args: argparse.Namespace) -> None:
-    settings = _settings(args)
+    settings = _existing_database(_settings(args))
     with _migrated_database(settings).session() as session:
         try:
             revoke_key(session, args.prefix)
@@ -244,32 +224,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     k.add_argument("prefix")
     k.set_defaults(run=keys_revoke)
 
-    def client_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--url", default="http://127.0.0.1:8000")
-        p.add_argument("--key", help="API key (default: read from --key-file)")
-        p.add_argument("--key-file", type=Path, default=DEFAULT_KEY_FILE)
-
-    p = commands.add_parser("demo", help="fit a synthetic robust expert through the running API")
-    client_options(p)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--iterations", type=int, default=40)
-    p.set_defaults(run=demo)
-
-    p = commands.add_parser("fit", help="client: submit a spec file, watch a fit, fetch a gain")
-    fit_commands = p.add_subparsers(dest="fit_command", required=True)
-    f = fit_commands.add_parser("submit")
-    client_options(f)
-    f.add_argument("spec", type=Path, help="a JSON file with the fit spec (with dataset_id)")
-    f.add_argument("--watch", action="store_true")
-    f.set_defaults(run=fit_submit)
-    f = fit_commands.add_parser("watch")
-    client_options(f)
-    f.add_argument("fit_id")
-    f.set_defaults(run=fit_watch)
-    f = fit_commands.add_parser("gain")
-    client_options(f)
-    f.add_argument("fit_id")
-    f.set_defaults(run=fit_gain)
+    add_client_commands(commands)  # demo, fit, batch, dataset: cli/client.py
 
     p = commands.add_parser("openapi", help="print the OpenAPI document (YAML)")
     p.set_defaults(run=openapi)

@@ -6,9 +6,8 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -30,34 +29,37 @@ log = logging.getLogger("rlqr.api")
 
 
 class FieldError(BaseModel):
-    field: str
-    message: str
+    field: str = Field(description="the field at fault, as the request names it: trajectories[0].states")
+    message: str = Field(description="what is wrong with it")
 
 
 class ProblemDetail(BaseModel):
-    """The body of every error response."""
+    """The body of every error response (RFC 9457)."""
 
-    type: str
-    title: str
-    status: int
-    detail: str
-    instance: str
-    errors: list[FieldError] | None = None
+    type: str = Field(description="about:blank: the status says what kind of error it is")
+    title: str = Field(description="the status's short name, or the kind of refusal")
+    status: int = Field(description="the HTTP status")
+    detail: str = Field(description="what happened")
+    instance: str = Field(description="the request's path")
+    errors: list[FieldError] | None = Field(
+        default=None, description="the fields at fault; left out when the error is about no field"
+    )
 
 
+# Each error status and what it means; the OpenAPI document lists, per operation, those it can
+# answer (app/api/openapi.py).
 PROBLEM_STATUSES = {
     400: "The body could not be parsed",
     401: "No key, or a key that is not valid",
     404: "No such object for this tenant",
+    405: "The path has no such method; Allow lists those it has",
     409: "The object is not in a state that allows this",
     413: "The body is larger than the limit",
     415: "The body is not application/json",
-    422: "The request is not valid; `errors` names the fields",
-    429: "Too many requests or queued fits for this tenant; see Retry-After",
+    422: "The request is not valid (a body field, a path or query value, an unknown or repeated query"
+    " parameter); `errors` names the fields",
+    429: "Too many requests for this tenant; see Retry-After",
     503: "The database is busy or unavailable; see Retry-After",
-}
-PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    status: {"model": ProblemDetail, "description": text} for status, text in PROBLEM_STATUSES.items()
 }
 
 
@@ -114,28 +116,7 @@ def _field(error: Mapping[str, Any]) -> str:
     return field or "body"
 
 
-def document(app: FastAPI) -> None:
-    """The OpenAPI document states the error bodies' media type: application/problem+json."""
-
-    def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            schema = get_openapi(
-                title=app.title, version=app.version, description=app.description, routes=app.routes
-            )
-            for operation in (op for path in schema["paths"].values() for op in path.values()):
-                for status, response in operation["responses"].items():
-                    content = response.get("content", {})
-                    if int(status) >= 400 and "application/json" in content:
-                        response["content"] = {PROBLEM_JSON: content["application/json"]}
-            app.openapi_schema = schema
-        return app.openapi_schema
-
-    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to customise the document
-
-
 def install(app: FastAPI) -> None:
-    document(app)
-
     @app.exception_handler(Problem)
     async def _problem(request: Request, error: Problem) -> JSONResponse:
         return problem_response(

@@ -20,6 +20,11 @@ class ControllerFormat(StrEnum):
     MAT = "mat"
 
 
+class SummaryFormat(StrEnum):
+    JSON = "json"
+    CSV = "csv"
+
+
 MEDIA_TYPES = {
     ControllerFormat.JSON: "application/json",
     ControllerFormat.NPZ: "application/x-npz",

@@ -11,15 +11,58 @@ from collections.abc import Mapping
 from typing import Annotated, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    WithJsonSchema,
+    field_validator,
+    model_validator,
+)
+from typing_extensions import TypeAliasType
 
 from robustlqr import _checks
 from robustlqr.errors import RobustLQRError
 from robustlqr.params import Layer, ParameterName
 
 Loss = Literal["trajectory", "action"]
+OptimizerName = Literal["rmsprop", "adam", "sgd"]
+DStructure = Literal["diagonal", "full"]
 Matrix = list[list[float]]
 Value = Matrix | float
+
+
+def _matrix_schema(description: str) -> dict[str, object]:
+    return {
+        "type": "array",
+        "items": {"type": "array", "items": {"type": "number"}},
+        "description": description,
+    }
+
+
+# `known` and `init` as documented: what each parameter's value must be (`check_dimensions`
+# checks the shapes against the data's n and m). Validated as the plain mapping it is.
+PARAMETER_VALUES_SCHEMA: dict[str, object] = {
+    "type": "object",
+    "description": "A value for some of the parameters, by name (n states, m inputs).",
+    "properties": {
+        "A_bar": _matrix_schema("the nominal A, n x n"),
+        "B_bar": _matrix_schema("the nominal B, n x m"),
+        "D": _matrix_schema(
+            "the uncertainty set {[A, B] : ([A, B] - [A_bar, B_bar]) D ([A, B] - [A_bar, B_bar])^T <= I},"
+            " (n+m) x (n+m), symmetric positive definite"
+        ),
+        "sigma": {"type": "number", "exclusiveMinimum": 0, "description": "the noise scale, a number > 0"},
+        "Q": _matrix_schema("the state cost, n x n, symmetric positive definite"),
+        "R": _matrix_schema("the input cost, m x m, symmetric positive definite"),
+    },
+    "additionalProperties": False,
+}
+ParameterValues = TypeAliasType(
+    "ParameterValues",
+    Annotated[dict[ParameterName, Value], WithJsonSchema(PARAMETER_VALUES_SCHEMA)],
+)
 
 MAX_ITERATIONS = 10_000
 # What `learn` is when not given: the model, and for the robust layer its uncertainty set, less
@@ -56,11 +99,16 @@ class OptimizerSpec(BaseModel):
     """Adam by default: RMSprop (the paper's) has no bias correction, so its first steps are
     about ten times lr, which threw robust fits that start from an identified model far off."""
 
-    model_config = ConfigDict(extra="forbid")
+    # Served back (in a fit's spec) with every field, defaults included: required in responses.
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
 
-    name: Literal["rmsprop", "adam", "sgd"] = "adam"
-    lr: Annotated[float, Field(gt=0, le=10)] = 0.01
-    momentum: Annotated[float, Field(ge=0, lt=1)] = 0.5
+    name: OptimizerName = Field(default="adam", description="the optimiser: adam, rmsprop or sgd")
+    lr: Annotated[float, Field(gt=0, le=10)] = Field(
+        default=0.01, description="the learning rate (a step that fails is retaken with half of it)"
+    )
+    momentum: Annotated[float, Field(ge=0, lt=1)] = Field(
+        default=0.5, description="sgd's and rmsprop's momentum; adam ignores it"
+    )
 
 
 class FitSpec(BaseModel):
@@ -71,7 +119,7 @@ class FitSpec(BaseModel):
     the optimiser is Adam (lr 0.01) and the loss the action loss, which measured better than the
     paper's RMSprop and trajectory loss on textbook systems (`rlqr experiment systems`)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
 
     layer: Layer = Field(
         default="robust",
@@ -82,17 +130,19 @@ class FitSpec(BaseModel):
         description="the learned parameters; default: A_bar, B_bar (and D for the robust layer), less the"
         " known ones",
     )
-    known: dict[ParameterName, Value] = Field(
+    known: ParameterValues = Field(
         default_factory=dict,
         description="fixed values; a parameter neither known nor learned is identified from the data"
         " (A_bar, B_bar, sigma, D) or the identity (Q, R)",
     )
-    init: dict[ParameterName, Value] = Field(
+    init: ParameterValues = Field(
         default_factory=dict,
         description="initial values of learned parameters; default: the identified model and confidence set",
     )
-    D_structure: Literal["diagonal", "full"] = Field(
-        default="full", description="a learned D: full (Cholesky) or diagonal"
+    D_structure: DStructure = Field(
+        default="full",
+        description="how a learned D is parameterised: full (L L^T, L lower triangular with a positive"
+        " diagonal) or diagonal (a diagonal D; an init.D must then be diagonal)",
     )
     loss: Loss = Field(
         default="action",
@@ -102,13 +152,38 @@ class FitSpec(BaseModel):
     confidence: Annotated[float, Field(gt=0, lt=1)] = Field(
         default=0.95, description="the probability of the identified confidence set D_hat"
     )
-    optimizer: OptimizerSpec = Field(default_factory=OptimizerSpec)
-    batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
-    iterations: Annotated[int, Field(ge=0, le=MAX_ITERATIONS)] = 200
-    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
-    validation_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.2
-    horizon: Annotated[int, Field(ge=1, le=10_000)] | None = None
-    max_step_retries: Annotated[int, Field(ge=0, le=20)] = 5
+    optimizer: OptimizerSpec = Field(
+        default_factory=OptimizerSpec, description="the optimiser and its settings"
+    )
+    batch_size: Annotated[int, Field(ge=1, le=4096)] = Field(
+        default=16, description="demonstrations drawn (without replacement) per iteration"
+    )
+    iterations: Annotated[int, Field(ge=0, le=MAX_ITERATIONS)] = Field(
+        default=200,
+        description="optimiser steps; 0 evaluates the starting parameters. The result is the iterate"
+        " with the lowest validation loss (training loss without validation data)",
+    )
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = Field(
+        default=0,
+        description="seeds the validation split and the minibatches: the same spec, data and seed give"
+        " the same result",
+    )
+    validation_fraction: Annotated[float, Field(ge=0, lt=1)] = Field(
+        default=0.2,
+        description="the share of the demonstrations held out for validation (rounded; at least one is"
+        " kept for training)",
+    )
+    horizon: Annotated[int, Field(ge=1, le=10_000)] | None = Field(
+        default=None,
+        description="the finite_horizon layer's plan length in steps; null: the longest demonstration's"
+        " length. Other layers ignore it",
+    )
+    max_step_retries: Annotated[int, Field(ge=0, le=20)] = Field(
+        default=5,
+        description="how often a step that makes the layer fail (an infeasible program, a non-finite"
+        " loss) is retaken from the previous parameters with half the learning rate before it is"
+        " skipped",
+    )
 
     @field_validator("learn")
     @classmethod
@@ -159,11 +234,13 @@ class FitSpec(BaseModel):
         """Check the given values against the data's n and m; returns them (known and init) as
         checked float64 tensors."""
         expected = {"A_bar": (n, n), "B_bar": (n, m), "Q": (n, n), "R": (m, m), "D": (n + m, n + m)}
-        if self.learn and not set(self.learn) & GAIN_DEPENDS_ON[self.layer]:
+        unused = [name for name in self.learn or () if name not in GAIN_DEPENDS_ON[self.layer]]
+        if unused:
             raise SpecError(
                 "learn",
-                f"the {self.layer} layer's gain depends on none of {', '.join(self.learn)}, so imitation"
-                f" cannot learn them; learn some of {', '.join(sorted(GAIN_DEPENDS_ON[self.layer]))}",
+                f"the {self.layer} layer's gain does not depend on {', '.join(unused)}, so imitation"
+                f" cannot learn it (nor would a result say anything about it); learn some of"
+                f" {', '.join(sorted(GAIN_DEPENDS_ON[self.layer]))}",
             )
         values: dict[str, torch.Tensor] = {}
         for group, given in (("known", self.known), ("init", self.init)):

@@ -7,11 +7,14 @@ import pytest
     ("method", "path", "allowed"),
     [
         ("DELETE", "/v1/fits", "GET, POST"),
-        ("PUT", "/v1/fits/fit_0123456789abcdef0123456789abcdef", "DELETE, GET"),
+        ("PUT", "/v1/fits/fit_0123456789abcdef0123456789abcdef", "DELETE, GET, PATCH"),
         ("GET", "/v1/fits/fit_0123456789abcdef0123456789abcdef/cancel", "POST"),
         ("PATCH", "/v1/datasets", "GET, POST"),
-        ("GET", "/v1/batches", "POST"),
-        ("DELETE", "/v1/evaluations", "POST"),
+        ("DELETE", "/v1/batches", "GET, POST"),
+        ("PUT", "/v1/batches/bat_0123456789abcdef0123456789abcdef", "GET, PATCH"),
+        ("POST", "/v1/batches/bat_0123456789abcdef0123456789abcdef/summary", "GET"),
+        ("DELETE", "/v1/evaluations", "GET, POST"),
+        ("POST", "/v1/fits/fit_0123456789abcdef0123456789abcdef/analysis", "GET"),
         ("POST", "/openapi.json", "GET, HEAD"),
         ("OPTIONS", "/v1/datasets/upload", "POST"),  # not the methods of /v1/datasets/{dataset_id}
         ("PUT", "/v1/datasets/ds_0123456789abcdef0123456789abcdef", "DELETE, GET"),

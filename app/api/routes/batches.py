@@ -1,6 +1,6 @@
 """Batches: many fits submitted together (seeds, layers, settings), followed and compared together."""
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, status
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
@@ -22,6 +22,7 @@ from app.schemas import (
 )
 from app.services import batches, exports, fits
 from app.services.batches import BatchSort
+from app.services.exports import SummaryFormat
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
 
@@ -87,7 +88,7 @@ async def get_batch_summary(
     batch_id: str,
     caller: CallerDep,
     best_by: Metric = "validation_loss",
-    format: Literal["json", "csv"] = "json",
+    format: SummaryFormat = SummaryFormat.JSON,
 ) -> Response:
     """One row per fit: the values it was swept over, K, the final losses and costs, the
     duration; and the best fit by `best_by` (lowest). `format=csv`: the same as CSV, K as JSON
@@ -97,7 +98,7 @@ async def get_batch_summary(
         return batches.summary(session, batches.owned_batch(session, tenant, batch_id), best_by)
 
     found = await caller.run(summarise)
-    if format == "csv":
+    if format is SummaryFormat.CSV:
         return PlainTextResponse(
             exports.summary_csv(found),
             media_type="text/csv",
