@@ -112,8 +112,20 @@ def test_codings_the_service_does_not_decode_are_refused_and_store_nothing(servi
 
 
 QUERY_TEXT = st.text(st.characters(codec="utf-8"), max_size=30)
-LIST_PATHS = ["/v1/datasets", "/v1/fits", "/v1/batches/bt_0/fits"]
-QUERY_NAMES = ["page_size", "page_token", "state", "layer", "dataset_id", "batch_id", "n"]
+LIST_PATHS = ["/v1/datasets", "/v1/fits", "/v1/batches", "/v1/evaluations", "/v1/batches/bt_0/fits"]
+QUERY_NAMES = [
+    "page_size",
+    "page_token",
+    "state",
+    "layer",
+    "dataset_id",
+    "batch_id",
+    "tag",
+    "filter",
+    "sort",
+    "fit_id",
+    "n",
+]
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
@@ -139,3 +151,52 @@ def test_any_query_string_and_header_value_gets_an_answer_not_an_error(service, 
     assert status < 500, body
     if status >= 400:
         assert b"application/problem+json" in head, (status, body)
+
+
+FIELDS = [
+    "train_loss",
+    "validation_loss",
+    "worst_case_cost",
+    "spectral_radius",
+    "created_at",
+    "name",
+    "state",
+    "spec.seed",
+    "spec.horizon",
+    "spec.optimizer.lr",
+    "spec.loss",
+    "spec.known",
+    "spec.optimizer.lr.x",
+    "spec.",
+    "-spec.seed",
+]
+OPERATORS = ["=", "!=", "<", "<=", ">", ">=", "==", "<>", "", " = "]
+VALUES = (
+    QUERY_TEXT | st.floats().map(repr) | st.integers().map(str) | st.sampled_from(["dare", "null", "1e308"])
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    filters=st.lists(
+        st.tuples(st.sampled_from(FIELDS) | QUERY_TEXT, st.sampled_from(OPERATORS), VALUES), max_size=3
+    ),
+    sort=st.sampled_from(FIELDS) | QUERY_TEXT,
+    tags=st.lists(QUERY_TEXT, max_size=3),
+)
+def test_any_filter_sort_and_tags_of_the_fit_listing_get_an_answer_not_an_error(service, filters, sort, tags):
+    """The fit listing's query language (FIELD OP VALUE, a sort field, tags), with fields right
+    and wrong, any operator and any value, on each database: a 200 or a 422 problem+json naming
+    the parameter."""
+    if not service.get("/v1/fits").json()["items"]:  # fits to filter: queued, then run by the worker
+        dataset = service.post("/v1/datasets", content=BODY, headers={"Content-Type": "application/json"})
+        for seed in (0, 1):
+            spec = {"dataset_id": dataset.json()["id"], "layer": "dare", "iterations": 2, "seed": seed}
+            assert service.post("/v1/fits", json=spec | {"tags": ["a"]}).status_code == 202
+    query = [("filter", f"{field}{op}{value}") for field, op, value in filters] + [("sort", sort)]
+    query += [("tag", tag) for tag in tags]
+    response = service.get("/v1/fits", params=query)
+    assert response.status_code in (200, 422), response.text
+    if response.status_code == 422:
+        assert response.headers["content-type"].startswith("application/problem+json")
+        assert {e["field"] for e in response.json()["errors"]} <= {"filter", "sort", "tag"}
