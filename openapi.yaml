@@ -1660,14 +1660,17 @@ components:
             minItems: 1
           - type: 'null'
           title: Fits
+          description: the fits, each a full fit spec (or give spec, and a sweep)
         spec:
           anyOf:
           - $ref: '#/components/schemas/FitCreate'
           - type: 'null'
+          description: the spec every fit of the sweep starts from
         sweep:
           anyOf:
           - $ref: '#/components/schemas/Sweep'
           - type: 'null'
+          description: 'the spec fields to vary and their values: one fit per combination'
       additionalProperties: false
       type: object
       title: BatchCreate
@@ -1678,6 +1681,7 @@ components:
         id:
           type: string
           title: Id
+          description: bat_...
         fit_ids:
           items:
             type: string
@@ -1837,6 +1841,7 @@ components:
           minLength: 1
           pattern: ^[^\x00]*$
           title: Name
+          description: a name to show
         file:
           type: string
           format: binary
@@ -1975,10 +1980,12 @@ components:
           anyOf:
           - $ref: '#/components/schemas/BaselinesOut'
           - type: 'null'
+          description: two gains to judge the learned one against
         identification:
           anyOf:
           - $ref: '#/components/schemas/IdentificationOut'
           - type: 'null'
+          description: the model and confidence set identified from the training demonstrations
         uncertainty_radius:
           anyOf:
           - type: number
@@ -2530,10 +2537,12 @@ components:
           anyOf:
           - $ref: '#/components/schemas/FitState'
           - const: deleted
+          description: the fit's final state, or deleted
         error:
           type:
           - string
           - 'null'
+          description: why it failed; null otherwise
       required:
       - state
     FitOut:
@@ -2649,10 +2658,13 @@ components:
       properties:
         state:
           $ref: '#/components/schemas/FitState'
+          description: the fit's state now
         iteration:
           type: integer
+          description: iterations run
         total:
           type: integer
+          description: iterations asked for
         losses:
           type: array
           items:
@@ -2683,6 +2695,7 @@ components:
       properties:
         error:
           type: string
+          description: the API key was revoked
       required:
       - error
     FitSpec:
@@ -2978,6 +2991,7 @@ components:
             pattern: ^[^\x00]*$
           - type: 'null'
           title: Name
+          description: the new name; null clears it
         tags:
           anyOf:
           - items:
@@ -2990,6 +3004,7 @@ components:
             description: labels to find it by; kept sorted, once each
           - type: 'null'
           title: Tags
+          description: the new tags (all of them)
         notes:
           anyOf:
           - type: string
@@ -2997,6 +3012,7 @@ components:
             pattern: ^[^\x00]*$
           - type: 'null'
           title: Notes
+          description: the new notes
       additionalProperties: false
       type: object
       title: LabelsUpdate
@@ -3626,6 +3642,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Layer
+          description: values of layer to try
         learn:
           anyOf:
           - items:
@@ -3638,6 +3655,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Learn
+          description: values of learn to try
         known:
           anyOf:
           - items:
@@ -3646,6 +3664,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Known
+          description: values of known to try
         init:
           anyOf:
           - items:
@@ -3654,6 +3673,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Init
+          description: values of init to try
         D_structure:
           anyOf:
           - items:
@@ -3662,6 +3682,7 @@ components:
             minItems: 1
           - type: 'null'
           title: D Structure
+          description: values of D_structure to try
         loss:
           anyOf:
           - items:
@@ -3670,6 +3691,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Loss
+          description: values of loss to try
         confidence:
           anyOf:
           - items:
@@ -3678,6 +3700,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Confidence
+          description: values of confidence to try
         optimizer:
           anyOf:
           - items:
@@ -3686,6 +3709,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Optimizer
+          description: values of optimizer to try
         batch_size:
           anyOf:
           - items:
@@ -3694,6 +3718,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Batch Size
+          description: values of batch_size to try
         iterations:
           anyOf:
           - items:
@@ -3702,6 +3727,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Iterations
+          description: values of iterations to try
         seed:
           anyOf:
           - items:
@@ -3710,6 +3736,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Seed
+          description: values of seed to try
         validation_fraction:
           anyOf:
           - items:
@@ -3718,6 +3745,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Validation Fraction
+          description: values of validation_fraction to try
         horizon:
           anyOf:
           - items:
@@ -3730,6 +3758,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Horizon
+          description: values of horizon to try
         max_step_retries:
           anyOf:
           - items:
@@ -3738,6 +3767,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Max Step Retries
+          description: values of max_step_retries to try
         dataset_id:
           anyOf:
           - items:
@@ -3750,6 +3780,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Dataset Id
+          description: values of dataset_id to try
         priority:
           anyOf:
           - items:
@@ -3758,6 +3789,7 @@ components:
             minItems: 1
           - type: 'null'
           title: Priority
+          description: values of priority to try
       additionalProperties: false
       type: object
       title: Sweep

@@ -43,9 +43,9 @@ class Labels(BaseModel):
 class LabelsUpdate(Strict):
     """New labels: the fields given replace the old ones (name null clears it), the rest stay."""
 
-    name: Name | None = None
-    tags: Tags | None = None
-    notes: Notes | None = None
+    name: Name | None = Field(default=None, description="the new name; null clears it")
+    tags: Tags | None = Field(default=None, description="the new tags (all of them)")
+    notes: Notes | None = Field(default=None, description="the new notes")
 
     _tags = field_validator("tags")(_unique_sorted)
 
@@ -211,8 +211,10 @@ class ControllerOut(BaseModel):
         description="sqrt(sum |u - K x|^2 / sum |u|^2) over the held-out demonstrations (see action_error_on)"
     )
     action_error_on: str | None = Field(description="validation, or training when none were held out")
-    baselines: BaselinesOut | None
-    identification: IdentificationOut | None
+    baselines: BaselinesOut | None = Field(description="two gains to judge the learned one against")
+    identification: IdentificationOut | None = Field(
+        description="the model and confidence set identified from the training demonstrations"
+    )
     uncertainty_radius: float | None = Field(
         description="largest spectral norm of [A, B] - [A_bar, B_bar] over the set D (null without D)"
     )
@@ -249,7 +251,10 @@ def _sweep_model() -> type[BaseModel]:
     """The fields of a fit a sweep can vary, each a list of the values to try."""
     fixed = {"trajectories", "name", "tags", "notes"}
     fields: dict[str, Any] = {
-        name: (list[field.annotation] | None, Field(default=None, min_length=1))  # type: ignore[name-defined]
+        name: (
+            list[field.annotation] | None,  # type: ignore[name-defined]
+            Field(default=None, min_length=1, description=f"values of {name} to try"),
+        )
         for name, field in FitCreate.model_fields.items()
         if name not in fixed
     }
@@ -267,13 +272,17 @@ Sweep = _sweep_model()
 class BatchCreate(Labels, Strict):
     """Either explicit fits, or one spec and a sweep whose cartesian product gives the fits."""
 
-    fits: Annotated[list[FitCreate], Field(min_length=1)] | None = None
-    spec: FitCreate | None = None
-    sweep: Sweep | None = None  # type: ignore[valid-type]
+    fits: Annotated[list[FitCreate], Field(min_length=1)] | None = Field(
+        default=None, description="the fits, each a full fit spec (or give spec, and a sweep)"
+    )
+    spec: FitCreate | None = Field(default=None, description="the spec every fit of the sweep starts from")
+    sweep: Sweep | None = Field(  # type: ignore[valid-type]
+        default=None, description="the spec fields to vary and their values: one fit per combination"
+    )
 
 
 class BatchCreated(BaseModel):
-    id: str
+    id: str = Field(description="bat_...")
     fit_ids: list[str] = Field(description="the batch's fits, in the order of fits or of the sweep's product")
 
 

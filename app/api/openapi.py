@@ -205,9 +205,9 @@ EVENT_SCHEMAS: dict[str, Schema] = {
         "type": "object",
         "description": "`event: progress`: the fit's state and how far it is, and its new losses",
         "properties": {
-            "state": {"$ref": "#/components/schemas/FitState"},
-            "iteration": {"type": "integer"},
-            "total": {"type": "integer"},
+            "state": {"$ref": "#/components/schemas/FitState", "description": "the fit's state now"},
+            "iteration": {"type": "integer", "description": "iterations run"},
+            "total": {"type": "integer", "description": "iterations asked for"},
             "losses": _LOSSES,
         },
         "required": ["state", "iteration", "total", "losses"],
@@ -217,15 +217,18 @@ EVENT_SCHEMAS: dict[str, Schema] = {
         "description": "`event: end`, the last: the fit's final state (`deleted` if it was deleted"
         " meanwhile, then without `error`) and its error (null unless it failed)",
         "properties": {
-            "state": {"anyOf": [{"$ref": "#/components/schemas/FitState"}, {"const": "deleted"}]},
-            "error": {"type": ["string", "null"]},
+            "state": {
+                "anyOf": [{"$ref": "#/components/schemas/FitState"}, {"const": "deleted"}],
+                "description": "the fit's final state, or deleted",
+            },
+            "error": {"type": ["string", "null"], "description": "why it failed; null otherwise"},
         },
         "required": ["state"],
     },
     "FitRevokedEvent": {
         "type": "object",
         "description": "`event: revoked`, the last: the key that opened the stream was revoked",
-        "properties": {"error": {"type": "string"}},
+        "properties": {"error": {"type": "string", "description": "the API key was revoked"}},
         "required": ["error"],
     },
 }

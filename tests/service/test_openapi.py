@@ -256,10 +256,15 @@ def test_specs_sweeps_and_counts_are_typed(document):
     }
 
 
-def test_every_spec_field_is_described(document):
-    for name in ("FitSpec", "OptimizerSpec", "OptimizerSpecOut", "ParameterValues", "ProblemDetail"):
-        for field, prop in schema(document, name)["properties"].items():
-            assert prop.get("description"), f"{name}.{field}"
+def test_every_field_of_every_schema_is_described(document):
+    """Spec fields, result fields, events, problems: every property says what it is."""
+    undescribed = [
+        f"{name}.{field}"
+        for name, component in document["components"]["schemas"].items()
+        for field, prop in (component.get("properties") or {}).items()
+        if not prop.get("description")
+    ]
+    assert undescribed == []
 
 
 ASSET = re.compile(r'(?:src|href)="([^"]+)"')

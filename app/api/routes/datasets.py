@@ -37,7 +37,7 @@ async def create_dataset(
 async def upload_dataset(
     caller: CallerDep,
     settings: SettingsDep,
-    name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL)],
+    name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL, description="a name to show")],
     file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
 ) -> JSONResponse:
     """A dataset from a NumPy `.npz` or a CSV file: a multipart form with `name` and `file`,
