@@ -9,7 +9,7 @@ from fastapi import Depends, FastAPI
 from starlette.routing import Route
 
 from app.api import openapi, problems
-from app.api.deps import checked_parameters
+from app.api.deps import checked_parameters, no_nul_characters
 from app.api.limits import BodySizeLimit, PlainBodies, RequestRate
 from app.api.request_log import RequestLog
 from app.api.routes import analysis, batches, dashboard, datasets, evaluations, fits
@@ -48,7 +48,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     apis = (datasets, fits, analysis, batches, evaluations)
     for api in apis:
         app.include_router(api.router, dependencies=[Depends(checked_parameters)])
-    app.include_router(dashboard.router)
+    app.include_router(dashboard.router, dependencies=[Depends(no_nul_characters)])
     # What a 405's Allow header is read from: every endpoint, the included routers' among them.
     app.state.endpoints = [route for route in app.routes if isinstance(route, Route)] + [
         route for module in (*apis, dashboard) for route in module.router.routes

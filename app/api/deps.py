@@ -87,11 +87,19 @@ def query_parameter_names(dependant: Dependant, repeatable: bool = False) -> set
     return names
 
 
+async def no_nul_characters(request: Request) -> None:
+    """A NUL character in any path or query value, each of a repeated one included, is refused:
+    PostgreSQL's text cannot hold one (the API's operations and the dashboard's pages)."""
+    for name, value in [*request.query_params.multi_items(), *request.path_params.items()]:
+        if "\x00" in str(value):
+            raise Problem(422, "Invalid request", f"{name} contains a NUL character", name)
+
+
 async def checked_parameters(request: Request) -> None:
     """A query parameter the operation does not declare is refused, as unknown body fields are:
     a misspelt filter (`?stat=failed`) would otherwise silently return everything. So is one
-    given twice (`?state=queued&state=failed` would otherwise mean only the last), and a NUL
-    character in a path or query value (PostgreSQL's text cannot hold one)."""
+    given twice (`?state=queued&state=failed` would otherwise mean only the last) unless it is
+    a list (`?tag=a&tag=b`), and a NUL character (`no_nul_characters`)."""
     dependant = request.scope["route"].dependant
     declared, lists = query_parameter_names(dependant), query_parameter_names(dependant, repeatable=True)
     for name in request.query_params:
@@ -99,9 +107,7 @@ async def checked_parameters(request: Request) -> None:
             raise Problem(422, "Invalid request", f"unknown query parameter {name!r}", name)
         if len(given := request.query_params.getlist(name)) > 1 and name not in lists:
             raise Problem(422, "Invalid request", f"query parameter {name!r} given {len(given)} times", name)
-    for name, value in [*request.query_params.items(), *request.path_params.items()]:
-        if "\x00" in str(value):
-            raise Problem(422, "Invalid request", f"{name} contains a NUL character", name)
+    await no_nul_characters(request)
     await _check_form_fields(request)
 
 

@@ -325,3 +325,12 @@ def test_assets_are_served_by_the_app_and_pages_run_no_inline_code(client, alice
         assert "default-src 'self'" in policy and "unsafe-inline" not in policy
         assert re.findall(r"<script[^>]*>", page.text) == ['<script src="/static/dashboard.js" defer>']
         assert not re.search(r"<[^>]*\s(style|on[a-z]+)=", page.text) and "<style" not in page.text
+
+
+def test_a_nul_character_in_any_query_value_is_refused_on_every_page(client, alice, tracked):
+    """PostgreSQL's text holds no NUL: a page's filters with one are a 422, not a 500."""
+    sign_in(client, alice)
+    for path in ("/?tags=%00", "/?tags=a&dataset_id=%00", "/batches?tags=%00", "/datasets?page_token=%00"):
+        response = client.get(path)
+        assert response.status_code == 422, (path, response.text)
+        assert "NUL" in response.json()["detail"]

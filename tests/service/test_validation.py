@@ -757,6 +757,8 @@ CATALOGUE = [
     ),
     ("a word filter compared by order", "GET", "/v1/fits?filter=spec.loss%3Caction", {}, 422, "filter"),
     ("a fit listing sort on no field", "GET", "/v1/fits?sort=-colour", {}, 422, "sort"),
+    ("a NUL in a repeated tag, not the last", "GET", "/v1/fits?tag=%00&tag=a", {}, 422, "tag"),
+    ("a NUL in a repeated filter", "GET", "/v1/fits?filter=a&filter=spec.loss%3D%00", {}, 422, "filter"),
     ("a batch listing sort that is not one", "GET", "/v1/batches?sort=fits", {}, 422, "sort"),
     ("a summary best by no metric", "GET", "/v1/batches/$BATCH/summary?best_by=colour", {}, 422, "best_by"),
     ("a controller in no format", "GET", "/v1/fits/$FIT/controller?format=xlsx", {}, 422, "format"),
