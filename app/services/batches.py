@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from app import queue
 from app.core.config import Settings
-from app.models import ACTIVE_STATES, Batch, BatchTag, Fit, FitMetric, FitResult, FitState, Tenant
+from app.models import ACTIVE_STATES, Batch, BatchTag, Fit, FitResult, FitState, Tenant
 from app.schemas import BatchCreate, BatchSummary, FitCreate, Metric, SummaryRow
 from app.services import datasets, fits
 from app.services.errors import InvalidError, ServiceError
@@ -164,21 +164,7 @@ def summary(session: Session, batch: Batch, best_by: Metric) -> BatchSummary:
     results = {
         r.fit_id: r for r in session.scalars(select(FitResult).join(Fit).where(Fit.batch_id == batch.id))
     }
-    last = (
-        select(FitMetric.fit_id, func.max(FitMetric.iteration).label("iteration"))
-        .join(Fit)
-        .where(Fit.batch_id == batch.id)
-        .group_by(FitMetric.fit_id)
-        .subquery()
-    )
-    losses = {
-        fit_id: (train, validation)
-        for fit_id, train, validation in session.execute(
-            select(FitMetric.fit_id, FitMetric.train_loss, FitMetric.validation_loss).join(
-                last, (FitMetric.fit_id == last.c.fit_id) & (FitMetric.iteration == last.c.iteration)
-            )
-        )
-    }
+    losses = fits.last_losses(session, [f.id for f in members])
     specs = {f.id: _flattened(f.spec) | {"dataset_id": f.dataset_id} for f in members}
     names = list(dict.fromkeys(name for spec in specs.values() for name in spec))
     swept = [
@@ -189,7 +175,7 @@ def summary(session: Session, batch: Batch, best_by: Metric) -> BatchSummary:
     rows = []
     for fit in members:
         result = results.get(fit.id)
-        train, validation = losses.get(fit.id, (None, None))
+        last = losses.get(fit.id, fits.Losses())
         rows.append(
             SummaryRow(
                 fit_id=fit.id,
@@ -197,8 +183,8 @@ def summary(session: Session, batch: Batch, best_by: Metric) -> BatchSummary:
                 state=FitState(fit.state),
                 values={name: specs[fit.id].get(name) for name in swept},
                 K=result.K if result else None,
-                train_loss=train,
-                validation_loss=validation,
+                train_loss=last.train_loss,
+                validation_loss=last.validation_loss,
                 worst_case_cost=result.worst_case_cost if result else None,
                 validation_cost=result.validation_cost if result else None,
                 spectral_radius=result.spectral_radius if result else None,

@@ -9,17 +9,8 @@ from typing import Any
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
-from app.models import Batch, Dataset, Fit, FitAttempt, FitMetric, FitResult, Tenant
+from app.models import Batch, Dataset, Fit, FitAttempt, FitResult, Tenant
 from app.services import batches, datasets, fits
-
-
-@dataclass(frozen=True)
-class Losses:
-    """A fit's last metrics row: its iteration and losses (None before the first)."""
-
-    iteration: int | None = None
-    train_loss: float | None = None
-    validation_loss: float | None = None
 
 
 @dataclass(frozen=True)
@@ -29,7 +20,7 @@ class FitRow:
     fit: Fit
     dataset_name: str | None
     result: FitResult | None
-    losses: Losses
+    losses: fits.Losses
 
 
 @dataclass(frozen=True)
@@ -41,7 +32,7 @@ class FitDetail:
     batch: Batch | None
     result: FitResult | None
     attempts: list[FitAttempt]
-    losses: Losses
+    losses: fits.Losses
     duration_seconds: float | None
 
     @property
@@ -65,24 +56,6 @@ def choices(session: Session, tenant: Tenant, limit: int = 200) -> tuple[list[Da
     return recent_datasets, recent_batches
 
 
-def last_losses(session: Session, fit_ids: Sequence[str]) -> dict[str, Losses]:
-    """Each fit's last metrics row (fits without one are left out)."""
-    if not fit_ids:
-        return {}
-    last = (
-        select(FitMetric.fit_id, func.max(FitMetric.iteration).label("iteration"))
-        .where(FitMetric.fit_id.in_(fit_ids))
-        .group_by(FitMetric.fit_id)
-        .subquery()
-    )
-    rows = session.execute(
-        select(FitMetric.fit_id, FitMetric.iteration, FitMetric.train_loss, FitMetric.validation_loss).join(
-            last, (FitMetric.fit_id == last.c.fit_id) & (FitMetric.iteration == last.c.iteration)
-        )
-    )
-    return {row.fit_id: Losses(row.iteration, row.train_loss, row.validation_loss) for row in rows}
-
-
 def fit_rows(session: Session, page: Sequence[Fit]) -> list[FitRow]:
     """The page's fits with their datasets' names, their results and their last losses (three
     queries for the page, not three per fit)."""
@@ -97,8 +70,10 @@ def fit_rows(session: Session, page: Sequence[Fit]) -> list[FitRow]:
         if ids
         else {}
     )
-    losses = last_losses(session, ids)
-    return [FitRow(f, names.get(f.dataset_id), results.get(f.id), losses.get(f.id, Losses())) for f in page]
+    losses = fits.last_losses(session, ids)
+    return [
+        FitRow(f, names.get(f.dataset_id), results.get(f.id), losses.get(f.id, fits.Losses())) for f in page
+    ]
 
 
 def fit_counts(session: Session, column: Any, ids: Iterable[str]) -> dict[str, int]:
@@ -124,6 +99,6 @@ def fit_detail(session: Session, tenant: Tenant, fit_id: str) -> FitDetail:
         batch=session.get(Batch, fit.batch_id) if fit.batch_id else None,
         result=session.get(FitResult, fit.id),
         attempts=attempts,
-        losses=last_losses(session, [fit.id]).get(fit.id, Losses()),
+        losses=fits.last_losses(session, [fit.id]).get(fit.id, fits.Losses()),
         duration_seconds=fits.duration_seconds(fit),
     )

@@ -2,6 +2,7 @@
 
 import io
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from sqlalchemy import Row, Select, bindparam, delete, func, select
 from sqlalchemy.orm import Session
@@ -227,6 +228,33 @@ def metrics(session: Session, fit_id: str, after: int | None = None) -> list[Fit
     if after is not None:
         query = query.where(FitMetric.iteration > after)
     return list(session.scalars(query.order_by(FitMetric.iteration)))
+
+
+@dataclass(frozen=True)
+class Losses:
+    """A fit's last metrics row: its iteration and losses (None before the first)."""
+
+    iteration: int | None = None
+    train_loss: float | None = None
+    validation_loss: float | None = None
+
+
+def last_losses(session: Session, fit_ids: Sequence[str]) -> dict[str, Losses]:
+    """Each fit's last metrics row (fits without one are left out)."""
+    if not fit_ids:
+        return {}
+    last = (
+        select(FitMetric.fit_id, func.max(FitMetric.iteration).label("iteration"))
+        .where(FitMetric.fit_id.in_(fit_ids))
+        .group_by(FitMetric.fit_id)
+        .subquery()
+    )
+    rows = session.execute(
+        select(FitMetric.fit_id, FitMetric.iteration, FitMetric.train_loss, FitMetric.validation_loss).join(
+            last, (FitMetric.fit_id == last.c.fit_id) & (FitMetric.iteration == last.c.iteration)
+        )
+    )
+    return {row.fit_id: Losses(row.iteration, row.train_loss, row.validation_loss) for row in rows}
 
 
 def progress_since(session: Session, fit_id: str, seen: int) -> tuple[dict, list[dict]]:
