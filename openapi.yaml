@@ -3509,7 +3509,7 @@ components:
       title: SpreadOut
       description: |-
         The gain on models drawn from the fit's set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I},
-        mu = [A_bar, B_bar] (robustlqr.evaluate.sample_models, interior draws, a fixed seed).
+        mu = [A_bar, B_bar] (robustlqr.assessment.sample_models, interior draws, a fixed seed).
     StateCounts:
       properties:
         queued:

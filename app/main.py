@@ -14,7 +14,7 @@ from app.api.limits import BodySizeLimit, PlainBodies, RequestRate
 from app.api.request_log import RequestLog
 from app.api.routes import analysis, batches, dashboard, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
-from app.core.logging import configure as configure_logging
+from app.core.json_logs import configure as configure_logging
 from app.db import Database
 from app.services.evaluations import EvaluationPool
 

@@ -13,7 +13,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 class FitState(StrEnum):
     """A fit's state: queued, running (queued again if its worker stops), succeeded, failed, cancelled."""
 
-    # Every change from one state to another is made in app/queue.py.
+    # Every change from one state to another is made in app/fit_queue.py.
 
     QUEUED = "queued"
     RUNNING = "running"

@@ -441,7 +441,7 @@ class ResponsesOut(BaseModel):
 
 class SpreadOut(BaseModel):
     """The gain on models drawn from the fit's set {[A, B] : (X^T - mu^T)^T D (X^T - mu^T) <= I},
-    mu = [A_bar, B_bar] (robustlqr.evaluate.sample_models, interior draws, a fixed seed)."""
+    mu = [A_bar, B_bar] (robustlqr.assessment.sample_models, interior draws, a fixed seed)."""
 
     samples: int = Field(description="models drawn")
     seed: int = Field(description="the seed of the draws: the same models on every call")

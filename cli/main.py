@@ -10,11 +10,11 @@ from pathlib import Path
 from sqlalchemy import make_url
 
 from app.core.config import Settings
-from app.core.logging import configure as configure_logging
+from app.core.json_logs import configure as configure_logging
 from app.core.security import bootstrap, create_key, list_keys, revoke_key
 from app.db import Database
 from app.migrate import upgrade
-from cli.client import add_commands as add_client_commands
+from cli.commands import add_commands as add_api_commands
 
 DEFAULT_KEY_FILE = Path("rlqr-default.key")
 GRACEFUL_SHUTDOWN_SECONDS = 30  # requests in flight at SIGTERM get this long to finish
@@ -119,8 +119,8 @@ def worker(args: argparse.Namespace) -> None:
 
 
 def copy_database(args: argparse.Namespace) -> None:
-    from app.copy import TargetNotEmptyError
-    from app.copy import copy_database as copy
+    from app.database_copy import TargetNotEmptyError
+    from app.database_copy import copy_database as copy
 
     source = _settings(args).database_url
     try:
@@ -224,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     k.add_argument("prefix")
     k.set_defaults(run=keys_revoke)
 
-    add_client_commands(commands)  # demo, fit, batch, dataset: cli/client.py
+    add_api_commands(commands)  # demo, fit, batch, dataset: cli/commands.py
 
     p = commands.add_parser("openapi", help="print the OpenAPI document (YAML)")
     p.set_defaults(run=openapi)

@@ -41,20 +41,20 @@ from rlqr_client.errors import (
 from rlqr_client.keys import resolve_key
 from rlqr_client.models import (
     TERMINAL_STATES,
-    Batch,
-    BatchCreated,
-    BatchDetail,
-    BatchSummary,
-    Controller,
-    Dataset,
-    Evaluation,
+    BatchCreatedJSON,
+    BatchDetailJSON,
+    BatchJSON,
+    BatchSummaryJSON,
+    ControllerJSON,
+    DatasetJSON,
+    EvaluationJSON,
     ExportFormat,
-    Fit,
-    FitEvent,
+    FitEventJSON,
+    FitJSON,
     FitState,
     Layer,
     MatrixLike,
-    Metric,
+    MetricJSON,
 )
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -234,7 +234,7 @@ class Client:
         ground_truth: Mapping[str, Any] | None = None,
         *,
         idempotency_key: str | None = None,
-    ) -> Dataset:
+    ) -> DatasetJSON:
         """A dataset of demonstrations. Each trajectory is a `(states, actions)` pair or a mapping
         with those keys: states x_0..x_T as T+1 rows of n numbers, actions u_0..u_(T-1) as T rows
         of m. From arrays `X` (N, T+1, n) and `U` (N, T, m): `trajectories=zip(X, U)`.
@@ -243,16 +243,17 @@ class Client:
         if ground_truth is not None:
             body["ground_truth"] = jsonable(ground_truth)
         return cast(
-            Dataset, self._json("POST", "/v1/datasets", json=body, headers=self._idempotency(idempotency_key))
+            DatasetJSON,
+            self._json("POST", "/v1/datasets", json=body, headers=self._idempotency(idempotency_key)),
         )
 
-    def upload_dataset(self, file: str | os.PathLike[str], name: str | None = None) -> Dataset:
+    def upload_dataset(self, file: str | os.PathLike[str], name: str | None = None) -> DatasetJSON:
         """A dataset from a `.npz` or `.csv` file (formats: docs/uploads.md); `name`: the file's
         name without its suffix if not given."""
         path = Path(file)
         with path.open("rb") as content:
             return cast(
-                Dataset,
+                DatasetJSON,
                 self._json(
                     "POST",
                     "/v1/datasets/upload",
@@ -261,12 +262,12 @@ class Client:
                 ),
             )
 
-    def list_datasets(self, *, limit: int | None = 100) -> list[Dataset]:
+    def list_datasets(self, *, limit: int | None = 100) -> list[DatasetJSON]:
         """This tenant's datasets, newest first, at most `limit` (None: all)."""
         return self._paged("/v1/datasets", {}, limit)
 
-    def get_dataset(self, dataset_id: str) -> Dataset:
-        return cast(Dataset, self._json("GET", f"/v1/datasets/{dataset_id}"))
+    def get_dataset(self, dataset_id: str) -> DatasetJSON:
+        return cast(DatasetJSON, self._json("GET", f"/v1/datasets/{dataset_id}"))
 
     def delete_dataset(self, dataset_id: str) -> None:
         """Deletes it with its finished fits; `Conflict` while a fit of it is queued or running."""
@@ -284,7 +285,7 @@ class Client:
         notes: str | None = None,
         idempotency_key: str | None = None,
         **fields: Any,
-    ) -> Fit:
+    ) -> FitJSON:
         """Queues a fit of a dataset: `spec` (a mapping, the fields of docs/fitting.md) and/or
         those fields as keywords (`layer="dare", iterations=50`); keywords win. The fit comes
         back queued: `wait` follows it."""
@@ -292,11 +293,11 @@ class Client:
         extra = {"dataset_id": dataset_id, "name": name, "tags": list(tags) if tags is not None else None}
         body |= {k: v for k, v in (extra | {"notes": notes}).items() if v is not None}
         return cast(
-            Fit, self._json("POST", "/v1/fits", json=body, headers=self._idempotency(idempotency_key))
+            FitJSON, self._json("POST", "/v1/fits", json=body, headers=self._idempotency(idempotency_key))
         )
 
-    def get_fit(self, fit_id: str) -> Fit:
-        return cast(Fit, self._json("GET", f"/v1/fits/{fit_id}"))
+    def get_fit(self, fit_id: str) -> FitJSON:
+        return cast(FitJSON, self._json("GET", f"/v1/fits/{fit_id}"))
 
     def list_fits(
         self,
@@ -309,7 +310,7 @@ class Client:
         filters: Sequence[str] = (),
         sort: str | None = None,
         limit: int | None = 100,
-    ) -> list[Fit]:
+    ) -> list[FitJSON]:
         """This tenant's fits, at most `limit` (None: all). `tags`: fits with every one of them;
         `filters`: "FIELD OP VALUE" strings, all of which must hold, FIELD a final metric
         (train_loss, validation_loss, worst_case_cost, validation_cost, spectral_radius,
@@ -333,27 +334,27 @@ class Client:
         name: str | None = None,
         tags: Sequence[str] | None = None,
         notes: str | None = None,
-    ) -> Fit:
+    ) -> FitJSON:
         """Sets the fit's name, tags (the whole list) or notes; what is None is left as it is."""
         body = {"name": name, "tags": list(tags) if tags is not None else None, "notes": notes}
         return cast(
-            Fit,
+            FitJSON,
             self._json("PATCH", f"/v1/fits/{fit_id}", json={k: v for k, v in body.items() if v is not None}),
         )
 
-    def cancel_fit(self, fit_id: str) -> Fit:
+    def cancel_fit(self, fit_id: str) -> FitJSON:
         """Cancels a queued fit at once, a running one within an iteration; `Conflict` if it has
         finished."""
-        return cast(Fit, self._json("POST", f"/v1/fits/{fit_id}/cancel"))
+        return cast(FitJSON, self._json("POST", f"/v1/fits/{fit_id}/cancel"))
 
     def delete_fit(self, fit_id: str) -> None:
         """Deletes it with its controller and metrics; `Conflict` while it runs."""
         self._send("DELETE", f"/v1/fits/{fit_id}")
 
-    def controller(self, fit_id: str) -> Controller:
+    def controller(self, fit_id: str) -> ControllerJSON:
         """The fit's result: K and the rest (`partial` for a cancelled fit's last parameters);
         `NotFound` while it has none."""
-        return cast(Controller, self._json("GET", f"/v1/fits/{fit_id}/controller"))
+        return cast(ControllerJSON, self._json("GET", f"/v1/fits/{fit_id}/controller"))
 
     def controller_bytes(self, fit_id: str, format: ExportFormat = "npz") -> bytes:
         """The controller as a file's content: `npz` (numpy.load), `mat` (MATLAB, scipy.io) or
@@ -371,15 +372,15 @@ class Client:
         target.write_bytes(self.controller_bytes(fit_id, _export_format(target, format)))
         return target
 
-    def metrics(self, fit_id: str) -> list[Metric]:
+    def metrics(self, fit_id: str) -> list[MetricJSON]:
         """The loss history: one row per iteration run (training, validation, model losses)."""
-        return cast(list[Metric], self._json("GET", f"/v1/fits/{fit_id}/metrics")["items"])
+        return cast(list[MetricJSON], self._json("GET", f"/v1/fits/{fit_id}/metrics")["items"])
 
     def loss_plot(self, fit_id: str) -> bytes:
         """The loss curves so far, a PNG."""
         return self._send("GET", f"/v1/fits/{fit_id}/plot.png").content
 
-    def events(self, fit_id: str) -> Iterator[FitEvent]:
+    def events(self, fit_id: str) -> Iterator[FitEventJSON]:
         """The fit's server-sent events as they come: `progress` ({state, iteration, total,
         losses}) while it runs, then one `end` ({state, error}) (or `revoked`); the iterator
         ends with the stream."""
@@ -396,7 +397,7 @@ class Client:
                     elif line.startswith("data:"):
                         data.append(line[5:].strip())
                     elif not line and data:
-                        yield FitEvent(event=name, data=json.loads("\n".join(data)))
+                        yield FitEventJSON(event=name, data=json.loads("\n".join(data)))
                         name, data = "message", []
         except httpx.TransportError as error:
             raise ConnectionFailed(self.url, _reason(error)) from None
@@ -408,7 +409,7 @@ class Client:
         timeout: float | None = None,
         no_worker_warning_after: float | None = 30.0,
         poll_interval: float = 0.5,
-    ) -> Fit:
+    ) -> FitJSON:
         """Follows the fit to its end (a tqdm progress bar of its iterations if `progress`) and
         returns it once succeeded. Raises `FitFailed` (with the fit and its error) if it failed,
         `FitCancelled` if it was cancelled; after `timeout` seconds (None: no limit),
@@ -453,7 +454,7 @@ class Client:
             raise FitCancelled(fit)
         return fit
 
-    def _queued_message(self, fit: Fit, waited: float) -> str:
+    def _queued_message(self, fit: FitJSON, waited: float) -> str:
         running = self.list_fits(state="running", limit=1)
         if running:
             return (
@@ -477,7 +478,7 @@ class Client:
         tags: Sequence[str] | None = None,
         notes: str | None = None,
         idempotency_key: str | None = None,
-    ) -> BatchCreated:
+    ) -> BatchCreatedJSON:
         """Queues many fits at once: explicit `fits` (specs), or one `spec` and a `sweep`
         ({field: [values]}, dotted fields like "optimizer.lr") whose cartesian product gives them."""
         body = {
@@ -489,7 +490,7 @@ class Client:
             "notes": notes,
         }
         return cast(
-            BatchCreated,
+            BatchCreatedJSON,
             self._json(
                 "POST",
                 "/v1/batches",
@@ -500,20 +501,20 @@ class Client:
 
     def list_batches(
         self, *, tags: Sequence[str] = (), sort: str | None = None, limit: int | None = 100
-    ) -> list[Batch]:
+    ) -> list[BatchJSON]:
         """This tenant's batches; `tags`: with every one of them; `sort`: created_at or name,
         "-" first for descending."""
         return self._paged("/v1/batches", {"tag": list(tags), "sort": sort}, limit)
 
-    def get_batch(self, batch_id: str) -> BatchDetail:
+    def get_batch(self, batch_id: str) -> BatchDetailJSON:
         """The batch, its counts by state and its fits."""
-        return cast(BatchDetail, self._json("GET", f"/v1/batches/{batch_id}"))
+        return cast(BatchDetailJSON, self._json("GET", f"/v1/batches/{batch_id}"))
 
-    def batch_summary(self, batch_id: str, best_by: str | None = None) -> BatchSummary:
+    def batch_summary(self, batch_id: str, best_by: str | None = None) -> BatchSummaryJSON:
         """One row per fit: the swept values, K, final losses and costs, and the best fit by
         `best_by` (a metric; the service's default if None)."""
         params = {"format": "json"} | ({"best_by": best_by} if best_by else {})
-        return cast(BatchSummary, self._json("GET", f"/v1/batches/{batch_id}/summary", params=params))
+        return cast(BatchSummaryJSON, self._json("GET", f"/v1/batches/{batch_id}/summary", params=params))
 
     def batch_summary_csv(self, batch_id: str, best_by: str | None = None) -> str:
         """The same summary as CSV text (one row per fit)."""
@@ -527,23 +528,23 @@ class Client:
         name: str | None = None,
         tags: Sequence[str] | None = None,
         notes: str | None = None,
-    ) -> Batch:
+    ) -> BatchJSON:
         """Sets the batch's name, tags (the whole list) or notes; what is None is left as it is."""
         body = {"name": name, "tags": list(tags) if tags is not None else None, "notes": notes}
         return cast(
-            Batch,
+            BatchJSON,
             self._json(
                 "PATCH", f"/v1/batches/{batch_id}", json={k: v for k, v in body.items() if v is not None}
             ),
         )
 
-    def cancel_batch(self, batch_id: str) -> BatchDetail:
+    def cancel_batch(self, batch_id: str) -> BatchDetailJSON:
         """Cancels its queued fits at once, its running ones within an iteration."""
-        return cast(BatchDetail, self._json("POST", f"/v1/batches/{batch_id}/cancel"))
+        return cast(BatchDetailJSON, self._json("POST", f"/v1/batches/{batch_id}/cancel"))
 
     def wait_batch(
         self, batch_id: str, progress: bool = True, timeout: float | None = None, poll_interval: float = 1.0
-    ) -> BatchDetail:
+    ) -> BatchDetailJSON:
         """Until every fit of the batch has ended (a progress bar of the finished fits); returns
         the batch: its `counts` say how they ended. `WaitTimeout` after `timeout` seconds."""
         started, bar = time.monotonic(), None
@@ -585,7 +586,7 @@ class Client:
         Q: MatrixLike | None = None,
         R: MatrixLike | None = None,
         sigma: float | None = None,
-    ) -> Evaluation:
+    ) -> EvaluationJSON:
         """How a gain behaves on a system: one model (A, B), or a nominal model and its set
         (A_bar, B_bar, D) for the certified worst-case bound. With `fit_id`, what is not given
         (K, A_bar, B_bar, D, Q, R, sigma) is that fit's controller's. Stored: `list_evaluations`."""
@@ -595,14 +596,14 @@ class Client:
             body["fit_id"] = fit_id
         if sigma is not None:
             body["sigma"] = float(sigma)
-        return cast(Evaluation, self._json("POST", "/v1/evaluations", json=body))
+        return cast(EvaluationJSON, self._json("POST", "/v1/evaluations", json=body))
 
-    def list_evaluations(self, fit_id: str | None = None, *, limit: int | None = 100) -> list[Evaluation]:
+    def list_evaluations(self, fit_id: str | None = None, *, limit: int | None = 100) -> list[EvaluationJSON]:
         """The stored evaluations, of one fit if `fit_id`."""
         return self._paged("/v1/evaluations", {"fit_id": fit_id}, limit)
 
-    def get_evaluation(self, evaluation_id: str) -> Evaluation:
-        return cast(Evaluation, self._json("GET", f"/v1/evaluations/{evaluation_id}"))
+    def get_evaluation(self, evaluation_id: str) -> EvaluationJSON:
+        return cast(EvaluationJSON, self._json("GET", f"/v1/evaluations/{evaluation_id}"))
 
 
 def _new_bar(total: int, unit: str, description: str) -> Any:
@@ -611,5 +612,5 @@ def _new_bar(total: int, unit: str, description: str) -> Any:
     return tqdm(total=max(total, 1), unit=unit, desc=description, dynamic_ncols=True, leave=True)
 
 
-def _progress_bar(fit: Fit) -> Any:
+def _progress_bar(fit: FitJSON) -> Any:
     return _new_bar(fit["progress"]["total"], "it", fit["state"])

@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from rlqr_client.models import FieldError, Fit
+    from rlqr_client.models import FieldErrorJSON, FitJSON
 
 
 class RlqrError(Exception):
@@ -48,12 +48,12 @@ class ProblemError(RlqrError):
         status: int,
         title: str,
         detail: str,
-        errors: list[FieldError] | None = None,
+        errors: list[FieldErrorJSON] | None = None,
         problem: Mapping[str, Any] | None = None,
         headers: Mapping[str, str] | None = None,
     ) -> None:
         self.status, self.title, self.detail = status, title, detail
-        self.errors: list[FieldError] = list(errors or [])
+        self.errors: list[FieldErrorJSON] = list(errors or [])
         self.problem: dict[str, Any] = dict(problem or {})
         self.headers: dict[str, str] = dict(headers or {})
         super().__init__(self._line())
@@ -136,7 +136,7 @@ PROBLEM_CLASSES: dict[int, type[ProblemError]] = {
 class FitEnded(RlqrError):  # noqa: N818
     """A fit ended otherwise than succeeded; `fit` is its last state, `error` its error (or None)."""
 
-    def __init__(self, fit: Fit) -> None:
+    def __init__(self, fit: FitJSON) -> None:
         self.fit, self.error = fit, fit.get("error")
         message = f"the fit {fit['state']}" + (f": {self.error}" if self.error else "")
         super().__init__(f"{message} ({fit['id']})")
@@ -153,7 +153,7 @@ class FitCancelled(FitEnded):  # noqa: N818
 class WaitTimeout(RlqrError, TimeoutError):  # noqa: N818
     """`Client.wait` gave up after its timeout; `fit` is the fit as last seen (None for a batch)."""
 
-    def __init__(self, message: str, fit: Fit | None = None) -> None:
+    def __init__(self, message: str, fit: FitJSON | None = None) -> None:
         super().__init__(message)
         self.fit = fit
 

@@ -21,12 +21,12 @@ Matrix = list[list[float]]
 MatrixLike = Sequence[Sequence[float]] | Any
 
 
-class FieldError(TypedDict):
+class FieldErrorJSON(TypedDict):
     field: str
     message: str
 
 
-class Dataset(TypedDict):
+class DatasetJSON(TypedDict):
     id: str
     name: str
     n: int
@@ -37,12 +37,12 @@ class Dataset(TypedDict):
     created_at: str
 
 
-class Progress(TypedDict):
+class ProgressJSON(TypedDict):
     iteration: int
     total: int
 
 
-class Fit(TypedDict):
+class FitJSON(TypedDict):
     id: str
     name: str | None
     tags: list[str]
@@ -51,7 +51,7 @@ class Fit(TypedDict):
     layer: Layer
     dataset_id: str
     batch_id: str | None
-    progress: Progress
+    progress: ProgressJSON
     attempts: int
     max_attempts: int
     error: str | None
@@ -62,12 +62,12 @@ class Fit(TypedDict):
     duration_seconds: float | None
 
 
-class Baseline(TypedDict):
+class BaselineJSON(TypedDict):
     K: Matrix | None
     action_error: float | None
 
 
-class Controller(TypedDict):
+class ControllerJSON(TypedDict):
     """A fit's result: the gain K (u = K x), the learned model and set, how good K is."""
 
     fit_id: str
@@ -86,7 +86,7 @@ class Controller(TypedDict):
     warnings: list[str]
     action_error: float | None
     action_error_on: str | None
-    baselines: dict[str, Baseline] | None
+    baselines: dict[str, BaselineJSON] | None
     identification: dict[str, Any] | None
     uncertainty_radius: float | None
     relative_uncertainty_radius: float | None
@@ -94,21 +94,21 @@ class Controller(TypedDict):
     started_from: str | None
 
 
-class Metric(TypedDict):
+class MetricJSON(TypedDict):
     iteration: int
     train_loss: float
     validation_loss: float | None
     model_losses: dict[str, float]
 
 
-class FitEvent(TypedDict):
+class FitEventJSON(TypedDict):
     """One server-sent event of a fit: `event` is progress, end or revoked."""
 
     event: str
     data: dict[str, Any]
 
 
-class StateCounts(TypedDict):
+class StateCountsJSON(TypedDict):
     queued: int
     running: int
     succeeded: int
@@ -116,26 +116,26 @@ class StateCounts(TypedDict):
     cancelled: int
 
 
-class BatchCreated(TypedDict):
+class BatchCreatedJSON(TypedDict):
     id: str
     fit_ids: list[str]
 
 
-class Batch(TypedDict):
+class BatchJSON(TypedDict):
     id: str
     name: str | None
     tags: list[str]
     notes: str
     created_at: str
-    counts: StateCounts
+    counts: StateCountsJSON
     fit_count: int
 
 
-class BatchDetail(Batch):
-    fits: list[Fit]
+class BatchDetailJSON(BatchJSON):
+    fits: list[FitJSON]
 
 
-class SummaryRow(TypedDict):
+class SummaryRowJSON(TypedDict):
     fit_id: str
     name: str | None
     state: FitState
@@ -150,17 +150,17 @@ class SummaryRow(TypedDict):
     iterations: int
 
 
-class BatchSummary(TypedDict):
+class BatchSummaryJSON(TypedDict):
     """One row per fit of a batch, the spec fields swept between them, and the best fit."""
 
     batch_id: str
     swept: list[str]
     best_by: str
     best_fit_id: str | None
-    rows: list[SummaryRow]
+    rows: list[SummaryRowJSON]
 
 
-class Evaluation(TypedDict):
+class EvaluationJSON(TypedDict):
     """A stored evaluation: what was evaluated (`request`, as given or taken from the fit) and
     the answer."""
 

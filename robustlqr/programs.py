@@ -1,6 +1,6 @@
 """The paper's SDP programs as cvxpy problems and cvxpylayers layers: LMI-LQR, and the corrected
 LMI-Robust-LQR (the erratum's - lambda I term) with its pieces (parameters, objective, LMI),
-which the certificate of `robustlqr.evaluate` reuses with the gain fixed. Built once per size.
+which the certificate of `robustlqr.assessment` reuses with the gain fixed. Built once per size.
 Solving and checking them is the layers' work (`robustlqr.layers.sdp`)."""
 
 import functools

@@ -17,13 +17,13 @@ import torch
 from sqlalchemy import select
 from sqlalchemy.exc import DBAPIError, OperationalError
 
-from app import queue
+from app import fit_queue
 from app.core.config import Settings
 from app.db import Database
+from app.fit_queue import AttemptOutcome, Verdict
 from app.models import Dataset, DatasetTrajectory, Fit, FitState
-from app.queue import AttemptOutcome, Verdict
 from robustlqr import F64
-from robustlqr.imitation import FitResult, FitSpec, IterationReport, Trajectory, UncertainSystem, fit
+from robustlqr.imitation import FitOutcome, FitSpec, IterationReport, Trajectory, UncertainSystem, fit
 
 log = logging.getLogger("rlqr.worker")
 MAX_BACKOFF_SECONDS = 10.0
@@ -98,7 +98,7 @@ def retrying(operation: Callable[[], T], stopping: threading.Event, what: str) -
 
 class ProgressReports:
     """The fit's callback: keeps each iteration's metrics and, at most once per
-    `progress_interval_seconds`, writes them and renews the lease (`queue.report_progress`);
+    `progress_interval_seconds`, writes them and renews the lease (`fit_queue.report_progress`);
     asks the fit to stop once the queue's verdict is not CONTINUE or the worker is stopping."""
 
     def __init__(
@@ -127,7 +127,7 @@ class ProgressReports:
     def _write(self, iteration: int) -> None:
         try:
             with self.database.session() as session:
-                self.verdict = queue.report_progress(
+                self.verdict = fit_queue.report_progress(
                     session, self.fit_id, self.worker_id, self.settings.lease_seconds, iteration, self.pending
                 )
             self.pending.clear()
@@ -147,7 +147,7 @@ RESULT_COLUMNS = (
 )
 
 
-def stored_result(result: FitResult) -> dict:
+def stored_result(result: FitOutcome) -> dict:
     """The FitResult row's values: JSON-ready, non-finite numbers as None."""
     record = _json_finite(result.as_dict())
     diagnostics = {name: record[name] for name in result.diagnostics()}
@@ -166,7 +166,7 @@ def run_one(
     def end(state: FitState, **outcome: Any) -> bool:
         def write() -> bool:
             with database.session() as session:
-                return queue.finish(session, fit_id, worker_id, state, metrics=reports.pending, **outcome)
+                return fit_queue.finish(session, fit_id, worker_id, state, metrics=reports.pending, **outcome)
 
         return retrying(write, stopping, f"fit {fit_id}")
 
@@ -186,7 +186,7 @@ def run_one(
 
         def release() -> bool:
             with database.session() as session:
-                return queue.release(session, fit_id, worker_id)
+                return fit_queue.release(session, fit_id, worker_id)
 
         retrying(release, stopping, f"fit {fit_id}")
         return AttemptOutcome.RELEASED
@@ -216,8 +216,8 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
 
         def next_fit() -> Fit | None:
             with database.session() as session:
-                queue.requeue_expired(session)
-                return queue.claim(session, worker_id, settings.lease_seconds)
+                fit_queue.requeue_expired(session)
+                return fit_queue.claim(session, worker_id, settings.lease_seconds)
 
         try:
             claimed = retrying(next_fit, stopping, "claim")

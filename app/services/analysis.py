@@ -1,7 +1,7 @@
 """Controller views: how a fit's gain behaves on its model and on models sampled from its set,
 beside the expert's gain when the dataset has one, as JSON (`of_fit`) and as plots (`plot`).
 
-Everything is computed on request from the stored result (robustlqr.analysis), deterministic
+Everything is computed on request from the stored result (robustlqr.closed_loop), deterministic
 (sampled models from a fixed seed) and bounded: at most MAX_SAMPLES models, MAX_HORIZON steps.
 """
 
@@ -19,9 +19,9 @@ from sqlalchemy.orm import Session
 from app.models import Dataset, Fit, FitMetric, Tenant
 from app.schemas import AnalysisOut, ExpertOut, ResponseSeriesOut, ResponsesOut, SpreadOut
 from app.services import fits
-from app.services.drawing import one_at_a_time
 from app.services.errors import InvalidError
-from robustlqr import F64, analysis
+from app.services.pyplot_lock import one_at_a_time
+from robustlqr import F64, closed_loop
 
 SEED = 0
 DEFAULT_SAMPLES, MAX_SAMPLES = 100, 200
@@ -47,8 +47,8 @@ class Views:
     partial: bool
     K: torch.Tensor
     poles: torch.Tensor
-    response: analysis.Response  # unit responses on (A_bar, B_bar): (n+m, T+1, n), (n+m, T, m)
-    spread: analysis.Spread | None
+    response: closed_loop.Response  # unit responses on (A_bar, B_bar): (n+m, T+1, n), (n+m, T, m)
+    spread: closed_loop.Spread | None
     K_expert: torch.Tensor | None
     expert_poles: torch.Tensor | None
     poles_on_true_model: torch.Tensor | None
@@ -86,7 +86,7 @@ def views(
     if p.get("D") is not None:
         generator = torch.Generator().manual_seed(SEED)
         D = torch.tensor(p["D"], dtype=F64)
-        spread = analysis.spread(A_bar, B_bar, K, D, samples, horizon, generator=generator)
+        spread = closed_loop.spread(A_bar, B_bar, K, D, samples, horizon, generator=generator)
     truth = session.scalar(
         select(Dataset.ground_truth).join(Fit, Fit.dataset_id == Dataset.id).where(Fit.id == fit_id)
     )
@@ -94,15 +94,15 @@ def views(
     if truth is not None and truth.get("K") is not None:
         K_expert = torch.tensor(truth["K"], dtype=F64)
         A_true, B_true = torch.tensor(truth["A_bar"], dtype=F64), torch.tensor(truth["B_bar"], dtype=F64)
-        expert_poles = analysis.closed_loop_poles(A_true, B_true, K_expert)
-        on_truth = analysis.closed_loop_poles(A_true, B_true, K)
+        expert_poles = closed_loop.closed_loop_poles(A_true, B_true, K_expert)
+        on_truth = closed_loop.closed_loop_poles(A_true, B_true, K)
     return Views(
         fit_id=fit_id,
         layer=row.layer,
         partial=bool(row._mapping.get("partial") or False),
         K=K,
-        poles=analysis.closed_loop_poles(A_bar, B_bar, K),
-        response=analysis.unit_responses(A_bar, B_bar, K, horizon),
+        poles=closed_loop.closed_loop_poles(A_bar, B_bar, K),
+        response=closed_loop.unit_responses(A_bar, B_bar, K, horizon),
         spread=spread,
         K_expert=K_expert,
         expert_poles=expert_poles,
@@ -143,7 +143,7 @@ def analysis_out(v: Views) -> AnalysisOut:
     if v.K_expert is not None and v.expert_poles is not None and v.poles_on_true_model is not None:
         expert = ExpertOut(
             K_expert=v.K_expert.tolist(),
-            relative_error=analysis.relative_error(v.K, v.K_expert),
+            relative_error=closed_loop.relative_error(v.K, v.K_expert),
             expert_poles=_pairs(v.expert_poles),
             poles_on_true_model=_pairs(v.poles_on_true_model),
             spectral_radius_on_true_model=float(v.poles_on_true_model.abs()[0]),

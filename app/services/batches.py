@@ -11,7 +11,7 @@ from pydantic import BaseModel
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
-from app import queue
+from app import fit_queue
 from app.core.config import Settings
 from app.models import ACTIVE_STATES, Batch, BatchTag, Fit, FitResult, FitState, Tenant
 from app.schemas import BatchCreate, BatchSummary, FitCreate, Metric, SummaryRow
@@ -198,9 +198,9 @@ def summary(session: Session, batch: Batch, best_by: Metric) -> BatchSummary:
 
 
 def cancel(session: Session, tenant: Tenant, batch_id: str) -> Batch:
-    """Cancel every fit of the batch that has not finished (`queue.cancel`)."""
+    """Cancel every fit of the batch that has not finished (`fit_queue.cancel`)."""
     batch = owned_batch(session, tenant, batch_id)
     for fit in session.scalars(select(Fit).where(Fit.batch_id == batch.id, Fit.state.in_(ACTIVE_STATES))):
-        queue.cancel(session, fit)
+        fit_queue.cancel(session, fit)
     session.commit()
     return batch

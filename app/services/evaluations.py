@@ -26,7 +26,7 @@ from app.models import Evaluation, Tenant
 from app.schemas import ControllerOut, EvaluationCreate, EvaluationOut, EvaluationResult, Matrix
 from app.services.errors import BusyError, InvalidError
 from app.services.ownership import owned
-from robustlqr import evaluate
+from robustlqr import assessment
 from robustlqr.errors import RobustLQRError, SolverError
 
 RETRY_AFTER_SECONDS = 5
@@ -128,12 +128,12 @@ def evaluated(model: Model) -> EvaluationResult:
     the request was valid."""
     A, B, K, Q, R = model.A, model.B, model.K, model.Q, model.R
     try:
-        radius = float(evaluate.spectral_radius(A, B, K))
-        cost = float(evaluate.stationary_cost(A, B, K, Q, R, model.sigma))
+        radius = float(assessment.spectral_radius(A, B, K))
+        cost = float(assessment.stationary_cost(A, B, K, Q, R, model.sigma))
         bound, certificate_error = None, None
         if model.D is not None:
             try:
-                bound = float(evaluate.worst_case_bound(A, B, K, Q, R, model.D, model.sigma))
+                bound = float(assessment.worst_case_bound(A, B, K, Q, R, model.D, model.sigma))
             except SolverError as unsettled:
                 certificate_error = str(unsettled)
     except RobustLQRError as invalid:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from sqlalchemy import Row, Select, bindparam, delete, func, select
 from sqlalchemy.orm import Session
 
-from app import queue
+from app import fit_queue
 from app.core.config import Settings
 from app.models import (
     ACTIVE_STATES,
@@ -23,9 +23,9 @@ from app.models import (
 )
 from app.schemas import ControllerOut, FitCreate, LabelsUpdate
 from app.services import datasets, queries
-from app.services.drawing import one_at_a_time
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
 from app.services.ownership import owned
+from app.services.pyplot_lock import one_at_a_time
 from robustlqr.imitation import FitSpec, SpecError
 
 # What a FitCreate holds beside the spec: where the data is, the priority, the labels.
@@ -133,11 +133,11 @@ def duration_seconds(fit: Fit) -> float | None:
 
 
 def cancel(session: Session, tenant: Tenant, fit_id: str) -> Fit:
-    """`queue.cancel`; a fit that has finished is refused (409)."""
+    """`fit_queue.cancel`; a fit that has finished is refused (409)."""
     fit = owned_fit(session, tenant, fit_id)
     if fit.state in TERMINAL_STATES:
         raise ConflictError(f"the fit has already {fit.state}: there is nothing to cancel")
-    queue.cancel(session, fit)
+    fit_queue.cancel(session, fit)
     session.commit()
     return fit
 

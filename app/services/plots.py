@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from app.models import Batch, FitMetric
 from app.services import batches
-from app.services.drawing import one_at_a_time
+from app.services.pyplot_lock import one_at_a_time
 
 # A legend of more fits than this is unreadable: the rest are drawn, but not named.
 LEGEND_FITS = 12

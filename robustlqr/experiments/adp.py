@@ -45,8 +45,8 @@ from cvxpylayers.torch.cvxpylayer import CvxpyLayer  # noqa: E402
 from torch import nn  # noqa: E402
 
 from robustlqr import F64  # noqa: E402
+from robustlqr.assessment import sample_models  # noqa: E402
 from robustlqr.errors import RobustLQRError  # noqa: E402
-from robustlqr.evaluate import sample_models  # noqa: E402
 from robustlqr.imitation import UncertainSystem, synthetic_expert  # noqa: E402
 from robustlqr.layers import dare_lqr  # noqa: E402
 from robustlqr.params import LQRParameters  # noqa: E402

@@ -26,7 +26,7 @@ from typing import Any
 import torch
 
 from robustlqr import F64
-from robustlqr.evaluate import spectral_radius, stationary_cost
+from robustlqr.assessment import spectral_radius, stationary_cost
 from robustlqr.imitation import FitSpec, Trajectory, fit
 from robustlqr.layers import dare_lqr
 

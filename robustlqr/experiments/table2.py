@@ -16,7 +16,7 @@ All fits: the paper's trajectory loss, RMSprop (lr 0.01, momentum 0.5), minibatc
 --iterations (200). Measures of each gain on the true system: the validation cost
 (`robustlqr.imitation.validation_cost`: horizon 50, 200 runs, each with its own model drawn from
 the set, x_0 ~ N(0, I) and noise, the same draws for every gain) and the certified worst-case
-stationary cost over the true set (`robustlqr.evaluate.worst_case_bound`).
+stationary cost over the true set (`robustlqr.assessment.worst_case_bound`).
 """
 
 import argparse
@@ -33,7 +33,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from robustlqr.evaluate import worst_case_bound  # noqa: E402
+from robustlqr.assessment import worst_case_bound  # noqa: E402
 from robustlqr.imitation import (  # noqa: E402
     FitSpec,
     UncertainSystem,

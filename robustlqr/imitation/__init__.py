@@ -2,13 +2,13 @@
 synthetic expert."""
 
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.engine import FitError, FitResult, IterationReport, fit
+from robustlqr.imitation.engine import FitError, FitOutcome, IterationReport, fit
 from robustlqr.imitation.expert import UncertainSystem, demonstrations, synthetic_expert, validation_cost
 from robustlqr.imitation.spec import FitSpec, SpecError
 
 __all__ = [
     "FitError",
-    "FitResult",
+    "FitOutcome",
     "FitSpec",
     "IterationReport",
     "SpecError",

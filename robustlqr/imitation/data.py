@@ -69,7 +69,7 @@ def split(
 
 
 @dataclass(frozen=True)
-class Batch:
+class TrajectoryBatch:
     """Trajectories padded to the longest: states (B, T+1, n), actions (B, T, m), and
     step_mask (B, T), True where step t exists (state x_{t+1} and action u_t)."""
 
@@ -78,7 +78,7 @@ class Batch:
     step_mask: torch.Tensor
 
     @staticmethod
-    def of(trajectories: list[Trajectory]) -> "Batch":
+    def of(trajectories: list[Trajectory]) -> "TrajectoryBatch":
         longest = max(t.length for t in trajectories)
         n, m = trajectories[0].states.shape[1], trajectories[0].actions.shape[1]
         states = torch.zeros(len(trajectories), longest + 1, n, dtype=torch.float64)
@@ -88,4 +88,4 @@ class Batch:
             states[i, : t.length + 1] = t.states
             actions[i, : t.length] = t.actions
             mask[i, : t.length] = True
-        return Batch(states, actions, mask)
+        return TrajectoryBatch(states, actions, mask)

@@ -37,9 +37,9 @@ from torch import nn
 
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
+from robustlqr.assessment import spectral_radius, worst_case_bound
 from robustlqr.errors import InfeasibleError, NotStabilizableError, RobustLQRError, SolverError
-from robustlqr.evaluate import spectral_radius, worst_case_bound
-from robustlqr.imitation.data import Batch, Trajectory, check_demonstrations, split
+from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
 from robustlqr.imitation.identify import Identification, identify, regression
 from robustlqr.imitation.losses import action_loss, trajectory_loss
@@ -87,7 +87,7 @@ class IterationReport:
 
 @dataclass(frozen=True)
 class Baseline:
-    """A gain from a simple method, and its action error (as `FitResult.action_error`); K is
+    """A gain from a simple method, and its action error (as `FitOutcome.action_error`); K is
     None when the method has no gain for these data (an identified model that is not
     stabilisable)."""
 
@@ -99,7 +99,7 @@ class Baseline:
 
 
 @dataclass(frozen=True)
-class FitResult:
+class FitOutcome:
     """The learned gain K (u = K x; a plan's first gain for the finite-horizon layer), every
     parameter's final value, the history, and how the gain behaves: `worst_case_cost` (the
     robust layer's bound, or for another layer the certificate of its gain over the set D; +inf
@@ -316,7 +316,7 @@ class _Objective:
         gains = self.gains()
         return gains if gains.ndim == 2 else gains[0]
 
-    def loss(self, gains: torch.Tensor, batch: Batch) -> torch.Tensor:
+    def loss(self, gains: torch.Tensor, batch: TrajectoryBatch) -> torch.Tensor:
         if self.spec.loss == "action":
             return action_loss(gains, batch)
         v = self.module.values()
@@ -350,7 +350,7 @@ def fit(
     trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
     ground_truth: UncertainSystem | None = None,
     callback: Callback | None = None,
-) -> FitResult:
+) -> FitOutcome:
     trajectories, n, m = check_demonstrations(trajectories)
     given = spec.check_dimensions(n, m)
     scaling = Scaling.of(trajectories)
@@ -366,8 +366,8 @@ def fit(
     shrink = _shrink_until_solvable(spec, module, objective) if _D_from_data(spec) else 1.0
     with torch.no_grad():
         K_start = _first_gain(objective)
-    validation_batch = Batch.of(validation) if validation else None
-    selection_batch = validation_batch or Batch.of(training)  # chooses the best iterate
+    validation_batch = TrajectoryBatch.of(validation) if validation else None
+    selection_batch = validation_batch or TrajectoryBatch.of(training)  # chooses the best iterate
     parameters = list(module.parameters())
     optimizer = _optimizer(spec, parameters) if parameters else None
     sampler = torch.Generator().manual_seed(spec.seed + 1)
@@ -382,7 +382,7 @@ def fit(
     iteration = 0
     while iteration < iterations:
         chosen = torch.randperm(len(training), generator=sampler)[: spec.batch_size].tolist()
-        batch = Batch.of([training[i] for i in chosen])
+        batch = TrajectoryBatch.of([training[i] for i in chosen])
         assert optimizer is not None  # iterations > 0 only with parameters
         for attempt in range(spec.max_step_retries + 2):
             try:
@@ -560,7 +560,7 @@ class _Outcome:
         iterations: int,
         best_iteration: int | None,
         stopped: bool,
-    ) -> FitResult:
+    ) -> FitOutcome:
         n = self.identification.A_hat.shape[0]
         to_user = self.scaling.to_user
         with torch.no_grad():
@@ -574,7 +574,7 @@ class _Outcome:
         error = action_error(K_internal, held_out)
         K = to_user("K", K_internal, n)
         radius_user, radius_relative = _radii(internal, self.scaling, n)
-        result = FitResult(
+        result = FitOutcome(
             K=K,
             parameters={name: to_user(name, value, n) for name, value in internal.items()},
             history=history,
@@ -640,7 +640,7 @@ class _Outcome:
             D_hat=to_user("D", i.D_hat, n),
         )
 
-    def _warnings(self, result: FitResult, K_internal: torch.Tensor, iterations: int) -> list[str]:
+    def _warnings(self, result: FitOutcome, K_internal: torch.Tensor, iterations: int) -> list[str]:
         i = self.identification
         k = i.D_hat.shape[0]
         warnings = list(self.notes)

@@ -6,8 +6,8 @@ from typing import Any
 import torch
 
 from robustlqr import F64
+from robustlqr.assessment import rollout, sample_models
 from robustlqr.errors import ArgumentError, InfeasibleError
-from robustlqr.evaluate import rollout, sample_models
 from robustlqr.imitation.data import Trajectory
 from robustlqr.layers import robust_lqr
 

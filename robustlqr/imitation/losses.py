@@ -6,7 +6,7 @@ K_t (H, m, n) of a finite-horizon plan.
 
 import torch
 
-from robustlqr.imitation.data import Batch
+from robustlqr.imitation.data import TrajectoryBatch
 
 
 def _gain_at(gains: torch.Tensor, t: int) -> torch.Tensor:
@@ -19,7 +19,7 @@ def _masked_mean(squared: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def trajectory_loss(
-    A_bar: torch.Tensor, B_bar: torch.Tensor, gains: torch.Tensor, batch: Batch
+    A_bar: torch.Tensor, B_bar: torch.Tensor, gains: torch.Tensor, batch: TrajectoryBatch
 ) -> torch.Tensor:
     """The paper's loss: from each demonstration's x_0, roll u_t = K_t x_t out on the learned
     nominal model (no noise), and take the mean squared error of the states x_1.. and actions
@@ -43,7 +43,7 @@ def trajectory_loss(
     return _masked_mean(error**2, mask)
 
 
-def action_loss(gains: torch.Tensor, batch: Batch) -> torch.Tensor:
+def action_loss(gains: torch.Tensor, batch: TrajectoryBatch) -> torch.Tensor:
     """Behaviour cloning: the policy's action on each demonstrated state against the
     demonstrated action, mean squared error. A plan's policy acts by its first gain K_0, as a
     receding-horizon controller."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from robustlqr import errors, evaluate
+from robustlqr import assessment, errors
 from robustlqr.experiments.problems import stable_system
 from robustlqr.implicit import stein
 from robustlqr.layers import (
@@ -145,9 +145,9 @@ def test_unstable_closed_loop_in_a_stein_equation():
 def test_evaluation_input_errors():
     K = torch.zeros(1, 2, dtype=F64)
     with pytest.raises(errors.ShapeError, match="K must have shape"):
-        evaluate.stationary_cost(A, B, torch.zeros(2, 2, dtype=F64), Q, R)
+        assessment.stationary_cost(A, B, torch.zeros(2, 2, dtype=F64), Q, R)
     with pytest.raises(errors.NotPositiveDefiniteError, match="D is not symmetric"):
-        evaluate.worst_case_bound(A, B, K, Q, R, torch.triu(torch.ones(3, 3, dtype=F64)) + eye(3))
+        assessment.worst_case_bound(A, B, K, Q, R, torch.triu(torch.ones(3, 3, dtype=F64)) + eye(3))
     with pytest.raises(errors.ShapeError, match="x0 must have shape"):
         finite_horizon_lqr(A, B, Q, R, torch.zeros(3, dtype=F64), horizon=5)
     with pytest.raises(errors.ShapeError, match="horizon must be a positive integer"):
@@ -166,17 +166,17 @@ def test_empty_batches_and_bad_horizons_and_counts():
     with pytest.raises(errors.ShapeError, match="batch is empty"):
         dare_lqr(A.expand(0, 2, 2), B, Q, R)
     with pytest.raises(errors.ShapeError, match="horizon must be a positive integer"):
-        evaluate.rollout(A, B, torch.zeros(1, 2, dtype=F64), Q, R, torch.zeros(2, dtype=F64), horizon=2.5)
+        assessment.rollout(A, B, torch.zeros(1, 2, dtype=F64), Q, R, torch.zeros(2, dtype=F64), horizon=2.5)
     with pytest.raises(errors.ShapeError, match="count must be a positive integer"):
-        evaluate.sample_models(A, B, D, 2.5)
+        assessment.sample_models(A, B, D, 2.5)
     with pytest.raises(errors.ShapeError, match="batch dimensions do not broadcast"):
-        evaluate.spectral_radius(A.expand(3, 2, 2), B.expand(4, 2, 1), torch.zeros(1, 2, dtype=F64))
+        assessment.spectral_radius(A.expand(3, 2, 2), B.expand(4, 2, 1), torch.zeros(1, 2, dtype=F64))
     with pytest.raises(errors.ShapeError, match="complex"):
         dare_lqr(A.to(torch.complex128), B, Q, R)
     with pytest.raises(errors.ShapeError, match="K is not a numeric array"):
-        evaluate.spectral_radius(A, B, [[0.0], [0.0, 0.0]])  # ragged, found by the API fuzzer
+        assessment.spectral_radius(A, B, [[0.0], [0.0, 0.0]])  # ragged, found by the API fuzzer
     with pytest.raises(errors.ShapeError, match="complex"):
-        evaluate.spectral_radius(A, B, [[1j, 0.0]])
+        assessment.spectral_radius(A, B, [[1j, 0.0]])
     assert finite_horizon_lqr(A, B, Q, R, torch.zeros(2, dtype=F64), horizon=np.int64(3)).K.shape == (3, 1, 2)
 
 
@@ -185,7 +185,7 @@ def test_diverging_plans_and_rollouts_are_not_nan():
     with pytest.raises(errors.InaccurateSolutionError, match="overflowed"):
         finite_horizon_lqr(growing, UNSTABILISABLE[1], Q, R, torch.ones(2, dtype=F64), horizon=600)
     K = torch.zeros(1, 2, dtype=F64)
-    run = evaluate.rollout(growing, UNSTABILISABLE[1], K, Q, R, torch.ones(2, dtype=F64), horizon=1100)
+    run = assessment.rollout(growing, UNSTABILISABLE[1], K, Q, R, torch.ones(2, dtype=F64), horizon=1100)
     assert not torch.isnan(run.costs).any() and run.costs[-1] == float("inf")
 
 

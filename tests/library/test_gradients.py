@@ -4,7 +4,7 @@ finite differences (tests/gradcheck.py), on problems with n + m >= 6 (PSD blocks
 import pytest
 import torch
 
-from robustlqr.evaluate import stationary_cost
+from robustlqr.assessment import stationary_cost
 from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import (
     _clarabel_fix,

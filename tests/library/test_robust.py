@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 import torch
 
-from robustlqr.errors import InfeasibleError
-from robustlqr.evaluate import (
+from robustlqr.assessment import (
     _certificate_problem,
     _solve_certificate,
     sampled_worst_case,
     stationary_cost,
     worst_case_bound,
 )
+from robustlqr.errors import InfeasibleError
 from robustlqr.experiments.problems import stable_system
 from robustlqr.imitation import synthetic_expert
 from robustlqr.layers import dare_lqr, robust_lqr

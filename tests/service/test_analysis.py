@@ -231,7 +231,7 @@ def test_the_service_functions_check_their_bounds_too(
 
 
 def test_plots_drawn_from_many_threads_at_once_are_all_whole():
-    """pyplot is not thread-safe; requests draw in a thread pool (`drawing.one_at_a_time`)."""
+    """pyplot is not thread-safe; requests draw in a thread pool (`pyplot_lock.one_at_a_time`)."""
     from concurrent.futures import ThreadPoolExecutor
     from types import SimpleNamespace
 

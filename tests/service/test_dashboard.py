@@ -9,7 +9,7 @@ import re
 import pytest
 from fastapi.testclient import TestClient
 
-from app import queue
+from app import fit_queue
 from app.api.dashboard_format import duration, lengths, number
 from worker.main import run_worker
 
@@ -263,7 +263,7 @@ def test_cancel_and_delete_need_the_page_token_and_show_refusals(client, alice, 
     dataset = a_dataset(client, alice, expert_payload)
     waiting, running = a_fit(client, alice, dataset), a_fit(client, alice, dataset)
     with database.session() as session:  # claimed, never run: stays running
-        assert queue.claim(session, "a worker that never reports", lease_seconds=600).id == waiting
+        assert fit_queue.claim(session, "a worker that never reports", lease_seconds=600).id == waiting
     running, waiting = waiting, running
     csrf = sign_in(client, alice)
     page = client.get(f"/fits/{waiting}").text

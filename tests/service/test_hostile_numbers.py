@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from sqlalchemy.exc import DataError
 
-from app import queue
+from app import fit_queue
 from app.models import FitState
 from worker.main import run_worker
 
@@ -103,7 +103,7 @@ def test_a_result_the_database_refuses_fails_the_fit_saying_so(
     client, alice, settings, expert_payload, monkeypatch
 ):
     """Not "lease expired on each of 3 attempts": the refusal is the fit's failure, at once."""
-    finish = queue.finish
+    finish = fit_queue.finish
 
     def refusing(session, fit_id, worker_id, state, **outcome):
         if state == FitState.SUCCEEDED:
@@ -112,7 +112,7 @@ def test_a_result_the_database_refuses_fails_the_fit_saying_so(
             )
         return finish(session, fit_id, worker_id, state, **outcome)
 
-    monkeypatch.setattr(queue, "finish", refusing)
+    monkeypatch.setattr(fit_queue, "finish", refusing)
     dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
     spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 3}
     fit_id = client.post("/v1/fits", json=spec, headers=alice).json()["id"]

@@ -7,8 +7,8 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from app.copy import TargetNotEmptyError, copy_database
 from app.core.config import Settings
+from app.database_copy import TargetNotEmptyError, copy_database
 from app.db import Database
 from app.main import create_app
 from app.models import Base, FitAttempt

@@ -11,7 +11,7 @@ from alembic.migration import MigrationContext
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, delete, inspect, select, text, update
 
-from app import queue
+from app import fit_queue
 from app.core.security import digest, revoke_key
 from app.migrate import alembic_config
 from app.models import ApiKey, Base, DashboardSession, Fit, now
@@ -109,7 +109,7 @@ def test_an_event_stream_ends_with_a_revoked_event_when_its_key_is_revoked(
     fit_id = queued_fit(client, alice, expert_payload)
     if fit_state == "running":
         with database.session() as session:  # claimed, never run: the fit stays running
-            assert queue.claim(session, "a worker that never reports", lease_seconds=600).id == fit_id
+            assert fit_queue.claim(session, "a worker that never reports", lease_seconds=600).id == fit_id
     events_path = f"/v1/fits/{fit_id}/events"
     with (
         client.stream("GET", events_path, headers=alice) as revoked_stream,

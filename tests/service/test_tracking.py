@@ -10,7 +10,7 @@ import pytest
 import scipy.io
 from sqlalchemy import select
 
-from app import queue
+from app import fit_queue
 from app.models import Evaluation, Fit, FitMetric, FitState
 from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
 from worker.main import run_worker
@@ -227,14 +227,14 @@ def test_finished_fits_cannot_be_cancelled_and_failed_ones_keep_their_progress(
     # A fit that fails after reporting some iterations keeps how far it got.
     failing = client.post("/v1/fits", json={"dataset_id": dataset_id, "iterations": 50}, headers=alice).json()
     with database.session() as session:
-        claimed = queue.claim(session, "test-worker", 30)
+        claimed = fit_queue.claim(session, "test-worker", 30)
         assert claimed is not None and claimed.id == failing["id"]
     metrics = [
         {"iteration": i, "train_loss": 1.0 / i, "validation_loss": None, "model_losses": {}}
         for i in (1, 2, 3)
     ]
     with database.session() as session:
-        assert queue.finish(
+        assert fit_queue.finish(
             session, failing["id"], "test-worker", FitState.FAILED, error="boom", metrics=metrics
         )
     failed = client.get(f"/v1/fits/{failing['id']}", headers=alice).json()

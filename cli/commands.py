@@ -23,7 +23,7 @@ from rlqr_client import (
     default_url,
 )
 from rlqr_client.client import EXPORT_FORMATS
-from rlqr_client.models import Controller, Fit
+from rlqr_client.models import ControllerJSON, FitJSON
 
 EXIT_ERROR, EXIT_FIT_ENDED, EXIT_TIMEOUT = 1, 3, 4
 EXIT_STATUSES = (
@@ -102,7 +102,7 @@ def _exit(status: int, message: str) -> NoReturn:
     sys.exit(status)
 
 
-def _wait(args: argparse.Namespace, client: Client, fit_id: str) -> Fit:
+def _wait(args: argparse.Namespace, client: Client, fit_id: str) -> FitJSON:
     """The fit followed to its end; a succeeded one's warnings printed."""
     fit = client.wait(fit_id, timeout=args.timeout, no_worker_warning_after=args.warn_after)
     for warning in client.controller(fit_id)["warnings"]:
@@ -202,7 +202,7 @@ def fit_list(args: argparse.Namespace, client: Client) -> None:
     print(_table(header, rows) if rows else "no fits")
 
 
-def _describe(controller: Controller) -> str:
+def _describe(controller: ControllerJSON) -> str:
     rows, columns = len(controller["K"]), len(controller["K"][0]) if controller["K"] else 0
     partial = ", partial: the last iteration of a cancelled fit" if controller.get("partial") else ""
     return f"K ({rows} x {columns}, u = K x{partial}):"

@@ -18,8 +18,8 @@ import torch
 
 from robustlqr import F64, _checks
 from robustlqr._checks import ArrayLike
+from robustlqr.assessment import sample_models
 from robustlqr.errors import ArgumentError, ShapeError
-from robustlqr.evaluate import sample_models
 
 PERCENTILES = (5.0, 50.0, 95.0)
 """The percentiles of the spread over sampled models: its 90 % band and its median."""

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 import torch
 
-from robustlqr import evaluate
+from robustlqr import assessment
 from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import dare_lqr
 from tests.systems import F64, eye, random_system, spd
@@ -18,14 +18,14 @@ def test_stationary_cost_matches_scipy_lyapunov():
     F = (A + B @ K).numpy()
     W = scipy.linalg.solve_discrete_lyapunov(F, 0.09 * np.eye(4))
     expected = np.trace((Q.numpy() + K.numpy().T @ R.numpy() @ K.numpy()) @ W)
-    assert float(evaluate.stationary_cost(A, B, K, Q, R, 0.3)) == pytest.approx(expected, rel=1e-10)
+    assert float(assessment.stationary_cost(A, B, K, Q, R, 0.3)) == pytest.approx(expected, rel=1e-10)
 
 
 def test_stationary_cost_of_the_lqr_gain_is_its_own_cost():
     A, B = random_system(3, 3, seed=2, batch=(6,))
     solution = dare_lqr(A, B, eye(3), eye(3), 0.5)
     assert torch.allclose(
-        evaluate.stationary_cost(A, B, solution.K, eye(3), eye(3), 0.5), solution.cost, rtol=1e-9
+        assessment.stationary_cost(A, B, solution.K, eye(3), eye(3), 0.5), solution.cost, rtol=1e-9
     )
 
 
@@ -33,17 +33,17 @@ def test_unstable_closed_loops_cost_infinity_and_report_their_radius():
     A = torch.stack([0.5 * eye(2), 1.2 * eye(2)])
     B = torch.zeros(2, 2, 1, dtype=F64)
     K = torch.zeros(1, 2, dtype=F64)
-    cost = evaluate.stationary_cost(A, B, K, eye(2), eye(1))
+    cost = assessment.stationary_cost(A, B, K, eye(2), eye(1))
     assert float(cost[0]) == pytest.approx(2 / 0.75)
     assert cost[1] == float("inf")
-    assert torch.allclose(evaluate.spectral_radius(A, B, K), torch.tensor([0.5, 1.2], dtype=F64))
+    assert torch.allclose(assessment.spectral_radius(A, B, K), torch.tensor([0.5, 1.2], dtype=F64))
 
 
 @pytest.mark.parametrize("boundary", [False, True])
 def test_sampled_models_lie_in_the_set(boundary, generator):
     A_bar, B_bar = stable_system(3, 2, seed=3)
     D = spd(5, 4, 10.0, 40.0)
-    A, B = evaluate.sample_models(A_bar, B_bar, D, 400, boundary=boundary, generator=generator)
+    A, B = assessment.sample_models(A_bar, B_bar, D, 400, boundary=boundary, generator=generator)
     delta = torch.cat([A - A_bar, B - B_bar], dim=-1).mT
     largest = torch.linalg.eigvalsh(delta.mT @ D @ delta)[:, -1]
     assert float(largest.max()) <= 1 + 1e-10
@@ -57,11 +57,11 @@ def test_rollout_costs_approach_the_stationary_cost(generator):
     A, B = stable_system(2, 1, seed=5)
     K = dare_lqr(A, B, eye(2), eye(1)).K
     x0 = torch.zeros(2000, 2, dtype=F64)
-    rollout = evaluate.rollout(A, B, K, eye(2), eye(1), x0, horizon=200, sigma=0.5, generator=generator)
+    rollout = assessment.rollout(A, B, K, eye(2), eye(1), x0, horizon=200, sigma=0.5, generator=generator)
     assert rollout.states.shape == (2000, 201, 2) and rollout.costs.shape == (2000, 200)
     late_average = float(rollout.costs[:, 100:].mean())
     assert late_average == pytest.approx(
-        float(evaluate.stationary_cost(A, B, K, eye(2), eye(1), 0.5)), rel=0.03
+        float(assessment.stationary_cost(A, B, K, eye(2), eye(1), 0.5)), rel=0.03
     )
 
 
@@ -69,7 +69,7 @@ def test_noise_free_rollout_follows_the_closed_loop():
     A, B = stable_system(3, 2, seed=6)
     K = dare_lqr(A, B, eye(3), eye(2)).K
     x0 = torch.ones(3, dtype=F64)
-    rollout = evaluate.rollout(A, B, K, eye(3), eye(2), x0, horizon=4)
+    rollout = assessment.rollout(A, B, K, eye(3), eye(2), x0, horizon=4)
     expected = torch.linalg.matrix_power(A + B @ K, 4) @ x0
     assert torch.allclose(rollout.states[-1], expected)
     assert torch.allclose(rollout.actions[0], K @ x0)
@@ -79,6 +79,6 @@ def test_noise_free_rollout_follows_the_closed_loop():
 def test_worst_case_bound_is_infinite_when_no_certificate_exists():
     A_bar, B_bar = stable_system(2, 1, seed=7)
     K = torch.zeros(1, 2, dtype=F64)
-    assert float(evaluate.worst_case_bound(A_bar, B_bar, K, eye(2), eye(1), 0.05 * eye(3), 0.1)) == float(
+    assert float(assessment.worst_case_bound(A_bar, B_bar, K, eye(2), eye(1), 0.05 * eye(3), 0.1)) == float(
         "inf"
     )

@@ -1,8 +1,8 @@
 """Queue throughput: N small fits queued at once (one batch), drained by W workers; fits per
 minute, and whether any fit ran twice or any log line says the database was locked.
 
-    .venv/bin/python -m benchmarks.queue --fits 500 --workers 1 2
-    .venv/bin/python -m benchmarks.queue --fits 200 --workers 1 2 4 8 \
+    .venv/bin/python -m benchmarks.queue_throughput --fits 500 --workers 1 2
+    .venv/bin/python -m benchmarks.queue_throughput --fits 200 --workers 1 2 4 8 \
         --postgres-server postgresql+psycopg://postgres@127.0.0.1:5432/postgres
 
 Each worker count gets a fresh service and database (a new SQLite file, or a new database on
