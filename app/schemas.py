@@ -1,10 +1,11 @@
 """Request and response bodies (pydantic v2). The fit spec itself is robustlqr's `FitSpec`."""
 
 from datetime import datetime
-from typing import Annotated, Any, Generic, Literal, TypeVar
+from typing import Annotated, Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
+from app.metrics import ABOUT, Metric
 from app.models import FitState
 from robustlqr.imitation import FitSpec
 from robustlqr.params import Layer
@@ -307,28 +308,18 @@ class BatchDetail(BatchOut):
     fits: list[FitOut] = Field(description="its fits, in submission order")
 
 
-Metric = Literal[
-    "train_loss",
-    "validation_loss",
-    "worst_case_cost",
-    "validation_cost",
-    "spectral_radius",
-    "duration_seconds",
-]
-
-
 class SummaryRow(BaseModel):
     fit_id: str = Field(description="the fit")
     name: str | None = Field(description="its label")
     state: FitState = Field(description="its state")
     values: dict[str, Any] = Field(description="this fit's value of each swept field")
     K: list[list[float]] | None = Field(description="the gain (null until the fit has a controller)")
-    train_loss: float | None = Field(description="the training loss at the last iteration recorded")
-    validation_loss: float | None = Field(description="the validation loss at the last iteration recorded")
-    worst_case_cost: float | None = Field(description="the controller's (see ControllerOut)")
-    validation_cost: float | None = Field(description="the controller's (see ControllerOut)")
-    spectral_radius: float | None = Field(description="the controller's (see ControllerOut)")
-    duration_seconds: float | None = Field(description="how long it ran, once finished")
+    train_loss: float | None = Field(description=ABOUT[Metric.TRAIN_LOSS].description)
+    validation_loss: float | None = Field(description=ABOUT[Metric.VALIDATION_LOSS].description)
+    worst_case_cost: float | None = Field(description=ABOUT[Metric.WORST_CASE_COST].description)
+    validation_cost: float | None = Field(description=ABOUT[Metric.VALIDATION_COST].description)
+    spectral_radius: float | None = Field(description=ABOUT[Metric.SPECTRAL_RADIUS].description)
+    duration_seconds: float | None = Field(description=ABOUT[Metric.DURATION_SECONDS].description)
     iterations: int = Field(description="iterations run")
 
 

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from app.metrics import Metric
 from rlqr_client import (
     Client,
     FitEnded,
@@ -264,7 +265,10 @@ def batch_list(args: argparse.Namespace, client: Client) -> None:
     print(_table(header, rows) if rows else "no batches")
 
 
-SUMMARY_METRICS = ("train_loss", "validation_loss", "worst_case_cost", "validation_cost", "spectral_radius")
+# The summary table's heading of each metric: its name, "seconds" for the duration (narrower).
+SUMMARY_HEADINGS = {
+    metric: "seconds" if metric is Metric.DURATION_SECONDS else metric.value for metric in Metric
+}
 
 
 def batch_summary(args: argparse.Namespace, client: Client) -> None:
@@ -275,15 +279,14 @@ def batch_summary(args: argparse.Namespace, client: Client) -> None:
     if args.json:
         print(json.dumps(summary, indent=1))
         return
-    header = ("", "fit", "state", *summary["swept"], *SUMMARY_METRICS, "seconds")
+    header = ("", "fit", "state", *summary["swept"], *SUMMARY_HEADINGS.values())
     rows = [
         (
             "*" if row["fit_id"] == summary["best_fit_id"] else "",
             row["fit_id"],
             row["state"],
             *(_number(row["values"].get(field)) for field in summary["swept"]),
-            *(_number(row.get(metric)) for metric in SUMMARY_METRICS),
-            _number(row["duration_seconds"]),
+            *(_number(row.get(metric)) for metric in SUMMARY_HEADINGS),
         )
         for row in summary["rows"]
     ]

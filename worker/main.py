@@ -21,7 +21,7 @@ from app import fit_queue
 from app.core.config import Settings
 from app.db import Database
 from app.fit_queue import AttemptOutcome, Verdict
-from app.models import Dataset, DatasetTrajectory, Fit, FitState
+from app.models import Dataset, DatasetTrajectory, Fit, FitResult, FitState
 from robustlqr import F64
 from robustlqr.imitation import FitOutcome, FitSpec, IterationReport, Trajectory, UncertainSystem, fit
 
@@ -136,14 +136,12 @@ class ProgressReports:
         self.last_written = time.monotonic()
 
 
-RESULT_COLUMNS = (
-    "K",
-    "parameters",
-    "worst_case_cost",
-    "spectral_radius",
-    "validation_cost",
-    "iterations",
-    "warnings",
+# The FitResult columns the outcome's record fills: all but the key, the diagnostics (gathered
+# below) and partial (the caller's).
+RESULT_COLUMNS = tuple(
+    column.name
+    for column in FitResult.__table__.columns
+    if column.name not in ("fit_id", "diagnostics", "partial")
 )
 
 

@@ -7,6 +7,8 @@ FastAPI writes the document from the routes; `finish` then makes it say what the
    `generate_unique_id_function`), checked unique.
 2. Named enums: an inline `enum` schema with the values of one of NAMED_ENUMS (or of an enum
    component pydantic made, such as FitState) becomes a `$ref` to the component of that name.
+   An enum component pydantic made without a description (its class has no docstring) has
+   the one NAMED_ENUMS gives.
 3. Integer bounds are written as integers (pydantic writes `maximum: 4096.0`).
 4. Media types: error bodies are application/problem+json; a binary response (image/png, the
    controller as .npz or .mat) is `type: string, format: binary` with its `contentMediaType`,
@@ -38,8 +40,8 @@ from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 
 from app.api.problems import PROBLEM_JSON, PROBLEM_STATUSES, ProblemDetail
+from app.metrics import Metric
 from app.models import FitState
-from app.schemas import Metric
 from robustlqr.imitation.spec import DStructure, Loss, OptimizerName
 from robustlqr.params import Layer, ParameterName
 
@@ -338,6 +340,9 @@ def _schemas_in(schema: Mapping[str, Any]) -> Iterator[dict[str, Any]]:
 
 
 def _name_enums(schema: dict[str, Any], schemas: dict[str, Schema]) -> None:
+    for enum_name, (_, description) in NAMED_ENUMS.items():
+        if enum_name in schemas:
+            schemas[enum_name].setdefault("description", description)
     named = _named_enums(schemas)
     used: set[str] = set()
     for name, node in [(None, n) for n in _walk(schema.get("paths", {}))] + [

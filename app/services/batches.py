@@ -13,8 +13,9 @@ from sqlalchemy.orm import Session
 
 from app import fit_queue
 from app.core.config import Settings
+from app.metrics import Metric
 from app.models import ACTIVE_STATES, Batch, BatchTag, Fit, FitResult, FitState, Tenant
-from app.schemas import BatchCreate, BatchSummary, FitCreate, Metric, SummaryRow
+from app.schemas import BatchCreate, BatchSummary, FitCreate, SummaryRow
 from app.services import datasets, fits
 from app.services.errors import InvalidError, ServiceError
 from app.services.ownership import owned

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from app.metrics import Metric
 from app.schemas import BatchSummary, ControllerOut
 
 # The controller's matrices and numbers, under the names the API gives them.
@@ -63,15 +64,8 @@ def controller_file(controller: ControllerOut, format: ControllerFormat) -> byte
     return buffer.getvalue()
 
 
-SUMMARY_METRICS = (
-    "train_loss",
-    "validation_loss",
-    "worst_case_cost",
-    "validation_cost",
-    "spectral_radius",
-    "duration_seconds",
-    "iterations",
-)
+# The summary's columns after the swept fields: its metrics and how many iterations each fit ran.
+SUMMARY_COLUMNS = (*Metric, "iterations")
 
 
 def summary_csv(summary: BatchSummary) -> str:
@@ -79,7 +73,7 @@ def summary_csv(summary: BatchSummary) -> str:
     and K as JSON (a matrix in one cell)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(["fit_id", "name", "state", *summary.swept, *SUMMARY_METRICS, "best", "K"])
+    writer.writerow(["fit_id", "name", "state", *summary.swept, *SUMMARY_COLUMNS, "best", "K"])
     for row in summary.rows:
         values = [
             json.dumps(row.values.get(name))
@@ -87,7 +81,7 @@ def summary_csv(summary: BatchSummary) -> str:
             else row.values.get(name)
             for name in summary.swept
         ]
-        metrics = [getattr(row, name) for name in SUMMARY_METRICS]
+        metrics = [getattr(row, name) for name in SUMMARY_COLUMNS]
         best = row.fit_id == summary.best_fit_id
         writer.writerow([row.fit_id, row.name or "", row.state, *values, *metrics, best, json.dumps(row.K)])
     return out.getvalue()

@@ -1,9 +1,9 @@
 """What the fit listing filters and sorts by: a final metric, a spec field, or a column.
 
 A filter is `FIELD OP VALUE` (OP one of = != < <= > >=), a sort a FIELD with `-` for descending.
-FIELD is a metric (`METRICS`), `spec.PATH` for a number or a word of the spec (`spec.seed`,
-`spec.optimizer.lr`, `spec.layer`), or one of `COLUMNS`. A metric a fit does not have yet (null)
-matches no filter and sorts last either way.
+FIELD is a metric kept in a column (`app.metrics.FILTERABLE`), `spec.PATH` for a number or a word
+of the spec (`spec.seed`, `spec.optimizer.lr`, `spec.layer`), or one of `COLUMNS`. A metric a fit
+does not have yet (null) matches no filter and sorts last either way.
 """
 
 import math
@@ -18,12 +18,12 @@ from pydantic import BaseModel
 from sqlalchemy import ColumnElement, Select, select
 from sqlalchemy.sql.elements import KeyedColumnElement
 
+from app.metrics import ABOUT, FILTERABLE, Metric, Stored
 from app.models import Fit, FitMetric, FitResult
 from app.services.errors import InvalidError
 from robustlqr.imitation import FitSpec
 
 COLUMNS = ("created_at", "name", "state", "layer")
-METRICS = ("train_loss", "validation_loss", "worst_case_cost", "validation_cost", "spectral_radius")
 FILTER = re.compile(r"^\s*(?P<field>[A-Za-z_][\w.]*)\s*(?P<op><=|>=|!=|=|<|>)\s*(?P<value>.*?)\s*$")
 
 
@@ -70,8 +70,8 @@ def _spec_leaf(path: list[str], where: str) -> type:
 
 
 def field(name: str, where: str) -> FieldExpression:
-    if name in METRICS:
-        if name in ("train_loss", "validation_loss"):
+    if name in FILTERABLE:
+        if ABOUT[Metric(name)].stored is Stored.LAST_ITERATION:
             return FieldExpression(_last_metric(getattr(FitMetric, name)), numeric=True)
         return FieldExpression(_result(getattr(FitResult, name)), numeric=True)
     if name in COLUMNS:
@@ -83,7 +83,7 @@ def field(name: str, where: str) -> FieldExpression:
         return FieldExpression(
             value.as_float() if leaf is float else value.as_string(), numeric=leaf is float
         )
-    known = ", ".join((*METRICS, *COLUMNS, "spec.<field>"))
+    known = ", ".join((*FILTERABLE, *COLUMNS, "spec.<field>"))
     raise InvalidError(f"{where}: {name!r} is not a field to {where} by (one of {known})", where)
 
 

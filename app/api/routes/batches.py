@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session
 from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import batch_detail, batch_outs
+from app.metrics import Metric
 from app.models import Tenant
 from app.schemas import (
     BatchCreate,
@@ -17,7 +18,6 @@ from app.schemas import (
     BatchOut,
     BatchSummary,
     LabelsUpdate,
-    Metric,
     Page,
 )
 from app.services import batches, exports, fits
@@ -87,7 +87,7 @@ async def update_batch(batch_id: str, body: LabelsUpdate, caller: CallerDep) -> 
 async def get_batch_summary(
     batch_id: str,
     caller: CallerDep,
-    best_by: Metric = "validation_loss",
+    best_by: Metric = Metric.VALIDATION_LOSS,
     format: SummaryFormat = SummaryFormat.JSON,
 ) -> Response:
     """One row per fit: the values it was swept over, K, the final losses and costs, the

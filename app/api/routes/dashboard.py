@@ -11,7 +11,7 @@ import secrets
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
-from typing import Annotated, Any, get_args
+from typing import Annotated, Any
 from urllib.parse import urlencode
 
 from fastapi import APIRouter, Cookie, Form, Query, Request, Response
@@ -25,8 +25,8 @@ from app.api.deps import SessionDep, SettingsDep
 from app.api.problems import SERVICE_ERROR_STATUSES, Problem
 from app.core.config import Settings
 from app.core.security import active_key, digest, tenant_for_key_id
+from app.metrics import ABOUT, FILTERABLE, Metric
 from app.models import ACTIVE_STATES, DashboardSession, Fit, FitState, Tenant, now
-from app.schemas import Metric
 from app.services import analysis, batches, dashboard, datasets, events, fits, plots
 from app.services.errors import InvalidError, ServiceError
 from robustlqr.params import LAYERS
@@ -56,15 +56,15 @@ FIT_SORTS = {
     "created_at": "oldest first",
     "name": "name",
     "state": "state",
-    "validation_loss": "validation loss, lowest first",
-    "train_loss": "training loss, lowest first",
-    "worst_case_cost": "worst-case cost, lowest first",
-    "validation_cost": "validation cost, lowest first",
-    "spectral_radius": "spectral radius, lowest first",
+    # Validation loss first: what a fit is judged by (the batch page's best fit, unless told).
+    **{
+        metric.value: f"{ABOUT[metric].label}, lowest first"
+        for metric in sorted(FILTERABLE, key=lambda metric: metric is not Metric.VALIDATION_LOSS)
+    },
     "layer": "layer",
 }
 BATCH_SORTS = {"-created_at": "newest first", "created_at": "oldest first", "name": "name"}
-METRICS: tuple[str, ...] = get_args(Metric)
+METRICS = tuple(Metric)
 FIT_PLOTS = tuple(analysis.PlotKind)
 PLOT_CAPTIONS = {
     "model_errors": "model errors against the ground truth, per iteration",
@@ -509,7 +509,7 @@ def batch_page(
     request: Request,
     session: SessionDep,
     token: SessionCookie = None,
-    best_by: str = "validation_loss",
+    best_by: str = Metric.VALIDATION_LOSS,
 ) -> Response:
     tenant = _tenant(session, token)
     if tenant is None:
@@ -522,7 +522,7 @@ def _batch_page(
     session: Session,
     tenant: Tenant,
     batch_id: str,
-    best_by: str = "validation_loss",
+    best_by: str = Metric.VALIDATION_LOSS,
     message: str | None = None,
     status: int = 200,
 ) -> HTMLResponse:
@@ -532,8 +532,8 @@ def _batch_page(
         return _refused(request, tenant, error)
     refusal = None
     if best_by not in METRICS:
-        refusal, best_by = f"best_by must be one of {', '.join(METRICS)}", "validation_loss"
-    summary = batches.summary(session, batch, best_by)  # type: ignore[arg-type]  # checked above
+        refusal, best_by = f"best_by must be one of {', '.join(METRICS)}", Metric.VALIDATION_LOSS
+    summary = batches.summary(session, batch, Metric(best_by))
     counts = batches.counts_of(session, [batch.id])[batch.id]
     return _page(
         request,

@@ -10,6 +10,7 @@ from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import fit_out
 from app.core.security import tenant_for_key
+from app.metrics import FILTERABLE
 from app.models import FitState, Tenant, id_pattern
 from app.schemas import ControllerOut, FitCreate, FitOut, LabelsUpdate, MetricOut, MetricsOut, Page
 from app.services import events, exports, fits
@@ -47,9 +48,9 @@ async def list_fits(
     filter: Annotated[
         list[str],
         Query(
-            description="FIELD OP VALUE, OP one of = != < <= > >=; FIELD a final metric (train_loss,"
-            " validation_loss, worst_case_cost, validation_cost, spectral_radius) or spec.PATH (a"
-            " number or word of the spec: spec.seed, spec.optimizer.lr, spec.loss); repeat it for all"
+            description="FIELD OP VALUE, OP one of = != < <= > >=; FIELD a final metric"
+            f" ({', '.join(FILTERABLE)}) or spec.PATH (a number or word of the spec: spec.seed,"
+            " spec.optimizer.lr, spec.loss); repeat it for all"
         ),
     ] = [],  # noqa: B006
     sort: Annotated[
