@@ -2,8 +2,11 @@
 
 Every failure a caller can act on has its own class, so that the imitation engine and the
 service can tell bad input (a 4xx for a user) from a numerical failure (a fit that fails
-with a message) without parsing strings. All derive from `RobustLQRError`.
+with a message) without parsing strings. All derive from `RobustLQRError`, except torch's own
+`LinAlgError`, named here for the callers that catch it.
 """
+
+import torch
 
 
 class RobustLQRError(Exception):
@@ -55,3 +58,8 @@ class InfeasibleError(SolverError):
 class InaccurateSolutionError(SolverError):
     """The solver stopped without reaching the required tolerance (its residuals are
     reported in the message)."""
+
+
+# torch.linalg takes LinAlgError from torch._C without re-exporting it, and torch._C's stubs omit it.
+LinAlgError: type[RuntimeError] = torch.linalg.LinAlgError  # type: ignore[attr-defined]
+"""torch.linalg's error for a singular input (not one of ours: torch raises it inside a layer or a loss)."""

@@ -1,18 +1,23 @@
-"""Implicit differentiation of matrix fixed points X* = T(X*, theta).
+"""Implicit differentiation of solutions defined by an optimality condition F(x, *theta) = 0.
 
-Both exact solvers in this library compute such a fixed point: the discrete Lyapunov (Stein)
-equation X = F X F^T + C and the discrete algebraic Riccati equation P = Ric(P; A, B, Q, R).
-In both, the derivative of T with respect to X at the solution is a congruence,
+A solver and its optimality condition are kept apart (as in jaxopt's implicit_diff): the solver
+runs without autograd and is never unrolled; the gradient comes from F alone, by the implicit
+function theorem. Where F(x*, theta) = 0 and dF/dx is invertible at x*,
 
-    dT/dX [dX] = M^T dX M,        M stable (spectral radius < 1),
+    dx*/dtheta = -(dF/dx)^-1 dF/dtheta,   so   theta_bar = (dF/dtheta)^T u,  (dF/dx)^T u = -x_bar:
 
-with M = F^T for Stein and M = A + B K (the optimal closed loop) for Riccati. So the
-implicit function theorem gives the vector-Jacobian product in one generic form: for an
-incoming gradient Xbar, solve the adjoint Stein equation S = M S M^T + Xbar and pull S back
-through T's dependence on theta with ordinary autograd. The solver itself is never unrolled.
+one adjoint linear solve, then one vector-Jacobian product of F in theta (`root_vjp`). How the
+adjoint system is solved is the caller's, so each layer keeps its structure:
+
+- the robust layer (`layers.robust`) solves it with the LU factors of dF/dz that its forward
+  Newton pass formed (`lu_adjoint`);
+- the matrix fixed points X* = T(X*, theta) of `stein` and of the DARE (`layers.dare`), whose
+  optimality condition is F(X) = T(X) - X (`fixed_point`), have dT/dX [dX] = M^T dX M with M
+  stable (the transposed Stein matrix; the DARE's optimal closed loop A + B K), so their
+  adjoint system is one Stein equation S = M S M^T + X_bar, solved by doubling.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 import torch
@@ -21,6 +26,42 @@ from robustlqr.errors import UnstableClosedLoopError
 
 MAX_DOUBLING_STEPS = 64
 DOUBLING_CONVERGED = 1e-8
+
+AdjointSolver = Callable[[torch.Tensor], torch.Tensor]
+"""v -> u with (dF/dx)^T u = v at the solution."""
+
+
+def root_vjp(
+    optimality: Callable[..., torch.Tensor],
+    solution: torch.Tensor,
+    theta: Sequence[torch.Tensor],
+    cotangent: torch.Tensor,
+    solve_adjoint: AdjointSolver,
+    wanted: Sequence[bool] | None = None,
+) -> list[torch.Tensor | None]:
+    """The gradients of theta for the cotangent x_bar of the solution x*(theta) of
+    F(x, *theta) = 0, F = optimality, by the implicit function theorem (module docstring).
+
+    Invariant: `solution` is a root, F(solution, *theta) == 0, and dF/dx is invertible there;
+    `solve_adjoint(v)` returns u with (dF/dx)^T u = v at that root. Then the result is
+    (dF/dtheta)^T u for u = solve_adjoint(-cotangent). theta[i]'s gradient is None where
+    `wanted[i]` is False (default: all wanted) or F does not depend on it. For backward passes:
+    the result is not itself differentiable (first derivatives only).
+    """
+    wanted = [True] * len(theta) if wanted is None else list(wanted)
+    u = solve_adjoint(-cotangent)
+    with torch.enable_grad():
+        leaves = [t.detach().requires_grad_(w) for t, w in zip(theta, wanted, strict=True)]
+        F = optimality(solution.detach(), *leaves)
+        needed = [t for t in leaves if t.requires_grad]
+        grads = iter(torch.autograd.grad(F, needed, u, allow_unused=True)) if needed else iter(())
+    return [next(grads) if w else None for w in wanted]
+
+
+def lu_adjoint(lu: torch.Tensor, pivots: torch.Tensor) -> AdjointSolver:
+    """`solve_adjoint` from LU factors (torch.linalg.lu_factor's) of a batch of Jacobians dF/dx
+    (B, N, N), for vectors v (B, N)."""
+    return lambda v: torch.linalg.lu_solve(lu, pivots, v[..., None], adjoint=True)[..., 0]
 
 
 def stein_doubling(F: torch.Tensor, C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -44,40 +85,46 @@ def stein_doubling(F: torch.Tensor, C: torch.Tensor) -> tuple[torch.Tensor, torc
     return X, converged
 
 
-class _FixedPoint(torch.autograd.Function):
-    """X* with X* = T(X*, *theta), differentiated implicitly (see the module docstring)."""
+class _Root(torch.autograd.Function):
+    """x* = solve(*theta), differentiated by `root_vjp` (see `implicit_root`)."""
 
     @staticmethod
     def forward(
         ctx: Any,
         solve: Callable[..., torch.Tensor],
-        fixed_point_map: Callable[..., torch.Tensor],
-        contraction: Callable[..., torch.Tensor],
+        optimality: Callable[..., torch.Tensor],
+        adjoint: Callable[..., AdjointSolver],
         *theta: torch.Tensor,
     ) -> torch.Tensor:
-        X = solve(*theta)
-        ctx.fixed_point_map, ctx.contraction = fixed_point_map, contraction
-        ctx.save_for_backward(X, *theta)
-        return X
+        x = solve(*theta)
+        ctx.optimality, ctx.adjoint = optimality, adjoint
+        ctx.save_for_backward(x, *theta)
+        return x
 
     @staticmethod
-    def backward(ctx: Any, X_bar: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+    def backward(ctx: Any, x_bar: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         if torch.is_grad_enabled():  # create_graph=True: a second derivative is being built
             raise NotImplementedError("implicit fixed points give first derivatives only")
-        X, *theta = ctx.saved_tensors
-        M = ctx.contraction(X, *theta)
-        S, converged = stein_doubling(M, X_bar)
-        if not bool(converged.all()):
-            raise UnstableClosedLoopError(
-                "adjoint Stein equation diverged: the fixed point's linearisation is not stable"
-            )
-        with torch.enable_grad():
-            theta = [t.detach().requires_grad_(t.requires_grad) for t in theta]
-            T = ctx.fixed_point_map(X.detach(), *theta)
-            wanted = [t for t in theta if t.requires_grad]
-            grads = iter(torch.autograd.grad(T, wanted, S, allow_unused=True)) if wanted else iter(())
-        theta_bar = [next(grads) if t.requires_grad else None for t in theta]
+        x, *theta = ctx.saved_tensors
+        solve_adjoint = ctx.adjoint(x, *theta)
+        theta_bar = root_vjp(ctx.optimality, x, theta, x_bar, solve_adjoint, ctx.needs_input_grad[3:])
         return (None, None, None, *theta_bar)
+
+
+def implicit_root(
+    solve: Callable[..., torch.Tensor],
+    optimality: Callable[..., torch.Tensor],
+    adjoint: Callable[..., AdjointSolver],
+    *theta: torch.Tensor,
+) -> torch.Tensor:
+    """x = solve(*theta), differentiable in theta, where the solution satisfies
+
+        optimality(x, *theta) == 0,  and  adjoint(x, *theta) solves (d optimality / dx)^T u = v.
+
+    `solve` runs without autograd; gradients come from `optimality` alone (`root_vjp`). First
+    derivatives only: asking for a second derivative through the solution raises.
+    """
+    return cast(torch.Tensor, _Root.apply(solve, optimality, adjoint, *theta))  # type: ignore[no-untyped-call]
 
 
 def fixed_point(
@@ -89,12 +136,31 @@ def fixed_point(
     """X = solve(*theta), differentiable in theta, where the solution satisfies
 
         fixed_point_map(X, *theta) == X,
-        d fixed_point_map / dX [dX] == M^T dX M  with  M = contraction(X, *theta).
+        d fixed_point_map / dX [dX] == M^T dX M  with  M = contraction(X, *theta) stable.
 
-    `solve` runs without autograd; gradients come from `fixed_point_map` alone. First
-    derivatives only: asking for a second derivative through the fixed point raises.
+    The root of F(X) = fixed_point_map(X) - X, whose adjoint system (dF/dX)^T U = M U M^T - U = v
+    is the Stein equation U = M U M^T - v (`implicit_root`).
     """
-    return cast(torch.Tensor, _FixedPoint.apply(solve, fixed_point_map, contraction, *theta))  # type: ignore[no-untyped-call]
+
+    def optimality(X: torch.Tensor, *theta: torch.Tensor) -> torch.Tensor:
+        return fixed_point_map(X, *theta) - X
+
+    def adjoint(X: torch.Tensor, *theta: torch.Tensor) -> AdjointSolver:
+        return _stein_adjoint(contraction(X, *theta))
+
+    return implicit_root(solve, optimality, adjoint, *theta)
+
+
+def _stein_adjoint(M: torch.Tensor) -> AdjointSolver:
+    def solve_adjoint(v: torch.Tensor) -> torch.Tensor:
+        U, converged = stein_doubling(M, -v)
+        if not bool(converged.all()):
+            raise UnstableClosedLoopError(
+                "adjoint Stein equation diverged: the fixed point's linearisation is not stable"
+            )
+        return U
+
+    return solve_adjoint
 
 
 def _stein_map(X: torch.Tensor, F: torch.Tensor, C: torch.Tensor) -> torch.Tensor:

@@ -7,10 +7,13 @@
 - `Known`: a fixed value held as a buffer, so known and learned parameters read the same way.
 
 Each is initialised from a given value and returns it, exactly, before the first step.
+
+`LAYER_FUNCTIONS` maps each layer's name (`Layer`, as a spec names it) to the layer applied to
+such parameters' values, so a caller looks a layer up once and then calls it.
 """
 
-from collections.abc import Collection
-from typing import Literal, Protocol, get_args
+from collections.abc import Collection, Mapping
+from typing import Literal, Protocol, TypeAlias, cast, get_args
 
 import torch
 from torch import nn
@@ -88,6 +91,56 @@ class PositiveDefinite(nn.Module):
 Layer = Literal["robust", "lmi", "dare", "finite_horizon"]
 ParameterName = Literal["A_bar", "B_bar", "D", "sigma", "Q", "R"]
 LAYERS, PARAMETER_NAMES = get_args(Layer), get_args(ParameterName)
+Solution: TypeAlias = LQRSolution | RobustLQRSolution | FiniteHorizonSolution
+
+
+class LayerFunction(Protocol):
+    """A layer applied to parameter values by name (A_bar, B_bar, Q, R, sigma; D for the robust
+    layer). Each takes the options it needs and ignores the others: x0 and horizon (the
+    finite-horizon layer's plan), warm_start (a previous solution of the robust layer, for Newton
+    to start from)."""
+
+    def __call__(
+        self,
+        values: Mapping[str, torch.Tensor],
+        /,
+        *,
+        x0: ArrayLike | None = None,
+        horizon: int | None = None,
+        warm_start: RobustLQRSolution | None = None,
+    ) -> Solution: ...
+
+
+def _dare(v: Mapping[str, torch.Tensor], **_: object) -> LQRSolution:
+    return dare_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
+
+
+def _lmi(v: Mapping[str, torch.Tensor], **_: object) -> LQRSolution:
+    return lmi_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
+
+
+def _robust(
+    v: Mapping[str, torch.Tensor], *, warm_start: RobustLQRSolution | None = None, **_: object
+) -> RobustLQRSolution:
+    if "D" not in v:
+        raise ArgumentError("the robust layer needs D", "D")
+    return robust_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"], warm_start=warm_start)
+
+
+def _finite_horizon(
+    v: Mapping[str, torch.Tensor], *, x0: ArrayLike | None = None, horizon: int | None = None, **_: object
+) -> FiniteHorizonSolution:
+    if x0 is None or horizon is None:
+        raise ArgumentError("the finite-horizon layer needs x0 and horizon", "horizon")
+    return finite_horizon_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], x0, horizon)
+
+
+LAYER_FUNCTIONS: dict[Layer, LayerFunction] = {
+    "robust": _robust,
+    "lmi": _lmi,
+    "dare": _dare,
+    "finite_horizon": _finite_horizon,
+}
 
 
 class _Learned(Protocol):
@@ -148,22 +201,10 @@ class LQRParameters(nn.Module):
         x0: ArrayLike | None = None,
         horizon: int | None = None,
         warm_start: RobustLQRSolution | None = None,
-    ) -> LQRSolution | RobustLQRSolution | FiniteHorizonSolution:
-        """The layer's solution at the current values; `warm_start` (robust layer only): a
-        previous `RobustLQRSolution` for Newton to start from."""
-        v = self.values()
-        if layer == "dare":
-            return dare_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
-        if layer == "lmi":
-            return lmi_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["sigma"])
-        if layer == "robust":
-            if "D" not in v:
-                raise ArgumentError("the robust layer needs D", "D")
-            return robust_lqr(
-                v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"], warm_start=warm_start
-            )
-        if layer == "finite_horizon":
-            if x0 is None or horizon is None:
-                raise ArgumentError("the finite-horizon layer needs x0 and horizon", "horizon")
-            return finite_horizon_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], x0, horizon)
-        raise ArgumentError(f"layer must be one of {LAYERS}, got {layer!r}", "layer")
+    ) -> Solution:
+        """The layer's solution at the current values (`LAYER_FUNCTIONS`); `warm_start` (robust
+        layer only): a previous `RobustLQRSolution` for Newton to start from."""
+        if layer not in LAYERS:
+            raise ArgumentError(f"layer must be one of {LAYERS}, got {layer!r}", "layer")
+        solve = LAYER_FUNCTIONS[cast(Layer, layer)]
+        return solve(self.values(), x0=x0, horizon=horizon, warm_start=warm_start)

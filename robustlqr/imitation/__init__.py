@@ -2,8 +2,9 @@
 synthetic expert."""
 
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.engine import FitError, FitOutcome, IterationReport, fit
+from robustlqr.imitation.engine import FitError, fit
 from robustlqr.imitation.expert import UncertainSystem, demonstrations, synthetic_expert, validation_cost
+from robustlqr.imitation.outcome import FitOutcome, IterationReport
 from robustlqr.imitation.spec import FitSpec, SpecError
 
 __all__ = [

@@ -200,13 +200,7 @@ def with_fitted_duals(
     """z with its dual unknowns (P; and p, tau in regime 2) replaced by the least-squares
     solution of the dual equations (S L = 0 and the gap), which are affine in them given the
     primal unknowns (K, W, lambda; x)."""
-    n, m = Q.shape[-1], R.shape[-1]
-    mn, t = m * n, n * (n + 1) // 2
-    dual_rows = torch.cat([torch.arange(mn + t), torch.tensor([mn + 2 * t])]).to(z.device)
-    dual_columns = torch.arange(mn + t, mn + 2 * t)
-    if regime == SINGULAR:
-        dual_columns = torch.cat([dual_columns, torch.arange(mn + 2 * t + 1 + n, mn + 2 * t + 2 + 2 * n)])
-    dual_columns = dual_columns.to(z.device)
+    dual_rows, dual_columns = robust_kkt.dual_indices(Q.shape[-1], R.shape[-1], regime, z.device)
     z = z.clone()
     z[:, dual_columns] = 0.0
     F, J = robust_kkt.jacobian(z, mu, D, Q, R, regime)

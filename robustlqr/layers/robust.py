@@ -7,9 +7,10 @@ Two methods, one answer:
   both regimes; starts and regime switch in `_robust_newton`). Every element returned passes the
   certificate of `robust_kkt.certify`, a proof of global optimality; an element that does not
   is solved by the SDP path instead, and the solution says which (`fell_back`). Backward: the
-  implicit function theorem on the same system, reusing the LU factors of its Jacobian from the
-  forward pass (one solve with the transpose, then one vector-Jacobian product of the residual);
-  the bound's gradient needs no solve at all (envelope theorem, `robust_kkt.cost_gradients`).
+  implicit function theorem on the same system (`implicit.root_vjp`), reusing the LU factors of
+  its Jacobian from the forward pass (one solve with the transpose, then one vector-Jacobian
+  product of the residual); the bound's gradient needs no solve at all (envelope theorem,
+  `robust_kkt.cost_gradients`).
 - `method="sdp"`: the SDP through cvxpylayers and Clarabel (`sdp.robust_sdp`), checked.
 
 Where the optimum changes regime (lambda D - Xi becomes singular) the solution is continuous but
@@ -20,6 +21,7 @@ so the program is solved for sigma = 1 and Xi, lambda and the cost are scaled af
 (dK/dsigma = 0; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
 """
 
+import functools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, cast
@@ -29,6 +31,7 @@ import torch
 from robustlqr import _checks
 from robustlqr._checks import ArrayLike
 from robustlqr.errors import ArgumentError, NonFiniteError, ShapeError
+from robustlqr.implicit import lu_adjoint, root_vjp
 from robustlqr.layers import _robust_newton, robust_kkt
 from robustlqr.layers.sdp import robust_sdp
 
@@ -65,9 +68,11 @@ class RobustLQRSolution:
 
 
 class _CertifiedOptimum(torch.autograd.Function):
-    """(K, W, lambda, cost) at a certified optimum of the unit-noise program, differentiable in
-    (mu, D, Q, R) by the implicit function theorem on robust_kkt.residual(z, mu, D, Q, R) == 0.
-    Elements without a certificate (regime 0) give zeros and no gradient."""
+    """(K, W, lambda, cost) at a certified optimum z of the unit-noise program, differentiable in
+    (mu, D, Q, R): the bound by the envelope theorem (`robust_kkt.cost_gradients`), K, W and
+    lambda by the implicit function theorem on robust_kkt.residual(z, mu, D, Q, R) == 0
+    (`implicit.root_vjp`, its adjoint solved with the LU factors of the forward pass's last
+    Jacobian). Elements without a certificate (regime 0) give zeros and no gradient."""
 
     @staticmethod
     def forward(
@@ -84,7 +89,7 @@ class _CertifiedOptimum(torch.autograd.Function):
         for regime, elements in _elements_by_regime(point):
             u = robust_kkt.unpack(point.z[regime][elements], n, m, regime)
             K[elements], W[elements], lam[elements] = u.K, u.W, u.lam
-            cost[elements] = u.P.diagonal(dim1=-2, dim2=-1).sum(-1)  # trace(P) = trace(Qb Xi)
+            cost[elements] = robust_kkt.trace(u.P)  # trace(P) = trace(Qb Xi) at the optimum
         ctx.point = point
         ctx.save_for_backward(mu, D, Q, R)
         return K, W, lam, cost
@@ -96,26 +101,23 @@ class _CertifiedOptimum(torch.autograd.Function):
         if torch.is_grad_enabled():
             raise NotImplementedError("the robust layer gives first derivatives only")
         point = ctx.point
-        mu, D, Q, R = ctx.saved_tensors
-        n, m = Q.shape[-1], R.shape[-1]
-        grads = [torch.zeros_like(t) for t in (mu, D, Q, R)]
+        problems = ctx.saved_tensors  # mu, D, Q, R
+        grads = [torch.zeros_like(t) for t in problems]
         for regime, elements in _elements_by_regime(point):
-            theta = [t[elements] for t in (mu, D, Q, R)]
+            mu, D, Q, R = theta = tuple(t[elements] for t in problems)
             z = point.z[regime][elements]
-            envelope = robust_kkt.cost_gradients(z, *theta, regime)  # type: ignore[call-arg]  # theta: 4 tensors
+            envelope = robust_kkt.cost_gradients(z, mu, D, Q, R, regime)
             for grad, part in zip(grads, envelope, strict=True):
                 grad[elements] += cost_bar[elements, None, None] * part
-            z_bar = _packed_cotangent(K_bar[elements], W_bar[elements], lam_bar[elements], z, n, m, regime)
+            z_bar = robust_kkt.pack_cotangent(K_bar[elements], W_bar[elements], lam_bar[elements], regime)
             if not bool(z_bar.any()):
                 continue
             lu, pivots = (factor[elements] for factor in point.lu[regime])
-            y = torch.linalg.lu_solve(lu, pivots, -z_bar[..., None], adjoint=True)[..., 0]
-            with torch.enable_grad():
-                theta = [t.detach().requires_grad_() for t in theta]
-                F = robust_kkt.residual(z, *theta, regime)  # type: ignore[call-arg]  # theta: 4 tensors
-                implicit = torch.autograd.grad(F, theta, y)
-            for grad, part in zip(grads, implicit, strict=True):
-                grad[elements] += part
+            optimality = functools.partial(robust_kkt.residual, regime=regime)
+            implicit = root_vjp(optimality, z, theta, z_bar, lu_adjoint(lu, pivots), ctx.needs_input_grad[1:])
+            for grad, theta_bar in zip(grads, implicit, strict=True):
+                if theta_bar is not None:
+                    grad[elements] += theta_bar
         mu_bar, D_bar, Q_bar, R_bar = grads
         return None, mu_bar, _symmetric(D_bar), _symmetric(Q_bar), _symmetric(R_bar)
 
@@ -125,26 +127,6 @@ def _elements_by_regime(point: _robust_newton.KKTPoint) -> Iterator[tuple[int, t
         elements = torch.nonzero(point.regime == regime)[:, 0]
         if len(elements):
             yield regime, elements
-
-
-def _packed_cotangent(
-    K_bar: torch.Tensor,
-    W_bar: torch.Tensor,
-    lam_bar: torch.Tensor,
-    z: torch.Tensor,
-    n: int,
-    m: int,
-    regime: int,
-) -> torch.Tensor:
-    """The cotangent of z from those of K, W, lambda (W symmetric: unpack is linear, so its
-    transpose maps W_bar to packed coordinates)."""
-    expand, _ = robust_kkt._symmetric_packing(n, z.dtype, z.device)
-    t = n * (n + 1) // 2
-    z_bar = torch.zeros_like(z)
-    z_bar[:, : m * n] = K_bar.flatten(-2)
-    z_bar[:, m * n : m * n + t] = W_bar.flatten(-2) @ expand.T
-    z_bar[:, m * n + 2 * t] = lam_bar
-    return z_bar
 
 
 def _symmetric(M: torch.Tensor) -> torch.Tensor:

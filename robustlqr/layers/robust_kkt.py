@@ -31,8 +31,10 @@ complementary (Z M = 0, S Xi = 0), hence globally optimal: a proof, not a heuris
 certificate also re-checks M >= 0 and the zero gap trace(Qb Xi) = trace(P) directly.
 
 Unknowns are packed per batch element into one vector z: K row by row, then the upper
-triangles of W and P, then lambda (and, in regime 2, x, p, tau). Every function here takes a
-flat batch (B, ...) of problems mu (B, n, n+m), D (B, n+m, n+m), Q (B, n, n), R (B, m, m).
+triangles of W and P, then lambda (and, in regime 2, x, p, tau). That layout is this module's
+alone: the solver and the layer go through `pack` and `unpack`, `pack_cotangent` (a cotangent
+of the unknowns as one of z, for the backward pass) and `dual_indices`. Every function here
+takes a flat batch (B, ...) of problems mu (B, n, n+m), D (B, n+m, n+m), Q (B, n, n), R (B, m, m).
 """
 
 import functools
@@ -96,6 +98,7 @@ class Unknowns:
 
 
 def unpack(z: torch.Tensor, n: int, m: int, regime: int) -> Unknowns:
+    """The unknowns of packed z (..., size(n, m, regime)); linear in z."""
     t = n * (n + 1) // 2
     K = z[..., : m * n].reshape(*z.shape[:-1], m, n)
     W = unpack_symmetric(z[..., m * n : m * n + t], n)
@@ -109,10 +112,40 @@ def unpack(z: torch.Tensor, n: int, m: int, regime: int) -> Unknowns:
 
 
 def pack(u: Unknowns) -> torch.Tensor:
+    """z from its unknowns (regime 2 where x, p, tau are set); `unpack`'s inverse."""
     parts = [u.K.flatten(-2), pack_symmetric(u.W), pack_symmetric(u.P), u.lam[..., None]]
     if u.x is not None:
         parts += [u.x, cast(torch.Tensor, u.p), cast(torch.Tensor, u.tau)[..., None]]
     return torch.cat(parts, dim=-1)
+
+
+def pack_cotangent(
+    K_bar: torch.Tensor, W_bar: torch.Tensor, lam_bar: torch.Tensor, regime: int
+) -> torch.Tensor:
+    """The cotangent of z (..., size) from those of the K (..., m, n), W (..., n, n) and lambda
+    (...) that `unpack` reads from it, zero for the other unknowns: the transpose of `unpack`,
+    which is linear (a packed entry of W off the diagonal is read twice, so it collects both
+    entries of W_bar)."""
+    m, n = K_bar.shape[-2:]
+    t = n * (n + 1) // 2
+    expand, _ = _symmetric_packing(n, K_bar.dtype, K_bar.device)
+    z_bar = K_bar.new_zeros(*K_bar.shape[:-2], size(n, m, regime))
+    z_bar[..., : m * n] = K_bar.flatten(-2)
+    z_bar[..., m * n : m * n + t] = W_bar.flatten(-2) @ expand.T
+    z_bar[..., m * n + 2 * t] = lam_bar
+    return z_bar
+
+
+def dual_indices(n: int, m: int, regime: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(rows, columns): the rows of the residual that, given the primal unknowns (K, W, lambda;
+    x), are affine in the dual ones (S L = 0 and the gap), and the dual unknowns' entries of z
+    (P; and p, tau in regime 2)."""
+    mn, t = m * n, n * (n + 1) // 2
+    rows = torch.cat([torch.arange(mn + t), torch.tensor([mn + 2 * t])]).to(device)
+    columns = torch.arange(mn + t, mn + 2 * t)
+    if regime == SINGULAR:
+        columns = torch.cat([columns, torch.arange(mn + 2 * t + 1 + n, mn + 2 * t + 2 + 2 * n)])
+    return rows, columns.to(device)
 
 
 @dataclass(frozen=True)

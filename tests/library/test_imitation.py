@@ -6,7 +6,7 @@ from pydantic import ValidationError
 
 from robustlqr.errors import InfeasibleError
 from robustlqr.imitation import FitError, FitSpec, SpecError, demonstrations, fit, synthetic_expert
-from robustlqr.params import LQRParameters
+from robustlqr.params import LAYER_FUNCTIONS
 
 
 @pytest.fixture(scope="module")
@@ -99,16 +99,19 @@ def _failing_steps(monkeypatch, failing):
     """Make the layer raise InfeasibleError on the training forward passes (those with
     gradients) whose 1-based count is in `failing`."""
     calls = {"count": 0}
-    solve = LQRParameters.forward
 
-    def fail_some(self, *args, **kwargs):
-        if torch.is_grad_enabled():
-            calls["count"] += 1
-            if failing(calls["count"]):
-                raise InfeasibleError("simulated infeasible step")
-        return solve(self, *args, **kwargs)
+    def failing_some(solve):
+        def fail_some(*args, **kwargs):
+            if torch.is_grad_enabled():
+                calls["count"] += 1
+                if failing(calls["count"]):
+                    raise InfeasibleError("simulated infeasible step")
+            return solve(*args, **kwargs)
 
-    monkeypatch.setattr(LQRParameters, "forward", fail_some)
+        return fail_some
+
+    for layer, solve in list(LAYER_FUNCTIONS.items()):
+        monkeypatch.setitem(LAYER_FUNCTIONS, layer, failing_some(solve))
 
 
 def test_a_failing_step_is_retaken_smaller(expert, monkeypatch):
