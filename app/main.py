@@ -8,11 +8,12 @@ from contextlib import asynccontextmanager
 from fastapi import Depends, FastAPI
 from starlette.routing import Route
 
+from app import dashboard
 from app.api import openapi, problems
 from app.api.deps import checked_parameters, no_nul_characters
 from app.api.limits import BodySizeLimit, PlainBodies, RequestRate
 from app.api.request_log import RequestLog
-from app.api.routes import analysis, batches, dashboard, datasets, evaluations, fits
+from app.api.routes import analysis, batches, datasets, evaluations, fits
 from app.core.config import Settings, get_settings
 from app.core.json_logs import configure as configure_logging
 from app.db import Database
@@ -48,10 +49,11 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     apis = (datasets, fits, analysis, batches, evaluations)
     for api in apis:
         app.include_router(api.router, dependencies=[Depends(checked_parameters)])
-    app.include_router(dashboard.router, dependencies=[Depends(no_nul_characters)])
+    for area in dashboard.AREAS:
+        app.include_router(area.router, dependencies=[Depends(no_nul_characters)])
     # What a 405's Allow header is read from: every endpoint, the included routers' among them.
     app.state.endpoints = [route for route in app.routes if isinstance(route, Route)] + [
-        route for module in (*apis, dashboard) for route in module.router.routes
+        route for module in (*apis, *dashboard.AREAS) for route in module.router.routes
     ]
     return app
 

@@ -1,12 +1,12 @@
-"""Request dependencies: the caller (bearer key and database), a database session, the settings.
+"""Request dependencies: the caller (bearer key and database), the settings.
 
 An API route is `async def` and does its database work in one call, `caller.run(work)`, which
 runs `work(session, tenant)` in the thread pool after authenticating the key. One trip to the
 thread pool per request: FastAPI runs each sync dependency, each sync route and the validation
 of a sync route's response in a thread of its own, and on this service's hot read routes those
-trips cost more than the queries (measured: benchmarks/load.py, README "Reliability")."""
+trips cost more than the queries (measured: benchmarks/load.py, docs/performance.md)."""
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, TypeVar, get_origin
 
@@ -61,12 +61,6 @@ async def current_caller(
         )
     state = request.app.state
     return Caller(credentials.credentials, state.database, state.request_rate)
-
-
-def get_session(request: Request) -> Iterator[Session]:
-    """A session for the dashboard's pages (their sign-in is a cookie, not a bearer key)."""
-    with request.app.state.database.session() as session:
-        yield session
 
 
 # Dependencies that do no I/O are `async def`: FastAPI runs them on the event loop.
@@ -134,5 +128,4 @@ async def _check_form_fields(request: Request) -> None:
 
 
 CallerDep = Annotated[Caller, Depends(current_caller)]
-SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(request_settings)]

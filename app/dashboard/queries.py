@@ -1,6 +1,9 @@
-"""What the dashboard's pages read beside the API's listings: a page of fits with their
-datasets, results and last losses; counts of fits by dataset and by batch; a fit with all that
-its page shows."""
+"""What the dashboard's pages read beside the API's listings: the fits page's form as a fit
+listing; a page of fits with their datasets, results and last losses; counts of fits by dataset
+and by batch; a fit with all that its page shows.
+
+Only the dashboard reads these (its pages' shapes, not operations the API or the worker share),
+so they live here and not in app/services, which they use."""
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -9,8 +12,48 @@ from typing import Any
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
-from app.models import Batch, Dataset, Fit, FitAttempt, FitResult, Tenant
+from app.models import Batch, Dataset, Fit, FitAttempt, FitResult, FitState, Tenant
 from app.services import batches, datasets, fits
+from app.services.errors import InvalidError
+from robustlqr.params import LAYERS
+
+
+def words(text: str) -> list[str]:
+    """A comma- or semicolon-separated field of a form as its items."""
+    return [item.strip() for item in text.replace(";", ",").split(",") if item.strip()]
+
+
+@dataclass(frozen=True)
+class FitQuery:
+    """The fits page's filters and sort, as its form and links carry them (every field text, an
+    empty one no filter)."""
+
+    state: str = ""
+    layer: str = ""
+    tags: str = ""
+    dataset_id: str = ""
+    batch_id: str = ""
+    filter: str = ""
+    sort: str = "-created_at"
+
+    def parameters(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+    def listing(self, tenant: Tenant) -> Select[Fit]:
+        if self.state and self.state not in set(FitState):
+            raise InvalidError(f"state must be one of {', '.join(FitState)}", "state")
+        if self.layer and self.layer not in LAYERS:
+            raise InvalidError(f"layer must be one of {', '.join(LAYERS)}", "layer")
+        return fits.listing(
+            tenant,
+            state=FitState(self.state) if self.state else None,
+            layer=self.layer or None,
+            dataset_id=self.dataset_id or None,
+            batch_id=self.batch_id or None,
+            tags=words(self.tags),
+            filters=[f.strip() for f in self.filter.split(";") if f.strip()],
+            sort=self.sort or "-created_at",
+        )
 
 
 @dataclass(frozen=True)
