@@ -1,17 +1,15 @@
 """The service as the benchmarks run it: `rlqr serve` and N `rlqr worker` processes on one
-database, their logs in files, torn down at the end."""
+database (started as the tests start them, tests/service/processes.py), their logs in files,
+torn down at the end."""
 
-import os
-import socket
 import subprocess
-import sys
 import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
+from tests.service.processes import start_serve, start_worker, stop
 
 
 @dataclass
@@ -25,51 +23,25 @@ class Service:
         return "".join(path.read_text() for path in sorted(self.logs.glob("*.log")))
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextmanager
 def running_service(database_url: str | None, workers: int, api_processes: int = 1, **settings):
     """`settings`: RLQR_* values for every process (e.g. RLQR_RATE_LIMIT="100000/second")."""
+    environment = {name: str(value) for name, value in settings.items()}
     with tempfile.TemporaryDirectory(prefix="rlqr-bench-") as directory:
         directory = Path(directory)
-        url = database_url or f"sqlite:///{directory / 'rlqr.db'}"
-        environment = os.environ | {"RLQR_DATABASE_URL": url} | {k: str(v) for k, v in settings.items()}
-        port, key_file = free_port(), directory / "key"
-        command = [sys.executable, "-m", "cli"]
-        processes = []
-
-        def start(name: str, *arguments) -> subprocess.Popen:
-            log = open(directory / f"{name}.log", "w")  # noqa: SIM115 (the process holds it)
-            process = subprocess.Popen([*command, *arguments], env=environment, cwd=directory, stderr=log)
-            processes.append(process)
-            return process
-
+        with open(directory / "api.log", "w") as log:
+            arguments = ("--processes", str(api_processes))
+            served = start_serve(directory, *arguments, database_url=database_url, log=log, **environment)
+        pool: list[subprocess.Popen] = []
         try:
-            start(
-                "api",
-                "serve",
-                "--port",
-                str(port),
-                "--key-file",
-                str(key_file),
-                "--processes",
-                str(api_processes),
-            )
-            base = f"http://127.0.0.1:{port}"
-            _wait_until_up(base, key_file)
-            pool = [start(f"worker-{i}", "worker") for i in range(workers)]
+            for i in range(workers):
+                with open(directory / f"worker-{i}.log", "w") as log:
+                    pool.append(start_worker(served, log=log, **environment))
             _wait_until_polling(directory, workers)
-            headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
-            yield Service(base, headers, directory, pool)
+            yield Service(served.url, served.headers, directory, pool)
         finally:
-            for process in reversed(processes):
-                process.terminate()
-            for process in processes:
-                process.wait(timeout=60)
+            stop(*pool)
+            served.stop()
 
 
 def _wait_until_polling(directory: Path, workers: int) -> None:
@@ -82,18 +54,6 @@ def _wait_until_polling(directory: Path, workers: int) -> None:
             return
         time.sleep(0.2)
     raise RuntimeError("the workers did not start")
-
-
-def _wait_until_up(base: str, key_file: Path) -> None:
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if key_file.exists() and httpx.get(f"{base}/v1/fits").status_code == 401:
-                return
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError("the API did not come up")
 
 
 def expert_dataset(count: int = 16, steps: int = 10) -> dict:

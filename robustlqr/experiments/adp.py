@@ -25,11 +25,13 @@ as diverged (inf) from that iteration on, as the paper reports for its baselines
 
 import argparse
 import concurrent.futures
+import contextlib
 import json
 import math
 import multiprocessing
 import statistics
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Protocol, cast
 
@@ -328,12 +330,17 @@ def main(argv: list[str] | None = None) -> None:
     stem = f"adp_T{args.horizon}"
     results: dict[str, list[dict[str, Any]]] = {}
     yardsticks = [references(seed, args) for seed in range(args.seeds)]
-    # Seeds are independent: with --jobs > 1 they run in that many processes (same numbers).
-    context = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context) as pool:
+    # Seeds are independent: with --jobs > 1 they run in that many processes (same numbers); with
+    # one, in this process (a process of its own would cost a Python start-up and nothing more).
+    with contextlib.ExitStack() as stack:
+        runs: Callable[..., Iterator[dict[str, Any]]] = map
+        if args.jobs > 1:
+            context = multiprocessing.get_context("spawn")
+            pool = stack.enter_context(concurrent.futures.ProcessPoolExecutor(args.jobs, mp_context=context))
+            runs = pool.map
         for kind in args.policies:
             results[kind] = []
-            for outcome in pool.map(run, [kind] * args.seeds, range(args.seeds), [args] * args.seeds):
+            for outcome in runs(run, [kind] * args.seeds, range(args.seeds), [args] * args.seeds):
                 results[kind].append(outcome)
                 table = write(args, stem, results, yardsticks, time.perf_counter() - start)  # after each run
             print(f"  {kind} done ({time.perf_counter() - start:.0f} s)", flush=True)

@@ -1,35 +1,40 @@
 """A running service for the client and CLI tests: `rlqr serve` (the API) and one worker as
-processes on a fresh database, shared by a module's tests; the worker can be stopped for a
-while (fits then stay queued)."""
+processes on a fresh SQLite file, shared by a module's tests; the worker can be stopped for a
+while (fits then stay queued). What the tests post: demonstrations of a double integrator."""
 
 import contextlib
 import os
 import subprocess
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
-import httpx
 import numpy as np
 
-from tests.postgres import scratch_database
-from tests.service.conftest import POSTGRES_SERVER, free_port
-from tests.service.processes import start_worker, stop, wait_for
+from tests.service.processes import Served, free_port, start_serve, start_worker, stop
 
 
 @dataclass
 class Running:
-    url: str
-    key: str
-    database_url: str
-    directory: Path
-    api: subprocess.Popen
+    """A service for a module's tests: `rlqr serve` and a worker that can be stopped a while."""
+
+    served: Served
     worker: subprocess.Popen | None = field(default=None)
 
+    @property
+    def url(self) -> str:
+        return self.served.url
+
+    @property
+    def key(self) -> str:
+        return self.served.key
+
+    @property
+    def database_url(self) -> str:
+        return self.served.database_url
+
     def start_worker(self) -> None:
-        self.worker = start_worker(SimpleNamespace(database_url=self.database_url))
+        self.worker = start_worker(self.served)
 
     @contextlib.contextmanager
     def without_worker(self) -> Iterator[None]:
@@ -49,41 +54,16 @@ class Running:
 
 
 @contextlib.contextmanager
-def running_service(directory: Path, database_url: str) -> Iterator[Running]:
-    port, key_file = free_port(), directory / "serve.key"
-    environment = os.environ | {"RLQR_DATABASE_URL": database_url}
-    command = [sys.executable, "-m", "cli", "serve", "--port", str(port), "--key-file", str(key_file)]
-    api = subprocess.Popen(
-        command, env=environment, cwd=directory, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT
-    )
-    url = f"http://127.0.0.1:{port}"
-
-    def answering() -> bool:
-        try:
-            return key_file.exists() and httpx.get(f"{url}/v1/fits").status_code == 401
-        except httpx.TransportError:
-            return False
-
-    running = Running(url, "", database_url, directory, api)
+def running_service(directory: Path) -> Iterator[Running]:
+    """`rlqr serve` and a worker on a fresh SQLite file in `directory`."""
+    running = Running(start_serve(directory))
     try:
-        wait_for(answering, 90, "rlqr serve to answer")
-        running.key = key_file.read_text().strip()
         running.start_worker()
         yield running
     finally:
         if running.worker is not None:
             stop(running.worker)
-        stop(api)
-
-
-@contextlib.contextmanager
-def database_for(kind: str, directory: Path, postgres_template: str | None) -> Iterator[str]:
-    """A fresh database's URL: an SQLite file in `directory`, or a copy of the migrated template."""
-    if kind == "sqlite":
-        yield f"sqlite:///{directory / 'rlqr.db'}"
-        return
-    with scratch_database(POSTGRES_SERVER, "rlqr_client", template=postgres_template) as url:
-        yield url
+        running.served.stop()
 
 
 DT = 0.1

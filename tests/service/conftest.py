@@ -1,8 +1,6 @@
+import contextlib
 import os
-import socket
-import subprocess
-import sys
-import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -19,6 +17,7 @@ from app.main import create_app
 from app.migrate import upgrade
 from robustlqr.imitation import demonstrations, synthetic_expert
 from tests.postgres import scratch_database
+from tests.service.processes import start_serve, start_worker, stop
 
 # The server the PostgreSQL runs use (each test gets a fresh database on it). `.ci/run` starts
 # it and sets RLQR_REQUIRE_POSTGRES=1, so that there a missing server fails instead of skipping.
@@ -40,21 +39,31 @@ def postgres_template():
         pytest.skip(f"no PostgreSQL server at {make_url(POSTGRES_SERVER).host}: {error.orig}")
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
-def database_url(request, tmp_path):
-    """Each service test runs on both databases: a fresh SQLite file, a fresh PostgreSQL database."""
-    if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path / 'rlqr.db'}"
-        upgrade(url)
-        yield url
-        return
-    yield request.getfixturevalue("fresh_postgres_url")
+def pytest_generate_tests(metafunc):
+    """A test that uses a database (`database_url`, or the running `service`) runs on SQLite, or
+    on the databases its `databases` mark names, where what it checks is what the two do
+    differently: the queue, locking, migrations, copies, the listing's JSON paths, the fuzz run."""
+    marker = metafunc.definition.get_closest_marker("databases")
+    for name in ("database_url", "service"):
+        if name in metafunc.fixturenames:
+            metafunc.parametrize(name, marker.args if marker else ["sqlite"], indirect=True)
+
+
+BOTH_DATABASES = pytest.mark.databases("sqlite", "postgresql")
+POSTGRES_ONLY = pytest.mark.databases("postgresql")
 
 
 @pytest.fixture
-def fresh_postgres_url(postgres_template):
+def database_url(request, tmp_path):
+    """A fresh database for the test (`fresh_database`)."""
+    with fresh_database(request.param, tmp_path, request) as url:
+        yield url
+
+
+@pytest.fixture
+def fresh_postgres_url(request, tmp_path):
     """A new, migrated, empty database on the PostgreSQL server, dropped after the test."""
-    with scratch_database(POSTGRES_SERVER, "rlqr_test", template=postgres_template) as url:
+    with fresh_database("postgresql", tmp_path, request) as url:
         yield url
 
 
@@ -105,41 +114,33 @@ def expert_payload():
     }
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+@contextlib.contextmanager
+def fresh_database(kind: str, directory: Path, request) -> Iterator[str]:
+    """A new, migrated, empty database's URL: an SQLite file in `directory`, or a copy of the
+    PostgreSQL template (dropped afterwards)."""
+    if kind == "sqlite":
+        url = f"sqlite:///{directory / 'rlqr.db'}"
+        upgrade(url)
+        yield url
+        return
+    template = request.getfixturevalue("postgres_template")
+    with scratch_database(POSTGRES_SERVER, "rlqr_test", template=template) as url:
+        yield url
 
 
-@pytest.fixture
-def service(tmp_path, database_url):
-    port = free_port()
-    environment = os.environ | {"RLQR_DATABASE_URL": database_url}
-    key_file = tmp_path / "key"
-    command = [sys.executable, "-m", "cli"]
-    api = subprocess.Popen(
-        [*command, "serve", "--port", str(port), "--key-file", str(key_file)], env=environment, cwd=tmp_path
-    )
-    worker = None
-    try:
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if key_file.exists() and httpx.get(f"{base}/v1/fits").status_code == 401:
-                    break
-            except httpx.TransportError:
-                pass
-            time.sleep(0.2)
-        else:
-            pytest.fail("the API did not come up")
-        worker = subprocess.Popen([*command, "worker"], env=environment, cwd=tmp_path)
-        headers = {"Authorization": f"Bearer {Path(key_file).read_text().strip()}"}
-        client = httpx.Client(base_url=base, headers=headers, timeout=30)
-        client.screenshot_path = tmp_path / "screenshot.png"
-        yield client
-    finally:
-        for process in (worker, api):
-            if process is not None:
-                process.terminate()
-                process.wait(timeout=30)
+@pytest.fixture(scope="module")
+def service(request, tmp_path_factory):
+    """`rlqr serve` and one `rlqr worker` as processes on a fresh database, shared by the
+    module's tests: an httpx client of the API with the default tenant's key."""
+    directory = tmp_path_factory.mktemp("service")
+    with fresh_database(request.param, directory, request) as url:
+        served = start_serve(directory, database_url=url)
+        worker = start_worker(served)
+        client = httpx.Client(base_url=served.url, headers=served.headers, timeout=30)
+        client.screenshot_path = directory / "screenshot.png"
+        try:
+            yield client
+        finally:
+            client.close()
+            stop(worker)
+            served.stop()

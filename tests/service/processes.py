@@ -2,6 +2,7 @@
 process-level tests."""
 
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -10,15 +11,20 @@ from pathlib import Path
 
 import httpx
 
-from tests.service.conftest import free_port
-
 RLQR = str(Path(sys.executable).with_name("rlqr"))  # the console script beside the interpreter
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def start_worker(
     settings, lease_seconds: float = 30.0, log=subprocess.DEVNULL, **environment
 ) -> subprocess.Popen:
-    """`rlqr worker` as a process on the settings' database; `environment`: more RLQR_* values."""
+    """`rlqr worker` as a process on the database of `settings` (anything with a database_url);
+    `environment`: more RLQR_* values."""
     environment = (
         os.environ
         | {"RLQR_DATABASE_URL": settings.database_url, "RLQR_LEASE_SECONDS": str(lease_seconds)}
@@ -103,15 +109,42 @@ class Served:
     process: subprocess.Popen
     client: httpx.Client
     headers: dict
+    database_url: str
+
+    @property
+    def url(self) -> str:
+        return str(self.client.base_url).rstrip("/")
+
+    @property
+    def key(self) -> str:
+        return self.headers["Authorization"].removeprefix("Bearer ")
+
+    def stop(self, timeout: float = 60) -> None:
+        """SIGTERM, and wait for it to end."""
+        self.client.close()
+        self.process.terminate()
+        self.process.wait(timeout=timeout)
 
 
-def start_serve(directory: Path, *arguments: str, log=subprocess.DEVNULL, **environment) -> Served:
-    """`rlqr serve` (the console script) on a free port and a fresh SQLite file in `directory`,
-    once it answers; `environment`: more RLQR_* values."""
-    port, key_file = free_port(), directory / "rlqr.key"
-    environment = os.environ | {"RLQR_DATABASE_URL": f"sqlite:///{directory / 'rlqr.db'}"} | environment
+def start_serve(
+    directory: Path,
+    *arguments: str,
+    database_url: str | None = None,
+    port: int | None = None,
+    log=subprocess.DEVNULL,
+    **environment,
+) -> Served:
+    """`rlqr serve` (the console script) in `directory`, on `port` (default a free one) and
+    `database_url` (default a fresh SQLite file in `directory`), once it answers, its log on
+    `log`; `arguments`
+    go to serve, `environment` holds more RLQR_* values. The key file is `directory`'s
+    rlqr.key: a server started again there finds it."""
+    port, key_file = port or free_port(), directory / "rlqr.key"
+    database_url = database_url or f"sqlite:///{directory / 'rlqr.db'}"
+    environment = os.environ | {"RLQR_DATABASE_URL": database_url} | environment
     command = [RLQR, "serve", "--port", str(port), "--key-file", str(key_file), *arguments]
-    process = subprocess.Popen(command, env=environment, cwd=directory, stdout=log, stderr=subprocess.STDOUT)
+    # Its log lines (JSON) go to `log`; what it prints for a person (where the key is) does not.
+    process = subprocess.Popen(command, env=environment, cwd=directory, stdout=subprocess.DEVNULL, stderr=log)
     client = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30)
 
     def answering() -> bool:
@@ -121,12 +154,13 @@ def start_serve(directory: Path, *arguments: str, log=subprocess.DEVNULL, **envi
             return False
 
     try:
-        wait_for(answering, 60, "rlqr serve to answer")
+        wait_for(answering, 90, "rlqr serve to answer")
     except AssertionError:
         process.kill()
         process.wait()
         raise
-    return Served(process, client, {"Authorization": f"Bearer {key_file.read_text().strip()}"})
+    headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
+    return Served(process, client, headers, database_url)
 
 
 def _stat(pid: int) -> list[str] | None:

@@ -11,13 +11,13 @@ import pytest
 import scipy.io
 
 from rlqr_client import Client
-from tests.service.client_service import closed_port, database_for, double_integrator, running_service
+from tests.service.client_service import closed_port, double_integrator, running_service
 
 
 @pytest.fixture(scope="module")
 def running(tmp_path_factory):
     directory = tmp_path_factory.mktemp("cli")
-    with database_for("sqlite", directory, None) as url, running_service(directory, url) as running:
+    with running_service(directory) as running:
         yield running
 
 

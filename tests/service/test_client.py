@@ -1,6 +1,6 @@
 """The Python client (`rlqr_client`) against a running service (uvicorn and a worker as processes,
-on SQLite and on PostgreSQL): the tour, batches, evaluations, errors as exceptions, waiting; and
-where it finds its key."""
+on SQLite: the client's part is the same on either database): the tour, batches, evaluations,
+errors as exceptions, waiting; and where it finds its key."""
 
 import io
 import json
@@ -35,17 +35,14 @@ from tests.service.client_service import (
     DOUBLE_INTEGRATOR,
     EXPERT_K,
     closed_port,
-    database_for,
     double_integrator,
     running_service,
 )
 
 
-@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
-def running(request, tmp_path_factory):
-    directory = tmp_path_factory.mktemp("client")
-    template = request.getfixturevalue("postgres_template") if request.param == "postgresql" else None
-    with database_for(request.param, directory, template) as url, running_service(directory, url) as running:
+@pytest.fixture(scope="module")
+def running(tmp_path_factory):
+    with running_service(tmp_path_factory.mktemp("client")) as running:
         yield running
 
 

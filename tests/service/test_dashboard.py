@@ -10,7 +10,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app import fit_queue
-from app.api.dashboard_format import duration, lengths, number
+from app.dashboard.formatting import duration, lengths, number
+from tests.service.conftest import BOTH_DATABASES
 from worker.main import run_worker
 
 DARE = {"layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 4}
@@ -327,6 +328,7 @@ def test_assets_are_served_by_the_app_and_pages_run_no_inline_code(client, alice
         assert not re.search(r"<[^>]*\s(style|on[a-z]+)=", page.text) and "<style" not in page.text
 
 
+@BOTH_DATABASES
 def test_a_nul_character_in_any_query_value_is_refused_on_every_page(client, alice, tracked):
     """PostgreSQL's text holds no NUL: a page's filters with one are a 422, not a 500."""
     sign_in(client, alice)

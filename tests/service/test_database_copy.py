@@ -1,7 +1,5 @@
-"""The scale-out path on the machine's PostgreSQL server: many workers, killed workers, and
-moving an SQLite installation over."""
-
-import signal
+"""Moving an SQLite installation to the machine's PostgreSQL server: every row and result copied.
+(Many workers and killed workers on PostgreSQL: test_workers.py.)"""
 
 import pytest
 from fastapi.testclient import TestClient
@@ -11,55 +9,10 @@ from app.core.config import Settings
 from app.database_copy import TargetNotEmptyError, copy_database
 from app.db import Database
 from app.main import create_app
-from app.models import Base, FitAttempt
-from tests.service.processes import long_robust_fit, run_batch, seed_sweep, start_worker, stop, wait_for
+from app.models import Base
 from worker.main import run_worker
 
-POSTGRES_ONLY = pytest.mark.parametrize("database_url", ["postgresql"], indirect=True)
 
-
-@POSTGRES_ONLY
-def test_eight_workers_run_each_of_200_fits_exactly_once(client, alice, settings, database, expert_payload):
-    batch = seed_sweep(client, alice, expert_payload, seeds=200, iterations=10)
-    run_batch(client, alice, batch, [start_worker(settings) for _ in range(8)], timeout=600)
-    with database.session() as session:
-        attempts = session.scalars(select(FitAttempt)).all()
-    assert sorted(a.fit_id for a in attempts) == sorted(batch["fit_ids"])  # one attempt each: no double claim
-    assert {a.outcome for a in attempts} == {"succeeded"}
-    assert len({a.worker_id for a in attempts}) > 1
-
-
-@POSTGRES_ONLY
-def test_fits_of_killed_workers_complete_on_the_others(client, alice, settings, database, expert_payload):
-    fits = [long_robust_fit(client, alice, expert_payload, iterations=30) for _ in range(4)]
-    workers = [start_worker(settings, lease_seconds=2.0) for _ in range(4)]
-    try:
-        wait_for(
-            lambda: (
-                sum(client.get(f"/v1/fits/{f}", headers=alice).json()["state"] == "running" for f in fits)
-                >= 2
-            ),
-            120,
-            "fits to run",
-        )
-        for victim in workers[:2]:
-            victim.send_signal(signal.SIGKILL)
-            victim.wait(timeout=10)
-        wait_for(
-            lambda: all(
-                client.get(f"/v1/fits/{f}", headers=alice).json()["state"] == "succeeded" for f in fits
-            ),
-            300,
-            "the surviving workers",
-        )
-    finally:
-        stop(*workers[2:])
-    with database.session() as session:
-        outcomes = session.scalars(select(FitAttempt.outcome)).all()
-    assert outcomes.count("succeeded") == 4 and set(outcomes) <= {"succeeded", "lease expired"}
-
-
-@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_copying_sqlite_into_postgres_keeps_every_row_and_every_result_byte_for_byte(
     client, alice, bob, settings, database, expert_payload, fresh_postgres_url
 ):

@@ -3,6 +3,7 @@
 from sqlalchemy import func, select
 
 from app.models import Dataset, DatasetTrajectory, Fit
+from tests.service.conftest import BOTH_DATABASES
 from worker.main import run_worker
 
 
@@ -116,6 +117,7 @@ def test_npz_and_csv_uploads(client, alice, database):
     assert counts(database) == before
 
 
+@BOTH_DATABASES
 def test_a_dataset_with_queued_or_running_fits_is_not_deleted(client, alice, settings, expert_payload):
     dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
     spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 5}

@@ -87,7 +87,7 @@ def test_a_certificate_the_solver_cannot_settle_is_reported_beside_the_rest(
     def failing(*args, **kwargs):
         raise InaccurateSolutionError("the certificate SDP could not be solved: (as Clarabel said)")
 
-    monkeypatch.setattr(evaluations.evaluate, "worst_case_bound", failing)
+    monkeypatch.setattr(evaluations.assessment, "worst_case_bound", failing)
     response = in_thread_client.post("/v1/evaluations", json=expert_evaluation(2, 1), headers=alice)
     assert response.status_code == 200, response.text
     body = response.json()
@@ -119,6 +119,7 @@ def test_evaluations_past_the_queue_are_refused_with_retry_after(in_thread_clien
     assert in_thread_client.post("/v1/evaluations", json=body, headers=alice).status_code == 200
 
 
+@pytest.mark.processes
 def test_evaluations_in_a_process_answer_as_in_the_api_and_a_dead_process_is_replaced_unseen(
     pooled_client, alice
 ):

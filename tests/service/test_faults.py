@@ -2,11 +2,10 @@
 API killed while clients post, the database locked, graceful shutdown."""
 
 import json
+import os
 import random
 import signal
 import sqlite3
-import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -19,10 +18,20 @@ from sqlalchemy import func, select
 from app.db import Database
 from app.main import create_app
 from app.models import Dataset, DatasetTrajectory, Fit, FitAttempt
-from tests.service.conftest import free_port
-from tests.service.processes import long_robust_fit, seed_sweep, start_worker, stop, wait_for
+from tests.service.conftest import BOTH_DATABASES
+from tests.service.processes import (
+    Served,
+    free_port,
+    long_robust_fit,
+    seed_sweep,
+    start_serve,
+    start_worker,
+    stop,
+    wait_for,
+)
 
-KILL_TRIALS = 20
+# A few kills by default; scripts/soak runs the full trial (RLQR_KILL_TRIALS=20).
+KILL_TRIALS = int(os.environ.get("RLQR_KILL_TRIALS", "3"))
 
 
 @contextmanager
@@ -37,8 +46,10 @@ def write_lock(settings):
         connection.close()
 
 
+@pytest.mark.processes
+@BOTH_DATABASES
 def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, database, expert_payload):
-    batch = seed_sweep(client, alice, expert_payload, seeds=8, iterations=400)
+    batch = seed_sweep(client, alice, expert_payload, seeds=4, iterations=400)
     with database.session() as session:  # room for every kill: each fit must end succeeded here
         session.execute(Fit.__table__.update().values(max_attempts=KILL_TRIALS + 1))
         session.commit()
@@ -64,7 +75,7 @@ def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, d
         counts = wait_for(
             lambda: (
                 (c := client.get(f"/v1/batches/{batch['id']}", headers=alice).json()["counts"])["succeeded"]
-                == 8
+                == len(batch["fit_ids"])
                 and c
             ),
             240,
@@ -73,7 +84,7 @@ def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, d
     finally:
         stop(last)
     assert counts["running"] == counts["queued"] == counts["failed"] == 0
-    assert kills_mid_fit >= KILL_TRIALS - 2, kills_mid_fit
+    assert kills_mid_fit >= KILL_TRIALS - max(1, KILL_TRIALS // 10), kills_mid_fit  # the kills hit fits
     with database.session() as session:
         for fit_id in batch["fit_ids"]:
             attempts = session.scalars(
@@ -83,27 +94,21 @@ def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, d
             assert all(a.outcome in ("lease expired", "released") for a in attempts[:-1])
 
 
+@pytest.mark.processes
+@BOTH_DATABASES
 def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, database_url, expert_payload):
-    url = database_url
-    key_file = tmp_path / "key"
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
-    command = [sys.executable, "-m", "cli", "--database-url", url, "serve", "--port", str(port)]
+    port = free_port()  # each round's API on the same port and database, with the same key
 
-    def start_api() -> subprocess.Popen:
-        api = subprocess.Popen(
-            [*command, "--key-file", str(key_file)], cwd=tmp_path, stderr=subprocess.DEVNULL
-        )
-        wait_for(lambda: _up(base) and key_file.exists(), 60, "the API")
-        return api
+    def start_api() -> Served:  # no rate limit: every answered write is read back at the end
+        return start_serve(tmp_path, database_url=database_url, port=port, RLQR_RATE_LIMIT="1000000/second")
 
     acknowledged: list[str] = []
     for _round in range(3):
         api = start_api()
-        headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
+        base, headers = api.url, api.headers  # the same each round
         stop_posting = threading.Event()
 
-        def post(headers=headers, stop_posting=stop_posting):
+        def post(base=base, headers=headers, stop_posting=stop_posting):
             with httpx.Client(base_url=base, headers=headers, timeout=10) as http:
                 while not stop_posting.is_set():
                     try:
@@ -117,37 +122,25 @@ def test_the_api_killed_while_clients_post_keeps_every_answered_write(tmp_path, 
         for thread in clients:
             thread.start()
         time.sleep(2.0)
-        api.send_signal(signal.SIGKILL)
-        api.wait(timeout=10)
+        api.process.send_signal(signal.SIGKILL)
+        api.process.wait(timeout=10)
+        api.client.close()
         stop_posting.set()
         for thread in clients:
             thread.join(timeout=30)
     assert len(acknowledged) > 10
     api = start_api()
     try:
-        headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
         for dataset_id in acknowledged:
-            assert httpx.get(f"{base}/v1/datasets/{dataset_id}", headers=headers).status_code == 200
+            assert api.client.get(f"/v1/datasets/{dataset_id}", headers=api.headers).status_code == 200
     finally:
-        api.terminate()
-        api.wait(timeout=30)
-    with Database(url).session() as session:  # nothing half-written: every dataset whole
+        api.stop()
+    with Database(database_url).session() as session:  # nothing half-written: every dataset whole
         for dataset in session.scalars(select(Dataset)):
             stored = session.scalar(select(func.count()).where(DatasetTrajectory.dataset_id == dataset.id))
             assert stored == dataset.trajectory_count == len(expert_payload["trajectories"])
 
 
-def _up(base: str) -> bool:
-    try:
-        return httpx.get(f"{base}/v1/fits", timeout=2).status_code == 401
-    except httpx.TransportError:
-        return False
-
-
-SQLITE_ONLY = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
-
-
-@SQLITE_ONLY
 def test_a_locked_database_is_a_503_with_retry_after(settings, database, alice, expert_payload):
     app = create_app(settings.model_copy(update={"database_busy_timeout_seconds": 0.2}))
     with TestClient(app) as client:
@@ -160,7 +153,6 @@ def test_a_locked_database_is_a_503_with_retry_after(settings, database, alice, 
         assert client.post("/v1/datasets", json=expert_payload, headers=alice).status_code == 201
 
 
-@SQLITE_ONLY
 def test_writers_of_one_process_take_turns_and_one_kept_waiting_is_a_503(settings, alice, expert_payload):
     database = Database(settings.database_url, busy_timeout_seconds=0.2)
     with TestClient(create_app(settings, database)) as client:
@@ -173,7 +165,7 @@ def test_writers_of_one_process_take_turns_and_one_kept_waiting_is_a_503(setting
         assert client.post("/v1/datasets", json=expert_payload, headers=alice).status_code == 201
 
 
-@SQLITE_ONLY
+@pytest.mark.processes
 def test_a_worker_backs_off_while_the_database_is_locked_then_resumes(
     client, alice, settings, expert_payload, tmp_path
 ):
@@ -199,6 +191,8 @@ def test_a_worker_backs_off_while_the_database_is_locked_then_resumes(
         stop(worker)
 
 
+@pytest.mark.processes
+@BOTH_DATABASES
 def test_sigterm_releases_the_running_fit_at_once(client, alice, settings, database, expert_payload):
     fit_id = long_robust_fit(client, alice, expert_payload)
     worker = start_worker(settings, lease_seconds=600.0)  # a lease that would keep the fit for long
@@ -227,13 +221,10 @@ def test_sigterm_releases_the_running_fit_at_once(client, alice, settings, datab
         second.wait(timeout=30)
 
 
+@pytest.mark.processes
 def test_sigterm_lets_the_api_finish_the_request_in_flight(tmp_path, database_url):
-    port, key_file = free_port(), tmp_path / "key"
-    base = f"http://127.0.0.1:{port}"
-    command = [sys.executable, "-m", "cli", "--database-url", database_url, "serve", "--port", str(port)]
-    api = subprocess.Popen([*command, "--key-file", str(key_file)], stderr=subprocess.DEVNULL)
-    wait_for(lambda: _up(base) and key_file.exists(), 60, "the API")
-    headers = {"Authorization": f"Bearer {key_file.read_text().strip()}"}
+    served = start_serve(tmp_path, database_url=database_url)
+    api, base, headers = served.process, served.url, served.headers
     steps = 20
     trajectory = {"states": [[0.1, 0.2]] * (steps + 1), "actions": [[0.0]] * steps}
     large = {"name": "large", "trajectories": [trajectory] * 10_000}  # about 2 s to validate and store
@@ -264,5 +255,6 @@ def test_sigterm_lets_the_api_finish_the_request_in_flight(tmp_path, database_ur
     posting.join(timeout=120)
     assert answer and answer[0].status_code == 201, answer
     assert api.wait(timeout=60) == -signal.SIGTERM  # uvicorn re-raises the signal once it has drained
+    served.client.close()
     with Database(database_url).session() as session:
         assert session.scalar(select(func.count()).select_from(DatasetTrajectory)) == 10_000

@@ -16,7 +16,9 @@ from app.core.config import Settings
 from app.core.security import digest
 from app.main import create_app
 from app.models import ApiKey, Tenant
+from tests.service.conftest import BOTH_DATABASES
 
+pytestmark = BOTH_DATABASES  # what each database refuses differs (NUL characters, JSON numbers)
 EXAMPLES = int(os.environ.get("RLQR_FUZZ_EXAMPLES", "10"))
 # The rate limit is lifted so that every generated request reaches the operation under test.
 APP = create_app(Settings(database_url="sqlite://", rate_limit="1000000/second"))

@@ -16,6 +16,8 @@ from app.core.config import Settings
 from app.main import create_app
 from tests.service.processes import start_serve, wait_for
 
+pytestmark = pytest.mark.processes  # the generator, and the service it runs the tour against
+
 pytest.importorskip(
     "openapi_python_client", reason="openapi-python-client is not installed (it comes with the dev extras)"
 )

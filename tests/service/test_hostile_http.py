@@ -13,6 +13,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.service.conftest import BOTH_DATABASES
+
 BODY = json.dumps({"name": "x", "trajectories": [{"states": [[0.0], [1.0]], "actions": [[0.5]]}]}).encode()
 
 
@@ -176,6 +178,7 @@ VALUES = (
 )
 
 
+@BOTH_DATABASES
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
 @given(
     filters=st.lists(

@@ -9,6 +9,7 @@ from sqlalchemy.exc import DataError
 
 from app import fit_queue
 from app.models import FitState
+from tests.service.conftest import BOTH_DATABASES
 from worker.main import run_worker
 
 
@@ -30,6 +31,7 @@ def dataset(client, headers, states, actions) -> str:
     return response.json()["id"]
 
 
+@BOTH_DATABASES
 def test_hostile_fits_fail_with_their_reason_and_the_worker_goes_on(
     client, alice, settings, expert_payload, restored_signals
 ):
@@ -99,6 +101,7 @@ def test_a_ground_truth_of_zeros_gives_finite_model_losses(client, alice, settin
     assert all(isinstance(v, float) for m in metrics for v in m["model_losses"].values())
 
 
+@BOTH_DATABASES
 def test_a_result_the_database_refuses_fails_the_fit_saying_so(
     client, alice, settings, expert_payload, monkeypatch
 ):

@@ -295,6 +295,7 @@ def test_the_docs_pages_use_only_the_apps_own_assets(app, page):
 CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 
 
+@pytest.mark.processes
 @pytest.mark.skipif(not (CHROMIUM and DRIVER), reason="needs Debian's chromium and chromium-driver")
 def test_the_docs_pages_render_in_a_browser_from_the_service_alone(tmp_path):
     from selenium import webdriver

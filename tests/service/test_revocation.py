@@ -15,7 +15,7 @@ from app import fit_queue
 from app.core.security import digest, revoke_key
 from app.migrate import alembic_config
 from app.models import ApiKey, Base, DashboardSession, Fit, now
-from tests.service.conftest import key_for
+from tests.service.conftest import BOTH_DATABASES, key_for
 
 REVOKED_EVENT = 'event: revoked\ndata: {"error": "the API key was revoked"}'
 
@@ -134,6 +134,7 @@ def test_an_event_stream_ends_with_a_revoked_event_when_its_key_is_revoked(
             assert "event: progress" in [next(kept_lines) for _ in range(6)]
 
 
+@BOTH_DATABASES
 def test_the_migration_drops_sessions_signed_in_before_it_and_builds_the_models_schema(database_url):
     """Down to 0003, a session as 0003 stored it, up again: the session is gone (its users sign
     in again) and the schema is the models' on both databases."""

@@ -129,6 +129,7 @@ def test_serve_killed_takes_the_api_and_the_worker_with_it(supervised):
     wait_for(lambda: gone(pids["api"]) and gone(pids["worker"]), 30, "the API and the worker to stop")
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGKILL])
 def test_an_api_stopped_or_killed_leaves_no_evaluation_process_behind(tmp_path, stop):
     served = start_serve(tmp_path)
@@ -155,6 +156,7 @@ SLOW_CLIENTS = 50
 ROOM = 5  # connections the cap leaves beside the slow clients
 
 
+@pytest.mark.processes
 def test_connections_that_never_finish_their_request_head_are_closed_and_capped(tmp_path):
     log_path = tmp_path / "serve.log"
     with open(log_path, "w") as log:

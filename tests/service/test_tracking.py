@@ -11,8 +11,8 @@ import scipy.io
 from sqlalchemy import select
 
 from app import fit_queue
-from app.models import Evaluation, Fit, FitMetric, FitState
-from tests.service.processes import long_robust_fit, start_worker, stop, wait_for
+from app.models import Evaluation, FitMetric, FitState
+from tests.service.conftest import BOTH_DATABASES
 from worker.main import run_worker
 
 
@@ -46,6 +46,7 @@ def dataset_id(client, alice):
     return response.json()["id"]
 
 
+@BOTH_DATABASES
 def test_fits_carry_labels_and_are_found_by_tag_filter_and_sort(client, alice, bob, settings, dataset_id):
     def submit(**fields) -> dict:
         body = {"dataset_id": dataset_id, "layer": "dare", "iterations": 4} | fields
@@ -105,6 +106,7 @@ def test_fits_carry_labels_and_are_found_by_tag_filter_and_sort(client, alice, b
     assert done["duration_seconds"] > 0 and done["progress"]["iteration"] == 4
 
 
+@BOTH_DATABASES
 def test_batches_are_listed_labelled_and_summarised_with_their_best_fit(
     client, alice, bob, settings, dataset_id
 ):
@@ -242,35 +244,6 @@ def test_finished_fits_cannot_be_cancelled_and_failed_ones_keep_their_progress(
     assert client.post(f"/v1/fits/{failing['id']}/cancel", headers=alice).status_code == 409
     with database.session() as session:
         assert len(session.scalars(select(FitMetric).where(FitMetric.fit_id == failing["id"])).all()) == 3
-
-
-def test_a_fit_cancelled_while_running_keeps_a_partial_controller(
-    client, alice, settings, database, expert_payload
-):
-    fit_id = long_robust_fit(client, alice, expert_payload, iterations=2000)
-    worker = start_worker(settings, RLQR_PROGRESS_INTERVAL_SECONDS="0.2")
-    try:
-        wait_for(
-            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] >= 2,
-            120,
-            "the fit to run a few iterations",
-        )
-        assert client.post(f"/v1/fits/{fit_id}/cancel", headers=alice).status_code == 200
-        wait_for(
-            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["state"] == "cancelled",
-            60,
-            "the fit to stop",
-        )
-    finally:
-        stop(worker)
-    fit = client.get(f"/v1/fits/{fit_id}", headers=alice).json()
-    controller = client.get(f"/v1/fits/{fit_id}/controller", headers=alice)
-    assert controller.status_code == 200, controller.text
-    controller = controller.json()
-    assert controller["partial"] is True and controller["worst_case_cost"] > 0
-    assert 2 <= fit["progress"]["iteration"] < 2000
-    with database.session() as session:
-        assert session.get(Fit, fit_id).state == FitState.CANCELLED
 
 
 def test_evaluations_of_a_fit_take_its_controller_and_are_kept(client, alice, bob, settings, expert_payload):

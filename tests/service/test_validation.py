@@ -839,7 +839,7 @@ def environment(tmp_path_factory):
     with database.session() as session:
         alice = {"Authorization": f"Bearer {create_key(session, 'alice')}"}
         bob = {"Authorization": f"Bearer {create_key(session, 'bob')}"}
-    settings = Settings(database_url=url, **LIMITS)
+    settings = Settings(database_url=url, evaluation_processes=0, **LIMITS)  # evaluations in a thread
     with TestClient(create_app(settings, database)) as client:
         ours = client.post("/v1/datasets", json=dataset(), headers=alice | {"Idempotency-Key": "used"}).json()
         theirs = client.post("/v1/datasets", json=dataset(), headers=bob).json()

@@ -1,69 +1,96 @@
-"""Workers as real processes on one SQLite file: no double runs, cancellation, a killed worker."""
+"""Workers as real processes on one database, on SQLite and on PostgreSQL: each fit run exactly
+once by many workers, a running fit cancelled, the fits of killed workers finished by others."""
 
+import os
 import signal
 
+import pytest
 from sqlalchemy import select
 
-from app.models import FitAttempt
+from app.models import Fit, FitAttempt, FitState
+from tests.service.conftest import BOTH_DATABASES
 from tests.service.processes import long_robust_fit, run_batch, seed_sweep, start_worker, stop, wait_for
 
+pytestmark = [BOTH_DATABASES, pytest.mark.processes]
 
-def test_two_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):
-    batch = seed_sweep(client, alice, expert_payload, seeds=6, iterations=20)
-    run_batch(client, alice, batch, [start_worker(settings), start_worker(settings)], timeout=120)
+# The soak (scripts/soak) runs the scale-out figures: 200 fits on 8 workers.
+EXACTLY_ONCE_FITS = int(os.environ.get("RLQR_EXACTLY_ONCE_FITS", "12"))
+EXACTLY_ONCE_WORKERS = int(os.environ.get("RLQR_EXACTLY_ONCE_WORKERS", "3"))
+
+
+def test_many_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):
+    batch = seed_sweep(client, alice, expert_payload, seeds=EXACTLY_ONCE_FITS, iterations=10)
+    workers = [start_worker(settings) for _ in range(EXACTLY_ONCE_WORKERS)]
+    run_batch(client, alice, batch, workers, timeout=600)
     with database.session() as session:
         attempts = session.scalars(select(FitAttempt)).all()
-    assert sorted(a.fit_id for a in attempts) == sorted(batch["fit_ids"])
-    assert all(a.outcome == "succeeded" for a in attempts)
+    assert sorted(a.fit_id for a in attempts) == sorted(batch["fit_ids"])  # one attempt each: no double claim
+    assert {a.outcome for a in attempts} == {"succeeded"}
+    assert len({a.worker_id for a in attempts}) > 1
 
 
-def test_cancel_a_running_fit(client, alice, settings, expert_payload):
-    fit_id = long_robust_fit(client, alice, expert_payload)
-    worker = start_worker(settings)
+def test_a_running_fit_cancelled_stops_and_keeps_a_partial_controller(
+    client, alice, settings, database, expert_payload
+):
+    fit_id = long_robust_fit(client, alice, expert_payload, iterations=2000)
+    worker = start_worker(settings, RLQR_PROGRESS_INTERVAL_SECONDS="0.2")
     try:
         wait_for(
-            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] > 0,
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] >= 2,
+            120,
+            "the fit to run a few iterations",
+        )
+        cancelled = client.post(f"/v1/fits/{fit_id}/cancel", headers=alice)
+        assert cancelled.status_code == 200 and cancelled.json()["state"] == "running"
+        wait_for(
+            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["state"] == "cancelled",
             60,
-            "progress",
+            "the fit to stop",
         )
-        assert client.post(f"/v1/fits/{fit_id}/cancel", headers=alice).json()["state"] == "running"
-        fit = wait_for(
-            lambda: (
-                (f := client.get(f"/v1/fits/{fit_id}", headers=alice).json())["state"] == "cancelled" and f
-            ),
-            30,
-            "the cancel",
-        )
-        assert fit["progress"]["iteration"] < 2000
     finally:
         stop(worker)
+    fit = client.get(f"/v1/fits/{fit_id}", headers=alice).json()
+    controller = client.get(f"/v1/fits/{fit_id}/controller", headers=alice)
+    assert controller.status_code == 200, controller.text
+    controller = controller.json()
+    assert controller["partial"] is True and controller["worst_case_cost"] > 0
+    assert 2 <= fit["progress"]["iteration"] < 2000
+    with database.session() as session:
+        assert session.get(Fit, fit_id).state == FitState.CANCELLED
 
 
-def test_a_killed_workers_fit_is_finished_by_another(client, alice, settings, database, expert_payload):
-    fit_id = long_robust_fit(client, alice, expert_payload, iterations=300)
-    first = start_worker(settings, lease_seconds=2.0)
-    second = None
+def test_the_fits_of_killed_workers_are_finished_by_another(
+    client, alice, settings, database, expert_payload
+):
+    fits = [long_robust_fit(client, alice, expert_payload, iterations=150) for _ in range(2)]
+
+    def read() -> list[dict]:
+        return [client.get(f"/v1/fits/{fit_id}", headers=alice).json() for fit_id in fits]
+
+    victims = [start_worker(settings, lease_seconds=2.0) for _ in fits]  # one fit each
+    survivor = None
     try:
         wait_for(
-            lambda: client.get(f"/v1/fits/{fit_id}", headers=alice).json()["progress"]["iteration"] > 0,
-            60,
-            "progress",
-        )
-        first.send_signal(signal.SIGKILL)
-        first.wait(timeout=10)
-        second = start_worker(settings, lease_seconds=2.0)
-        fit = wait_for(
-            lambda: (
-                (f := client.get(f"/v1/fits/{fit_id}", headers=alice).json())["state"]
-                in ("succeeded", "failed")
-                and f
-            ),
+            lambda: all(f["state"] == "running" and f["progress"]["iteration"] > 0 for f in read()),
             120,
-            "the second worker",
+            "both fits to run",
         )
-        assert fit["state"] == "succeeded" and fit["attempts"] == 2
+        for victim in victims:
+            victim.send_signal(signal.SIGKILL)
+            victim.wait(timeout=10)
+        survivor = start_worker(settings, lease_seconds=2.0)
+        ended = wait_for(
+            lambda: (found := read()) and all(f["state"] in ("succeeded", "failed") for f in found) and found,
+            300,
+            "the surviving worker",
+        )
+        assert [(f["state"], f["attempts"]) for f in ended] == [("succeeded", 2)] * 2
     finally:
-        stop(*(w for w in (second,) if w is not None))
+        stop(*(w for w in (survivor,) if w is not None))
     with database.session() as session:
-        outcomes = [a.outcome for a in session.scalars(select(FitAttempt).order_by(FitAttempt.attempt))]
-    assert outcomes == ["lease expired", "succeeded"]
+        for fit_id in fits:
+            attempts = session.scalars(
+                select(FitAttempt).where(FitAttempt.fit_id == fit_id).order_by(FitAttempt.attempt)
+            ).all()
+            assert [a.outcome for a in attempts] == ["lease expired", "succeeded"]
+            assert attempts[0].worker_id != attempts[1].worker_id
