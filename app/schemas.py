@@ -108,6 +108,11 @@ class FitCreate(FitSpec, Labels):
         default=0, description="workers take higher priorities first, then the oldest"
     )
 
+    def fit_spec(self) -> FitSpec:
+        """The spec part of the body. The body was validated as a FitSpec when it was read (it is
+        one), so its spec fields are copied into one, not validated again."""
+        return FitSpec.model_construct(**{name: getattr(self, name) for name in FitSpec.model_fields})
+
 
 class Progress(BaseModel):
     iteration: int = Field(description="iterations run")

@@ -67,7 +67,10 @@ def load(database: Database, fit_id: str) -> tuple[FitSpec, list[Trajectory], Un
             )
         ]
         truth = dataset.ground_truth
-        spec = FitSpec(**row.spec)
+        # The spec that queue_fit validated (alone and against this dataset's n and m) and stored:
+        # read back into the model the engine takes, validated again only because it crossed the
+        # database as JSON.
+        spec = FitSpec.model_validate(row.spec)
     system = None
     if truth is not None:
         n, m = dataset.n, dataset.m

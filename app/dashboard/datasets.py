@@ -13,7 +13,7 @@ from app.dashboard import queries
 from app.dashboard.pages import listed, refusal, render
 from app.dashboard.visitor import VisitorDep
 from app.models import Fit, Tenant
-from app.services import datasets
+from app.services import datasets, fits
 from app.services.errors import ServiceError
 
 router = APIRouter(include_in_schema=False)
@@ -58,9 +58,9 @@ async def dataset_page(
     def view(session: Session, tenant: Tenant) -> HTMLResponse:
         try:
             dataset = datasets.owned_dataset(session, tenant, dataset_id)
-            query = queries.FitQuery(dataset_id=dataset.id)
+            newest_first = fits.FitSelection(dataset_id=dataset.id, sort="-created_at")
             path = f"/datasets/{dataset.id}"
-            page, pager = listed(session, query.listing(tenant), settings, path, {}, page_token)
+            page, pager = listed(session, fits.listing(tenant, newest_first), settings, path, {}, page_token)
         except (ServiceError, Problem) as error:
             return refusal(request, tenant, error)
         return render(

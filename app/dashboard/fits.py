@@ -55,14 +55,14 @@ async def home(
     page_token: str | None = None,
     page_size: Annotated[int | None, Query(ge=1)] = None,
 ) -> Response:
-    query = queries.FitQuery(state, layer, tags, dataset_id, batch_id, filter, sort)
+    form = queries.FitForm(state, layer, tags, dataset_id, batch_id, filter, sort)
 
     def view(session: Session, tenant: Tenant) -> HTMLResponse:
         recent_datasets, recent_batches = queries.choices(session, tenant)
         context: dict[str, Any] = {
             "title": "fits",
             "tenant": tenant,
-            "query": query,
+            "form": form,
             "states": list(FitState),
             "layers": LAYERS,
             "sorts": FIT_SORTS,
@@ -72,9 +72,8 @@ async def home(
             "pager": None,
         }
         try:
-            page, pager = listed(
-                session, query.listing(tenant), settings, "/", query.parameters(), page_token, page_size
-            )
+            selected = fits.listing(tenant, form.selection())
+            page, pager = listed(session, selected, settings, "/", form.parameters(), page_token, page_size)
         except (ServiceError, Problem) as error:
             return render(request, "fits.html", 422, error=error.detail, **context)
         context |= {"rows": queries.fit_rows(session, page), "pager": pager}

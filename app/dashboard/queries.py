@@ -1,5 +1,5 @@
 """What the dashboard's pages read beside the API's listings: the fits page's form as a fit
-listing; a page of fits with their datasets, results and last losses; counts of fits by dataset
+selection; a page of fits with their datasets, results and last losses; counts of fits by dataset
 and by batch; a fit with all that its page shows.
 
 Only the dashboard reads these (its pages' shapes, not operations the API or the worker share),
@@ -7,7 +7,7 @@ so they live here and not in app/services, which they use."""
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from app.models import Batch, Dataset, Fit, FitAttempt, FitResult, FitState, Tenant
 from app.services import batches, datasets, fits
 from app.services.errors import InvalidError
-from robustlqr.params import LAYERS
+from robustlqr.params import LAYERS, Layer
 
 
 def words(text: str) -> list[str]:
@@ -24,9 +24,10 @@ def words(text: str) -> list[str]:
 
 
 @dataclass(frozen=True)
-class FitQuery:
-    """The fits page's filters and sort, as its form and links carry them (every field text, an
-    empty one no filter)."""
+class FitForm:
+    """The fits page's filters and sort as its form and links carry them: every field text, an
+    empty one no filter, tags separated by commas and filters by semicolons. Kept as typed, to
+    fill the form in again; `selection` reads it as the service's `fits.FitSelection`."""
 
     state: str = ""
     layer: str = ""
@@ -39,19 +40,20 @@ class FitQuery:
     def parameters(self) -> dict[str, Any]:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
-    def listing(self, tenant: Tenant) -> Select[Fit]:
+    def selection(self) -> fits.FitSelection:
+        """The fits the form asks for; InvalidError naming the field when its state or layer is
+        not one (the menus offer only those, but a link can carry any text)."""
         if self.state and self.state not in set(FitState):
             raise InvalidError(f"state must be one of {', '.join(FitState)}", "state")
         if self.layer and self.layer not in LAYERS:
             raise InvalidError(f"layer must be one of {', '.join(LAYERS)}", "layer")
-        return fits.listing(
-            tenant,
+        return fits.FitSelection(
             state=FitState(self.state) if self.state else None,
-            layer=self.layer or None,
+            layer=cast(Layer, self.layer) if self.layer else None,
             dataset_id=self.dataset_id or None,
             batch_id=self.batch_id or None,
-            tags=words(self.tags),
-            filters=[f.strip() for f in self.filter.split(";") if f.strip()],
+            tags=tuple(words(self.tags)),
+            filters=tuple(f.strip() for f in self.filter.split(";") if f.strip()),
             sort=self.sort or "-created_at",
         )
 

@@ -26,10 +26,8 @@ from app.services import datasets, queries
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
 from app.services.ownership import owned
 from app.services.pyplot_lock import one_at_a_time
-from robustlqr.imitation import FitSpec, SpecError
-
-# What a FitCreate holds beside the spec: where the data is, the priority, the labels.
-NOT_SPEC_FIELDS = {"dataset_id", "trajectories", "priority", "name", "tags", "notes"}
+from robustlqr.imitation import SpecError
+from robustlqr.params import Layer
 
 
 def owned_fit(session: Session, tenant: Tenant, fit_id: str, field: str | None = None) -> Fit:
@@ -53,7 +51,9 @@ def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, addi
 def queue_fit(
     session: Session, tenant: Tenant, body: FitCreate, settings: Settings, batch_id: str | None = None
 ) -> Fit:
-    """Validate the spec against its data and add (not commit) a queued fit."""
+    """Check the body's spec against its data's n and m and add (not commit) a queued fit. The
+    spec was validated alone as the body was read; this is the one check against the data, and
+    the worker runs the spec stored here."""
     if (body.dataset_id is None) == (body.trajectories is None):
         raise InvalidError("give exactly one of dataset_id and trajectories", "dataset_id")
     if body.dataset_id is not None:
@@ -61,7 +61,7 @@ def queue_fit(
     else:
         assert body.trajectories is not None  # exactly one of the two (checked above)
         dataset = datasets.store(session, tenant, "inline trajectories", body.trajectories, None, settings)
-    spec = FitSpec(**body.model_dump(exclude=NOT_SPEC_FIELDS))
+    spec = body.fit_spec()
     try:
         spec.check_dimensions(dataset.n, dataset.m)
     except SpecError as error:
@@ -84,31 +84,36 @@ def queue_fit(
     return fit
 
 
-def listing(
-    tenant: Tenant,
-    *,
-    state: FitState | None = None,
-    layer: str | None = None,
-    dataset_id: str | None = None,
-    batch_id: str | None = None,
-    tags: Sequence[str] = (),
-    filters: Sequence[str] = (),
-    sort: str = "created_at",
-) -> Select[Fit]:
-    """The tenant's fits with each given column value, every tag, and every filter
-    (`queries.where`), in `sort` order (`queries.ordered`)."""
+@dataclass(frozen=True)
+class FitSelection:
+    """Which of a tenant's fits a listing holds, and in which order: those with each column value
+    given, every tag and every filter (`queries.where`), in `sort` order (`queries.ordered`). Read
+    once from a request (the API's parameters, the dashboard's form) and passed whole to
+    `listing`, so that every reader of fits filters them the same way."""
+
+    state: FitState | None = None
+    layer: Layer | None = None
+    dataset_id: str | None = None
+    batch_id: str | None = None
+    tags: tuple[str, ...] = ()
+    filters: tuple[str, ...] = ()
+    sort: str = "created_at"
+
+
+def listing(tenant: Tenant, selection: FitSelection) -> Select[Fit]:
+    """The tenant's fits that `selection` holds, in its order."""
     query = select(Fit).where(Fit.tenant_id == tenant.id)
     for column, value in (
-        ("state", state),
-        ("layer", layer),
-        ("dataset_id", dataset_id),
-        ("batch_id", batch_id),
+        ("state", selection.state),
+        ("layer", selection.layer),
+        ("dataset_id", selection.dataset_id),
+        ("batch_id", selection.batch_id),
     ):
         if value is not None:
             query = query.where(getattr(Fit, column) == value)
-    for tag in tags:
+    for tag in selection.tags:
         query = query.where(Fit.id.in_(select(FitTag.fit_id).where(FitTag.tag == tag)))
-    return queries.ordered(query.where(*queries.where(filters)), sort)
+    return queries.ordered(query.where(*queries.where(selection.filters)), selection.sort)
 
 
 def relabel(session: Session, labelled: Fit | Batch, update: LabelsUpdate) -> None:

@@ -133,6 +133,8 @@ def fit(
     callback: Callback | None = None,
 ) -> FitOutcome:
     trajectories, n, m = check_demonstrations(trajectories)
+    # The known and initial values as tensors, checked against this data: the library's check for
+    # its callers (a fit the service queued was checked against the same n and m when it came in).
     given = spec.check_dimensions(n, m)
     scaling = Scaling.of(trajectories)
     training, validation = split(scaling.trajectories(trajectories), spec.validation_fraction, spec.seed)

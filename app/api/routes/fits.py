@@ -64,17 +64,18 @@ async def list_fits(
     page_size: int = Query(default=None, ge=1),
     page_token: str | None = None,
 ) -> Page[FitOut]:
+    selection = fits.FitSelection(
+        state=state,
+        layer=layer,
+        dataset_id=dataset_id,
+        batch_id=batch_id,
+        tags=tuple(tag),
+        filters=tuple(filter),
+        sort=sort,
+    )
+
     def page(session: Session, tenant: Tenant) -> Page[FitOut]:
-        query = fits.listing(
-            tenant,
-            state=state,
-            layer=layer,
-            dataset_id=dataset_id,
-            batch_id=batch_id,
-            tags=tag,
-            filters=filter,
-            sort=sort,
-        )
+        query = fits.listing(tenant, selection)
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
         return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
 
