@@ -45,6 +45,17 @@ def processes_only_where_marked(request, monkeypatch):
     monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", refused_process)
 
 
+def pytest_sessionfinish(session):
+    """Under pytest-xdist, a worker hands the directional derivatives it checked to the controller."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["gradient_errors"] = gradcheck.ERRORS
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    gradcheck.ERRORS.extend(tuple(item) for item in node.workeroutput.get("gradient_errors", []))
+
+
 def pytest_terminal_summary(terminalreporter):
     if gradcheck.ERRORS:
         worst = max(gradcheck.ERRORS, key=lambda item: item[1])

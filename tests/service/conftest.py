@@ -134,7 +134,8 @@ def service(request, tmp_path_factory):
     module's tests: an httpx client of the API with the default tenant's key."""
     directory = tmp_path_factory.mktemp("service")
     with fresh_database(request.param, directory, request) as url:
-        served = start_serve(directory, database_url=url)
+        # The module's tests share the tenant: together they ask faster than its rate limit.
+        served = start_serve(directory, database_url=url, RLQR_RATE_LIMIT="1000000/second")
         worker = start_worker(served)
         client = httpx.Client(base_url=served.url, headers=served.headers, timeout=30)
         client.screenshot_path = directory / "screenshot.png"
