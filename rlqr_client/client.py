@@ -313,7 +313,7 @@ class Client:
     ) -> list[FitJSON]:
         """This tenant's fits, at most `limit` (None: all). `tags`: fits with every one of them;
         `filters`: "FIELD OP VALUE" strings, all of which must hold, FIELD a final metric
-        (train_loss, validation_loss, worst_case_cost, validation_cost, spectral_radius,
+        (train_loss, validation_loss, worst_case_cost, validation_cost, spectral_radius; not
         duration_seconds) or `spec.<path>` (spec.optimizer.lr), OP one of = != < <= > >=;
         `sort`: such a field, created_at, name or state, "-" first for descending."""
         params = {

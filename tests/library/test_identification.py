@@ -83,10 +83,18 @@ def stationary_cost_ratio(system, K) -> float:
     return system.cost(K) / system.cost(system.expert_gain())
 
 
-@pytest.mark.parametrize("layer, ceiling", [("dare", 1.10), ("robust", 1.25)])
-@pytest.mark.parametrize(
-    "system", [double_integrator(), cart_pole(), mass_spring_chain()], ids=lambda s: s.name
-)
+# The robust layer's minimal spec on the cart-pole and the chain (20-35 s each here) is in the
+# textbook-systems experiment (`rlqr experiment systems`, experiments/RESULTS.md), beside the rest.
+MINIMAL_SPEC_CASES = [
+    *((system, "dare", 1.10) for system in (double_integrator(), cart_pole(), mass_spring_chain())),
+    (double_integrator(), "robust", 1.25),
+]
+
+
+CASE_IDS = [f"{system.name}-{layer}" for system, layer, _ in MINIMAL_SPEC_CASES]
+
+
+@pytest.mark.parametrize("system, layer, ceiling", MINIMAL_SPEC_CASES, ids=CASE_IDS)
 def test_the_minimal_spec_learns_a_gain_as_good_as_the_experts(system, layer, ceiling):
     result = fit(FitSpec(layer=layer), expert_demonstrations(system))
     assert stationary_cost_ratio(system, result.K) <= ceiling
