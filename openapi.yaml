@@ -1853,6 +1853,132 @@ components:
       - name
       - file
       title: Body_upload_dataset
+    CandidateOut:
+      properties:
+        name:
+          type: string
+          title: Name
+          description: learned, behaviour_cloning, identified_lqr, set_robust, or
+            expert (with ground truth)
+        K:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          title: K
+          description: the gain, m x n; null when the data give none
+        action_error:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Action Error
+          description: the held-out action error, as the controller's
+        certified_worst_case_cost:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Certified Worst Case Cost
+          description: a bound on the cost for every model of the set; null with certificate_error
+        certificate_error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Certificate Error
+          description: why there is no certificate; null when there is
+        stable_fraction:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Stable Fraction
+          description: the share of the drawn models the gain stabilises
+        cost_quantiles:
+          anyOf:
+          - $ref: '#/components/schemas/CostQuantilesOut'
+          - type: 'null'
+          description: the cost over the drawn models
+        true_cost:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: True Cost
+          description: 'only with ground truth: the cost on the true nominal model
+            (null if it is unstable)'
+        true_stable:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          title: True Stable
+          description: 'only with ground truth: whether it stabilises the truth'
+        note:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Note
+          description: how the gain was made, where it matters
+      type: object
+      required:
+      - name
+      - K
+      - action_error
+      - certified_worst_case_cost
+      - certificate_error
+      - stable_fraction
+      - cost_quantiles
+      - true_cost
+      - true_stable
+      - note
+      title: CandidateOut
+      description: |-
+        One gain judged on the evaluation set. Costs are stationary (average per step) under the
+        fit's Q, R and sigma.
+    ConfidenceSet:
+      properties:
+        kind:
+          type: string
+          const: confidence
+          title: Kind
+          description: confidence
+          default: confidence
+        confidence:
+          anyOf:
+          - type: number
+            exclusiveMaximum: 1.0
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Confidence
+          description: 'the set''s probability; null: the spec''s confidence'
+      additionalProperties: false
+      type: object
+      title: ConfidenceSet
+      description: 'The data''s confidence set: the identified model and D_hat (identify.py)
+        at `confidence`.'
+    ConfidenceSetOut:
+      properties:
+        kind:
+          type: string
+          const: confidence
+          title: Kind
+          description: confidence
+          default: confidence
+        confidence:
+          anyOf:
+          - type: number
+            exclusiveMaximum: 1.0
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Confidence
+          description: 'the set''s probability; null: the spec''s confidence'
+      additionalProperties: false
+      type: object
+      required:
+      - kind
+      - confidence
+      title: ConfidenceSetOut
+      description: 'The data''s confidence set: the identified model and D_hat (identify.py)
+        at `confidence`.'
     ControllerFormat:
       type: string
       enum:
@@ -1938,9 +2064,11 @@ components:
           - type: 'null'
           title: Worst Case Cost
           description: 'a certified bound on the stationary (average per step) cost
-            of u = K x on every model in D: the robust layer''s own bound, or for
-            another layer the certificate of its gain over D; null without D or if
-            the gain has no finite bound'
+            of u = K x on every model in the fit''s own set D: the robust layer''s
+            own bound, or for another layer the certificate of its gain over D; null
+            without D or if the gain has no finite bound. A learned D is a parameter
+            like A_bar: this is not a guarantee about the system that made the data
+            (see robustness, over a set fixed by the data or the spec)'
         spectral_radius:
           type: number
           title: Spectral Radius
@@ -1957,12 +2085,18 @@ components:
             same draws for every gain: the paper''s Table 2 measure)'
         warnings:
           items:
-            type: string
+            $ref: '#/components/schemas/WarningOut'
           type: array
           title: Warnings
-          description: 'what to know about the gain: worse than both baselines, destabilising
-            the identified model, never moved, data that do not identify [A, B], a
-            confidence set shrunk to be solvable'
+          description: 'what to know about the gain, each with a stable code: worse
+            than another candidate, destabilising the identified model, never moved,
+            data that do not identify [A, B], ...'
+        robustness:
+          anyOf:
+          - $ref: '#/components/schemas/RobustnessOut'
+          - type: 'null'
+          description: every candidate gain judged on the evaluation set, and the
+            recommended one; null for results stored before it existed
         action_error:
           anyOf:
           - type: number
@@ -2030,6 +2164,7 @@ components:
       - spectral_radius
       - validation_cost
       - warnings
+      - robustness
       - action_error
       - action_error_on
       - baselines
@@ -2042,6 +2177,35 @@ components:
       description: |-
         The learned gain (u = K x, in the demonstrations' units) and the model it was computed
         from: the iterate with the lowest held-out loss, not necessarily the last.
+    CostQuantilesOut:
+      properties:
+        p50:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: P50
+          description: the median
+        p90:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: P90
+          description: the 90th percentile
+        max:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Max
+          description: the largest
+      type: object
+      required:
+      - p50
+      - p90
+      - max
+      title: CostQuantilesOut
+      description: |-
+        Of the stationary cost over the models drawn from the set; null where the models at that
+        quantile are not stabilised (the cost is infinite).
     DStructure:
       type: string
       enum:
@@ -2124,6 +2288,48 @@ components:
       - has_ground_truth
       - created_at
       title: DatasetOut
+    EllipsoidSet:
+      properties:
+        kind:
+          type: string
+          const: ellipsoid
+          title: Kind
+          description: ellipsoid
+        A_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: A Bar
+          description: the set's centre A, n x n
+        B_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: B Bar
+          description: the set's centre B, n x m
+        D:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: D
+          description: the set's shape, (n+m) x (n+m), symmetric positive definite
+      additionalProperties: false
+      type: object
+      required:
+      - kind
+      - A_bar
+      - B_bar
+      - D
+      title: EllipsoidSet
+      description: |-
+        A set the user gives, in the demonstrations' units:
+        {[A, B] : ([A, B] - [A_bar, B_bar]) D ([A, B] - [A_bar, B_bar])^T <= I}.
     EvaluationCreate:
       properties:
         fit_id:
@@ -2309,6 +2515,75 @@ components:
       - request
       title: EvaluationOut
       description: 'A stored evaluation: its answer, what it was of, and when.'
+    EvaluationSetOut:
+      properties:
+        kind:
+          type: string
+          title: Kind
+          description: confidence, relative or ellipsoid (the spec's robustness.set.kind)
+        description:
+          type: string
+          title: Description
+          description: the set in words
+        A_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: A Bar
+          description: the set's centre A, n x n
+        B_bar:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: B Bar
+          description: the set's centre B, n x m
+        D:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: D
+          description: the set's shape, (n + m) x (n + m)
+        confidence:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Confidence
+          description: the confidence kind's probability; null otherwise
+        relative:
+          anyOf:
+          - $ref: '#/components/schemas/RelativeWidthsOut'
+          - type: 'null'
+          description: the relative kind's widths; null otherwise
+        certified_on:
+          type: string
+          title: Certified On
+          description: 'where the certificates hold: the set, or (relative) an ellipsoid
+            that contains the box'
+        sampled_on:
+          type: string
+          title: Sampled On
+          description: 'where the models were drawn: the set, or (relative) the box'
+      type: object
+      required:
+      - kind
+      - description
+      - A_bar
+      - B_bar
+      - D
+      - confidence
+      - relative
+      - certified_on
+      - sampled_on
+      title: EvaluationSetOut
+      description: |-
+        The set every candidate is judged on, in the demonstrations' units:
+        {[A, B] : ([A, B] - [A_bar, B_bar]) D ([A, B] - [A_bar, B_bar])^T <= I}.
     ExpertOut:
       properties:
         K_expert:
@@ -2488,6 +2763,10 @@ components:
           title: Horizon
           description: 'the finite_horizon layer''s plan length in steps; null: the
             longest demonstration''s length. Other layers ignore it'
+        robustness:
+          $ref: '#/components/schemas/RobustnessSpec'
+          description: the set the candidate gains are compared on, the draws, and
+            the recommendation's objective
         max_step_retries:
           type: integer
           maximum: 20
@@ -2784,6 +3063,10 @@ components:
           title: Horizon
           description: 'the finite_horizon layer''s plan length in steps; null: the
             longest demonstration''s length. Other layers ignore it'
+        robustness:
+          $ref: '#/components/schemas/RobustnessSpecOut'
+          description: the set the candidate gains are compared on, the draws, and
+            the recommendation's objective
         max_step_retries:
           type: integer
           maximum: 20
@@ -2809,6 +3092,7 @@ components:
       - seed
       - validation_fraction
       - horizon
+      - robustness
       - max_step_retries
       title: FitSpec
       description: |-
@@ -3380,6 +3664,52 @@ components:
       - iteration
       - total
       title: Progress
+    RelativeSet:
+      properties:
+        kind:
+          type: string
+          const: relative
+          title: Kind
+          description: relative
+        A:
+          type: number
+          maximum: 10.0
+          minimum: 0.0
+          title: A
+          description: the relative half-width of each entry of A, e.g. 0.1 for +-10
+            %
+        B:
+          type: number
+          maximum: 10.0
+          minimum: 0.0
+          title: B
+          description: the relative half-width of each entry of B, e.g. 0.2 for +-20
+            %
+      additionalProperties: false
+      type: object
+      required:
+      - kind
+      - A
+      - B
+      title: RelativeSet
+      description: |-
+        Every entry of A within +-A (a fraction) of the identified A, of B within +-B of the
+        identified B. Sampled on that box; certified on an ellipsoid of the D form that contains it.
+    RelativeWidthsOut:
+      properties:
+        A:
+          type: number
+          title: A
+          description: each entry of A within +- this fraction of the identified one
+        B:
+          type: number
+          title: B
+          description: each entry of B within +- this fraction of the identified one
+      type: object
+      required:
+      - A
+      - B
+      title: RelativeWidthsOut
     ResponseSeriesOut:
       properties:
         index:
@@ -3471,6 +3801,148 @@ components:
       - initial_state
       - input_step
       title: ResponsesOut
+    RobustnessOut:
+      properties:
+        set:
+          $ref: '#/components/schemas/EvaluationSetOut'
+          description: the set the candidates are judged on
+        samples:
+          type: integer
+          title: Samples
+          description: models drawn from the set, the same for every candidate
+        objective:
+          type: string
+          title: Objective
+          description: 'what the recommendation weighed: balanced, imitate or guarantee'
+        candidates:
+          items:
+            $ref: '#/components/schemas/CandidateOut'
+          type: array
+          title: Candidates
+          description: one per gain
+        recommended:
+          type: string
+          title: Recommended
+          description: the name of the candidate to deploy
+        recommendation_reason:
+          type: string
+          title: Recommendation Reason
+          description: why, in words
+        largest_certifiable_radius:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Largest Certifiable Radius
+          description: 'when no gain is certifiable on the whole set: the largest
+            fraction of its radius on which the set_robust gain is; null otherwise'
+        largest_certifiable_confidence:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Largest Certifiable Confidence
+          description: the same as a confidence, for a confidence set; null otherwise
+      type: object
+      required:
+      - set
+      - samples
+      - objective
+      - candidates
+      - recommended
+      - recommendation_reason
+      - largest_certifiable_radius
+      - largest_certifiable_confidence
+      title: RobustnessOut
+      description: |-
+        Every candidate gain on one set and one sample of it, and the one to deploy (the rule is in
+        docs/fitting.md, "Which gain to deploy").
+    RobustnessSpec:
+      properties:
+        set:
+          oneOf:
+          - $ref: '#/components/schemas/ConfidenceSet'
+          - $ref: '#/components/schemas/RelativeSet'
+          - $ref: '#/components/schemas/EllipsoidSet'
+          title: Set
+          description: 'the set the certificates and sampled figures are over: confidence
+            (default: the data''s confidence set), relative (entrywise +- fractions
+            of the identified model) or ellipsoid (given A_bar, B_bar, D)'
+          discriminator:
+            propertyName: kind
+            mapping:
+              confidence: '#/components/schemas/ConfidenceSet-Input'
+              ellipsoid: '#/components/schemas/EllipsoidSet'
+              relative: '#/components/schemas/RelativeSet'
+        samples:
+          type: integer
+          maximum: 5000
+          minimum: 1
+          title: Samples
+          description: models drawn from the set (the same draws for every candidate)
+          default: 200
+        objective:
+          type: string
+          enum:
+          - balanced
+          - imitate
+          - guarantee
+          title: Objective
+          description: 'what the recommendation weighs: balanced (stable on every
+            draw, then the held-out action error, ties to the certificate), imitate
+            (the held-out action error alone) or guarantee (the lowest certified cost
+            among certified gains)'
+          default: balanced
+      additionalProperties: false
+      type: object
+      title: RobustnessSpec
+      description: |-
+        Where the fit's gain and the other candidates are compared (docs/fitting.md), and what
+        the recommendation weighs.
+    RobustnessSpecOut:
+      properties:
+        set:
+          oneOf:
+          - $ref: '#/components/schemas/ConfidenceSetOut'
+          - $ref: '#/components/schemas/RelativeSet'
+          - $ref: '#/components/schemas/EllipsoidSet'
+          title: Set
+          description: 'the set the certificates and sampled figures are over: confidence
+            (default: the data''s confidence set), relative (entrywise +- fractions
+            of the identified model) or ellipsoid (given A_bar, B_bar, D)'
+          discriminator:
+            propertyName: kind
+            mapping:
+              confidence: '#/components/schemas/ConfidenceSet-Output'
+              ellipsoid: '#/components/schemas/EllipsoidSet'
+              relative: '#/components/schemas/RelativeSet'
+        samples:
+          type: integer
+          maximum: 5000
+          minimum: 1
+          title: Samples
+          description: models drawn from the set (the same draws for every candidate)
+          default: 200
+        objective:
+          type: string
+          enum:
+          - balanced
+          - imitate
+          - guarantee
+          title: Objective
+          description: 'what the recommendation weighs: balanced (stable on every
+            draw, then the held-out action error, ties to the certificate), imitate
+            (the held-out action error alone) or guarantee (the lowest certified cost
+            among certified gains)'
+          default: balanced
+      additionalProperties: false
+      type: object
+      required:
+      - set
+      - samples
+      - objective
+      title: RobustnessSpecOut
+      description: |-
+        Where the fit's gain and the other candidates are compared (docs/fitting.md), and what
+        the recommendation weighs.
     SpreadOut:
       properties:
         samples:
@@ -3759,6 +4231,15 @@ components:
           - type: 'null'
           title: Horizon
           description: values of horizon to try
+        robustness:
+          anyOf:
+          - items:
+              $ref: '#/components/schemas/RobustnessSpec'
+            type: array
+            minItems: 1
+          - type: 'null'
+          title: Robustness
+          description: values of robustness to try
         max_step_retries:
           anyOf:
           - items:
@@ -3823,6 +4304,21 @@ components:
       - states
       - actions
       title: TrajectoryIn
+    WarningOut:
+      properties:
+        code:
+          type: string
+          title: Code
+          description: a stable code (docs/fitting.md lists them)
+        message:
+          type: string
+          title: Message
+          description: what happened, with the figures, in words
+      type: object
+      required:
+      - code
+      - message
+      title: WarningOut
   securitySchemes:
     HTTPBearer:
       type: http

@@ -176,6 +176,83 @@ class BaselinesOut(BaseModel):
     )
 
 
+class WarningOut(BaseModel):
+    code: str = Field(description="a stable code (docs/fitting.md lists them)")
+    message: str = Field(description="what happened, with the figures, in words")
+
+
+class RelativeWidthsOut(BaseModel):
+    A: float = Field(description="each entry of A within +- this fraction of the identified one")
+    B: float = Field(description="each entry of B within +- this fraction of the identified one")
+
+
+class EvaluationSetOut(BaseModel):
+    """The set every candidate is judged on, in the demonstrations' units:
+    {[A, B] : ([A, B] - [A_bar, B_bar]) D ([A, B] - [A_bar, B_bar])^T <= I}."""
+
+    kind: str = Field(description="confidence, relative or ellipsoid (the spec's robustness.set.kind)")
+    description: str = Field(description="the set in words")
+    A_bar: list[list[float]] = Field(description="the set's centre A, n x n")
+    B_bar: list[list[float]] = Field(description="the set's centre B, n x m")
+    D: list[list[float]] = Field(description="the set's shape, (n + m) x (n + m)")
+    confidence: float | None = Field(description="the confidence kind's probability; null otherwise")
+    relative: RelativeWidthsOut | None = Field(description="the relative kind's widths; null otherwise")
+    certified_on: str = Field(
+        description="where the certificates hold: the set, or (relative) an ellipsoid that contains the box"
+    )
+    sampled_on: str = Field(description="where the models were drawn: the set, or (relative) the box")
+
+
+class CostQuantilesOut(BaseModel):
+    """Of the stationary cost over the models drawn from the set; null where the models at that
+    quantile are not stabilised (the cost is infinite)."""
+
+    p50: float | None = Field(description="the median")
+    p90: float | None = Field(description="the 90th percentile")
+    max: float | None = Field(description="the largest")
+
+
+class CandidateOut(BaseModel):
+    """One gain judged on the evaluation set. Costs are stationary (average per step) under the
+    fit's Q, R and sigma."""
+
+    name: str = Field(
+        description="learned, behaviour_cloning, identified_lqr, set_robust, or expert (with ground truth)"
+    )
+    K: list[list[float]] | None = Field(description="the gain, m x n; null when the data give none")
+    action_error: float | None = Field(description="the held-out action error, as the controller's")
+    certified_worst_case_cost: float | None = Field(
+        description="a bound on the cost for every model of the set; null with certificate_error"
+    )
+    certificate_error: str | None = Field(description="why there is no certificate; null when there is")
+    stable_fraction: float | None = Field(description="the share of the drawn models the gain stabilises")
+    cost_quantiles: CostQuantilesOut | None = Field(description="the cost over the drawn models")
+    true_cost: float | None = Field(
+        description="only with ground truth: the cost on the true nominal model (null if it is unstable)"
+    )
+    true_stable: bool | None = Field(description="only with ground truth: whether it stabilises the truth")
+    note: str | None = Field(description="how the gain was made, where it matters")
+
+
+class RobustnessOut(BaseModel):
+    """Every candidate gain on one set and one sample of it, and the one to deploy (the rule is in
+    docs/fitting.md, "Which gain to deploy")."""
+
+    set: EvaluationSetOut = Field(description="the set the candidates are judged on")
+    samples: int = Field(description="models drawn from the set, the same for every candidate")
+    objective: str = Field(description="what the recommendation weighed: balanced, imitate or guarantee")
+    candidates: list[CandidateOut] = Field(description="one per gain")
+    recommended: str = Field(description="the name of the candidate to deploy")
+    recommendation_reason: str = Field(description="why, in words")
+    largest_certifiable_radius: float | None = Field(
+        description="when no gain is certifiable on the whole set: the largest fraction of its radius on"
+        " which the set_robust gain is; null otherwise"
+    )
+    largest_certifiable_confidence: float | None = Field(
+        description="the same as a confidence, for a confidence set; null otherwise"
+    )
+
+
 class ControllerOut(BaseModel):
     """The learned gain (u = K x, in the demonstrations' units) and the model it was computed
     from: the iterate with the lowest held-out loss, not necessarily the last."""
@@ -198,8 +275,10 @@ class ControllerOut(BaseModel):
     R: list[list[float]] = Field(description="the action cost weight, m x m")
     worst_case_cost: float | None = Field(
         description="a certified bound on the stationary (average per step) cost of u = K x on every"
-        " model in D: the robust layer's own bound, or for another layer the certificate of its gain"
-        " over D; null without D or if the gain has no finite bound"
+        " model in the fit's own set D: the robust layer's own bound, or for another layer the"
+        " certificate of its gain over D; null without D or if the gain has no finite bound. A learned D"
+        " is a parameter like A_bar: this is not a guarantee about the system that made the data (see"
+        " robustness, over a set fixed by the data or the spec)"
     )
     spectral_radius: float = Field(
         description="the largest |eigenvalue| of A_bar + B_bar K, the nominal closed loop (< 1: stable)"
@@ -209,9 +288,13 @@ class ControllerOut(BaseModel):
         " true system, averaged over 200 runs, each with a model drawn from the true set, x_0 ~ N(0, I)"
         " and noise sigma w (the same draws for every gain: the paper's Table 2 measure)"
     )
-    warnings: list[str] = Field(
-        description="what to know about the gain: worse than both baselines, destabilising the identified"
-        " model, never moved, data that do not identify [A, B], a confidence set shrunk to be solvable"
+    warnings: list[WarningOut] = Field(
+        description="what to know about the gain, each with a stable code: worse than another candidate,"
+        " destabilising the identified model, never moved, data that do not identify [A, B], ..."
+    )
+    robustness: RobustnessOut | None = Field(
+        description="every candidate gain judged on the evaluation set, and the recommended one; null for"
+        " results stored before it existed"
     )
     action_error: float | None = Field(
         description="sqrt(sum |u - K x|^2 / sum |u|^2) over the held-out demonstrations (see action_error_on)"

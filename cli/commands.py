@@ -106,8 +106,12 @@ def _exit(status: int, message: str) -> NoReturn:
 def _wait(args: argparse.Namespace, client: Client, fit_id: str) -> FitJSON:
     """The fit followed to its end; a succeeded one's warnings printed."""
     fit = client.wait(fit_id, timeout=args.timeout, no_worker_warning_after=args.warn_after)
-    for warning in client.controller(fit_id)["warnings"]:
-        _stderr(f"warning: {warning}")
+    controller = client.controller(fit_id)
+    for warning in controller["warnings"]:
+        _stderr(f"warning [{warning['code']}]: {warning['message']}")
+    recommendation = _recommendation(controller)
+    if recommendation:
+        _stderr(recommendation)
     return fit
 
 
@@ -170,7 +174,12 @@ def fit_watch(args: argparse.Namespace, client: Client) -> None:
 
 
 def fit_show(args: argparse.Namespace, client: Client) -> None:
-    print(json.dumps(client.get_fit(args.fit_id), indent=1))
+    fit = client.get_fit(args.fit_id)
+    print(json.dumps(fit, indent=1))
+    if fit["state"] == "succeeded":
+        recommendation = _recommendation(client.controller(args.fit_id))
+        if recommendation:
+            _stderr(recommendation)
 
 
 def fit_list(args: argparse.Namespace, client: Client) -> None:
@@ -217,7 +226,22 @@ def fit_gain(args: argparse.Namespace, client: Client) -> None:
     print(_describe(controller), file=sys.stderr)
     print(format_matrix(controller["K"], indent=""))
     for warning in controller["warnings"]:
-        print(f"warning: {warning}", file=sys.stderr)
+        print(f"warning [{warning['code']}]: {warning['message']}", file=sys.stderr)
+    recommendation = _recommendation(controller)
+    if recommendation:
+        print(recommendation, file=sys.stderr)
+
+
+def _recommendation(controller: ControllerJSON) -> str | None:
+    """Which candidate gain to deploy and why, with its K when it is not the learned one."""
+    robustness = controller.get("robustness")
+    if not robustness:
+        return None
+    name, reason = robustness["recommended"], robustness["recommendation_reason"]
+    if name == "learned":
+        return f"recommended: the learned gain ({reason})"
+    chosen = next(c for c in robustness["candidates"] if c["name"] == name)
+    return f"recommended instead: {name} ({reason}):\n" + format_matrix(chosen["K"] or [], indent="  ")
 
 
 def fit_export(args: argparse.Namespace, client: Client) -> None:

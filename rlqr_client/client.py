@@ -45,6 +45,7 @@ from rlqr_client.models import (
     BatchDetailJSON,
     BatchJSON,
     BatchSummaryJSON,
+    CandidateJSON,
     ControllerJSON,
     DatasetJSON,
     EvaluationJSON,
@@ -355,6 +356,28 @@ class Client:
         """The fit's result: K and the rest (`partial` for a cancelled fit's last parameters);
         `NotFound` while it has none."""
         return cast(ControllerJSON, self._json("GET", f"/v1/fits/{fit_id}/controller"))
+
+    def recommended_gain(self, fit_id: str) -> CandidateJSON:
+        """The candidate gain the service recommends deploying (the controller's
+        `robustness.recommended`, with the figures it was judged by); for a result stored before
+        candidates existed, the learned gain alone."""
+        controller = self.controller(fit_id)
+        robustness = controller.get("robustness")
+        if robustness:
+            return next(c for c in robustness["candidates"] if c["name"] == robustness["recommended"])
+        learned: CandidateJSON = {
+            "name": "learned",
+            "K": controller["K"],
+            "action_error": controller["action_error"],
+            "certified_worst_case_cost": None,
+            "certificate_error": "stored before candidates existed",
+            "stable_fraction": None,
+            "cost_quantiles": None,
+            "true_cost": None,
+            "true_stable": None,
+            "note": None,
+        }
+        return learned
 
     def controller_bytes(self, fit_id: str, format: ExportFormat = "npz") -> bytes:
         """The controller as a file's content: `npz` (numpy.load), `mat` (MATLAB, scipy.io) or

@@ -67,6 +67,37 @@ class BaselineJSON(TypedDict):
     action_error: float | None
 
 
+class WarningJSON(TypedDict):
+    code: str
+    message: str
+
+
+class CandidateJSON(TypedDict):
+    """One gain judged on the evaluation set (ControllerJSON.robustness)."""
+
+    name: str
+    K: Matrix | None
+    action_error: float | None
+    certified_worst_case_cost: float | None
+    certificate_error: str | None
+    stable_fraction: float | None
+    cost_quantiles: dict[str, float | None] | None
+    true_cost: float | None
+    true_stable: bool | None
+    note: str | None
+
+
+class RobustnessJSON(TypedDict):
+    set: dict[str, Any]
+    samples: int
+    objective: str
+    candidates: list[CandidateJSON]
+    recommended: str
+    recommendation_reason: str
+    largest_certifiable_radius: float | None
+    largest_certifiable_confidence: float | None
+
+
 class ControllerJSON(TypedDict):
     """A fit's result: the gain K (u = K x), the learned model and set, how good K is."""
 
@@ -83,7 +114,7 @@ class ControllerJSON(TypedDict):
     worst_case_cost: float | None
     spectral_radius: float
     validation_cost: float | None
-    warnings: list[str]
+    warnings: list[WarningJSON]
     action_error: float | None
     action_error_on: str | None
     baselines: dict[str, BaselineJSON] | None
@@ -92,6 +123,7 @@ class ControllerJSON(TypedDict):
     relative_uncertainty_radius: float | None
     D_shrink_factor: float | None
     started_from: str | None
+    robustness: RobustnessJSON | None
 
 
 class MetricJSON(TypedDict):

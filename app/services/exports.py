@@ -34,8 +34,9 @@ MEDIA_TYPES = {
 
 
 def controller_arrays(controller: ControllerOut) -> dict[str, Any]:
-    """K, A_bar, B_bar, Q, R as float64 arrays, D and sigma when the controller has them, and
-    what says how to read them (partial, worst-case cost, spectral radius)."""
+    """K, A_bar, B_bar, Q, R as float64 arrays, D and sigma when the controller has them, what
+    says how to read them (partial, worst-case cost, spectral radius), and the recommended
+    candidate's gain (K_recommended) and name (recommended) when the result has candidates."""
     arrays: dict[str, Any] = {}
     for name in CONTROLLER_ARRAYS:
         value = getattr(controller, name)
@@ -45,6 +46,12 @@ def controller_arrays(controller: ControllerOut) -> dict[str, Any]:
     arrays["spectral_radius"] = np.asarray(controller.spectral_radius, dtype=np.float64)
     if controller.worst_case_cost is not None:
         arrays["worst_case_cost"] = np.asarray(controller.worst_case_cost, dtype=np.float64)
+    robustness = controller.robustness
+    if robustness is not None:
+        chosen = next(c for c in robustness.candidates if c.name == robustness.recommended)
+        arrays["recommended"] = np.asarray(robustness.recommended)
+        if chosen.K is not None:
+            arrays["K_recommended"] = np.asarray(chosen.K, dtype=np.float64)
     return arrays
 
 

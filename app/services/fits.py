@@ -201,6 +201,7 @@ DIAGNOSTIC_FIELDS = (
     "relative_uncertainty_radius",
     "D_shrink_factor",
     "started_from",
+    "robustness",
 )
 
 

@@ -37,12 +37,13 @@ from torch import nn
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
 from robustlqr.errors import InfeasibleError, LinAlgError, RobustLQRError, SolverError
+from robustlqr.imitation.actions import behaviour_cloning
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
 from robustlqr.imitation.identify import identify
 from robustlqr.imitation.losses import action_loss, trajectory_loss
-from robustlqr.imitation.outcome import FinalState, FitOutcome, IterationReport, behaviour_cloning
+from robustlqr.imitation.outcome import FinalState, FitOutcome, IterationReport
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.imitation.starting import starting_values

@@ -1,20 +1,20 @@
-"""What the user must know about a fit's gain (`FitOutcome.warnings`): data that do not identify
-the model, a confidence set shrunk before the fit, a gain worse than both baselines, a gain that
-destabilises the identified model or the fit's own, no certificate over D, a gain that never
-moved."""
+"""What the user must know about a fit's gain (`FitOutcome.warnings`, each with a stable code):
+data that do not identify the model, a confidence set shrunk before the fit, a gain worse than
+another candidate on the evaluation set, a gain that destabilises the identified model or the
+fit's own, no certificate over the fit's D, a gain that never moved."""
 
 import dataclasses
 
 import torch
 
 from robustlqr.assessment import spectral_radius
+from robustlqr.imitation.candidates import ACTION_ERROR_MARGIN, Candidate, Robustness
 from robustlqr.imitation.identify import Identification
-from robustlqr.imitation.outcome import FitOutcome
+from robustlqr.imitation.outcome import FitOutcome, FitWarning, WarningCode
 
 UNMOVED_TOLERANCE = 1e-9
-# A learned gain is "worse than every baseline" past this relative margin: action errors that
-# close differ by the demonstrations' noise, not by the method.
-BASELINE_MARGIN = 0.05
+# A candidate stabilising this larger a share of the sampled models is clearly more robust.
+STABILITY_MARGIN = 0.05
 
 
 def with_warnings(
@@ -31,50 +31,101 @@ def with_warnings(
             if outcome.started_from == "the given values"
             else f" the fit started from {outcome.started_from} (among the models the data allow), and"
         )
-        warnings.append(
+        message = (
             f"the demonstrations do not identify [A, B]: the regressor [x; u] has rank {i.rank} of"
             f" {k}: some direction of [x; u] is never excited (actions that are an exact linear"
             " function of the states, a state that never varies, or fewer steps than n + m);"
             f"{start} D_hat is regularised along the directions the data do not excite"
         )
+        warnings.append(FitWarning(WarningCode.NOT_IDENTIFIABLE, message))
     if outcome.D_shrink_factor > 1:
-        warnings.append(
+        message = (
             f"no gain is robustly stabilising over the data's {i.confidence:.0%} confidence set:"
             f" D was multiplied by {outcome.D_shrink_factor:g} before the fit, so the set is smaller"
             " than the data support"
         )
-    baselines = [b.action_error for b in outcome.baselines.values() if b.action_error is not None]
-    if baselines and outcome.action_error > (1 + BASELINE_MARGIN) * max(baselines):
-        named = ", ".join(
-            f"{name.replace('_', ' ')} {b.action_error:.4g}"
-            for name, b in outcome.baselines.items()
-            if b.action_error is not None
-        )
-        warnings.append(
-            f"the learned gain's {outcome.action_error_on} action error ({outcome.action_error:.4g})"
-            f" is worse than every baseline's ({named})"
-        )
+        warnings.append(FitWarning(WarningCode.CONFIDENCE_SET_SHRUNK, message))
+    warnings += _worse_than_candidates(outcome.robustness)
     identified_radius = float(spectral_radius(i.A_hat, i.B_hat, K))
     if not identified_radius < 1:
-        warnings.append(
+        message = (
             "the learned gain destabilises the model identified from the demonstrations"
             f" (closed-loop spectral radius {identified_radius:.4g})"
         )
+        warnings.append(FitWarning(WarningCode.DESTABILISES_IDENTIFIED_MODEL, message))
     if not outcome.spectral_radius < 1:
-        warnings.append(
+        message = (
             "the learned gain destabilises the fit's own model [A_bar, B_bar]"
             f" (closed-loop spectral radius {outcome.spectral_radius:.4g})"
         )
+        warnings.append(FitWarning(WarningCode.DESTABILISES_OWN_MODEL, message))
     if outcome.worst_case_cost == float("inf"):
-        warnings.append(
-            "the gain has no certificate over the set D (the identified confidence set unless D"
-            " was given or learned): some model in it may not be stabilised by the gain"
+        message = (
+            "the gain has no certificate over the fit's own set D (the identified confidence set"
+            " unless D was given or learned): some model in it may not be stabilised by the gain"
         )
+        warnings.append(FitWarning(WarningCode.NO_CERTIFICATE_OVER_FIT_SET, message))
     moved = float((K - K_start).norm())
     if outcome.iterations > 0 and moved <= UNMOVED_TOLERANCE * max(float(K_start.norm()), 1e-300):
-        warnings.append(
+        message = (
             f"the gain is the initial one (from {outcome.started_from}): none of the"
             f" {outcome.iterations} iterations lowered the {outcome.action_error_on} loss"
             f" ({outcome.steps_rejected} steps rejected)"
         )
+        warnings.append(FitWarning(WarningCode.GAIN_UNMOVED, message))
     return dataclasses.replace(outcome, warnings=warnings)
+
+
+def _worse_than_candidates(robustness: Robustness) -> list[FitWarning]:
+    """One warning for each way another candidate is clearly better than the learned gain on the
+    evaluation set: a lower held-out action error (past ACTION_ERROR_MARGIN), a certificate the
+    learned gain lacks or a lower certified cost (past the same margin), a larger share of the
+    sampled models stabilised (past STABILITY_MARGIN). The expert, a reference, is left out."""
+    learned = robustness.candidate("learned")
+    others = [c for c in robustness.candidates if c.K is not None and c.name not in ("learned", "expert")]
+    margin = 1 + ACTION_ERROR_MARGIN
+    better = {
+        "held-out action error": [
+            (c, c.action_error)
+            for c in others
+            if c.action_error is not None
+            and learned.action_error is not None
+            and learned.action_error > margin * c.action_error
+        ],
+        "certified worst-case cost on the set": [
+            (c, c.certified_worst_case_cost)
+            for c in others
+            if c.certified_worst_case_cost is not None
+            and (
+                learned.certified_worst_case_cost is None
+                or learned.certified_worst_case_cost > margin * c.certified_worst_case_cost
+            )
+        ],
+        "share of sampled models stabilised": [
+            (c, c.stable_fraction)
+            for c in others
+            if c.stable_fraction is not None
+            and (learned.stable_fraction or 0.0) + STABILITY_MARGIN < c.stable_fraction
+        ],
+    }
+    warnings = []
+    for figure, wins in better.items():
+        if not wins:
+            continue
+        own = _figure(learned, figure)
+        named = ", ".join(f"{c.name} {value:.4g}" for c, value in wins if value is not None)
+        message = (
+            f"on the {figure}, the learned gain ({own}) is worse than {named}; recommended:"
+            f" {robustness.recommended} ({robustness.recommendation_reason})"
+        )
+        warnings.append(FitWarning(WarningCode.WORSE_THAN_CANDIDATE, message))
+    return warnings
+
+
+def _figure(candidate: Candidate, figure: str) -> str:
+    value = {
+        "held-out action error": candidate.action_error,
+        "certified worst-case cost on the set": candidate.certified_worst_case_cost,
+        "share of sampled models stabilised": candidate.stable_fraction,
+    }[figure]
+    return "none" if value is None else f"{value:.4g}"

@@ -24,6 +24,7 @@ are at most `MAX_D_EIGENVALUE` (a set of radius 1e-3 in the engine's normalised 
 the robust cost bound exceeds the nominal cost by about 0.2 %).
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -56,6 +57,15 @@ class Identification:
     @property
     def identifiable(self) -> bool:
         return self.rank == self.D_hat.shape[0]
+
+    def at_confidence(self, confidence: float) -> "Identification":
+        """The same model with its set at another confidence: D_hat scales by the ratio of the
+        chi-square quantiles (and keeps the `MAX_D_EIGENVALUE` cap)."""
+        dof = self.A_hat.shape[0] * self.D_hat.shape[0]
+        ratio = float(chi2.ppf(self.confidence, dof) / chi2.ppf(confidence, dof))
+        eigenvalues, vectors = torch.linalg.eigh(self.D_hat)
+        D_hat = vectors @ torch.diag((ratio * eigenvalues).clamp(max=MAX_D_EIGENVALUE)) @ vectors.mT
+        return dataclasses.replace(self, D_hat=(D_hat + D_hat.mT) / 2, confidence=confidence)
 
     @property
     def D_condition(self) -> float:

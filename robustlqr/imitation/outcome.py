@@ -1,27 +1,55 @@
 """What a fit ends with: its `FitOutcome` in the user's units, with the history of
-`IterationReport`s, and the two baselines the learned gain is compared with (behaviour cloning
-by least squares, and the LQR gain of the identified model), each by its `action_error`.
+`IterationReport`s, its `FitWarning`s, and `Robustness`: every candidate gain (the learned one,
+behaviour cloning by least squares, the identified model's LQR gain, the evaluation set's robust
+gain, the expert's with ground truth) judged on the evaluation set, and the one recommended.
 
 `FinalState` is the fit at its end (the best iterate's parameters loaded); `FinalState.outcome`
 maps it to the user's units (`fit_warnings` then adds what the user must know about the gain).
 """
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import torch
 
 from robustlqr.assessment import spectral_radius, worst_case_bound
 from robustlqr.errors import NotStabilizableError, SolverError
+from robustlqr.imitation.actions import action_error
+from robustlqr.imitation.candidates import Robustness, compare, recommend, set_robust_gain
 from robustlqr.imitation.data import Trajectory
+from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
-from robustlqr.imitation.identify import Identification, regression
+from robustlqr.imitation.identify import Identification
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.layers import dare_lqr, robust_lqr
 from robustlqr.params import LQRParameters
+
+
+class WarningCode(StrEnum):
+    """The stable codes of a fit's warnings (docs/fitting.md lists what each means)."""
+
+    NOT_IDENTIFIABLE = "not_identifiable"
+    CONFIDENCE_SET_SHRUNK = "confidence_set_shrunk"
+    WORSE_THAN_CANDIDATE = "worse_than_candidate"
+    DESTABILISES_IDENTIFIED_MODEL = "destabilises_identified_model"
+    DESTABILISES_OWN_MODEL = "destabilises_own_model"
+    NO_CERTIFICATE_OVER_FIT_SET = "no_certificate_over_fit_set"
+    CERTIFICATE_FAILED = "certificate_failed"
+    GAIN_UNMOVED = "gain_unmoved"
+
+
+@dataclass(frozen=True)
+class FitWarning:
+    """What the user must know about a fit's gain: a stable `code` and a message with figures."""
+
+    code: WarningCode
+    message: str
+
+    def as_dict(self) -> dict[str, str]:
+        return {"code": self.code.value, "message": self.message}
 
 
 @dataclass(frozen=True)
@@ -100,7 +128,8 @@ class FitOutcome:
     D_shrink_factor: float
     steps_shortened: int
     steps_rejected: int
-    warnings: list[str]
+    robustness: Robustness
+    warnings: list[FitWarning]
 
     def diagnostics(self) -> dict[str, Any]:
         """Everything about the fit beyond the gain, parameters and history, JSON-ready."""
@@ -127,6 +156,7 @@ class FitOutcome:
             "steps_shortened": self.steps_shortened,
             "steps_rejected": self.steps_rejected,
             "best_iteration": self.best_iteration,
+            "robustness": self.robustness.as_dict(),
         }
 
     def as_dict(self) -> dict[str, Any]:
@@ -139,29 +169,9 @@ class FitOutcome:
             "validation_cost": self.validation_cost,
             "iterations": self.iterations,
             "stopped": self.stopped,
-            "warnings": self.warnings,
+            "warnings": [w.as_dict() for w in self.warnings],
             **self.diagnostics(),
         }
-
-
-def action_error(K: torch.Tensor, trajectories: list[Trajectory]) -> float:
-    """sqrt(sum |u - K x|^2 / sum |u|^2) over every step: 0 for the gain that made the
-    actions, 1 for K = 0 (+inf for actions all zero that K does not reproduce)."""
-    Z, _ = regression(trajectories)
-    n = K.shape[1]
-    X, U = Z[:, :n], Z[:, n:]
-    error, scale = float((U - X @ K.mT).square().sum()), float(U.square().sum())
-    if scale == 0:
-        return 0.0 if error == 0 else float("inf")
-    return math.sqrt(error / scale)
-
-
-def behaviour_cloning(trajectories: list[Trajectory]) -> torch.Tensor:
-    """argmin_K sum |u - K x|^2 (minimum-norm least squares)."""
-    Z, _ = regression(trajectories)
-    n = trajectories[0].states.shape[1]
-    solution: torch.Tensor = torch.linalg.lstsq(Z[:, :n], Z[:, n:], driver="gelsd").solution
-    return solution.mT
 
 
 @dataclass(frozen=True)
@@ -201,7 +211,11 @@ class FinalState:
             internal = {name: value.detach().clone() for name, value in self.module.values().items()}
             worst, notes = self._worst_case(internal, K_internal)
             radius = float(spectral_radius(internal["A_bar"], internal["B_bar"], K_internal))
-        baselines = self._baselines(internal, held_out)
+        robustness = self._robustness(internal, held_out, truth)
+        baselines = {
+            name: Baseline(robustness.candidate(name).K, robustness.candidate(name).action_error)
+            for name in ("behaviour_cloning", "identified_lqr")
+        }
         error = action_error(K_internal, held_out)
         K = to_user("K", K_internal, n)
         radius_user, radius_relative = _radii(internal, self.scaling, n)
@@ -225,10 +239,13 @@ class FinalState:
             D_shrink_factor=self.shrink,
             steps_shortened=self.shortened,
             steps_rejected=self.rejected,
+            robustness=robustness,
             warnings=notes,
         )
 
-    def _worst_case(self, values: dict[str, torch.Tensor], K: torch.Tensor) -> tuple[float | None, list[str]]:
+    def _worst_case(
+        self, values: dict[str, torch.Tensor], K: torch.Tensor
+    ) -> tuple[float | None, list[FitWarning]]:
         """The robust layer's bound (solved from a cold start), or the certificate of K over the
         set D (internal units); and a warning where that certificate could not be computed."""
         v = values
@@ -239,26 +256,58 @@ class FinalState:
         try:
             return float(worst_case_bound(v["A_bar"], v["B_bar"], K, v["Q"], v["R"], v["D"], v["sigma"])), []
         except SolverError as error:  # the certificate is a report on the gain, not the fit
-            return None, [f"the certificate of the gain over D could not be computed ({error})"]
+            message = f"the certificate of the gain over the fit's set D could not be computed ({error})"
+            return None, [FitWarning(WarningCode.CERTIFICATE_FAILED, message)]
 
-    def _baselines(self, values: dict[str, torch.Tensor], held_out: list[Trajectory]) -> dict[str, Baseline]:
-        n = self.identification.A_hat.shape[0]
-        cloned = self.K_cloned
+    def _robustness(
+        self, values: dict[str, torch.Tensor], held_out: list[Trajectory], truth: UncertainSystem | None
+    ) -> Robustness:
+        """Every candidate gain judged on the evaluation set (`candidates`), and the one recommended."""
+        asked = self.spec.robustness
+        evaluation = evaluation_set(asked.set, self.identification, self.scaling)
+        Q, R, sigma = values["Q"], values["R"], values["sigma"]
+        identification = self.identification
+        notes: dict[str, str] = {}
         try:
-            identified = dare_lqr(
-                self.identification.A_hat, self.identification.B_hat, values["Q"], values["R"]
-            ).K
+            identified: torch.Tensor | None = dare_lqr(identification.A_hat, identification.B_hat, Q, R).K
         except NotStabilizableError:
             identified = None
-        return {
-            "behaviour_cloning": Baseline(
-                self.scaling.to_user("K", cloned, n), action_error(cloned, held_out)
-            ),
-            "identified_lqr": Baseline(
-                None if identified is None else self.scaling.to_user("K", identified, n),
-                None if identified is None else action_error(identified, held_out),
-            ),
+            notes["identified_lqr"] = "the identified model is not stabilisable"
+        robust = set_robust_gain(evaluation, Q, R, sigma)
+        if robust.error is not None:
+            notes["set_robust"] = robust.error
+        elif robust.radius is not None and robust.radius < 1:
+            notes["set_robust"] = (
+                f"no gain is certifiable on the whole set: the robust gain of the set with"
+                f" {robust.radius:.3g} of its radius" + _confidence_of(evaluation, robust.radius)
+            )
+        gains = {
+            "learned": self.K,
+            "behaviour_cloning": self.K_cloned,
+            "identified_lqr": identified,
+            "set_robust": robust.K,
         }
+        if truth is not None and truth.K is not None:
+            n = identification.A_hat.shape[0]
+            gains["expert"] = self.scaling.to_internal("K", truth.K, n)
+        seed = self.spec.seed + 2
+        candidates = compare(
+            gains, notes, held_out, evaluation, (Q, R, sigma), self.scaling, asked.samples, seed, truth
+        )
+        recommended, reason = recommend(candidates, asked.objective)
+        shrunk = robust.radius is not None and robust.radius < 1
+        return Robustness(
+            set=evaluation.as_dict(self.scaling),
+            candidates=candidates,
+            recommended=recommended,
+            recommendation_reason=reason,
+            samples=asked.samples,
+            objective=asked.objective,
+            largest_certifiable_radius=robust.radius if shrunk else None,
+            largest_certifiable_confidence=(
+                evaluation.scaled(robust.radius).confidence if shrunk and robust.radius else None
+            ),
+        )
 
     def _identification_in_user_units(self) -> Identification:
         i, n = self.identification, self.identification.A_hat.shape[0]
@@ -280,3 +329,8 @@ def _radii(values: dict[str, torch.Tensor], scaling: Scaling, n: int) -> tuple[f
     user = float(torch.linalg.eigvalsh(scaling.to_user("D", values["D"], n))[0].rsqrt())
     nominal = float(torch.linalg.matrix_norm(torch.cat([values["A_bar"], values["B_bar"]], -1), ord=2))
     return user, internal / nominal
+
+
+def _confidence_of(evaluation: EvaluationSet, radius: float) -> str:
+    confidence = evaluation.scaled(radius).confidence
+    return "" if confidence is None else f" (the {confidence:.4g} confidence set)"

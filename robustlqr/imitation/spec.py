@@ -111,6 +111,78 @@ class OptimizerSpec(BaseModel):
     )
 
 
+Bounded = Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)]
+
+
+class ConfidenceSet(BaseModel):
+    """The data's confidence set: the identified model and D_hat (identify.py) at `confidence`."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
+
+    kind: Literal["confidence"] = Field(default="confidence", description="confidence")
+    confidence: Annotated[float, Field(gt=0, lt=1)] | None = Field(
+        default=None, description="the set's probability; null: the spec's confidence"
+    )
+
+
+class RelativeSet(BaseModel):
+    """Every entry of A within +-A (a fraction) of the identified A, of B within +-B of the
+    identified B. Sampled on that box; certified on an ellipsoid of the D form that contains it."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
+
+    kind: Literal["relative"] = Field(description="relative")
+    A: Bounded = Field(description="the relative half-width of each entry of A, e.g. 0.1 for +-10 %")
+    B: Bounded = Field(description="the relative half-width of each entry of B, e.g. 0.2 for +-20 %")
+
+
+class EllipsoidSet(BaseModel):
+    """A set the user gives, in the demonstrations' units:
+    {[A, B] : ([A, B] - [A_bar, B_bar]) D ([A, B] - [A_bar, B_bar])^T <= I}."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
+
+    kind: Literal["ellipsoid"] = Field(description="ellipsoid")
+    A_bar: Matrix = Field(description="the set's centre A, n x n")
+    B_bar: Matrix = Field(description="the set's centre B, n x m")
+    D: Matrix = Field(description="the set's shape, (n+m) x (n+m), symmetric positive definite")
+
+    @field_validator("A_bar", "B_bar", "D")
+    @classmethod
+    def _finite(cls, value: Matrix) -> Matrix:
+        if not all(math.isfinite(x) for row in value for x in row):
+            raise ValueError("contains NaN or infinity")
+        return value
+
+
+RobustnessSetSpec = Annotated[ConfidenceSet | RelativeSet | EllipsoidSet, Field(discriminator="kind")]
+Objective = Literal["balanced", "imitate", "guarantee"]
+MAX_SAMPLES = 5000
+
+
+class RobustnessSpec(BaseModel):
+    """Where the fit's gain and the other candidates are compared (docs/fitting.md), and what
+    the recommendation weighs."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
+
+    set: RobustnessSetSpec = Field(
+        default_factory=ConfidenceSet,
+        description="the set the certificates and sampled figures are over: confidence (default: the"
+        " data's confidence set), relative (entrywise +- fractions of the identified model) or ellipsoid"
+        " (given A_bar, B_bar, D)",
+    )
+    samples: Annotated[int, Field(ge=1, le=MAX_SAMPLES)] = Field(
+        default=200, description="models drawn from the set (the same draws for every candidate)"
+    )
+    objective: Objective = Field(
+        default="balanced",
+        description="what the recommendation weighs: balanced (stable on every draw, then the held-out"
+        " action error, ties to the certificate), imitate (the held-out action error alone) or guarantee"
+        " (the lowest certified cost among certified gains)",
+    )
+
+
 class FitSpec(BaseModel):
     """One imitation-learning fit. Every parameter is known (given, fixed), learned (from `init`
     if given), or neither; a learned one without `init` and one that is neither start from the
@@ -177,6 +249,11 @@ class FitSpec(BaseModel):
         default=None,
         description="the finite_horizon layer's plan length in steps; null: the longest demonstration's"
         " length. Other layers ignore it",
+    )
+    robustness: RobustnessSpec = Field(
+        default_factory=RobustnessSpec,
+        description="the set the candidate gains are compared on, the draws, and the recommendation's"
+        " objective",
     )
     max_step_retries: Annotated[int, Field(ge=0, le=20)] = Field(
         default=5,
@@ -259,8 +336,21 @@ class FitSpec(BaseModel):
                     raise SpecError(field, str(error)) from None
                 if name != "sigma" and values[name].ndim != 2:
                     raise SpecError(field, f"{name} must be one matrix")
+        if isinstance(self.robustness.set, EllipsoidSet):
+            _check_ellipsoid(self.robustness.set, n, m)
         if self.D_structure == "diagonal" and "D" in self.init:
             D = values["D"]
             if bool((D - torch.diag(D.diagonal()) != 0).any()):
                 raise SpecError("init.D", "a diagonal D needs a diagonal initial value")
         return values
+
+
+def _check_ellipsoid(given: EllipsoidSet, n: int, m: int) -> None:
+    for name, value in (("A_bar", given.A_bar), ("B_bar", given.B_bar), ("D", given.D)):
+        try:
+            if name == "D":
+                _checks.positive_definite(name, value, n + m)
+            else:
+                _checks.matrix(name, value, n, n if name == "A_bar" else m)
+        except RobustLQRError as error:
+            raise SpecError(f"robustness.set.{name}", str(error)) from None

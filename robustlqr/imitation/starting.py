@@ -6,9 +6,9 @@ import torch
 
 from robustlqr import F64
 from robustlqr.errors import LinAlgError, RobustLQRError
+from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.identify import Identification
-from robustlqr.imitation.outcome import action_error
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.implicit import stein

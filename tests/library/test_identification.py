@@ -79,6 +79,18 @@ def test_internal_units_are_an_exact_change_of_coordinates():
     assert float(edge) == pytest.approx(1.0, rel=1e-10)
 
 
+def codes(result) -> set[str]:
+    return {warning.code for warning in result.warnings}
+
+
+def worse_action_error(result) -> bool:
+    """Whether a warning says another candidate has a clearly lower held-out action error."""
+    return any(
+        w.code == "worse_than_candidate" and w.message.startswith("on the held-out action error")
+        for w in result.warnings
+    )
+
+
 def stationary_cost_ratio(system, K) -> float:
     return system.cost(K) / system.cost(system.expert_gain())
 
@@ -98,7 +110,7 @@ CASE_IDS = [f"{system.name}-{layer}" for system, layer, _ in MINIMAL_SPEC_CASES]
 def test_the_minimal_spec_learns_a_gain_as_good_as_the_experts(system, layer, ceiling):
     result = fit(FitSpec(layer=layer), expert_demonstrations(system))
     assert stationary_cost_ratio(system, result.K) <= ceiling
-    assert result.spectral_radius < 1 and not any("worse than every baseline" in w for w in result.warnings)
+    assert result.spectral_radius < 1 and not worse_action_error(result)
     if layer == "robust":
         assert result.uncertainty_radius is not None and result.relative_uncertainty_radius > 0
 
@@ -133,7 +145,7 @@ def test_noiseless_closed_loop_data_give_the_experts_gain_and_say_what_was_not_i
     system = cart_pole()
     result = fit(FitSpec(layer="dare"), expert_demonstrations(system, action_noise=0.0))
     assert stationary_cost_ratio(system, result.K) < 1.01
-    assert any("do not identify [A, B]" in warning for warning in result.warnings)
+    assert "not_identifiable" in codes(result)
     assert result.identification.rank == system.n and not result.identification.identifiable
 
 
@@ -153,14 +165,13 @@ def test_a_useless_gain_is_not_a_silent_success():
     trajectories = expert_demonstrations(system)
     wrong = {"A_bar": system.A.tolist(), "B_bar": (-system.B).tolist()}
     result = fit(FitSpec(layer="dare", known=wrong), trajectories)
-    assert any("worse than every baseline" in warning for warning in result.warnings)
-    assert any("destabilises the model identified" in warning for warning in result.warnings)
+    assert worse_action_error(result) and "destabilises_identified_model" in codes(result)
+    assert result.robustness.recommended != "learned"
     stuck = fit(FitSpec(layer="dare", iterations=3, optimizer={"lr": 1e-13}), trajectories)
-    assert any("the gain is the initial one" in warning for warning in stuck.warnings)
+    assert "gain_unmoved" in codes(stuck)
     good = fit(FitSpec(layer="dare"), trajectories)
-    assert (
-        good.warnings == [] and good.action_error <= 1.05 * good.baselines["behaviour_cloning"].action_error
-    )
+    assert not worse_action_error(good) and "destabilises_identified_model" not in codes(good)
+    assert good.action_error <= 1.05 * good.baselines["behaviour_cloning"].action_error
 
 
 @pytest.mark.parametrize("layer", ["dare", "robust"])
@@ -175,4 +186,4 @@ def test_data_too_thin_to_identify_anything_still_give_a_gain_and_say_so(layer):
         result = fit(FitSpec(layer=layer, iterations=5), trajectories)
         assert torch.isfinite(result.K).all() and result.spectral_radius < 1
         assert not result.identification.identifiable
-        assert any("never excited" in warning for warning in result.warnings)
+        assert "not_identifiable" in codes(result)

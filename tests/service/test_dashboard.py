@@ -136,7 +136,8 @@ def test_every_page_renders_for_its_tenant(client, alice, tracked):
     ):
         assert field in page
     assert f'href="/datasets/{tracked["dataset"]}"' in fit.text
-    for element in ("gain", "expert-gain", "gain-error", "baselines", "costs", "spread", "spec", "timings"):
+    elements = ("gain", "expert-gain", "gain-error", "candidates", "recommended", "recommendation", "costs")
+    for element in (*elements, "spread", "spec", "timings"):
         assert f'id="{element}"' in fit.text, element
     for kind in ("model_errors", "response", "poles"):
         assert f'src="/fits/{tracked["fit"]}/plots/{kind}.png"' in fit.text

@@ -120,9 +120,11 @@ def test_sign_in_see_fits_open_one_and_compare_a_batch(service, browser, expert_
     assert len(browser.find_elements(By.CSS_SELECTOR, "#gain td")) == 2  # K is 1 x 2
     assert len(browser.find_elements(By.CSS_SELECTOR, "#expert-gain td")) == 2
     assert "relative error" in browser.find_element(By.ID, "gain-error").text.lower()
-    # The learned gain beside the two baselines, and the identified model.
-    assert len(browser.find_elements(By.CSS_SELECTOR, "#baselines tr")) == 4
-    assert "behaviour cloning" in browser.find_element(By.ID, "baselines").text
+    # Every candidate gain on the evaluation set (a header, four candidates and the expert), the
+    # recommended one marked.
+    assert len(browser.find_elements(By.CSS_SELECTOR, "#candidates tr")) == 6
+    assert "behaviour cloning" in browser.find_element(By.ID, "candidates").text
+    assert "recommended" in browser.find_element(By.ID, "recommended").text
     assert "optimizer.lr" in browser.find_element(By.ID, "spec").text
     for plot in ("plot", "plot-model_errors", "plot-response", "plot-poles"):
         image = browser.find_element(By.ID, plot)

@@ -91,8 +91,9 @@ def _finished(service, body: dict) -> str:
 
 
 def test_the_cli_prints_a_fits_warnings_and_fails_on_a_failed_fit(service, expert_payload):
-    """`rlqr fit watch` against the running API: a gain worse than both baselines succeeds with
-    its warnings on stderr; a failed fit exits non-zero with its error."""
+    """`rlqr fit watch` against the running API: a gain worse than the other candidates succeeds
+    with its warnings on stderr and the recommended gain; a failed fit exits non-zero with its
+    error."""
     dataset = service.post("/v1/datasets", json=expert_payload).json()["id"]
     truth = expert_payload["ground_truth"]
     wrong_model = {"A_bar": truth["A_bar"], "B_bar": [[-b for b in row] for row in truth["B_bar"]]}
@@ -104,7 +105,8 @@ def test_the_cli_prints_a_fits_warnings_and_fails_on_a_failed_fit(service, exper
 
     shown = subprocess.run([*command, warned], capture_output=True, text=True, timeout=60)
     assert shown.returncode == 0 and shown.stdout.strip() == "succeeded"
-    assert "warning: the learned gain's validation action error" in shown.stderr
+    assert "warning [worse_than_candidate]: on the held-out action error, the learned gain" in shown.stderr
+    assert "recommended instead: " in shown.stderr
 
     shown = subprocess.run([*command, failed], capture_output=True, text=True, timeout=60)
     assert shown.returncode != 0 and "the fit failed: iteration 1" in shown.stderr

@@ -34,11 +34,20 @@ def test_a_fit_is_queued_run_by_a_worker_and_read_back(client, alice, settings, 
     identification = controller["identification"]
     assert identification["samples"] > 0 and identification["sigma_hat"] > 0
     assert identification["rank"] == 2 and not identification["identifiable"]
-    assert any("do not identify [A, B]" in warning for warning in controller["warnings"])
+    assert "not_identifiable" in {warning["code"] for warning in controller["warnings"]}
     assert len(identification["D_hat"]) == 3 and controller["D_shrink_factor"] >= 1
     cloning = controller["baselines"]["behaviour_cloning"]
     assert len(cloning["K"][0]) == 2 and 0 <= cloning["action_error"] <= controller["action_error"] + 1
-    assert isinstance(controller["warnings"], list) and controller["action_error_on"] == "validation"
+    assert controller["action_error_on"] == "validation"
+    # Every candidate gain judged on the data's confidence set, the same draws for each.
+    robustness = controller["robustness"]
+    assert robustness["set"]["kind"] == "confidence" and robustness["samples"] == 200
+    names = [c["name"] for c in robustness["candidates"]]
+    assert names == ["learned", "behaviour_cloning", "identified_lqr", "set_robust", "expert"]
+    assert robustness["recommended"] in names[:-1] and robustness["recommendation_reason"]
+    learned = robustness["candidates"][0]
+    assert learned["K"] == controller["K"] and learned["action_error"] == controller["action_error"]
+    assert 0 <= learned["stable_fraction"] <= 1 and learned["true_stable"] is not None
     metrics = client.get(f"/v1/fits/{fit['id']}/metrics", headers=alice).json()["items"]
     assert [m["iteration"] for m in metrics] == list(range(1, 7))
     assert client.get("/v1/fits?state=succeeded", headers=alice).json()["items"][0]["id"] == fit["id"]

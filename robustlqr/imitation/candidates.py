@@ -1,0 +1,301 @@
+"""Every gain a fit could hand over, judged on one set and one sample, and the one to deploy.
+
+`compare` takes the candidate gains (the learned one, behaviour cloning, the identified model's
+LQR gain, the set's own robust gain, the expert's when the truth is known) and gives each the
+same figures: the held-out action error, the certificate over the evaluation set (a bound on the
+stationary cost for every model of the set, or why there is none), the fraction of models drawn
+from the set it stabilises and the quantiles of its cost there (the same draws for all), and with
+ground truth its cost on the true system. `recommend` applies the rule of docs/fitting.md.
+"""
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from robustlqr.assessment import stationary_cost, worst_case_bound
+from robustlqr.errors import InfeasibleError, NotStabilizableError, SolverError
+from robustlqr.imitation.actions import action_error
+from robustlqr.imitation.data import Trajectory
+from robustlqr.imitation.evaluation_set import EvaluationSet
+from robustlqr.imitation.expert import UncertainSystem
+from robustlqr.imitation.scaling import Scaling
+from robustlqr.imitation.spec import Objective
+from robustlqr.layers import robust_lqr
+
+# Action errors this close (relative) are a tie: they differ by the demonstrations' noise.
+ACTION_ERROR_MARGIN = 0.10
+# The recommendation's order among candidates equal on every figure: the most specific first.
+PREFERENCE = ("learned", "set_robust", "behaviour_cloning", "identified_lqr")
+# Costs this close (relative) are equal for the recommendation.
+TIE_TOLERANCE = 0.01
+QUANTILES = {"p50": 0.5, "p90": 0.9, "max": 1.0}
+CERTIFIABLE_BISECTIONS = 10
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One gain's figures, in the user's units. Costs are stationary (average per step) under
+    the fit's Q, R and sigma; a cost quantile is None where the models at that quantile are not
+    stabilised (the cost is infinite). `note`: how the gain was made, where it matters."""
+
+    name: str
+    K: torch.Tensor | None
+    action_error: float | None
+    certified_worst_case_cost: float | None
+    certificate_error: str | None
+    stable_fraction: float | None
+    cost_quantiles: dict[str, float | None] | None
+    true_cost: float | None = None
+    true_stable: bool | None = None
+    note: str | None = None
+
+    @property
+    def certified(self) -> bool:
+        return self.certified_worst_case_cost is not None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "K": None if self.K is None else self.K.tolist(),
+            "action_error": self.action_error,
+            "certified_worst_case_cost": self.certified_worst_case_cost,
+            "certificate_error": self.certificate_error,
+            "stable_fraction": self.stable_fraction,
+            "cost_quantiles": self.cost_quantiles,
+            "true_cost": self.true_cost,
+            "true_stable": self.true_stable,
+            "note": self.note,
+        }
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """The evaluation set (as a dict, user units), the candidates, the recommended one and why.
+    `largest_certifiable_radius`: when no gain is certifiable on the set, the largest fraction of
+    its radius on which the set's robust gain is (and for a confidence set, its confidence)."""
+
+    set: dict[str, Any]
+    candidates: list[Candidate]
+    recommended: str
+    recommendation_reason: str
+    samples: int
+    objective: Objective
+    largest_certifiable_radius: float | None = None
+    largest_certifiable_confidence: float | None = None
+
+    def candidate(self, name: str) -> Candidate:
+        return next(c for c in self.candidates if c.name == name)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "set": self.set,
+            "samples": self.samples,
+            "objective": self.objective,
+            "candidates": [c.as_dict() for c in self.candidates],
+            "recommended": self.recommended,
+            "recommendation_reason": self.recommendation_reason,
+            "largest_certifiable_radius": self.largest_certifiable_radius,
+            "largest_certifiable_confidence": self.largest_certifiable_confidence,
+        }
+
+
+@dataclass(frozen=True)
+class SetRobustGain:
+    """The robust layer's gain for the set's centre and D, or for the largest part of the set
+    that has one (`radius` < 1), or none."""
+
+    K: torch.Tensor | None
+    radius: float | None
+    error: str | None
+
+
+def set_robust_gain(
+    evaluation: EvaluationSet, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor
+) -> SetRobustGain:
+    """robust_lqr on the set; where it is infeasible, bisection on the set's radius (D / r^2)
+    for the largest r in (0, 1) at which it is not (CERTIFIABLE_BISECTIONS halvings)."""
+    try:
+        return SetRobustGain(_robust_gain(evaluation, Q, R, sigma), 1.0, None)
+    except (InfeasibleError, SolverError) as error:
+        failure = str(error)
+    low, high, K = 0.0, 1.0, None
+    for _ in range(CERTIFIABLE_BISECTIONS):
+        middle = (low + high) / 2
+        try:
+            K = _robust_gain(evaluation.scaled(middle), Q, R, sigma)
+            low = middle
+        except (InfeasibleError, SolverError):
+            high = middle
+    if K is None:
+        return SetRobustGain(None, None, f"no gain is certifiable on any part of the set tried ({failure})")
+    return SetRobustGain(K, low, None)
+
+
+def _robust_gain(
+    evaluation: EvaluationSet, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor
+) -> torch.Tensor:
+    with torch.no_grad():
+        return robust_lqr(evaluation.A_bar, evaluation.B_bar, Q, R, evaluation.D, sigma).K
+
+
+def compare(
+    gains: Mapping[str, torch.Tensor | None],
+    notes: Mapping[str, str],
+    held_out: list[Trajectory],
+    evaluation: EvaluationSet,
+    costs: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    scaling: Scaling,
+    samples: int,
+    seed: int,
+    truth: UncertainSystem | None,
+) -> list[Candidate]:
+    """The candidates' figures. `gains` and (Q, R, sigma) = `costs` in internal units; a gain
+    None is a candidate the data have none for (its `notes` entry says why)."""
+    n = evaluation.A_bar.shape[0]
+    Q, R, sigma = costs
+    generator = torch.Generator().manual_seed(seed)
+    A, B = evaluation.sample(samples, generator)
+    candidates = []
+    for name, K in gains.items():
+        if K is None:
+            why = notes.get(name)
+            candidates.append(Candidate(name, None, None, None, why, None, None, note=why))
+            continue
+        certified, certificate_error = _certificate(evaluation, K, Q, R, sigma, scaling)
+        sampled = stationary_cost(A, B, K, Q, R, sigma)
+        K_user = scaling.to_user("K", K, n)
+        true_cost, true_stable = _on_truth(K_user, truth)
+        candidates.append(
+            Candidate(
+                name=name,
+                K=K_user,
+                action_error=action_error(K, held_out),
+                certified_worst_case_cost=certified,
+                certificate_error=certificate_error,
+                stable_fraction=float(torch.isfinite(sampled).double().mean()),
+                cost_quantiles=_quantiles(sampled, scaling),
+                true_cost=true_cost,
+                true_stable=true_stable,
+                note=notes.get(name),
+            )
+        )
+    return candidates
+
+
+def _certificate(
+    evaluation: EvaluationSet,
+    K: torch.Tensor,
+    Q: torch.Tensor,
+    R: torch.Tensor,
+    sigma: torch.Tensor,
+    scaling: Scaling,
+) -> tuple[float | None, str | None]:
+    try:
+        bound = float(worst_case_bound(evaluation.A_bar, evaluation.B_bar, K, Q, R, evaluation.D, sigma))
+    except SolverError as error:
+        return None, f"the certificate could not be computed: {error}"
+    if not math.isfinite(bound):
+        return None, (
+            "no quadratic certificate exists for this gain on the set: some model in it may not be stabilised"
+        )
+    return scaling.cost_to_user(bound), None
+
+
+def _quantiles(costs: torch.Tensor, scaling: Scaling) -> dict[str, float | None]:
+    """Nearest-rank quantiles (an interpolation between +inf values would be NaN)."""
+    ordered = costs.sort().values
+    out: dict[str, float | None] = {}
+    for name, q in QUANTILES.items():
+        value = float(ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))])
+        out[name] = scaling.cost_to_user(value) if math.isfinite(value) else None
+    return out
+
+
+def _on_truth(K: torch.Tensor, truth: UncertainSystem | None) -> tuple[float | None, bool | None]:
+    """The stationary cost of K on the true nominal model, with the truth's Q, R and sigma."""
+    if truth is None:
+        return None, None
+    try:
+        cost = float(stationary_cost(truth.A_bar, truth.B_bar, K, truth.Q, truth.R, truth.sigma))
+    except NotStabilizableError:
+        return None, False
+    return (cost, True) if math.isfinite(cost) else (None, False)
+
+
+def recommend(candidates: list[Candidate], objective: Objective) -> tuple[str, str]:
+    """The candidate to deploy and why (docs/fitting.md, "Which gain to deploy"). The expert's
+    gain, known only with ground truth, is a reference and never recommended."""
+    deployable = [c for c in candidates if c.K is not None and c.name != "expert"]
+    if not deployable:
+        raise ValueError("no candidate has a gain")  # learned always has one
+    if objective == "imitate":
+        return _imitate(deployable)
+    if objective == "guarantee":
+        certified = [c for c in deployable if c.certified]
+        if certified:
+            best = min(certified, key=lambda c: (c.certified_worst_case_cost, _order(c)))
+            return best.name, f"the lowest certified cost on the set ({best.certified_worst_case_cost:.4g})"
+        name, reason = _balanced(deployable)
+        return name, f"no candidate is certified on the set; {reason}"
+    return _balanced(deployable)
+
+
+def _balanced(deployable: list[Candidate]) -> tuple[str, str]:
+    """Stable on every draw (or, if none is, the highest stable fraction), then the lowest
+    action error within ACTION_ERROR_MARGIN, ties to the certificate, then the sampled p90 cost."""
+    most = max(c.stable_fraction or 0.0 for c in deployable)
+    robust = [c for c in deployable if (c.stable_fraction or 0.0) == most]
+    stability = (
+        "stable on every model drawn from the set"
+        if most == 1
+        else f"no candidate is stable on every draw; the most stable ({most:.0%} of draws)"
+    )
+    best_error = min(_error(c) for c in robust)
+    tied = [c for c in robust if _error(c) <= (1 + ACTION_ERROR_MARGIN) * best_error]
+    best_certified = _lowest(tied, _certified_cost)
+    best_sampled = _lowest(best_certified, _p90)
+    chosen = min(best_sampled, key=_order)
+    if len(tied) == 1:
+        return chosen.name, f"{stability}, the lowest held-out action error ({_error(chosen):.4g})"
+    if len(best_certified) < len(tied):
+        why = f"the lowest certified cost ({_certified_cost(chosen):.4g})"
+    elif len(best_sampled) < len(best_certified):
+        why = f"the lowest 90 % sampled cost ({_p90(chosen):.4g})"
+    else:
+        why = f"equal on every figure, by the order {', '.join(PREFERENCE)}"
+    return chosen.name, (
+        f"{stability}, a held-out action error within {ACTION_ERROR_MARGIN:.0%} of the lowest"
+        f" ({_error(chosen):.4g}, {len(tied)} such), and of those {why}"
+    )
+
+
+def _lowest(candidates: list[Candidate], figure: Callable[[Candidate], float]) -> list[Candidate]:
+    """Those within TIE_TOLERANCE (relative) of the lowest value of `figure`: costs closer than
+    that are a tie, not a difference."""
+    best = min(figure(c) for c in candidates)
+    return [c for c in candidates if figure(c) <= best * (1 + TIE_TOLERANCE) or figure(c) == best]
+
+
+def _imitate(deployable: list[Candidate]) -> tuple[str, str]:
+    chosen = min(deployable, key=lambda c: (_error(c), _order(c)))
+    return chosen.name, f"the lowest held-out action error ({_error(chosen):.4g}); stability not weighed"
+
+
+def _error(c: Candidate) -> float:
+    return c.action_error if c.action_error is not None else math.inf
+
+
+def _certified_cost(c: Candidate) -> float:
+    return c.certified_worst_case_cost if c.certified_worst_case_cost is not None else math.inf
+
+
+def _p90(c: Candidate) -> float:
+    value = (c.cost_quantiles or {}).get("p90")
+    return value if value is not None else math.inf
+
+
+def _order(c: Candidate) -> int:
+    return PREFERENCE.index(c.name) if c.name in PREFERENCE else len(PREFERENCE)
