@@ -17,17 +17,19 @@
    is rejected: the fit stays at the previous parameters, which the layer solved, with the
    optimizer's momentum reset. So a fit that started never dies of a step, and parameters are
    never left NaN. The fit keeps the iterate with the lowest validation loss (training loss
-   without validation data).
+   without validation data). A validation loss past DIVERGENCE_FACTOR times the best so far is
+   divergence: the fit goes back to the best iterate with half the learning rate and fresh
+   optimizer state, up to MAX_BACKOFFS times (`Backoff`s, reported).
 4. The result (`outcome`) has the gain and parameters in the user's units, the identification,
-   two baselines (behaviour cloning by least squares, and the LQR gain of the identified model)
-   with their validation action errors beside the learned gain's, and `warnings`
-   (`fit_warnings`) for a gain that is worse than both, destabilises the identified model, or
-   never moved.
+   every candidate gain judged on the evaluation set with the one to deploy (`candidates`), and
+   `warnings` (`fit_warnings`) for a gain that is worse than another candidate, destabilises the
+   identified model, never moved, diverged or had not converged.
 
 The same spec, data and seed give the same result.
 """
 
 import copy
+import math
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeAlias, cast
 
@@ -43,7 +45,7 @@ from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
 from robustlqr.imitation.identify import identify
 from robustlqr.imitation.losses import action_loss, trajectory_loss
-from robustlqr.imitation.outcome import FinalState, FitOutcome, IterationReport
+from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, IterationReport
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.imitation.starting import starting_values
@@ -52,6 +54,9 @@ from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
 
 SHRINK_FACTOR = 4.0
 MAX_SHRINKS = 12
+# A held-out loss this many times its best so far (or not finite) is divergence: back off.
+DIVERGENCE_FACTOR = 10.0
+MAX_BACKOFFS = 4
 
 
 class FitError(RobustLQRError):
@@ -63,13 +68,13 @@ _Step: TypeAlias = tuple[dict[str, Any], dict[str, Any], list[torch.Tensor | Non
 """(module state, optimizer state, gradients): what a step is taken again from."""
 
 
-def _optimizer(spec: FitSpec, parameters: Iterable[nn.Parameter]) -> torch.optim.Optimizer:
+def _optimizer(spec: FitSpec, parameters: Iterable[nn.Parameter], lr: float) -> torch.optim.Optimizer:
     o = spec.optimizer
     if o.name == "rmsprop":
-        return torch.optim.RMSprop(parameters, lr=o.lr, momentum=o.momentum)
+        return torch.optim.RMSprop(parameters, lr=lr, momentum=o.momentum)
     if o.name == "adam":
-        return torch.optim.Adam(parameters, lr=o.lr)
-    return torch.optim.SGD(parameters, lr=o.lr, momentum=o.momentum)
+        return torch.optim.Adam(parameters, lr=lr)
+    return torch.optim.SGD(parameters, lr=lr, momentum=o.momentum)
 
 
 class _Objective:
@@ -153,7 +158,8 @@ def fit(
     validation_batch = TrajectoryBatch.of(validation) if validation else None
     selection_batch = validation_batch or TrajectoryBatch.of(training)  # chooses the best iterate
     parameters = list(module.parameters())
-    optimizer = _optimizer(spec, parameters) if parameters else None
+    lr = spec.optimizer.lr
+    optimizer = _optimizer(spec, parameters, lr) if parameters else None
     sampler = torch.Generator().manual_seed(spec.seed + 1)
     history: list[IterationReport] = []
     previous: _Step | None = None  # (module state, optimizer state, gradients) before the last step
@@ -161,6 +167,7 @@ def fit(
     best: tuple[float, int, dict[str, Any]] | None = None
     stopped = False
     shortened = rejected = 0
+    backoffs: list[Backoff] = []
 
     iterations = spec.iterations if parameters else 0
     iteration = 0
@@ -189,27 +196,35 @@ def fit(
                 else:  # give the step up: back to the parameters the layer solved, no momentum
                     rejected += 1
                     module.load_state_dict(previous[0])
-                    optimizer = _optimizer(spec, parameters)
+                    optimizer = _optimizer(spec, parameters, lr)
         with torch.no_grad():
             selection_loss = float(objective.loss(gains, selection_batch))
-        validation_loss = selection_loss if validation_batch else None
-        if best is None or selection_loss < best[0]:
-            best = (selection_loss, iteration + 1, copy.deepcopy(module.state_dict()))
         K = gains if gains.ndim == 2 else gains[0]
         report = IterationReport(
             iteration=iteration + 1,
             total=iterations,
             train_loss=float(loss.detach()),
-            validation_loss=validation_loss,
+            validation_loss=selection_loss if validation_batch else None,
             model_losses=_model_losses(module, scaling, ground_truth, K),
         )
         history.append(report)
-        previous = (
-            copy.deepcopy(module.state_dict()),
-            copy.deepcopy(optimizer.state_dict()),
-            [None if p.grad is None else p.grad.clone() for p in parameters],
-        )
-        optimizer.step()
+        if best is not None and _diverged(selection_loss, best[0]) and len(backoffs) < MAX_BACKOFFS:
+            # Back to the best iterate with half the learning rate and no momentum, instead of a
+            # step from this iterate's gradients.
+            lr /= 2
+            backoffs.append(Backoff(iteration + 1, selection_loss, best[0], best[1], lr))
+            module.load_state_dict(best[2])
+            optimizer = _optimizer(spec, parameters, lr)
+            previous = None
+        else:
+            if best is None or selection_loss < best[0]:
+                best = (selection_loss, iteration + 1, copy.deepcopy(module.state_dict()))
+            previous = (
+                copy.deepcopy(module.state_dict()),
+                copy.deepcopy(optimizer.state_dict()),
+                [None if p.grad is None else p.grad.clone() for p in parameters],
+            )
+            optimizer.step()
         iteration += 1
         if callback is not None and callback(report):
             stopped = True
@@ -232,9 +247,14 @@ def fit(
         shrink=shrink,
         shortened=shortened,
         rejected=rejected,
+        backoffs=backoffs,
     )
     outcome = final.outcome(history, ground_truth, iteration, best[1] if best else None, stopped)
     return with_warnings(outcome, identification, K_final, K_start)
+
+
+def _diverged(loss: float, best: float) -> bool:
+    return not math.isfinite(loss) or loss > DIVERGENCE_FACTOR * best
 
 
 def _D_from_data(spec: FitSpec) -> bool:

@@ -15,6 +15,9 @@ from robustlqr.imitation.outcome import FitOutcome, FitWarning, WarningCode
 UNMOVED_TOLERANCE = 1e-9
 # A candidate stabilising this larger a share of the sampled models is clearly more robust.
 STABILITY_MARGIN = 0.05
+# A fit whose best loss in its last tenth is this much (relative) below the best before it was
+# still improving.
+CONVERGED_TOLERANCE = 1e-3
 
 
 def with_warnings(
@@ -73,7 +76,37 @@ def with_warnings(
             f" ({outcome.steps_rejected} steps rejected)"
         )
         warnings.append(FitWarning(WarningCode.GAIN_UNMOVED, message))
+    warnings += _training(outcome)
     return dataclasses.replace(outcome, warnings=warnings)
+
+
+def _training(outcome: FitOutcome) -> list[FitWarning]:
+    """Divergences the fit backed off from, and a loss still falling at the end."""
+    warnings = []
+    if outcome.backoffs:
+        where = "; ".join(
+            f"iteration {b.iteration} ({b.loss:.4g} against {b.best_loss:.4g} at {b.best_iteration})"
+            for b in outcome.backoffs
+        )
+        message = (
+            f"the {outcome.action_error_on} loss diverged {len(outcome.backoffs)} time(s): {where}; each"
+            " time the fit went back to its best iterate and halved the learning rate, to"
+            f" {outcome.backoffs[-1].lr:.4g} at the end"
+        )
+        warnings.append(FitWarning(WarningCode.DIVERGED, message))
+    losses = [h.validation_loss if h.validation_loss is not None else h.train_loss for h in outcome.history]
+    tail = max(len(losses) // 10, 1)
+    if outcome.best_iteration is not None and len(losses) >= 10 and not outcome.stopped:
+        before_tail = min(losses[:-tail])
+        best = losses[outcome.best_iteration - 1]
+        if outcome.best_iteration > len(losses) - tail and best < (1 - CONVERGED_TOLERANCE) * before_tail:
+            message = (
+                f"not converged: the {outcome.action_error_on} loss fell by"
+                f" {1 - best / before_tail:.2%} in the last {tail} of {len(losses)} iterations (best"
+                f" at iteration {outcome.best_iteration}); more iterations may give a better gain"
+            )
+            warnings.append(FitWarning(WarningCode.NOT_CONVERGED, message))
+    return warnings
 
 
 def _worse_than_candidates(robustness: Robustness) -> list[FitWarning]:

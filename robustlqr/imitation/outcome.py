@@ -39,6 +39,8 @@ class WarningCode(StrEnum):
     NO_CERTIFICATE_OVER_FIT_SET = "no_certificate_over_fit_set"
     CERTIFICATE_FAILED = "certificate_failed"
     GAIN_UNMOVED = "gain_unmoved"
+    DIVERGED = "diverged"
+    NOT_CONVERGED = "not_converged"
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,22 @@ class IterationReport:
 
 
 @dataclass(frozen=True)
+class Backoff:
+    """A divergence the fit recovered from: at `iteration` the held-out loss was `loss`, past
+    DIVERGENCE_FACTOR times the best so far (`best_loss`, at `best_iteration`); the fit went back
+    to that iterate and went on with learning rate `lr` (half the one before)."""
+
+    iteration: int
+    loss: float
+    best_loss: float
+    best_iteration: int
+    lr: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
 class Baseline:
     """A gain from a simple method, and its action error (as `FitOutcome.action_error`); K is
     None when the method has no gain for these data (an identified model that is not
@@ -106,8 +124,10 @@ class FitOutcome:
     `started_from`: where A_bar, B_bar started (`starting_values`), in words.
     `D_shrink_factor`: what the identified D was multiplied by before the fit to make the robust
     program solvable (1: not at all). `steps_shortened`, `steps_rejected`: iterations whose step
-    was taken again smaller, and those whose step was given up. `warnings`: what the user must
-    know about the gain (empty: nothing)."""
+    was taken again smaller, and those whose step was given up. `backoffs`: the divergences the
+    fit went back from, with half the learning rate. `robustness`: every candidate gain on the
+    evaluation set, and the recommended one. `warnings`: what the user must know about the gain
+    (empty: nothing)."""
 
     K: torch.Tensor
     parameters: dict[str, torch.Tensor]
@@ -128,6 +148,7 @@ class FitOutcome:
     D_shrink_factor: float
     steps_shortened: int
     steps_rejected: int
+    backoffs: list[Backoff]
     robustness: Robustness
     warnings: list[FitWarning]
 
@@ -155,6 +176,7 @@ class FitOutcome:
             "D_shrink_factor": self.D_shrink_factor,
             "steps_shortened": self.steps_shortened,
             "steps_rejected": self.steps_rejected,
+            "backoffs": [b.as_dict() for b in self.backoffs],
             "best_iteration": self.best_iteration,
             "robustness": self.robustness.as_dict(),
         }
@@ -192,6 +214,7 @@ class FinalState:
     shrink: float
     shortened: int
     rejected: int
+    backoffs: list[Backoff]
 
     def outcome(
         self,
@@ -239,6 +262,7 @@ class FinalState:
             D_shrink_factor=self.shrink,
             steps_shortened=self.shortened,
             steps_rejected=self.rejected,
+            backoffs=self.backoffs,
             robustness=robustness,
             warnings=notes,
         )
