@@ -1587,6 +1587,37 @@ components:
       description: |-
         How the fit's controller u = K x behaves: on the fit's own model (A_bar, B_bar of its
         result, in the data's units), on models sampled from its set D, and beside the expert.
+    BackoffOut:
+      properties:
+        iteration:
+          type: integer
+          title: Iteration
+          description: the iteration whose held-out loss diverged
+        loss:
+          type: number
+          title: Loss
+          description: that loss (past 10 times the best so far)
+        best_loss:
+          type: number
+          title: Best Loss
+          description: the best held-out loss before it
+        best_iteration:
+          type: integer
+          title: Best Iteration
+          description: 'where that was: the fit went back there'
+        lr:
+          type: number
+          title: Lr
+          description: the learning rate it went on with (half the one before)
+      type: object
+      required:
+      - iteration
+      - loss
+      - best_loss
+      - best_iteration
+      - lr
+      title: BackoffOut
+      description: A divergence the fit recovered from by itself.
     BaselineOut:
       properties:
         K:
@@ -2148,6 +2179,15 @@ components:
           title: Started From
           description: 'where A_bar, B_bar started: the identified model, the model
             whose LQR gain is the behaviour-cloned one, or the given values'
+        backoffs:
+          anyOf:
+          - items:
+              $ref: '#/components/schemas/BackoffOut'
+            type: array
+          - type: 'null'
+          title: Backoffs
+          description: the divergences the fit went back from, with half the learning
+            rate each time
       type: object
       required:
       - fit_id
@@ -2173,6 +2213,7 @@ components:
       - relative_uncertainty_radius
       - D_shrink_factor
       - started_from
+      - backoffs
       title: ControllerOut
       description: |-
         The learned gain (u = K x, in the demonstrations' units) and the model it was computed

@@ -176,6 +176,16 @@ class BaselinesOut(BaseModel):
     )
 
 
+class BackoffOut(BaseModel):
+    """A divergence the fit recovered from by itself."""
+
+    iteration: int = Field(description="the iteration whose held-out loss diverged")
+    loss: float = Field(description="that loss (past 10 times the best so far)")
+    best_loss: float = Field(description="the best held-out loss before it")
+    best_iteration: int = Field(description="where that was: the fit went back there")
+    lr: float = Field(description="the learning rate it went on with (half the one before)")
+
+
 class WarningOut(BaseModel):
     code: str = Field(description="a stable code (docs/fitting.md lists them)")
     message: str = Field(description="what happened, with the figures, in words")
@@ -316,6 +326,9 @@ class ControllerOut(BaseModel):
     started_from: str | None = Field(
         description="where A_bar, B_bar started: the identified model, the model whose LQR gain is the"
         " behaviour-cloned one, or the given values"
+    )
+    backoffs: list[BackoffOut] | None = Field(
+        description="the divergences the fit went back from, with half the learning rate each time"
     )
 
 

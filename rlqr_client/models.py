@@ -124,6 +124,7 @@ class ControllerJSON(TypedDict):
     D_shrink_factor: float | None
     started_from: str | None
     robustness: RobustnessJSON | None
+    backoffs: list[dict[str, Any]] | None
 
 
 class MetricJSON(TypedDict):

@@ -202,6 +202,7 @@ DIAGNOSTIC_FIELDS = (
     "D_shrink_factor",
     "started_from",
     "robustness",
+    "backoffs",
 )
 
 

@@ -13,9 +13,14 @@ down_revision = "0005"
 branch_labels = None
 depends_on = None
 
-# How each warning the engine wrote before codes existed began, and its code now. A message
-# that matches none (none should) keeps its words under "unclassified".
+# How each warning the engine writes begins, and its code: those written before codes existed,
+# and (so that a downgrade and an upgrade give back what was there) those written since. A
+# message that matches none (none should) keeps its words under "unclassified".
 PREFIXES = (
+    ("on the ", "worse_than_candidate"),
+    ("the validation loss diverged", "diverged"),
+    ("the training loss diverged", "diverged"),
+    ("not converged", "not_converged"),
     ("the demonstrations do not identify", "not_identifiable"),
     ("no gain is robustly stabilising", "confidence_set_shrunk"),
     ("the learned gain's", "worse_than_candidate"),
