@@ -172,7 +172,9 @@ def run_one(
         return retrying(write, stopping, f"fit {fit_id}")
 
     try:
-        result = fit(spec, trajectories, ground_truth=system, callback=reports)
+        result = fit(
+            spec, trajectories, ground_truth=system, callback=reports, threads=settings.worker_threads
+        )
     except Exception as error:  # the fit's failure, recorded for the user; the worker goes on
         log.warning("fit %s failed: %s", fit_id, error)
         end(FitState.FAILED, error=str(error))

@@ -19,7 +19,7 @@ from robustlqr.assessment import stationary_cost, worst_case_bound
 from robustlqr.errors import InfeasibleError, NotStabilizableError, SolverError
 from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.evaluation_set import EvaluationSet
+from robustlqr.imitation.evaluation_set import HALVINGS, EvaluationSet, largest_solvable_radius
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import Objective
@@ -32,7 +32,7 @@ PREFERENCE = ("learned", "set_robust", "behaviour_cloning", "identified_lqr")
 # Costs this close (relative) are equal for the recommendation.
 TIE_TOLERANCE = 0.01
 QUANTILES = {"p50": 0.5, "p90": 0.9, "max": 1.0}
-CERTIFIABLE_BISECTIONS = 10
+CERTIFIABLE_REFINEMENTS = 3
 
 
 @dataclass(frozen=True)
@@ -115,30 +115,27 @@ class SetRobustGain:
 def set_robust_gain(
     evaluation: EvaluationSet, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor
 ) -> SetRobustGain:
-    """robust_lqr on the set; where it is infeasible, bisection on the set's radius (D / r^2)
-    for the largest r in (0, 1) at which it is not (CERTIFIABLE_BISECTIONS halvings)."""
-    try:
-        return SetRobustGain(_robust_gain(evaluation, Q, R, sigma), 1.0, None)
-    except (InfeasibleError, SolverError) as error:
-        failure = str(error)
-    low, high, K = 0.0, 1.0, None
-    for _ in range(CERTIFIABLE_BISECTIONS):
-        middle = (low + high) / 2
+    """robust_lqr on the set; where it is infeasible, its gain on the largest part of the set
+    (D / r^2, `largest_solvable_radius` to within 9 %) that has one. Infeasibility is decided by
+    the SDP, which proves it in a tenth of the time Newton takes to give up."""
+
+    def solvable(radius: float) -> bool:
+        part = evaluation.scaled(radius)
         try:
-            K = _robust_gain(evaluation.scaled(middle), Q, R, sigma)
-            low = middle
+            with torch.no_grad():
+                robust_lqr(part.A_bar, part.B_bar, Q, R, part.D, sigma, method="sdp")
         except (InfeasibleError, SolverError):
-            high = middle
-    if K is None:
-        return SetRobustGain(None, None, f"no gain is certifiable on any part of the set tried ({failure})")
-    return SetRobustGain(K, low, None)
+            return False
+        return True
 
-
-def _robust_gain(
-    evaluation: EvaluationSet, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor
-) -> torch.Tensor:
+    radius = largest_solvable_radius(solvable, refinements=CERTIFIABLE_REFINEMENTS)
+    if radius is None:
+        why = f"no gain is certifiable even on the set with 1/{2**HALVINGS} of its radius"
+        return SetRobustGain(None, None, why)
+    part = evaluation.scaled(radius)
     with torch.no_grad():
-        return robust_lqr(evaluation.A_bar, evaluation.B_bar, Q, R, evaluation.D, sigma).K
+        K = robust_lqr(part.A_bar, part.B_bar, Q, R, part.D, sigma).K
+    return SetRobustGain(K, radius, None)
 
 
 def compare(

@@ -8,7 +8,7 @@
    A_hat, B_hat, sigma_hat and the confidence set D_hat. Every parameter that is not given
    starts there (Q and R: the identity; `starting`). For the robust layer, a D_hat so large that
    no gain is robustly stabilising is shrunk (multiplied by 4 until the program solves) and the
-   result says so.
+   result says so, with the confidence of the smaller set.
 3. Per iteration: the layer (`params.LAYER_FUNCTIONS`, looked up once) turns the current
    parameters into gains, the loss compares them with a minibatch of demonstrations, backward,
    one optimizer step, and a report to the callback (which may stop the fit). A step whose next
@@ -41,6 +41,7 @@ from robustlqr._checks import ArrayLike
 from robustlqr.errors import InfeasibleError, LinAlgError, RobustLQRError, SolverError
 from robustlqr.imitation.actions import behaviour_cloning
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
+from robustlqr.imitation.evaluation_set import HALVINGS, largest_solvable_radius
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
 from robustlqr.imitation.identify import identify
@@ -49,11 +50,9 @@ from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, Iterati
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.imitation.starting import starting_values
-from robustlqr.layers import RobustLQRSolution
+from robustlqr.layers import RobustLQRSolution, robust_lqr
 from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
 
-SHRINK_FACTOR = 4.0
-MAX_SHRINKS = 12
 # A held-out loss this many times its best so far (or not finite) is divergence: back off.
 DIVERGENCE_FACTOR = 10.0
 MAX_BACKOFFS = 4
@@ -137,6 +136,24 @@ def fit(
     trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
     ground_truth: UncertainSystem | None = None,
     callback: Callback | None = None,
+    threads: int = 1,
+) -> FitOutcome:
+    """The fit of `spec` to the demonstrations (module docstring). It runs with `threads` torch
+    threads (the setting is restored after): the layers' matrices are small, and a second
+    thread per process made fits 3 x slower on a 2-core machine (docs/performance.md)."""
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _fit(spec, trajectories, ground_truth, callback)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _fit(
+    spec: FitSpec,
+    trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
+    ground_truth: UncertainSystem | None,
+    callback: Callback | None,
 ) -> FitOutcome:
     trajectories, n, m = check_demonstrations(trajectories)
     # The known and initial values as tensors, checked against this data: the library's check for
@@ -269,24 +286,32 @@ def _first_gain(objective: _Objective) -> torch.Tensor:
 
 
 def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Objective) -> float:
-    """Multiply the identified D by SHRINK_FACTOR until the robust program is feasible; the
-    total factor (1 if it was at once). Past MAX_SHRINKS times, a FitError with the layer's."""
+    """Multiply the identified D by 4 until the robust program is feasible (the SDP decides: it
+    proves infeasibility in a tenth of the time Newton takes to give up); the total factor (1 if
+    it was at once). Past 4^HALVINGS, a FitError."""
     D = module.parameters_by_name["D"]
     original = D().detach().clone()
-    for shrinks in range(MAX_SHRINKS + 1):
-        factor = SHRINK_FACTOR**shrinks
-        D.load_state_dict(type(D)(factor * original, *_structure_of(D)).state_dict())
+    v = {name: value.detach() for name, value in module.values().items()}
+
+    def solvable(radius: float) -> bool:
         try:
             with torch.no_grad():
-                objective.gains()
-            return factor
-        except (InfeasibleError, SolverError) as error:
-            if shrinks == MAX_SHRINKS:
-                raise FitError(
-                    f"no gain is robustly stabilising even over the data's confidence set made"
-                    f" {factor:g} times smaller (D multiplied by that): {error}"
-                ) from error
-    raise AssertionError("unreachable")
+                robust_lqr(
+                    v["A_bar"], v["B_bar"], v["Q"], v["R"], original / radius**2, v["sigma"], method="sdp"
+                )
+        except (InfeasibleError, SolverError):
+            return False
+        return True
+
+    radius = largest_solvable_radius(solvable)
+    if radius is None:
+        raise FitError(
+            "no gain is robustly stabilising even over the data's confidence set with"
+            f" 1/{2**HALVINGS} of its radius (D multiplied by {4**HALVINGS:g})"
+        )
+    factor = radius**-2
+    D.load_state_dict(type(D)(factor * original, *_structure_of(D)).state_dict())
+    return factor
 
 
 def _structure_of(parameter: nn.Module) -> tuple[str, ...]:

@@ -17,6 +17,7 @@ and the sampled figures of `candidates` are over, whatever D a fit learned (`Rob
 Everything here is in the engine's internal units (scaling.py); `as_dict` gives the user's.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -29,6 +30,7 @@ from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import ConfidenceSet, EllipsoidSet, RelativeSet, RobustnessSetSpec
 
 RELATIVE_FLOOR = 1e-2
+HALVINGS = 12
 
 
 @dataclass(frozen=True)
@@ -153,3 +155,25 @@ def _relative(A: torch.Tensor, B: torch.Tensor, p: float, q: float) -> Evaluatio
 
 def _times(factor: float, pair: tuple[float, float]) -> tuple[float, float]:
     return factor * pair[0], factor * pair[1]
+
+
+def largest_solvable_radius(
+    solvable: Callable[[float], bool], halvings: int = HALVINGS, refinements: int = 0
+) -> float | None:
+    """The largest radius r in 1, 1/2, 1/4, ... (`halvings` halvings; D / r^2 multiplies D by 4
+    each time) at which `solvable(r)`, then `refinements` geometric bisections between it and
+    the next larger one (3 give it to 9 %); None if none of them is. `solvable` is tried at 1
+    first, so a set solvable as it is costs one call."""
+    for k in range(halvings + 1):
+        radius = 0.5**k
+        if solvable(radius):
+            break
+    else:
+        return None
+    if k == 0:
+        return 1.0
+    low, high = radius, 2 * radius
+    for _ in range(refinements):
+        middle = (low * high) ** 0.5
+        low, high = (middle, high) if solvable(middle) else (low, middle)
+    return low

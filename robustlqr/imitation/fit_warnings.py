@@ -6,6 +6,7 @@ fit's own, no certificate over the fit's D, a gain that never moved."""
 import dataclasses
 
 import torch
+from scipy.stats import chi2
 
 from robustlqr.assessment import spectral_radius
 from robustlqr.imitation.candidates import ACTION_ERROR_MARGIN, Candidate, Robustness
@@ -42,10 +43,13 @@ def with_warnings(
         )
         warnings.append(FitWarning(WarningCode.NOT_IDENTIFIABLE, message))
     if outcome.D_shrink_factor > 1:
+        dof = k * i.A_hat.shape[0]
+        confidence = float(chi2.cdf(chi2.ppf(i.confidence, dof) / outcome.D_shrink_factor, dof))
         message = (
             f"no gain is robustly stabilising over the data's {i.confidence:.0%} confidence set:"
-            f" D was multiplied by {outcome.D_shrink_factor:g} before the fit, so the set is smaller"
-            " than the data support"
+            f" D was multiplied by {outcome.D_shrink_factor:g} before the fit, so the fit's set is the"
+            f" data's {confidence:.3g} confidence set, much smaller than the data support (too few or"
+            " too little exciting demonstrations for a certificate)"
         )
         warnings.append(FitWarning(WarningCode.CONFIDENCE_SET_SHRUNK, message))
     warnings += _worse_than_candidates(outcome.robustness)
