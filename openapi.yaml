@@ -2188,6 +2188,12 @@ components:
           title: Backoffs
           description: the divergences the fit went back from, with half the learning
             rate each time
+        data_checks:
+          anyOf:
+          - $ref: '#/components/schemas/DataChecksOut'
+          - type: 'null'
+          description: 'what the checks of the demonstrations found: clipped actions,
+            a late expert, noisy states; null for results stored before them'
       type: object
       required:
       - fit_id
@@ -2214,6 +2220,7 @@ components:
       - D_shrink_factor
       - started_from
       - backoffs
+      - data_checks
       title: ControllerOut
       description: |-
         The learned gain (u = K x, in the demonstrations' units) and the model it was computed
@@ -2254,6 +2261,52 @@ components:
       - full
       title: DStructure
       description: how a learned D is parameterised
+    DataCheckOut:
+      properties:
+        found:
+          type: boolean
+          title: Found
+          description: whether the check found the defect
+        message:
+          type: string
+          title: Message
+          description: what it found, or why not, with the figures
+        conclusive:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          title: Conclusive
+          description: 'whether the data sufficed for a verdict (null: always)'
+      type: object
+      required:
+      - found
+      - message
+      - conclusive
+      title: DataCheckOut
+    DataChecksOut:
+      properties:
+        saturated_actions:
+          $ref: '#/components/schemas/SaturationCheckOut'
+          description: actions clipped at an actuator's bound
+        delayed_expert:
+          $ref: '#/components/schemas/DelayCheckOut'
+          description: an expert that acts on an older state
+        noisy_states:
+          $ref: '#/components/schemas/DataCheckOut'
+          description: states recorded with measurement noise
+        action_delay:
+          type: integer
+          title: Action Delay
+          description: the spec's action_delay, applied to the policy's pairs
+      type: object
+      required:
+      - saturated_actions
+      - delayed_expert
+      - noisy_states
+      - action_delay
+      title: DataChecksOut
+      description: What the checks of the demonstrations found (docs/fitting.md, "Data
+        that lie").
     DatasetCreate:
       properties:
         name:
@@ -2329,6 +2382,33 @@ components:
       - has_ground_truth
       - created_at
       title: DatasetOut
+    DelayCheckOut:
+      properties:
+        found:
+          type: boolean
+          title: Found
+          description: whether the check found the defect
+        message:
+          type: string
+          title: Message
+          description: what it found, or why not, with the figures
+        conclusive:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          title: Conclusive
+          description: 'whether the data sufficed for a verdict (null: always)'
+        delay:
+          type: integer
+          title: Delay
+          description: 'the steps the expert appears to act late (0: not late)'
+      type: object
+      required:
+      - found
+      - message
+      - conclusive
+      - delay
+      title: DelayCheckOut
     EllipsoidSet:
       properties:
         kind:
@@ -2804,6 +2884,15 @@ components:
           title: Horizon
           description: 'the finite_horizon layer''s plan length in steps; null: the
             longest demonstration''s length. Other layers ignore it'
+        action_delay:
+          type: integer
+          maximum: 100
+          minimum: 0
+          title: Action Delay
+          description: 'steps the expert acts late: the policy imitates u_(t+k) =
+            K x_t (the model is still identified from x_(t+1) = A x_t + B u_t); needs
+            the action loss'
+          default: 0
         robustness:
           $ref: '#/components/schemas/RobustnessSpec'
           description: the set the candidate gains are compared on, the draws, and
@@ -3104,6 +3193,15 @@ components:
           title: Horizon
           description: 'the finite_horizon layer''s plan length in steps; null: the
             longest demonstration''s length. Other layers ignore it'
+        action_delay:
+          type: integer
+          maximum: 100
+          minimum: 0
+          title: Action Delay
+          description: 'steps the expert acts late: the policy imitates u_(t+k) =
+            K x_t (the model is still identified from x_(t+1) = A x_t + B u_t); needs
+            the action loss'
+          default: 0
         robustness:
           $ref: '#/components/schemas/RobustnessSpecOut'
           description: the set the candidate gains are compared on, the draws, and
@@ -3133,6 +3231,7 @@ components:
       - seed
       - validation_fraction
       - horizon
+      - action_delay
       - robustness
       - max_step_retries
       title: FitSpec
@@ -3984,6 +4083,33 @@ components:
       description: |-
         Where the fit's gain and the other candidates are compared (docs/fitting.md), and what
         the recommendation weighs.
+    SaturationCheckOut:
+      properties:
+        found:
+          type: boolean
+          title: Found
+          description: whether the check found the defect
+        message:
+          type: string
+          title: Message
+          description: what it found, or why not, with the figures
+        conclusive:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          title: Conclusive
+          description: 'whether the data sufficed for a verdict (null: always)'
+        censored_fraction:
+          type: number
+          title: Censored Fraction
+          description: the share of the steps left out of imitation
+      type: object
+      required:
+      - found
+      - message
+      - conclusive
+      - censored_fraction
+      title: SaturationCheckOut
     SpreadOut:
       properties:
         samples:
@@ -4272,6 +4398,15 @@ components:
           - type: 'null'
           title: Horizon
           description: values of horizon to try
+        action_delay:
+          anyOf:
+          - items:
+              type: integer
+            type: array
+            minItems: 1
+          - type: 'null'
+          title: Action Delay
+          description: values of action_delay to try
         robustness:
           anyOf:
           - items:

@@ -186,6 +186,31 @@ class BackoffOut(BaseModel):
     lr: float = Field(description="the learning rate it went on with (half the one before)")
 
 
+class DataCheckOut(BaseModel):
+    found: bool = Field(description="whether the check found the defect")
+    message: str = Field(description="what it found, or why not, with the figures")
+    conclusive: bool | None = Field(
+        default=None, description="whether the data sufficed for a verdict (null: always)"
+    )
+
+
+class SaturationCheckOut(DataCheckOut):
+    censored_fraction: float = Field(description="the share of the steps left out of imitation")
+
+
+class DelayCheckOut(DataCheckOut):
+    delay: int = Field(description="the steps the expert appears to act late (0: not late)")
+
+
+class DataChecksOut(BaseModel):
+    """What the checks of the demonstrations found (docs/fitting.md, "Data that lie")."""
+
+    saturated_actions: SaturationCheckOut = Field(description="actions clipped at an actuator's bound")
+    delayed_expert: DelayCheckOut = Field(description="an expert that acts on an older state")
+    noisy_states: DataCheckOut = Field(description="states recorded with measurement noise")
+    action_delay: int = Field(description="the spec's action_delay, applied to the policy's pairs")
+
+
 class WarningOut(BaseModel):
     code: str = Field(description="a stable code (docs/fitting.md lists them)")
     message: str = Field(description="what happened, with the figures, in words")
@@ -329,6 +354,10 @@ class ControllerOut(BaseModel):
     )
     backoffs: list[BackoffOut] | None = Field(
         description="the divergences the fit went back from, with half the learning rate each time"
+    )
+    data_checks: DataChecksOut | None = Field(
+        description="what the checks of the demonstrations found: clipped actions, a late expert, noisy"
+        " states; null for results stored before them"
     )
 
 

@@ -177,9 +177,9 @@ def openapi(args: argparse.Namespace) -> None:
 
 
 def experiment(args: argparse.Namespace) -> None:
-    from robustlqr.experiments import adp, systems, table1, table2
+    from robustlqr.experiments import adp, low_data, systems, table1, table2
 
-    experiments = {"table1": table1, "table2": table2, "adp": adp, "systems": systems}
+    experiments = {"table1": table1, "table2": table2, "adp": adp, "systems": systems, "low-data": low_data}
     experiments[args.name].main(args.options)
 
 
@@ -230,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.set_defaults(run=openapi)
 
     p = commands.add_parser("experiment", help="run one of the paper's experiments")
-    p.add_argument("name", choices=["table1", "table2", "adp", "systems"])
+    p.add_argument("name", choices=["table1", "table2", "adp", "systems", "low-data"])
     p.add_argument("options", nargs=argparse.REMAINDER, help="options of the experiment (see --help)")
     p.set_defaults(run=experiment)
 

@@ -125,6 +125,7 @@ class ControllerJSON(TypedDict):
     started_from: str | None
     robustness: RobustnessJSON | None
     backoffs: list[dict[str, Any]] | None
+    data_checks: dict[str, Any] | None
 
 
 class MetricJSON(TypedDict):

@@ -203,6 +203,7 @@ DIAGNOSTIC_FIELDS = (
     "started_from",
     "robustness",
     "backoffs",
+    "data_checks",
 )
 
 

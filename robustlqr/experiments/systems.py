@@ -240,7 +240,7 @@ def run_fit(
         "stable": radius < 1,
         "spectral_radius": radius,
         "seconds": time.perf_counter() - start,
-        "warnings": list(getattr(result, "warnings", [])),
+        "warnings": [w.code for w in result.warnings],
         "K": K.tolist(),
     }
 

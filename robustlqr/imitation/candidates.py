@@ -222,12 +222,23 @@ def _on_truth(K: torch.Tensor, truth: UncertainSystem | None) -> tuple[float | N
     return (cost, True) if math.isfinite(cost) else (None, False)
 
 
-def recommend(candidates: list[Candidate], objective: Objective) -> tuple[str, str]:
+def recommend(
+    candidates: list[Candidate], objective: Objective, distrusted: set[str] | None = None
+) -> tuple[str, str]:
     """The candidate to deploy and why (docs/fitting.md, "Which gain to deploy"). The expert's
-    gain, known only with ground truth, is a reference and never recommended."""
-    deployable = [c for c in candidates if c.K is not None and c.name != "expert"]
+    gain, known only with ground truth, is a reference and never recommended; the `distrusted`
+    ones (made from a model the data checks found biased) are left out."""
+    distrusted = distrusted or set()
+    deployable = [c for c in candidates if c.K is not None and c.name not in distrusted | {"expert"}]
     if not deployable:
         raise ValueError("no candidate has a gain")  # learned always has one
+    name, reason = _by_objective(deployable, objective)
+    if distrusted:
+        reason += f" ({', '.join(sorted(distrusted))} left out: the identified model is biased)"
+    return name, reason
+
+
+def _by_objective(deployable: list[Candidate], objective: Objective) -> tuple[str, str]:
     if objective == "imitate":
         return _imitate(deployable)
     if objective == "guarantee":

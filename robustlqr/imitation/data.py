@@ -12,10 +12,13 @@ from robustlqr.errors import ShapeError
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One demonstration: states (T+1, n) x_0..x_T and actions (T, m) u_0..u_{T-1}."""
+    """One demonstration: states (T+1, n) x_0..x_T and actions (T, m) u_0..u_{T-1}; `censored`
+    (T,), True at the steps whose action is clipped at an actuator's bound (`detectors`): the
+    dynamics hold there, but the expert's own action is unknown."""
 
     states: torch.Tensor
     actions: torch.Tensor
+    censored: torch.Tensor | None = None
 
     @staticmethod
     def checked(states: ArrayLike, actions: ArrayLike, index: int = 0) -> "Trajectory":
@@ -70,12 +73,14 @@ def split(
 
 @dataclass(frozen=True)
 class TrajectoryBatch:
-    """Trajectories padded to the longest: states (B, T+1, n), actions (B, T, m), and
-    step_mask (B, T), True where step t exists (state x_{t+1} and action u_t)."""
+    """Trajectories padded to the longest: states (B, T+1, n), actions (B, T, m), step_mask
+    (B, T), True where step t exists (state x_{t+1} and action u_t), and action_mask, the same
+    less the censored actions."""
 
     states: torch.Tensor
     actions: torch.Tensor
     step_mask: torch.Tensor
+    action_mask: torch.Tensor
 
     @staticmethod
     def of(trajectories: list[Trajectory]) -> "TrajectoryBatch":
@@ -84,8 +89,10 @@ class TrajectoryBatch:
         states = torch.zeros(len(trajectories), longest + 1, n, dtype=torch.float64)
         actions = torch.zeros(len(trajectories), longest, m, dtype=torch.float64)
         mask = torch.zeros(len(trajectories), longest, dtype=torch.bool)
+        action_mask = torch.zeros(len(trajectories), longest, dtype=torch.bool)
         for i, t in enumerate(trajectories):
             states[i, : t.length + 1] = t.states
             actions[i, : t.length] = t.actions
             mask[i, : t.length] = True
-        return TrajectoryBatch(states, actions, mask)
+            action_mask[i, : t.length] = True if t.censored is None else ~t.censored
+        return TrajectoryBatch(states, actions, mask, action_mask)

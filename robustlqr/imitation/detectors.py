@@ -11,11 +11,15 @@ warning's code) and a `message` in words, figures included.
   more than `SATURATION_FRACTION` of the steps, while taking many other values below it, is
   clipped there. Those steps are censored: the expert asked for an action beyond the bound, by
   an amount the data do not show, and fitting u = K x to them pulls K toward zero.
-  `cloning_rows` leaves them out.
+  `Saturation.censor` marks them on the trajectories (`Trajectory.censored`), and the action
+  loss, behaviour cloning and action errors leave them out. Leaving them out removes most of
+  the clipping's bias, not all: near a bound only the steps whose action noise pointed inward
+  are kept, so the gain fitted to them is still a little small when that noise is large beside
+  the distance to the bound (a censored-regression fit, Tobit, would remove that too).
 - `action_delay` ("delayed_expert"): u_t is fitted by least squares on each of x_t, x_{t-1},
   ... and on all of them together; the actions of an expert that acts k steps late are explained
-  by older states beyond x_t, and best by x_{t-k}. `cloning_rows` with `delay=k` pairs each state
-  with the action taken in answer to it.
+  by older states beyond x_t, and best by x_{t-k}. The spec's `action_delay` then pairs each
+  state with the action taken in answer to it (`actions.policy_pairs`).
 - `measurement_noise` ("noisy_states"): with noisy recorded states the regressor x_t of
   x_{t+1} = A x_t + B u_t is noisy, and least squares is biased (errors in variables). An
   instrumental-variable estimate, consistent either way, is compared with it (a Hausman test).
@@ -25,13 +29,14 @@ threshold is 5: on the clean demonstrations of the tests (five textbook systems,
 trajectories, 100 seeds each) none came above 4.
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
 
-from robustlqr.errors import ArgumentError, ShapeError
+from robustlqr.errors import ArgumentError
 from robustlqr.imitation.data import Trajectory
 
 RANK_TOLERANCE = 1e-8  # singular values below this times the largest are taken as zero
@@ -114,6 +119,12 @@ class Saturation:
     def found(self) -> bool:
         return any(c.lower.saturated or c.upper.saturated for c in self.channels)
 
+    def censor(self, trajectories: list[Trajectory]) -> list[Trajectory]:
+        """The trajectories this was found on, their censored steps marked."""
+        return [
+            dataclasses.replace(t, censored=mask) for t, mask in zip(trajectories, self.censored, strict=True)
+        ]
+
     @property
     def censored_fraction(self) -> float:
         steps = sum(mask.numel() for mask in self.censored)
@@ -167,42 +178,6 @@ def _extremes(channel: int, values: torch.Tensor) -> ChannelExtremes:
         return Extreme(value, float(at.double().mean()), int(torch.unique(values[~at]).numel()))
 
     return ChannelExtremes(channel, extreme(lowest), extreme(highest), tolerance)
-
-
-def cloning_rows(
-    trajectories: list[Trajectory], censored: list[torch.Tensor] | None = None, delay: int = 0
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """X (N, n), U (N, m): the pairs (x_t, u_{t+delay}) that a behaviour-cloning fit of
-    u = K x should use, stacked over the trajectories, without those whose action is censored
-    (`Saturation.censored`, indexed by the action's step).
-
-    `delay` = k is for an expert that acts k steps late (`action_delay`): its action u_{t+k}
-    answers the state x_t, so the rows are t = 0..T-1-k, and the gain learned from them is the
-    one the expert applies to the state it sees. These rows are for the policy only. The
-    dynamics x_{t+1} = A x_t + B u_t hold between each state and the action applied at the same
-    step, whatever the expert saw, so identification must use the trajectories as recorded
-    (`identify.regression`), never the shifted pairs.
-
-    Leaving the censored steps out removes most of the clipping's bias, not all of it: near a
-    bound only the steps whose action noise pointed inward are kept, so the gain fitted to them
-    is still a little small when that noise is large beside the distance to the bound (a
-    censored-regression fit, Tobit, would remove that too)."""
-    if delay < 0:
-        raise ArgumentError(f"delay must be a non-negative number of steps, got {delay}", "delay")
-    if censored is not None and [mask.shape for mask in censored] != [(t.length,) for t in trajectories]:
-        raise ShapeError("censored: one (T,) mask per trajectory is needed", "censored")
-    states, actions = [], []
-    for i, t in enumerate(trajectories):
-        kept = t.length - delay
-        if kept <= 0:
-            continue
-        keep = torch.ones(kept, dtype=torch.bool) if censored is None else ~censored[i][delay:]
-        states.append(t.states[:kept][keep])
-        actions.append(t.actions[delay:][keep])
-    n, m = trajectories[0].states.shape[1], trajectories[0].actions.shape[1]
-    if not states:
-        return torch.zeros(0, n, dtype=torch.float64), torch.zeros(0, m, dtype=torch.float64)
-    return torch.cat(states), torch.cat(actions)
 
 
 @dataclass(frozen=True)
@@ -517,3 +492,48 @@ def _lag_one_autocorrelation(residual: torch.Tensor, previous: torch.Tensor) -> 
     now, before = residual[previous[:, 0]], residual[previous[:, 1]]
     scale = math.sqrt(float(now.square().sum() * before.square().sum()))
     return float((now * before).sum()) / scale if scale > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class DataChecks:
+    """What the detectors found on a fit's demonstrations, and the spec's `action_delay`."""
+
+    saturation: Saturation
+    delay: Delay
+    noise: MeasurementNoise
+    applied_delay: int
+
+    @property
+    def model_biased(self) -> bool:
+        """Whether the identified model is not to be trusted (noisy state measurements)."""
+        return self.noise.found
+
+    def findings(self) -> list[tuple[str, str]]:
+        """(code, message) of each defect found; a delay the spec already applies is none."""
+        messages = [(d.code, d.message) for d in (self.saturation, self.noise) if d.found]
+        if self.delay.found and self.delay.delay != self.applied_delay:
+            messages.append(
+                (self.delay.code, f"{self.delay.message} (spec: action_delay {self.delay.delay})")
+            )
+        return messages
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "saturated_actions": {
+                "found": self.saturation.found,
+                "censored_fraction": self.saturation.censored_fraction,
+                "message": self.saturation.message,
+            },
+            "delayed_expert": {
+                "found": self.delay.found,
+                "delay": self.delay.delay,
+                "conclusive": self.delay.conclusive,
+                "message": self.delay.message,
+            },
+            "noisy_states": {
+                "found": self.noise.found,
+                "conclusive": self.noise.conclusive,
+                "message": self.noise.message,
+            },
+            "action_delay": self.applied_delay,
+        }

@@ -39,8 +39,9 @@ from torch import nn
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
 from robustlqr.errors import InfeasibleError, LinAlgError, RobustLQRError, SolverError
-from robustlqr.imitation.actions import behaviour_cloning
+from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
+from robustlqr.imitation.detectors import DataChecks, action_delay, measurement_noise, saturation
 from robustlqr.imitation.evaluation_set import HALVINGS, largest_solvable_radius
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
@@ -160,8 +161,16 @@ def _fit(
     # its callers (a fit the service queued was checked against the same n and m when it came in).
     given = spec.check_dimensions(n, m)
     scaling = Scaling.of(trajectories)
-    training, validation = split(scaling.trajectories(trajectories), spec.validation_fraction, spec.seed)
-    identification = identify(training, spec.confidence)
+    internal = scaling.trajectories(trajectories)
+    clipped = saturation(internal)
+    training, validation = split(clipped.censor(internal), spec.validation_fraction, spec.seed)
+    identification = identify(training, spec.confidence)  # the dynamics: the recorded steps
+    checks = DataChecks(clipped, action_delay(training), measurement_noise(training), spec.action_delay)
+    # The policy's pairs (x_t, u_(t+action_delay)), censored actions marked: what is imitated.
+    training, validation = (
+        policy_pairs(training, spec.action_delay),
+        policy_pairs(validation, spec.action_delay),
+    )
     K_cloned = behaviour_cloning(training)
     start, started_from = starting_values(
         spec, given, identification, K_cloned, validation or training, scaling, n
@@ -265,6 +274,7 @@ def _fit(
         shortened=shortened,
         rejected=rejected,
         backoffs=backoffs,
+        checks=checks,
     )
     outcome = final.outcome(history, ground_truth, iteration, best[1] if best else None, stopped)
     return with_warnings(outcome, identification, K_final, K_start)

@@ -81,6 +81,7 @@ def with_warnings(
         )
         warnings.append(FitWarning(WarningCode.GAIN_UNMOVED, message))
     warnings += _training(outcome)
+    warnings += [FitWarning(WarningCode(code), message) for code, message in outcome.data_checks.findings()]
     return dataclasses.replace(outcome, warnings=warnings)
 
 

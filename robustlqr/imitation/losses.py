@@ -45,8 +45,8 @@ def trajectory_loss(
 
 def action_loss(gains: torch.Tensor, batch: TrajectoryBatch) -> torch.Tensor:
     """Behaviour cloning: the policy's action on each demonstrated state against the
-    demonstrated action, mean squared error. A plan's policy acts by its first gain K_0, as a
-    receding-horizon controller."""
+    demonstrated action, mean squared error, censored actions left out. A plan's policy acts by
+    its first gain K_0, as a receding-horizon controller."""
     K = _gain_at(gains, 0)
     predicted = batch.states[:, :-1] @ K.mT
-    return _masked_mean((predicted - batch.actions) ** 2, batch.step_mask)
+    return _masked_mean((predicted - batch.actions) ** 2, batch.action_mask)

@@ -19,6 +19,7 @@ from robustlqr.errors import NotStabilizableError, SolverError
 from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.candidates import Robustness, compare, recommend, set_robust_gain
 from robustlqr.imitation.data import Trajectory
+from robustlqr.imitation.detectors import DataChecks
 from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
 from robustlqr.imitation.identify import Identification
@@ -41,6 +42,9 @@ class WarningCode(StrEnum):
     GAIN_UNMOVED = "gain_unmoved"
     DIVERGED = "diverged"
     NOT_CONVERGED = "not_converged"
+    SATURATED_ACTIONS = "saturated_actions"
+    DELAYED_EXPERT = "delayed_expert"
+    NOISY_STATES = "noisy_states"
 
 
 @dataclass(frozen=True)
@@ -125,9 +129,10 @@ class FitOutcome:
     `D_shrink_factor`: what the identified D was multiplied by before the fit to make the robust
     program solvable (1: not at all). `steps_shortened`, `steps_rejected`: iterations whose step
     was taken again smaller, and those whose step was given up. `backoffs`: the divergences the
-    fit went back from, with half the learning rate. `robustness`: every candidate gain on the
-    evaluation set, and the recommended one. `warnings`: what the user must know about the gain
-    (empty: nothing)."""
+    fit went back from, with half the learning rate. `data_checks`: what the detectors found on
+    the demonstrations (clipped actions, a late expert, noisy states). `robustness`: every
+    candidate gain on the evaluation set, and the recommended one. `warnings`: what the user
+    must know about the gain (empty: nothing)."""
 
     K: torch.Tensor
     parameters: dict[str, torch.Tensor]
@@ -149,6 +154,7 @@ class FitOutcome:
     steps_shortened: int
     steps_rejected: int
     backoffs: list[Backoff]
+    data_checks: DataChecks
     robustness: Robustness
     warnings: list[FitWarning]
 
@@ -177,6 +183,7 @@ class FitOutcome:
             "steps_shortened": self.steps_shortened,
             "steps_rejected": self.steps_rejected,
             "backoffs": [b.as_dict() for b in self.backoffs],
+            "data_checks": self.data_checks.as_dict(),
             "best_iteration": self.best_iteration,
             "robustness": self.robustness.as_dict(),
         }
@@ -215,6 +222,7 @@ class FinalState:
     shortened: int
     rejected: int
     backoffs: list[Backoff]
+    checks: DataChecks
 
     def outcome(
         self,
@@ -263,6 +271,7 @@ class FinalState:
             steps_shortened=self.shortened,
             steps_rejected=self.rejected,
             backoffs=self.backoffs,
+            data_checks=self.checks,
             robustness=robustness,
             warnings=notes,
         )
@@ -318,7 +327,8 @@ class FinalState:
         candidates = compare(
             gains, notes, held_out, evaluation, (Q, R, sigma), self.scaling, asked.samples, seed, truth
         )
-        recommended, reason = recommend(candidates, asked.objective)
+        distrusted = {"identified_lqr", "set_robust"} if self.checks.model_biased else set()
+        recommended, reason = recommend(candidates, asked.objective, distrusted)
         shrunk = robust.radius is not None and robust.radius < 1
         return Robustness(
             set=evaluation.as_dict(self.scaling),

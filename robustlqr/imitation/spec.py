@@ -250,6 +250,11 @@ class FitSpec(BaseModel):
         description="the finite_horizon layer's plan length in steps; null: the longest demonstration's"
         " length. Other layers ignore it",
     )
+    action_delay: Annotated[int, Field(ge=0, le=100)] = Field(
+        default=0,
+        description="steps the expert acts late: the policy imitates u_(t+k) = K x_t (the model is still"
+        " identified from x_(t+1) = A x_t + B u_t); needs the action loss",
+    )
     robustness: RobustnessSpec = Field(
         default_factory=RobustnessSpec,
         description="the set the candidate gains are compared on, the draws, and the recommendation's"
@@ -305,6 +310,13 @@ class FitSpec(BaseModel):
     def _default_learn(self) -> "FitSpec":
         if self.learn is None:
             self.learn = default_learn(self.layer, self.known)
+        return self
+
+    @model_validator(mode="after")
+    def _delay_needs_the_action_loss(self) -> "FitSpec":
+        if self.action_delay and self.loss != "action":
+            # The trajectory loss rolls u_t = K x_t out: a late expert's demonstrations are not that.
+            raise ValueError("action_delay needs the action loss (loss: action)")
         return self
 
     def check_dimensions(self, n: int, m: int) -> dict[str, torch.Tensor]:

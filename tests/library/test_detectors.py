@@ -15,13 +15,9 @@ from robustlqr.experiments.systems import (
     double_integrator,
     mass_spring_chain,
 )
+from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.detectors import (
-    action_delay,
-    cloning_rows,
-    measurement_noise,
-    saturation,
-)
+from robustlqr.imitation.detectors import action_delay, measurement_noise, saturation
 
 
 def demonstrations(
@@ -62,10 +58,6 @@ def demonstrations(
 
 def relative_error(K: torch.Tensor, K_true: torch.Tensor) -> float:
     return float((K - K_true).norm() / K_true.norm())
-
-
-def cloned_gain(X: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
-    return torch.linalg.lstsq(X, U, driver="gelsd").solution.mT
 
 
 def all_actions(trajectories: list[Trajectory]) -> torch.Tensor:
@@ -133,8 +125,8 @@ def test_cloning_on_the_uncensored_steps_recovers_the_gain_that_the_clipped_step
     clip = symmetric_clip(system, list(range(system.m)), level, seed=4)
     trajectories = mirrored(demonstrations(system, count=8, seed=4, clip=clip))
     K = system.expert_gain()
-    kept = relative_error(cloned_gain(*cloning_rows(trajectories, saturation(trajectories).censored)), K)
-    every = relative_error(cloned_gain(*cloning_rows(trajectories)), K)
+    kept = relative_error(behaviour_cloning(saturation(trajectories).censor(trajectories)), K)
+    every = relative_error(behaviour_cloning(trajectories), K)
     assert kept < 0.1 < every and kept < every / 4
 
 
@@ -181,18 +173,18 @@ def test_a_trajectory_of_two_steps_is_not_saturated() -> None:
     assert not found.found and found.censored[0].shape == (2,)
 
 
-def test_cloning_rows_pair_each_state_with_the_action_delay_steps_later_without_censored_ones() -> None:
+def test_policy_pairs_pair_each_state_with_the_action_delay_steps_later_without_censored_ones() -> None:
     states = torch.arange(6, dtype=F64).reshape(6, 1)
-    trajectories = [Trajectory(states, 10 * states[:-1]), Trajectory(states[:2], 10 * states[:1])]
-    censored = [torch.tensor([False, False, True, False, False]), torch.tensor([False])]
-    X, U = cloning_rows(trajectories, censored, delay=1)
-    assert X.flatten().tolist() == [0.0, 2.0, 3.0] and U.flatten().tolist() == [10.0, 30.0, 40.0]
-    X, U = cloning_rows(trajectories, delay=5)
-    assert X.shape == (0, 1) and U.shape == (0, 1)
-    with pytest.raises(ArgumentError):
-        cloning_rows(trajectories, delay=-1)
-    with pytest.raises(ShapeError):
-        cloning_rows(trajectories, censored[:1])
+    censored = torch.tensor([False, False, True, False, False])
+    trajectories = [Trajectory(states, 10 * states[:-1], censored), Trajectory(states[:2], 10 * states[:1])]
+    (pairs,) = policy_pairs(trajectories, 1)  # the second has no pair one step apart
+    kept = ~pairs.censored
+    assert pairs.states[:-1][kept].flatten().tolist() == [0.0, 2.0, 3.0]
+    assert pairs.actions[kept].flatten().tolist() == [10.0, 30.0, 40.0]
+    X, U = torch.tensor([[0.0], [2.0], [3.0]], dtype=F64), torch.tensor([[10.0], [30.0], [40.0]], dtype=F64)
+    assert torch.allclose(behaviour_cloning([pairs]), torch.linalg.lstsq(X, U).solution.mT)
+    with pytest.raises(ShapeError, match="action_delay"):
+        policy_pairs(trajectories, 5)
 
 
 # Action delay.
@@ -226,8 +218,8 @@ def test_cloning_the_shifted_pairs_recovers_a_late_experts_gain() -> None:
     system = cart_pole()
     trajectories = demonstrations(system, action_noise=0.0, delay=2)
     K = system.expert_gain()
-    assert relative_error(cloned_gain(*cloning_rows(trajectories, delay=2)), K) < 1e-8
-    assert relative_error(cloned_gain(*cloning_rows(trajectories)), K) > 0.05
+    assert relative_error(behaviour_cloning(policy_pairs(trajectories, 2)), K) < 1e-8
+    assert relative_error(behaviour_cloning(trajectories), K) > 0.05
 
 
 @pytest.mark.parametrize("action_noise", [0.0, 0.1, 0.5])

@@ -79,3 +79,31 @@ def test_systems_reduced_run_writes_json_and_table(tmp_path, capsys):
     # One summary row for the system, then one row per fit.
     assert (tmp_path / "systems.md").read_text().count("| double integrator |") == 1 + 3
     assert "3 fits" in capsys.readouterr().out
+
+
+def test_low_data_reduced_run_judges_every_candidate_on_the_truth(tmp_path, capsys):
+    from robustlqr.experiments import low_data
+
+    low_data.main(
+        [
+            "--systems",
+            "double integrator",
+            "--counts",
+            "4",
+            "--seeds",
+            "1",
+            "--iterations",
+            "3",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    (row,) = json.loads((tmp_path / "low_data.json").read_text())["rows"]
+    assert set(row["candidates"]) == {*low_data.CANDIDATES, "expert"}
+    assert row["candidates"]["expert"]["cost_ratio"] == 1.0
+    assert row["recommended"] in low_data.CANDIDATES and isinstance(row["recommended_within"], bool)
+    for judged in row["candidates"].values():
+        assert 0 <= judged["stable_0.1"] <= 1 and 0 <= judged["stable_0.2"] <= 1
+    assert (tmp_path / "low_data.md").read_text().count("| double integrator | 4 |") == 1
+    assert (tmp_path / "low_data_double_integrator.png").stat().st_size > 0
+    assert "1 cases" in capsys.readouterr().out
