@@ -66,6 +66,13 @@ def queue_fit(
         spec.check_dimensions(dataset.n, dataset.m)
     except SpecError as error:
         raise InvalidError(str(error), error.field, title="Invalid fit spec") from None
+    if spec.action_delay >= max(dataset.lengths):
+        raise InvalidError(
+            f"action_delay: {spec.action_delay} steps, but the longest trajectory has"
+            f" {max(dataset.lengths)}: no state would have an action to pair with",
+            "action_delay",
+            title="Invalid fit spec",
+        )
     fit = Fit(
         tenant_id=tenant.id,
         dataset_id=dataset.id,

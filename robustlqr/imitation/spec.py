@@ -312,12 +312,13 @@ class FitSpec(BaseModel):
             self.learn = default_learn(self.layer, self.known)
         return self
 
-    @model_validator(mode="after")
-    def _delay_needs_the_action_loss(self) -> "FitSpec":
-        if self.action_delay and self.loss != "action":
+    @field_validator("action_delay")
+    @classmethod
+    def _delay_needs_the_action_loss(cls, action_delay: int, info: ValidationInfo) -> int:
+        if action_delay and info.data.get("loss", "action") != "action":
             # The trajectory loss rolls u_t = K x_t out: a late expert's demonstrations are not that.
             raise ValueError("action_delay needs the action loss (loss: action)")
-        return self
+        return action_delay
 
     def check_dimensions(self, n: int, m: int) -> dict[str, torch.Tensor]:
         """Check the given values against the data's n and m; returns them (known and init) as

@@ -1,5 +1,9 @@
 """Fits over the API: queued, run by a worker, read back; failures, cancellation, events, the plot."""
 
+import io
+
+import numpy
+
 from worker.main import run_worker
 
 
@@ -112,3 +116,39 @@ def test_events_stream_until_the_end_and_the_plot_is_a_png(client, alice, settin
     assert '"iteration": 5' in events[0]
     png = client.get(f"/v1/fits/{fit['id']}/plot.png", headers=alice)
     assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+
+
+def test_a_fit_on_a_named_set_reports_its_candidates_there_and_its_data_checks(
+    client, alice, settings, expert_payload
+):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()
+    spec = {
+        "dataset_id": dataset["id"],
+        "layer": "dare",
+        "iterations": 4,
+        "action_delay": 1,
+        "robustness": {
+            "set": {"kind": "relative", "A": 0.05, "B": 0.1},
+            "samples": 50,
+            "objective": "guarantee",
+        },
+    }
+    fit = client.post("/v1/fits", json=spec, headers=alice).json()
+    assert fit["spec"]["robustness"]["set"] == {"kind": "relative", "A": 0.05, "B": 0.1}
+    run_worker(settings, once=True)
+    controller = client.get(f"/v1/fits/{fit['id']}/controller", headers=alice).json()
+    robustness = controller["robustness"]
+    assert robustness["set"]["kind"] == "relative" and robustness["set"]["relative"] == {"A": 0.05, "B": 0.1}
+    assert robustness["set"]["sampled_on"] == "the box" and robustness["samples"] == 50
+    assert robustness["objective"] == "guarantee"
+    checks = controller["data_checks"]
+    assert checks["action_delay"] == 1 and set(checks) >= {
+        "saturated_actions",
+        "delayed_expert",
+        "noisy_states",
+    }
+    exported = client.get(f"/v1/fits/{fit['id']}/controller?format=npz", headers=alice)
+    arrays = numpy.load(io.BytesIO(exported.content))
+    chosen = next(c for c in robustness["candidates"] if c["name"] == robustness["recommended"])
+    assert str(arrays["recommended"]) == robustness["recommended"]
+    assert numpy.allclose(arrays["K_recommended"], chosen["K"])

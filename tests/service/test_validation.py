@@ -48,6 +48,11 @@ def dataset(**changes):
     return {"name": "x", "trajectories": [trajectory()]} | changes
 
 
+def ellipsoid(**changes):
+    centre = {"A_bar": I2, "B_bar": [[0.0], [1.0]], "D": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]}
+    return {"kind": "ellipsoid"} | centre | changes
+
+
 def fit(**changes):
     return {"dataset_id": "$DATASET", "layer": "dare", "learn": ["A_bar", "B_bar"]} | changes
 
@@ -595,6 +600,81 @@ CATALOGUE = [
     ("horizon of 0", "POST", "/v1/fits", {"json": fit(horizon=0)}, 422, "horizon"),
     ("priority beyond the range", "POST", "/v1/fits", {"json": fit(priority=1000)}, 422, "priority"),
     ("unknown field in a spec", "POST", "/v1/fits", {"json": fit(epochs=3)}, 422, "epochs"),
+    # The evaluation set and the data checks
+    (
+        "an evaluation set of an unknown kind",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"set": {"kind": "polytope"}})},
+        422,
+        "robustness.set",
+    ),
+    (
+        "a relative set of a negative width",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"set": {"kind": "relative", "A": -0.1, "B": 0.1}})},
+        422,
+        "robustness.set.relative.A",
+    ),
+    (
+        "a relative set without its widths",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"set": {"kind": "relative"}})},
+        422,
+        "robustness.set.relative.A",
+    ),
+    (
+        "an ellipsoid with NaN",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"set": ellipsoid(D=[[float("nan"), 0, 0], [0, 1, 0], [0, 0, 1]])})},
+        422,
+        "robustness.set.ellipsoid.D",
+    ),
+    (
+        "an ellipsoid of the wrong shape",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"set": ellipsoid(D=I2)})},
+        422,
+        "robustness.set.D",
+    ),
+    (
+        "an ellipsoid not positive definite",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"set": ellipsoid(D=[[1, 0, 0], [0, -1, 0], [0, 0, 1]])})},
+        422,
+        "robustness.set.D",
+    ),
+    (
+        "no draws from the set",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"samples": 0})},
+        422,
+        "robustness.samples",
+    ),
+    (
+        "an unknown objective",
+        "POST",
+        "/v1/fits",
+        {"json": fit(robustness={"objective": "win"})},
+        422,
+        "robustness.objective",
+    ),
+    (
+        "a delay with the trajectory loss",
+        "POST",
+        "/v1/fits",
+        {"json": fit(loss="trajectory", action_delay=1)},
+        422,
+        "action_delay",
+    ),
+    ("a delay as long as the data", "POST", "/v1/fits", {"json": fit(action_delay=2)}, 422, "action_delay"),
+    ("a negative delay", "POST", "/v1/fits", {"json": fit(action_delay=-1)}, 422, "action_delay"),
     (
         "a dataset that does not exist",
         "POST",
