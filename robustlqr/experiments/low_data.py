@@ -212,17 +212,28 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, help="override the specs' iterations")
     parser.add_argument("--jobs", type=int, default=1, help="processes running cases side by side")
     parser.add_argument("--out", type=Path, default=Path("results/low-data"))
+    parser.add_argument("--from-rows", type=Path, help="a run's rows.jsonl: only write its table and plots")
     args = parser.parse_args(argv)
+    if args.from_rows:
+        rows = [json.loads(line) for line in args.from_rows.read_text().splitlines() if line]
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "low_data.md").write_text(summary(rows) + "\n")
+        plot(rows, args.out)
+        print(summary(rows))
+        return
     chosen = [s for s in systems() if not args.systems or s.name in args.systems]
+    # Seed by seed, so that a run stopped early has every system and count (rows.jsonl).
     cases = [
         (system, count, args.horizon, seed, args.iterations)
+        for seed in range(args.seeds)
         for system in chosen
         for count in args.counts
-        for seed in range(args.seeds)
     ]
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     rows = []
+    progress = args.out / "rows.jsonl"
+    progress.write_text("")
     with contextlib.ExitStack() as stack:
         if args.jobs > 1:
             context = multiprocessing.get_context("spawn")
@@ -232,6 +243,8 @@ def main(argv: list[str] | None = None) -> None:
             results = map(_run, cases)
         for row in results:
             rows.append(row)
+            with progress.open("a") as lines:
+                lines.write(json.dumps(row) + "\n")
             print(json.dumps({k: v for k, v in row.items() if k != "candidates"}), flush=True)
     elapsed = time.perf_counter() - start
     (args.out / "low_data.json").write_text(json.dumps({"seconds": elapsed, "rows": rows}, indent=1))
