@@ -3968,6 +3968,13 @@ components:
           type: string
           title: Recommendation Reason
           description: why, in words
+        left_out:
+          items:
+            type: string
+          type: array
+          title: Left Out
+          description: 'candidates left out of the recommendation: made from a model
+            the data checks found biased'
         largest_certifiable_radius:
           anyOf:
           - type: number
@@ -3989,6 +3996,7 @@ components:
       - candidates
       - recommended
       - recommendation_reason
+      - left_out
       - largest_certifiable_radius
       - largest_certifiable_confidence
       title: RobustnessOut

@@ -279,6 +279,10 @@ class RobustnessOut(BaseModel):
     candidates: list[CandidateOut] = Field(description="one per gain")
     recommended: str = Field(description="the name of the candidate to deploy")
     recommendation_reason: str = Field(description="why, in words")
+    left_out: list[str] = Field(
+        description="candidates left out of the recommendation: made from a model the data checks found"
+        " biased"
+    )
     largest_certifiable_radius: float | None = Field(
         description="when no gain is certifiable on the whole set: the largest fraction of its radius on"
         " which the set_robust gain is; null otherwise"

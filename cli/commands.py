@@ -24,7 +24,7 @@ from rlqr_client import (
     default_url,
 )
 from rlqr_client.client import EXPORT_FORMATS
-from rlqr_client.models import ControllerJSON, FitJSON
+from rlqr_client.models import ControllerJSON, FitJSON, WarningJSON
 
 EXIT_ERROR, EXIT_FIT_ENDED, EXIT_TIMEOUT = 1, 3, 4
 EXIT_STATUSES = (
@@ -108,7 +108,7 @@ def _wait(args: argparse.Namespace, client: Client, fit_id: str) -> FitJSON:
     fit = client.wait(fit_id, timeout=args.timeout, no_worker_warning_after=args.warn_after)
     controller = client.controller(fit_id)
     for warning in controller["warnings"]:
-        _stderr(f"warning [{warning['code']}]: {warning['message']}")
+        _stderr(_warning_line(warning))
     recommendation = _recommendation(controller)
     if recommendation:
         _stderr(recommendation)
@@ -226,10 +226,17 @@ def fit_gain(args: argparse.Namespace, client: Client) -> None:
     print(_describe(controller), file=sys.stderr)
     print(format_matrix(controller["K"], indent=""))
     for warning in controller["warnings"]:
-        print(f"warning [{warning['code']}]: {warning['message']}", file=sys.stderr)
+        print(_warning_line(warning), file=sys.stderr)
     recommendation = _recommendation(controller)
     if recommendation:
         print(recommendation, file=sys.stderr)
+
+
+def _warning_line(warning: WarningJSON | str) -> str:
+    """A warning as a line; a server from before warning codes sends the message alone."""
+    if isinstance(warning, str):
+        return f"warning: {warning}"
+    return f"warning [{warning['code']}]: {warning['message']}"
 
 
 def _recommendation(controller: ControllerJSON) -> str | None:

@@ -94,6 +94,7 @@ class RobustnessJSON(TypedDict):
     candidates: list[CandidateJSON]
     recommended: str
     recommendation_reason: str
+    left_out: list[str]
     largest_certifiable_radius: float | None
     largest_certifiable_confidence: float | None
 

@@ -126,15 +126,15 @@ def summary(rows: list[dict[str, Any]]) -> str:
     the +-10 % and +-20 % families, and certified on the confidence set, per candidate; and how
     often the recommended gain was the best (within 10 %)."""
     lines = [
-        "| system | demos | " + " | ".join(CANDIDATES) + " | recommended best (within 10 %) |",
-        "|---|---:|" + "---|" * len(CANDIDATES) + "---:|",
+        "| system | demos | " + " | ".join(CANDIDATES) + " | expert | recommended best (within 10 %) |",
+        "|---|---:|" + "---|" * (len(CANDIDATES) + 1) + "---:|",
     ]
     keys = list(dict.fromkeys((r["system"], r["count"]) for r in rows))
     for system, count in keys:
         cell_rows = [r for r in rows if r["system"] == system and r["count"] == count and "error" not in r]
         failed = sum(1 for r in rows if r["system"] == system and r["count"] == count and "error" in r)
         cells = []
-        for name in CANDIDATES:
+        for name in (*CANDIDATES, "expert"):
             judged = [r["candidates"][name] for r in cell_rows]
             cells.append(_cell(judged))
         best = sum(r["recommended_is_best"] for r in cell_rows)
@@ -154,9 +154,12 @@ def _cell(judged: list[dict[str, Any]]) -> str:
     median = ratios[len(ratios) // 2]
     stable = sum(bool(j["stable"]) for j in judged) / len(judged)
     families = [sum(j.get(f"stable_{f:g}") or 0.0 for j in judged) / len(judged) for f in FAMILIES]
-    certified = sum(j["certified_cost"] is not None for j in judged) / len(judged)
     shown = f"{median:.3f}" if math.isfinite(median) else "unstable"
-    return f"{shown}; {stable:.0%} / {families[0]:.0%} / {families[1]:.0%}; cert {certified:.0%}"
+    cell = f"{shown}; {stable:.0%} / {families[0]:.0%} / {families[1]:.0%}"
+    if "certified_cost" not in judged[0]:  # the expert: a reference, not a candidate of the fit
+        return cell
+    certified = sum(j["certified_cost"] is not None for j in judged) / len(judged)
+    return f"{cell}; cert {certified:.0%}"
 
 
 def plot(rows: list[dict[str, Any]], out: Path) -> list[Path]:

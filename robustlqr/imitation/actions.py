@@ -5,7 +5,6 @@ import math
 
 import torch
 
-from robustlqr.errors import ShapeError
 from robustlqr.imitation.data import Trajectory
 
 
@@ -16,7 +15,7 @@ def policy_pairs(trajectories: list[Trajectory], delay: int) -> list[Trajectory]
     and the action applied at its step, so identification uses the recorded trajectories."""
     if delay == 0:
         return trajectories
-    pairs = [
+    return [
         Trajectory(
             t.states[: t.length - delay + 1],
             t.actions[delay:],
@@ -25,9 +24,6 @@ def policy_pairs(trajectories: list[Trajectory], delay: int) -> list[Trajectory]
         for t in trajectories
         if t.length > delay
     ]
-    if not pairs:
-        raise ShapeError(f"action_delay: every trajectory has at most {delay} steps", "action_delay")
-    return pairs
 
 
 def _rows(trajectories: list[Trajectory]) -> tuple[torch.Tensor, torch.Tensor]:

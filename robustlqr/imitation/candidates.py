@@ -8,6 +8,7 @@ from the set it stabilises and the quantiles of its cost there (the same draws f
 ground truth its cost on the true system. `recommend` applies the rule of docs/fitting.md.
 """
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -16,7 +17,7 @@ from typing import Any
 import torch
 
 from robustlqr.assessment import stationary_cost, worst_case_bound
-from robustlqr.errors import InfeasibleError, NotStabilizableError, SolverError
+from robustlqr.errors import InfeasibleError, NotStabilizableError, RobustLQRError, SolverError
 from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.evaluation_set import HALVINGS, EvaluationSet, largest_solvable_radius
@@ -73,7 +74,8 @@ class Candidate:
 
 @dataclass(frozen=True)
 class Robustness:
-    """The evaluation set (as a dict, user units), the candidates, the recommended one and why.
+    """The evaluation set (as a dict, user units), the candidates, the recommended one and why,
+    and the candidates `left_out` of the recommendation (made from a model found biased).
     `largest_certifiable_radius`: when no gain is certifiable on the set, the largest fraction of
     its radius on which the set's robust gain is (and for a confidence set, its confidence)."""
 
@@ -83,6 +85,7 @@ class Robustness:
     recommendation_reason: str
     samples: int
     objective: Objective
+    left_out: list[str]
     largest_certifiable_radius: float | None = None
     largest_certifiable_confidence: float | None = None
 
@@ -97,6 +100,7 @@ class Robustness:
             "candidates": [c.as_dict() for c in self.candidates],
             "recommended": self.recommended,
             "recommendation_reason": self.recommendation_reason,
+            "left_out": self.left_out,
             "largest_certifiable_radius": self.largest_certifiable_radius,
             "largest_certifiable_confidence": self.largest_certifiable_confidence,
         }
@@ -133,8 +137,11 @@ def set_robust_gain(
         why = f"no gain is certifiable even on the set with 1/{2**HALVINGS} of its radius"
         return SetRobustGain(None, None, why)
     part = evaluation.scaled(radius)
-    with torch.no_grad():
-        K = robust_lqr(part.A_bar, part.B_bar, Q, R, part.D, sigma).K
+    try:
+        with torch.no_grad():
+            K = robust_lqr(part.A_bar, part.B_bar, Q, R, part.D, sigma).K
+    except RobustLQRError as error:  # the SDP said feasible: an edge Newton and the SDP both missed
+        return SetRobustGain(None, None, f"the set's robust gain could not be computed: {error}")
     return SetRobustGain(K, radius, None)
 
 
@@ -223,22 +230,35 @@ def _on_truth(K: torch.Tensor, truth: UncertainSystem | None) -> tuple[float | N
 
 
 def recommend(
-    candidates: list[Candidate], objective: Objective, distrusted: set[str] | None = None
+    candidates: list[Candidate],
+    objective: Objective,
+    samples: int,
+    distrusted: set[str] | None = None,
+    in_sample: bool = False,
 ) -> tuple[str, str]:
     """The candidate to deploy and why (docs/fitting.md, "Which gain to deploy"). The expert's
     gain, known only with ground truth, is a reference and never recommended; the `distrusted`
-    ones (made from a model the data checks found biased) are left out."""
+    ones (made from a model the data checks found biased) are left out. `in_sample`: the action
+    errors are on the training demonstrations (none held out), where behaviour cloning is the
+    minimiser by construction: they are not weighed."""
     distrusted = distrusted or set()
     deployable = [c for c in candidates if c.K is not None and c.name not in distrusted | {"expert"}]
     if not deployable:
         raise ValueError("no candidate has a gain")  # learned always has one
-    name, reason = _by_objective(deployable, objective)
+    if in_sample:
+        deployable = [dataclasses.replace(c, action_error=0.0) for c in deployable]
+    name, reason = _by_objective(deployable, objective, samples)
+    if in_sample:
+        reason += (
+            " (action errors not weighed: nothing was held out, and cloning fits the training steps"
+            " best by construction)"
+        )
     if distrusted:
         reason += f" ({', '.join(sorted(distrusted))} left out: the identified model is biased)"
     return name, reason
 
 
-def _by_objective(deployable: list[Candidate], objective: Objective) -> tuple[str, str]:
+def _by_objective(deployable: list[Candidate], objective: Objective, samples: int) -> tuple[str, str]:
     if objective == "imitate":
         return _imitate(deployable)
     if objective == "guarantee":
@@ -246,26 +266,31 @@ def _by_objective(deployable: list[Candidate], objective: Objective) -> tuple[st
         if certified:
             best = min(certified, key=lambda c: (c.certified_worst_case_cost, _order(c)))
             return best.name, f"the lowest certified cost on the set ({best.certified_worst_case_cost:.4g})"
-        name, reason = _balanced(deployable)
+        name, reason = _balanced(deployable, samples)
         return name, f"no candidate is certified on the set; {reason}"
-    return _balanced(deployable)
+    return _balanced(deployable, samples)
 
 
-def _balanced(deployable: list[Candidate]) -> tuple[str, str]:
-    """Stable on every draw (or, if none is, the highest stable fraction), then the lowest
+def _balanced(deployable: list[Candidate], samples: int) -> tuple[str, str]:
+    """Stable on every draw (or, if none is, within two standard errors of the highest stable
+    fraction: fractions closer than that differ by the draws, not the gains), then the lowest
     action error within ACTION_ERROR_MARGIN, ties to the certificate, then the sampled p90 cost."""
     most = max(c.stable_fraction or 0.0 for c in deployable)
-    robust = [c for c in deployable if (c.stable_fraction or 0.0) == most]
+    margin = 2 * math.sqrt(most * (1 - most) / samples)
+    robust = [c for c in deployable if (c.stable_fraction or 0.0) >= most - margin]
     stability = (
         "stable on every model drawn from the set"
         if most == 1
-        else f"no candidate is stable on every draw; the most stable ({most:.0%} of draws)"
+        else f"no candidate is stable on every draw; among the most stable ({most:.0%} of draws,"
+        f" and those within {margin:.0%} of it)"
     )
     best_error = min(_error(c) for c in robust)
     tied = [c for c in robust if _error(c) <= (1 + ACTION_ERROR_MARGIN) * best_error]
     best_certified = _lowest(tied, _certified_cost)
     best_sampled = _lowest(best_certified, _p90)
     chosen = min(best_sampled, key=_order)
+    if len(robust) == 1:
+        return chosen.name, f"{stability}: the only one"
     if len(tied) == 1:
         return chosen.name, f"{stability}, the lowest held-out action error ({_error(chosen):.4g})"
     if len(best_certified) < len(tied):

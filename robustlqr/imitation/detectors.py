@@ -16,7 +16,7 @@ warning's code) and a `message` in words, figures included.
   the clipping's bias, not all: near a bound only the steps whose action noise pointed inward
   are kept, so the gain fitted to them is still a little small when that noise is large beside
   the distance to the bound (a censored-regression fit, Tobit, would remove that too).
-- `action_delay` ("delayed_expert"): u_t is fitted by least squares on each of x_t, x_{t-1},
+- `expert_delay` ("delayed_expert"): u_t is fitted by least squares on each of x_t, x_{t-1},
   ... and on all of them together; the actions of an expert that acts k steps late are explained
   by older states beyond x_t, and best by x_{t-k}. The spec's `action_delay` then pairs each
   state with the action taken in answer to it (`actions.policy_pairs`).
@@ -231,7 +231,7 @@ class Delay:
         )
 
 
-def action_delay(trajectories: list[Trajectory], max_delay: int = 3) -> Delay:
+def expert_delay(trajectories: list[Trajectory], max_delay: int = 3) -> Delay:
     """Least squares of u_t on x_{t-k}, k = 0..max_delay, on the steps t >= max_delay of every
     trajectory so that each k explains the same actions, and of u_t on all of them together.
 
@@ -513,7 +513,7 @@ class DataChecks:
         messages = [(d.code, d.message) for d in (self.saturation, self.noise) if d.found]
         if self.delay.found and self.delay.delay != self.applied_delay:
             messages.append(
-                (self.delay.code, f"{self.delay.message} (spec: action_delay {self.delay.delay})")
+                (self.delay.code, f"{self.delay.message} (set action_delay: {self.delay.delay} in the spec)")
             )
         return messages
 

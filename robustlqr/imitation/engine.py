@@ -38,10 +38,10 @@ from torch import nn
 
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
-from robustlqr.errors import InfeasibleError, LinAlgError, RobustLQRError, SolverError
+from robustlqr.errors import InfeasibleError, LinAlgError, RobustLQRError, ShapeError, SolverError
 from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
-from robustlqr.imitation.detectors import DataChecks, action_delay, measurement_noise, saturation
+from robustlqr.imitation.detectors import DataChecks, expert_delay, measurement_noise, saturation
 from robustlqr.imitation.evaluation_set import HALVINGS, largest_solvable_radius
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
@@ -56,6 +56,7 @@ from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
 
 # A held-out loss this many times its best so far (or not finite) is divergence: back off.
 DIVERGENCE_FACTOR = 10.0
+DIVERGENCE_FLOOR = 1e-6
 MAX_BACKOFFS = 4
 
 
@@ -97,6 +98,10 @@ class _Objective:
         if isinstance(solution, RobustLQRSolution):
             self._warm_start = solution
         return solution.K
+
+    def forget_warm_start(self) -> None:
+        """After a back-off: the parameters are far from the last solution's."""
+        self._warm_start = None
 
     def gain(self) -> torch.Tensor:
         """The policy's gain: K, or a plan's first gain."""
@@ -165,12 +170,12 @@ def _fit(
     clipped = saturation(internal)
     training, validation = split(clipped.censor(internal), spec.validation_fraction, spec.seed)
     identification = identify(training, spec.confidence)  # the dynamics: the recorded steps
-    checks = DataChecks(clipped, action_delay(training), measurement_noise(training), spec.action_delay)
+    checks = DataChecks(clipped, expert_delay(training), measurement_noise(training), spec.action_delay)
     # The policy's pairs (x_t, u_(t+action_delay)), censored actions marked: what is imitated.
-    training, validation = (
-        policy_pairs(training, spec.action_delay),
-        policy_pairs(validation, spec.action_delay),
-    )
+    delay = spec.action_delay
+    training, validation = policy_pairs(training, delay), policy_pairs(validation, delay)
+    if not training:
+        raise ShapeError(f"action_delay: every training trajectory has at most {delay} steps", "action_delay")
     K_cloned = behaviour_cloning(training)
     start, started_from = starting_values(
         spec, given, identification, K_cloned, validation or training, scaling, n
@@ -225,6 +230,8 @@ def _fit(
                     optimizer = _optimizer(spec, parameters, lr)
         with torch.no_grad():
             selection_loss = float(objective.loss(gains, selection_batch))
+        if not math.isfinite(selection_loss):
+            selection_loss = math.inf  # never a best iterate, and compared as the worst
         K = gains if gains.ndim == 2 else gains[0]
         report = IterationReport(
             iteration=iteration + 1,
@@ -241,6 +248,7 @@ def _fit(
             backoffs.append(Backoff(iteration + 1, selection_loss, best[0], best[1], lr))
             module.load_state_dict(best[2])
             optimizer = _optimizer(spec, parameters, lr)
+            objective.forget_warm_start()
             previous = None
         else:
             if best is None or selection_loss < best[0]:
@@ -281,7 +289,10 @@ def _fit(
 
 
 def _diverged(loss: float, best: float) -> bool:
-    return not math.isfinite(loss) or loss > DIVERGENCE_FACTOR * best
+    """Past DIVERGENCE_FACTOR times the best, and by more than DIVERGENCE_FLOOR (internal units,
+    where K = 0 has an action loss of about 1): a best of 1e-24 (a noiseless expert) rising to
+    1e-12 is rounding, not divergence."""
+    return not math.isfinite(loss) or (loss > DIVERGENCE_FACTOR * best and loss - best > DIVERGENCE_FLOOR)
 
 
 def _D_from_data(spec: FitSpec) -> bool:

@@ -52,7 +52,7 @@ def with_warnings(
             " too little exciting demonstrations for a certificate)"
         )
         warnings.append(FitWarning(WarningCode.CONFIDENCE_SET_SHRUNK, message))
-    warnings += _worse_than_candidates(outcome.robustness)
+    warnings += _worse_than_candidates(outcome.robustness, in_sample=outcome.action_error_on == "training")
     identified_radius = float(spectral_radius(i.A_hat, i.B_hat, K))
     if not identified_radius < 1:
         message = (
@@ -101,7 +101,9 @@ def _training(outcome: FitOutcome) -> list[FitWarning]:
         warnings.append(FitWarning(WarningCode.DIVERGED, message))
     losses = [h.validation_loss if h.validation_loss is not None else h.train_loss for h in outcome.history]
     tail = max(len(losses) // 10, 1)
-    if outcome.best_iteration is not None and len(losses) >= 10 and not outcome.stopped:
+    # Only on the held-out loss: without validation data the history has minibatch losses alone.
+    held_out = outcome.action_error_on == "validation"
+    if held_out and outcome.best_iteration is not None and len(losses) >= 10 and not outcome.stopped:
         before_tail = min(losses[:-tail])
         best = losses[outcome.best_iteration - 1]
         if outcome.best_iteration > len(losses) - tail and best < (1 - CONVERGED_TOLERANCE) * before_tail:
@@ -114,19 +116,23 @@ def _training(outcome: FitOutcome) -> list[FitWarning]:
     return warnings
 
 
-def _worse_than_candidates(robustness: Robustness) -> list[FitWarning]:
+def _worse_than_candidates(robustness: Robustness, in_sample: bool) -> list[FitWarning]:
     """One warning for each way another candidate is clearly better than the learned gain on the
     evaluation set: a lower held-out action error (past ACTION_ERROR_MARGIN), a certificate the
     learned gain lacks or a lower certified cost (past the same margin), a larger share of the
-    sampled models stabilised (past STABILITY_MARGIN). The expert, a reference, is left out."""
+    sampled models stabilised (past STABILITY_MARGIN). The expert, a reference, is left out, and
+    so are the candidates the recommendation left out; action errors on the training steps
+    (`in_sample`: none held out) are not compared, since cloning minimises them by construction."""
     learned = robustness.candidate("learned")
-    others = [c for c in robustness.candidates if c.K is not None and c.name not in ("learned", "expert")]
+    skipped = {"learned", "expert", *robustness.left_out}
+    others = [c for c in robustness.candidates if c.K is not None and c.name not in skipped]
     margin = 1 + ACTION_ERROR_MARGIN
     better = {
         "held-out action error": [
             (c, c.action_error)
             for c in others
-            if c.action_error is not None
+            if not in_sample
+            and c.action_error is not None
             and learned.action_error is not None
             and learned.action_error > margin * c.action_error
         ],

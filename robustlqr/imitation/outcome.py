@@ -15,7 +15,7 @@ from typing import Any
 import torch
 
 from robustlqr.assessment import spectral_radius, worst_case_bound
-from robustlqr.errors import NotStabilizableError, SolverError
+from robustlqr.errors import RobustLQRError, SolverError
 from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.candidates import Robustness, compare, recommend, set_robust_gain
 from robustlqr.imitation.data import Trajectory
@@ -303,9 +303,9 @@ class FinalState:
         notes: dict[str, str] = {}
         try:
             identified: torch.Tensor | None = dare_lqr(identification.A_hat, identification.B_hat, Q, R).K
-        except NotStabilizableError:
+        except RobustLQRError as error:  # not stabilisable, or a Riccati solve that failed
             identified = None
-            notes["identified_lqr"] = "the identified model is not stabilisable"
+            notes["identified_lqr"] = f"no LQR gain for the identified model: {error}"
         robust = set_robust_gain(evaluation, Q, R, sigma)
         if robust.error is not None:
             notes["set_robust"] = robust.error
@@ -327,8 +327,11 @@ class FinalState:
         candidates = compare(
             gains, notes, held_out, evaluation, (Q, R, sigma), self.scaling, asked.samples, seed, truth
         )
-        distrusted = {"identified_lqr", "set_robust"} if self.checks.model_biased else set()
-        recommended, reason = recommend(candidates, asked.objective, distrusted)
+        distrusted: set[str] = set()
+        if self.checks.model_biased:  # the identified model, and a set made around it
+            distrusted = {"identified_lqr"} | ({"set_robust"} if evaluation.kind != "ellipsoid" else set())
+        in_sample = not self.validation
+        recommended, reason = recommend(candidates, asked.objective, asked.samples, distrusted, in_sample)
         shrunk = robust.radius is not None and robust.radius < 1
         return Robustness(
             set=evaluation.as_dict(self.scaling),
@@ -337,6 +340,7 @@ class FinalState:
             recommendation_reason=reason,
             samples=asked.samples,
             objective=asked.objective,
+            left_out=sorted(distrusted),
             largest_certifiable_radius=robust.radius if shrunk else None,
             largest_certifiable_confidence=(
                 evaluation.scaled(robust.radius).confidence if shrunk and robust.radius else None

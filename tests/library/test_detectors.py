@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from robustlqr import F64
-from robustlqr.errors import ArgumentError, ShapeError
+from robustlqr.errors import ArgumentError
 from robustlqr.experiments.systems import (
     TextbookSystem,
     batch_reactor,
@@ -17,7 +17,7 @@ from robustlqr.experiments.systems import (
 )
 from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.detectors import action_delay, measurement_noise, saturation
+from robustlqr.imitation.detectors import expert_delay, measurement_noise, saturation
 
 
 def demonstrations(
@@ -183,8 +183,7 @@ def test_policy_pairs_pair_each_state_with_the_action_delay_steps_later_without_
     assert pairs.actions[kept].flatten().tolist() == [10.0, 30.0, 40.0]
     X, U = torch.tensor([[0.0], [2.0], [3.0]], dtype=F64), torch.tensor([[10.0], [30.0], [40.0]], dtype=F64)
     assert torch.allclose(behaviour_cloning([pairs]), torch.linalg.lstsq(X, U).solution.mT)
-    with pytest.raises(ShapeError, match="action_delay"):
-        policy_pairs(trajectories, 5)
+    assert policy_pairs(trajectories, 5) == []
 
 
 # Action delay.
@@ -207,7 +206,7 @@ def test_a_late_expert_is_found_with_its_delay(
     system: TextbookSystem, delay: int, action_noise: float
 ) -> None:
     trajectories = demonstrations(system, seed=delay, action_noise=action_noise, delay=delay)
-    found = action_delay(trajectories)
+    found = expert_delay(trajectories)
     assert found.found and found.delay == delay and found.code == "delayed_expert"
     r = found.relative_residuals
     assert r[delay] == min(r) and r[0] - r[delay] >= 0.02
@@ -231,22 +230,22 @@ def test_cloning_the_shifted_pairs_recovers_a_late_experts_gain() -> None:
 def test_an_expert_that_acts_on_the_current_state_is_not_flagged(
     system: TextbookSystem, action_noise: float
 ) -> None:
-    found = action_delay(demonstrations(system, seed=int(10 * action_noise), action_noise=action_noise))
+    found = expert_delay(demonstrations(system, seed=int(10 * action_noise), action_noise=action_noise))
     assert found.conclusive and not found.found and found.delay == 0
     assert found.standard_errors[0] < 3
     assert "no sign of a late expert" in found.message
 
 
 def test_too_few_steps_or_zero_actions_give_no_delay() -> None:
-    short = action_delay([Trajectory(torch.zeros(3, 2, dtype=F64), torch.ones(2, 1, dtype=F64))])
+    short = expert_delay([Trajectory(torch.zeros(3, 2, dtype=F64), torch.ones(2, 1, dtype=F64))])
     assert not short.conclusive and not short.found and short.relative_residuals == ()
     assert "cannot tell" in short.message
     g = torch.Generator().manual_seed(7)
     still = [Trajectory(torch.randn(61, 2, dtype=F64, generator=g), torch.zeros(60, 1, dtype=F64))] * 2
-    zero = action_delay(still)
+    zero = expert_delay(still)
     assert zero.conclusive and not zero.found and zero.relative_residuals == (0.0,) * 4
     with pytest.raises(ArgumentError):
-        action_delay(still, max_delay=0)
+        expert_delay(still, max_delay=0)
 
 
 # Measurement noise.
@@ -337,7 +336,7 @@ def test_too_few_steps_or_zero_actions_give_no_finding() -> None:
 def test_the_detectors_are_pure_and_deterministic() -> None:
     trajectories = demonstrations(dc_motor(), count=4, seed=12, state_noise=0.05, delay=1)
     copies = [Trajectory(t.states.clone(), t.actions.clone()) for t in trajectories]
-    for detector in (saturation, action_delay, measurement_noise):
+    for detector in (saturation, expert_delay, measurement_noise):
         assert detector(trajectories).message == detector(copies).message
     for t, copy in zip(trajectories, copies, strict=True):
         assert torch.equal(t.states, copy.states) and torch.equal(t.actions, copy.actions)

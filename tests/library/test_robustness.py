@@ -8,6 +8,7 @@ import torch
 
 from robustlqr import F64
 from robustlqr.assessment import stationary_cost
+from robustlqr.errors import ShapeError
 from robustlqr.experiments.systems import dc_motor, double_integrator, expert_demonstrations
 from robustlqr.imitation import FitSpec, SpecError, fit
 from robustlqr.imitation.candidates import Candidate, recommend, set_robust_gain
@@ -121,6 +122,11 @@ RULE_CASES = {
         "balanced",
         "behaviour_cloning",
     ),
+    "stable fractions within the draws' spread are equal: the action error decides": (
+        [candidate("learned", 0.07, stable=0.82), candidate("set_robust", 0.72, stable=0.84, certified=2.0)],
+        "balanced",
+        "learned",
+    ),
     "guarantee: the lowest certified cost": (
         [candidate("learned", 0.1, certified=9.0), candidate("set_robust", 0.6, certified=4.0)],
         "guarantee",
@@ -141,7 +147,7 @@ RULE_CASES = {
 
 @pytest.mark.parametrize("candidates, objective, expected", RULE_CASES.values(), ids=RULE_CASES.keys())
 def test_the_recommendation_rule_picks_the_candidate_each_case_is_built_for(candidates, objective, expected):
-    name, reason = recommend(candidates, objective)
+    name, reason = recommend(candidates, objective, samples=200)
     assert name == expected and reason
 
 
@@ -188,3 +194,11 @@ def test_a_fit_that_diverges_at_the_default_rate_backs_off_and_recovers():
     assert float(stationary_cost(system.A, system.B, result.K, Q, R)) <= 1.02 * float(
         stationary_cost(system.A, system.B, K_expert, Q, R)
     )
+
+
+def test_a_delay_the_training_data_cannot_pair_is_refused_naming_the_field():
+    short = expert_demonstrations(double_integrator(), count=1, horizon=3)
+    with pytest.raises(ShapeError, match="action_delay"):
+        fit(FitSpec(layer="dare", iterations=1, action_delay=3), short)
+    fine = fit(FitSpec(layer="dare", iterations=1, action_delay=2), short)  # one pair per trajectory
+    assert fine.data_checks.applied_delay == 2
