@@ -23,7 +23,15 @@ from app.db import Database
 from app.fit_queue import AttemptOutcome, Verdict
 from app.models import Dataset, DatasetTrajectory, Fit, FitResult, FitState
 from robustlqr import F64
-from robustlqr.imitation import FitOutcome, FitSpec, IterationReport, Trajectory, UncertainSystem, fit
+from robustlqr.imitation import (
+    FitOutcome,
+    FitSpec,
+    IterationReport,
+    Trajectory,
+    UncertainSystem,
+    fit,
+    warm_up,
+)
 
 log = logging.getLogger("rlqr.worker")
 MAX_BACKOFF_SECONDS = 10.0
@@ -215,6 +223,7 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     signal.signal(signal.SIGTERM, lambda _signal, _frame: stopping.set())
     signal.signal(signal.SIGINT, lambda _signal, _frame: stopping.set())
     log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
+    warm_up()
     while not stopping.is_set():
 
         def next_fit() -> Fit | None:

@@ -2,7 +2,7 @@
 synthetic expert."""
 
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.engine import FitError, fit
+from robustlqr.imitation.engine import FitError, fit, warm_up
 from robustlqr.imitation.expert import UncertainSystem, demonstrations, synthetic_expert, validation_cost
 from robustlqr.imitation.outcome import FitOutcome, IterationReport
 from robustlqr.imitation.spec import FitSpec, SpecError
@@ -19,4 +19,5 @@ __all__ = [
     "fit",
     "synthetic_expert",
     "validation_cost",
+    "warm_up",
 ]

@@ -155,6 +155,12 @@ def fit(
         torch.set_num_threads(previous_threads)
 
 
+def warm_up() -> None:
+    """Load what a process's first fit would: torch's first optimizer imports torch._dynamo
+    (2-4 s here), which a worker pays at its start instead, not inside a user's fit."""
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+
+
 def _fit(
     spec: FitSpec,
     trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
