@@ -8,7 +8,6 @@ from the set it stabilises and the quantiles of its cost there (the same draws f
 ground truth its cost on the true system. `recommend` applies the rule of docs/fitting.md.
 """
 
-import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -17,10 +16,15 @@ from typing import Any
 import torch
 
 from robustlqr.assessment import stationary_cost, worst_case_bound
-from robustlqr.errors import InfeasibleError, NotStabilizableError, RobustLQRError, SolverError
+from robustlqr.errors import NotStabilizableError, RobustLQRError, SolverError
 from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.evaluation_set import HALVINGS, EvaluationSet, largest_solvable_radius
+from robustlqr.imitation.evaluation_set import (
+    HALVINGS,
+    EvaluationSet,
+    largest_solvable_radius,
+    robust_solvable,
+)
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import Objective
@@ -120,17 +124,11 @@ def set_robust_gain(
     evaluation: EvaluationSet, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor
 ) -> SetRobustGain:
     """robust_lqr on the set; where it is infeasible, its gain on the largest part of the set
-    (D / r^2, `largest_solvable_radius` to within 9 %) that has one. Infeasibility is decided by
-    the SDP, which proves it in a tenth of the time Newton takes to give up."""
+    (D / r^2, `largest_solvable_radius` to within 9 %, `robust_solvable`) that has one."""
 
     def solvable(radius: float) -> bool:
         part = evaluation.scaled(radius)
-        try:
-            with torch.no_grad():
-                robust_lqr(part.A_bar, part.B_bar, Q, R, part.D, sigma, method="sdp")
-        except (InfeasibleError, SolverError):
-            return False
-        return True
+        return robust_solvable(part.A_bar, part.B_bar, Q, R, part.D, sigma)
 
     radius = largest_solvable_radius(solvable, refinements=CERTIFIABLE_REFINEMENTS)
     if radius is None:
@@ -240,19 +238,16 @@ def recommend(
     gain, known only with ground truth, is a reference and never recommended; the `distrusted`
     ones (made from a model the data checks found biased) are left out. `in_sample`: the action
     errors are on the training demonstrations (none held out), where behaviour cloning is the
-    minimiser by construction: they are not weighed."""
+    minimiser by construction; they are weighed all the same (without them, on 2 demonstrations
+    of a batch reactor, the certificate chose a gain costing 1.2-1.5 times the expert's where
+    the learned one cost 1.02), and the reason says so."""
     distrusted = distrusted or set()
     deployable = [c for c in candidates if c.K is not None and c.name not in distrusted | {"expert"}]
     if not deployable:
         raise ValueError("no candidate has a gain")  # learned always has one
-    if in_sample:
-        deployable = [dataclasses.replace(c, action_error=0.0) for c in deployable]
     name, reason = _by_objective(deployable, objective, samples)
     if in_sample:
-        reason += (
-            " (action errors not weighed: nothing was held out, and cloning fits the training steps"
-            " best by construction)"
-        )
+        reason += " (action errors on the training steps: nothing was held out)"
     if distrusted:
         reason += f" ({', '.join(sorted(distrusted))} left out: the identified model is biased)"
     return name, reason

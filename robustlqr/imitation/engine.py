@@ -38,11 +38,11 @@ from torch import nn
 
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
-from robustlqr.errors import InfeasibleError, LinAlgError, RobustLQRError, ShapeError, SolverError
+from robustlqr.errors import LinAlgError, RobustLQRError, ShapeError
 from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
 from robustlqr.imitation.detectors import DataChecks, expert_delay, measurement_noise, saturation
-from robustlqr.imitation.evaluation_set import HALVINGS, largest_solvable_radius
+from robustlqr.imitation.evaluation_set import HALVINGS, largest_solvable_radius, robust_solvable
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
 from robustlqr.imitation.identify import identify
@@ -51,7 +51,7 @@ from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, Iterati
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.imitation.starting import starting_values
-from robustlqr.layers import RobustLQRSolution, robust_lqr
+from robustlqr.layers import RobustLQRSolution
 from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
 
 # A held-out loss this many times its best so far (or not finite) is divergence: back off.
@@ -313,22 +313,14 @@ def _first_gain(objective: _Objective) -> torch.Tensor:
 
 
 def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Objective) -> float:
-    """Multiply the identified D by 4 until the robust program is feasible (the SDP decides: it
-    proves infeasibility in a tenth of the time Newton takes to give up); the total factor (1 if
-    it was at once). Past 4^HALVINGS, a FitError."""
+    """Multiply the identified D by 4 until the robust program is feasible (`robust_solvable`);
+    the total factor (1 if it was at once). Past 4^HALVINGS, a FitError."""
     D = module.parameters_by_name["D"]
     original = D().detach().clone()
     v = {name: value.detach() for name, value in module.values().items()}
 
     def solvable(radius: float) -> bool:
-        try:
-            with torch.no_grad():
-                robust_lqr(
-                    v["A_bar"], v["B_bar"], v["Q"], v["R"], original / radius**2, v["sigma"], method="sdp"
-                )
-        except (InfeasibleError, SolverError):
-            return False
-        return True
+        return robust_solvable(v["A_bar"], v["B_bar"], v["Q"], v["R"], original / radius**2, v["sigma"])
 
     radius = largest_solvable_radius(solvable)
     if radius is None:

@@ -25,9 +25,11 @@ from scipy.stats import chi2
 
 from robustlqr import F64
 from robustlqr.assessment import sample_models
+from robustlqr.errors import InfeasibleError, SolverError
 from robustlqr.imitation.identify import MAX_D_EIGENVALUE, Identification
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import ConfidenceSet, EllipsoidSet, RelativeSet, RobustnessSetSpec
+from robustlqr.layers import robust_lqr
 
 RELATIVE_FLOOR = 1e-2
 HALVINGS = 12
@@ -155,6 +157,32 @@ def _relative(A: torch.Tensor, B: torch.Tensor, p: float, q: float) -> Evaluatio
 
 def _times(factor: float, pair: tuple[float, float]) -> tuple[float, float]:
     return factor * pair[0], factor * pair[1]
+
+
+def robust_solvable(
+    A_bar: torch.Tensor,
+    B_bar: torch.Tensor,
+    Q: torch.Tensor,
+    R: torch.Tensor,
+    D: torch.Tensor,
+    sigma: torch.Tensor,
+) -> bool:
+    """Whether the robust program has a solution: the SDP proves infeasibility in a tenth of the
+    time Newton takes to give up; where the SDP fails numerically instead (a D whose eigenvalues
+    span 1e6 and more, as thin data give), Newton decides."""
+    with torch.no_grad():
+        try:
+            robust_lqr(A_bar, B_bar, Q, R, D, sigma, method="sdp")
+            return True
+        except InfeasibleError:
+            return False
+        except SolverError:
+            pass
+        try:
+            robust_lqr(A_bar, B_bar, Q, R, D, sigma)
+            return True
+        except (InfeasibleError, SolverError):
+            return False
 
 
 def largest_solvable_radius(
