@@ -189,6 +189,9 @@ def plot(rows: list[dict[str, Any]], out: Path) -> list[Path]:
             families.plot(counts, shares, "o-" if name != "expert" else "k--", label=name)
         costs.set(xscale="log", yscale="log", xlabel="demonstrations", ylabel="true cost / expert's (median)")
         families.set(xscale="log", xlabel="demonstrations", ylabel="share of the +-10 % family stabilised")
+        for axes in (costs, families):
+            axes.set_xticks(counts, [str(c) for c in counts], minor=False)
+            axes.minorticks_off()
         costs.set_title(system)
         families.legend(fontsize=7)
         figure.tight_layout()
