@@ -2,7 +2,8 @@
 
 A filter is `FIELD OP VALUE` (OP one of = != < <= > >=), a sort a FIELD with `-` for descending.
 FIELD is a metric kept in a column (`app.metrics.FILTERABLE`), `spec.PATH` for a number or a word
-of the spec (`spec.seed`, `spec.optimizer.lr`, `spec.layer`), or one of `COLUMNS`. A metric a fit
+of the spec (`spec.seed`, `spec.optimizer.lr`, `spec.layer`), or one of `COLUMNS` (`created_at`
+compared with an ISO 8601 time by any operator, the others words by = and !=). A metric a fit
 does not have yet (null) matches no filter and sorts last either way.
 """
 
@@ -12,6 +13,7 @@ import types
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Any, get_args, get_origin
 
 from pydantic import BaseModel
@@ -31,6 +33,7 @@ FILTER = re.compile(r"^\s*(?P<field>[A-Za-z_][\w.]*)\s*(?P<op><=|>=|!=|=|<|>)\s*
 class FieldExpression:
     expression: ColumnElement[Any]
     numeric: bool
+    temporal: bool = False  # a time: compared with an ISO 8601 time, by any operator
 
 
 def _last_metric(column: KeyedColumnElement[Any]) -> ColumnElement[Any]:
@@ -75,7 +78,7 @@ def field(name: str, where: str) -> FieldExpression:
             return FieldExpression(_last_metric(getattr(FitMetric, name)), numeric=True)
         return FieldExpression(_result(getattr(FitResult, name)), numeric=True)
     if name in COLUMNS:
-        return FieldExpression(getattr(Fit, name), numeric=False)
+        return FieldExpression(getattr(Fit, name), numeric=False, temporal=name == "created_at")
     if name.startswith("spec."):
         path = name.removeprefix("spec.").split(".")
         leaf = _spec_leaf(path, where)
@@ -104,6 +107,8 @@ def where(filters: Sequence[str]) -> list[ColumnElement[bool]]:
             if not math.isfinite(value):
                 detail = f"filter: {match['field']} is compared with a finite number, not {match['value']!r}"
                 raise InvalidError(detail, "filter")
+        elif found.temporal:
+            value = _time(match["field"], match["value"])
         elif match["op"] not in ("=", "!="):
             raise InvalidError(f"filter: {match['field']} is a word: compare it with = or !=", "filter")
         column = found.expression
@@ -118,6 +123,16 @@ def where(filters: Sequence[str]) -> list[ColumnElement[bool]]:
             }[match["op"]]
         )
     return conditions
+
+
+def _time(name: str, text: str) -> datetime:
+    """An ISO 8601 time (UTC when it names no zone), or InvalidError."""
+    try:
+        value = datetime.fromisoformat(text)
+    except ValueError:
+        detail = f"filter: {name} is compared with an ISO 8601 time (2026-12-23T10:00:00Z), not {text!r}"
+        raise InvalidError(detail, "filter") from None
+    return value if value.tzinfo is not None else value.replace(tzinfo=UTC)
 
 
 def ordered(query: Select[Any], sort: str) -> Select[Any]:

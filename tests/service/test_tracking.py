@@ -74,6 +74,14 @@ def test_fits_carry_labels_and_are_found_by_tag_filter_and_sort(client, alice, b
     assert listed("filter=spec.seed%3D3") == [fast["id"]]
     assert listed("filter=spec.layer%3Ddare&filter=spec.optimizer.lr%3C0.01") == [slow["id"]]
     assert listed("sort=-spec.optimizer.lr&page_size=2") == [fast["id"], other["id"]]
+    # created_at against a time, by any operator; anything else is a 422 naming the filter.
+    created = fast["created_at"].replace("+00:00", "Z")
+    assert listed(f"filter=created_at%3E%3D{created}") == [fast["id"], other["id"]]
+    assert listed(f"filter=created_at%3C{created}") == [slow["id"]]
+    assert listed("filter=created_at%3C2000-01-01") == []
+    for word in ("0", "yesterday", "-364864"):
+        refused = client.get(f"/v1/fits?filter=created_at%21%3D{word}", headers=alice)
+        assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "filter", refused.text
 
     # Labels change in any state; the fields not given stay.
     renamed = client.patch(f"/v1/fits/{other['id']}", json={"name": "baseline", "tags": ["b"]}, headers=alice)
