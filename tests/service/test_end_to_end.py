@@ -77,7 +77,10 @@ def test_open_event_streams_leave_the_api_answering(service, expert_payload):
 
     assert asyncio.run(streams_then_a_request()).status_code == 200
     assert service.get(f"/v1/fits/{waiting}").json()["state"] == "queued"
-    service.post(f"/v1/fits/{running}/cancel")
+    # Both cancelled: the module's service is shared, and a 2000-iteration fit left in its queue
+    # would hold up the next test's fits.
+    for fit_id in (waiting, running):
+        service.post(f"/v1/fits/{fit_id}/cancel")
 
 
 def _finished(service, body: dict) -> str:
