@@ -200,10 +200,13 @@ def _certificate(
     except SolverError as error:
         return None, f"the certificate could not be computed: {error}"
     if not math.isfinite(bound):
-        return None, (
-            "no quadratic certificate exists for this gain on the set: some model in it may not be stabilised"
-        )
+        return None, _NO_CERTIFICATE
     return scaling.cost_to_user(bound), None
+
+
+_NO_CERTIFICATE = (
+    "no quadratic certificate exists for this gain on the set: some model in it may not be stabilised"
+)
 
 
 def _quantiles(costs: torch.Tensor, scaling: Scaling) -> dict[str, float | None]:
