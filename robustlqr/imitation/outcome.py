@@ -20,7 +20,7 @@ from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.candidates import Robustness, compare, recommend, set_robust_gain
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.detectors import DataChecks
-from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
+from robustlqr.imitation.evaluation_set import evaluation_set
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
 from robustlqr.imitation.identify import Identification
 from robustlqr.imitation.scaling import Scaling
@@ -307,12 +307,16 @@ class FinalState:
             identified = None
             notes["identified_lqr"] = f"no LQR gain for the identified model: {error}"
         robust = set_robust_gain(evaluation, Q, R, sigma)
+        # The part of the set the robust gain is certified on, when it is not the whole set.
+        part = robust.radius if robust.radius is not None and robust.radius < 1 else None
+        part_confidence = evaluation.scaled(part).confidence if part is not None else None
         if robust.error is not None:
             notes["set_robust"] = robust.error
-        elif robust.radius is not None and robust.radius < 1:
+        elif part is not None:
+            named = "" if part_confidence is None else f" (the {part_confidence:.4g} confidence set)"
             notes["set_robust"] = (
-                f"no gain is certifiable on the whole set: the robust gain of the set with"
-                f" {robust.radius:.3g} of its radius" + _confidence_of(evaluation, robust.radius)
+                f"no gain is certifiable on the whole set: the robust gain of the set with {part:.3g} of"
+                f" its radius{named}"
             )
         gains = {
             "learned": self.K,
@@ -332,7 +336,6 @@ class FinalState:
             distrusted = {"identified_lqr"} | ({"set_robust"} if evaluation.kind != "ellipsoid" else set())
         in_sample = not self.validation
         recommended, reason = recommend(candidates, asked.objective, asked.samples, distrusted, in_sample)
-        shrunk = robust.radius is not None and robust.radius < 1
         return Robustness(
             set=evaluation.as_dict(self.scaling),
             candidates=candidates,
@@ -341,10 +344,8 @@ class FinalState:
             samples=asked.samples,
             objective=asked.objective,
             left_out=sorted(distrusted),
-            largest_certifiable_radius=robust.radius if shrunk else None,
-            largest_certifiable_confidence=(
-                evaluation.scaled(robust.radius).confidence if shrunk and robust.radius else None
-            ),
+            largest_certifiable_radius=part,
+            largest_certifiable_confidence=part_confidence,
         )
 
     def _identification_in_user_units(self) -> Identification:
@@ -367,8 +368,3 @@ def _radii(values: dict[str, torch.Tensor], scaling: Scaling, n: int) -> tuple[f
     user = float(torch.linalg.eigvalsh(scaling.to_user("D", values["D"], n))[0].rsqrt())
     nominal = float(torch.linalg.matrix_norm(torch.cat([values["A_bar"], values["B_bar"]], -1), ord=2))
     return user, internal / nominal
-
-
-def _confidence_of(evaluation: EvaluationSet, radius: float) -> str:
-    confidence = evaluation.scaled(radius).confidence
-    return "" if confidence is None else f" (the {confidence:.4g} confidence set)"
