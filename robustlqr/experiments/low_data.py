@@ -87,6 +87,7 @@ def one_case(
     row: dict[str, Any] = {"system": system.name, "count": count, "seed": seed}
     try:
         robust = fit(FitSpec.model_validate({"layer": "robust"} | extra), trajectories)
+        robust_seconds = time.perf_counter() - start
         weights_only = {"layer": "robust", "learn": ["Q", "R"]} | extra
         guaranteed = fit(FitSpec.model_validate(weights_only), trajectories)
     except Exception as error:  # a failed fit is a result too: recorded, not hidden
@@ -100,6 +101,8 @@ def one_case(
         judged[name] = judge(system, candidate.K, expert_cost) | {
             "certified_cost": candidate.certified_worst_case_cost,
             "action_error": candidate.action_error,
+            "set_stable_fraction": candidate.stable_fraction,
+            "set_cost_quantiles": candidate.cost_quantiles,
         }
     judged["expert"] = judge(system, K_expert, expert_cost)
     recommended = robust.robustness.recommended
@@ -112,7 +115,12 @@ def one_case(
     mine = judged[recommended]["cost_ratio"]
     return row | {
         "seconds": time.perf_counter() - start,
+        "robust_fit_seconds": robust_seconds,
         "recommended": recommended,
+        "recommendation_reason": robust.robustness.recommendation_reason,
+        "left_out": robust.robustness.left_out,
+        "held_out": robust.action_error_on != "training",
+        "largest_certifiable_confidence": robust.robustness.largest_certifiable_confidence,
         "recommended_is_best": mine is not None and best is not None and mine <= best * (1 + 1e-9),
         "recommended_within": mine is not None and best is not None and mine <= best * (1 + WITHIN),
         "shrink": robust.D_shrink_factor,

@@ -28,7 +28,6 @@
 The same spec, data and seed give the same result.
 """
 
-import copy
 import math
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeAlias, cast
@@ -258,10 +257,10 @@ def _fit(
             previous = None
         else:
             if best is None or selection_loss < best[0]:
-                best = (selection_loss, iteration + 1, copy.deepcopy(module.state_dict()))
+                best = (selection_loss, iteration + 1, _snapshot(module.state_dict()))
             previous = (
-                copy.deepcopy(module.state_dict()),
-                copy.deepcopy(optimizer.state_dict()),
+                _snapshot(module.state_dict()),
+                _snapshot(optimizer.state_dict()),
                 [None if p.grad is None else p.grad.clone() for p in parameters],
             )
             optimizer.step()
@@ -346,13 +345,26 @@ def _require_finite(tensor: torch.Tensor, what: str) -> None:
         )
 
 
+def _snapshot(state: Any) -> Any:
+    """A copy of a module's or an optimizer's state dict that later steps cannot change: its
+    tensors cloned (the optimizer updates its moments in place), the rest rebuilt or shared
+    (numbers, strings and tuples are immutable): a fifth of copy.deepcopy's time."""
+    if isinstance(state, torch.Tensor):
+        return state.detach().clone()
+    if isinstance(state, dict):
+        return {key: _snapshot(value) for key, value in state.items()}
+    if isinstance(state, list):
+        return [_snapshot(value) for value in state]
+    return state
+
+
 def _retake_previous_step(
     module: LQRParameters, optimizer: torch.optim.Optimizer, previous: _Step, lr_factor: float
 ) -> None:
     """Back to the parameters before the last step, and take that step again, smaller."""
     module_state, optimizer_state, gradients = previous
     module.load_state_dict(module_state)
-    optimizer.load_state_dict(copy.deepcopy(optimizer_state))
+    optimizer.load_state_dict(_snapshot(optimizer_state))
     for p, g in zip(optimizer.param_groups[0]["params"], gradients, strict=True):
         p.grad = None if g is None else g.clone()
     learning_rates = [group["lr"] for group in optimizer.param_groups]
