@@ -96,7 +96,7 @@ def one_case(
     expert_cost = system.cost(K_expert)
     gains = {c.name: c for c in robust.robustness.candidates}
     gains["certified_imitation"] = guaranteed.robustness.candidate("learned")
-    judged = {}
+    judged: dict[str, dict[str, Any]] = {}
     for name, candidate in gains.items():
         judged[name] = judge(system, candidate.K, expert_cost) | {
             "certified_cost": candidate.certified_worst_case_cost,
@@ -222,6 +222,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--systems", nargs="*", help="names (default: all five)")
     parser.add_argument("--counts", nargs="*", type=int, default=list(COUNTS))
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=0, help="the first of the seeds")
     parser.add_argument("--horizon", type=int, default=30)
     parser.add_argument("--iterations", type=int, help="override the specs' iterations")
     parser.add_argument("--jobs", type=int, default=1, help="processes running cases side by side")
@@ -239,7 +240,7 @@ def main(argv: list[str] | None = None) -> None:
     # Seed by seed, so that a run stopped early has every system and count (rows.jsonl).
     cases = [
         (system, count, args.horizon, seed, args.iterations)
-        for seed in range(args.seeds)
+        for seed in range(args.first_seed, args.first_seed + args.seeds)
         for system in chosen
         for count in args.counts
     ]

@@ -2,7 +2,7 @@
 synthetic expert."""
 
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.engine import FitError, fit, warm_up
+from robustlqr.imitation.engine import FitError, fit, fit_group, group_key, warm_up
 from robustlqr.imitation.expert import UncertainSystem, demonstrations, synthetic_expert, validation_cost
 from robustlqr.imitation.outcome import FitOutcome, IterationReport
 from robustlqr.imitation.spec import FitSpec, SpecError
@@ -17,6 +17,8 @@ __all__ = [
     "UncertainSystem",
     "demonstrations",
     "fit",
+    "fit_group",
+    "group_key",
     "synthetic_expert",
     "validation_cost",
     "warm_up",

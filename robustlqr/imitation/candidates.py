@@ -270,37 +270,65 @@ def _by_objective(deployable: list[Candidate], objective: Objective, samples: in
 
 
 def _balanced(deployable: list[Candidate], samples: int) -> tuple[str, str]:
-    """Stable on every draw (or, if none is, within two standard errors of the highest stable
-    fraction: fractions closer than that differ by the draws, not the gains), then the lowest
-    action error within ACTION_ERROR_MARGIN, ties to the certificate, then the sampled p90 cost."""
-    most = max(c.stable_fraction or 0.0 for c in deployable)
-    margin = 2 * math.sqrt(most * (1 - most) / samples)
-    robust = [c for c in deployable if (c.stable_fraction or 0.0) >= most - margin]
-    stability = (
-        "stable on every model drawn from the set"
-        if most == 1
-        else f"no candidate is stable on every draw; among the most stable ({most:.0%} of draws,"
-        f" and those within {margin:.0%} of it)"
-    )
-    best_error = min(_error(c) for c in robust)
-    tied = [c for c in robust if _error(c) <= (1 + ACTION_ERROR_MARGIN) * best_error]
-    best_certified = _lowest(tied, _certified_cost)
+    """docs/fitting.md, "The rule". Where some candidate is stable on every draw, stability leads:
+    those stable on every draw, then the lowest action error within ACTION_ERROR_MARGIN. Where
+    none is, the set holds models that no candidate handles, and the demonstrations lead: the
+    lowest action error within the margin, then the most stable of those (fractions within two
+    standard errors are equal: they differ by the draws, not the gains). In the low-data trial
+    (250 fits) stability leading there chose a gain costing more than 1.1 times the best in 8 of
+    the 73 fits with no candidate stable on every draw, 3 of them unstable on the true system;
+    the demonstrations leading, none. Then the certificate, the sampled p90 cost, the order."""
+    most = max(_stable(c) for c in deployable)
+    if most == 1:
+        stable = [c for c in deployable if _stable(c) == 1]
+        shortlist = _within_action_error_margin(stable)
+        lead = "stable on every model drawn from the set" + (
+            ": the only one" if len(stable) == 1 else f", {_action_error_words(stable, shortlist)}"
+        )
+    else:
+        imitating = _within_action_error_margin(deployable)
+        shortlist = _most_stable(imitating, samples)
+        lead = (
+            "no candidate is stable on every model drawn from the set"
+            f" (the most stable on {most:.0%} of them), so the demonstrations lead:"
+            f" {_action_error_words(deployable, imitating)}"
+        )
+        if len(imitating) > 1:
+            top = max(_stable(c) for c in imitating)
+            lead += f", of those the most stable ({top:.0%} of draws; {len(shortlist)} within two"
+            lead += " standard errors of it)"
+    best_certified = _lowest(shortlist, _certified_cost)
     best_sampled = _lowest(best_certified, _p90)
     chosen = min(best_sampled, key=_order)
-    if len(robust) == 1:
-        return chosen.name, f"{stability}: the only one"
-    if len(tied) == 1:
-        return chosen.name, f"{stability}, the lowest held-out action error ({_error(chosen):.4g})"
-    if len(best_certified) < len(tied):
+    if len(shortlist) == 1:
+        return chosen.name, lead
+    if len(best_certified) < len(shortlist):
         why = f"the lowest certified cost ({_certified_cost(chosen):.4g})"
     elif len(best_sampled) < len(best_certified):
         why = f"the lowest 90 % sampled cost ({_p90(chosen):.4g})"
     else:
         why = f"equal on every figure, by the order {', '.join(PREFERENCE)}"
-    return chosen.name, (
-        f"{stability}, a held-out action error within {ACTION_ERROR_MARGIN:.0%} of the lowest"
-        f" ({_error(chosen):.4g}, {len(tied)} such), and of those {why}"
-    )
+    return chosen.name, f"{lead}; of those {why}"
+
+
+def _within_action_error_margin(candidates: list[Candidate]) -> list[Candidate]:
+    best = min(_error(c) for c in candidates)
+    return [c for c in candidates if _error(c) <= (1 + ACTION_ERROR_MARGIN) * best]
+
+
+def _action_error_words(candidates: list[Candidate], kept: list[Candidate]) -> str:
+    best = min(_error(c) for c in candidates)
+    if len(kept) == 1:
+        return f"the lowest held-out action error ({best:.4g})"
+    margin = f"{ACTION_ERROR_MARGIN:.0%}"
+    return f"a held-out action error within {margin} of the lowest ({best:.4g}, {len(kept)} such)"
+
+
+def _most_stable(candidates: list[Candidate], samples: int) -> list[Candidate]:
+    """Those within two standard errors, 2 sqrt(p (1 - p) / N), of the highest stable fraction p."""
+    most = max(_stable(c) for c in candidates)
+    margin = 2 * math.sqrt(most * (1 - most) / samples)
+    return [c for c in candidates if _stable(c) >= most - margin]
 
 
 def _lowest(candidates: list[Candidate], figure: Callable[[Candidate], float]) -> list[Candidate]:
@@ -313,6 +341,10 @@ def _lowest(candidates: list[Candidate], figure: Callable[[Candidate], float]) -
 def _imitate(deployable: list[Candidate]) -> tuple[str, str]:
     chosen = min(deployable, key=lambda c: (_error(c), _order(c)))
     return chosen.name, f"the lowest held-out action error ({_error(chosen):.4g}); stability not weighed"
+
+
+def _stable(c: Candidate) -> float:
+    return c.stable_fraction or 0.0
 
 
 def _error(c: Candidate) -> float:

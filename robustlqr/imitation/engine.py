@@ -28,8 +28,10 @@
 The same spec, data and seed give the same result.
 """
 
+import contextlib
+import json
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any, TypeAlias, cast
 
 import torch
@@ -37,7 +39,7 @@ from torch import nn
 
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
-from robustlqr.errors import LinAlgError, RobustLQRError, ShapeError
+from robustlqr.errors import ArgumentError, LinAlgError, RobustLQRError, ShapeError
 from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
 from robustlqr.imitation.detectors import DataChecks, expert_delay, measurement_noise, saturation
@@ -98,6 +100,22 @@ class _Objective:
             self._warm_start = solution
         return solution.K
 
+    @staticmethod
+    def stacked_gains(objectives: Sequence["_Objective"]) -> list[torch.Tensor]:
+        """Each objective's gains from one call of their (common) layer on all their parameters,
+        stacked on a new batch dimension; each keeps its own part of the solution as its warm
+        start, as if it had been solved alone."""
+        first = objectives[0]
+        each = [o.module.values() for o in objectives]
+        shared = set.intersection(*(set(v) for v in each))  # a layer takes only the values it needs
+        values = {name: torch.stack([v[name] for v in each]) for name in each[0] if name in shared}
+        warm = RobustLQRSolution.stack([o._warm_start for o in objectives])
+        solution = first.layer(values, x0=first.x0, horizon=first.horizon, warm_start=warm)
+        if isinstance(solution, RobustLQRSolution):
+            for i, o in enumerate(objectives):
+                o._warm_start = solution.part(i)
+        return list(solution.K.unbind(0))
+
     def forget_warm_start(self) -> None:
         """After a back-off: the parameters are far from the last solution's."""
         self._warm_start = None
@@ -146,10 +164,68 @@ def fit(
     """The fit of `spec` to the demonstrations (module docstring). It runs with `threads` torch
     threads (the setting is restored after): the layers' matrices are small, and a second
     thread per process made fits 3 x slower on a 2-core machine (docs/performance.md)."""
+    with _torch_threads(threads):
+        run = _Run(spec, trajectories, ground_truth, callback)
+        while run.going:
+            run.begin_iteration()
+            gains, loss = run.attempts()
+            run.end_iteration(gains, loss)
+        return run.outcome()
+
+
+def fit_group(
+    specs: Sequence[FitSpec],
+    trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
+    ground_truth: UncertainSystem | None = None,
+    callbacks: Sequence[Callback | None] | None = None,
+    threads: int = 1,
+) -> list[FitOutcome | RobustLQRError]:
+    """The fits of several specs to the same demonstrations, trained side by side: each
+    iteration solves the layer once for all of them, their parameters stacked on its batch
+    dimension (`group_key` says which specs can be). Everything else is each fit's own: its
+    minibatches, optimizer, retaken and rejected steps, back-offs, best iterate, callback and
+    end; so each outcome is the one `fit` gives for that spec alone (to rounding: a batched
+    solve's arithmetic is not bit for bit a single one's). A fit that fails gives its error in
+    its place; the others go on."""
+    specs = list(specs)
+    keys = {group_key(spec) for spec in specs}
+    if len(keys) > 1:
+        raise ArgumentError(f"fit_group: specs that cannot share a layer call ({len(keys)} kinds)", "specs")
+    callbacks = list(callbacks) if callbacks is not None else [None] * len(specs)
+    trajectories = list(trajectories)
+    with _torch_threads(threads):
+        runs: list[_Run | RobustLQRError] = []
+        for spec, callback in zip(specs, callbacks, strict=True):
+            try:
+                runs.append(_Run(spec, trajectories, ground_truth, callback))
+            except RobustLQRError as error:
+                runs.append(error)
+        while going := [r for r in runs if isinstance(r, _Run) and r.going]:
+            for run in going:
+                run.begin_iteration()
+            for run, step in zip(going, _stacked_attempts(going), strict=True):
+                try:
+                    gains, loss = run.attempts(after=step) if isinstance(step, Exception) else step
+                    run.end_iteration(gains, loss)
+                except RobustLQRError as error:
+                    runs[runs.index(run)] = error
+        return [_outcome_or_error(r) for r in runs]
+
+
+def group_key(spec: FitSpec) -> str:
+    """Specs with the same key can be trained side by side on the same demonstrations
+    (`fit_group`): the same layer and planning horizon. Everything else may differ (learning
+    rates, optimizers, seeds, iterations, losses, what is learned, known or given, D's
+    structure): it is each fit's own."""
+    return json.dumps({"layer": spec.layer, "horizon": spec.horizon}, sort_keys=True)
+
+
+@contextlib.contextmanager
+def _torch_threads(threads: int) -> Iterator[None]:
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return _fit(spec, trajectories, ground_truth, callback)
+        yield
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -160,137 +236,239 @@ def warm_up() -> None:
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
 
 
-def _fit(
-    spec: FitSpec,
-    trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
-    ground_truth: UncertainSystem | None,
-    callback: Callback | None,
-) -> FitOutcome:
-    trajectories, n, m = check_demonstrations(trajectories)
-    # The known and initial values as tensors, checked against this data: the library's check for
-    # its callers (a fit the service queued was checked against the same n and m when it came in).
-    given = spec.check_dimensions(n, m)
-    scaling = Scaling.of(trajectories)
-    internal = scaling.trajectories(trajectories)
-    clipped = saturation(internal)
-    training, validation = split(clipped.censor(internal), spec.validation_fraction, spec.seed)
-    identification = identify(training, spec.confidence)  # the dynamics: the recorded steps
-    checks = DataChecks(clipped, expert_delay(training), measurement_noise(training), spec.action_delay)
-    # The policy's pairs (x_t, u_(t+action_delay)), censored actions marked: what is imitated.
-    delay = spec.action_delay
-    training, validation = policy_pairs(training, delay), policy_pairs(validation, delay)
-    if not training:
-        raise ShapeError(f"action_delay: every training trajectory has at most {delay} steps", "action_delay")
-    K_cloned = behaviour_cloning(training)
-    start, started_from = starting_values(
-        spec, given, identification, K_cloned, validation or training, scaling, n
-    )
-    assert spec.learn is not None  # FitSpec's validation fills it in
-    module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
-    objective = _Objective(spec, module, n, max(t.length for t in trajectories))
-    shrink = _shrink_until_solvable(spec, module, objective) if _D_from_data(spec) else 1.0
-    with torch.no_grad():
-        K_start = _first_gain(objective)
-    validation_batch = TrajectoryBatch.of(validation) if validation else None
-    selection_batch = validation_batch or TrajectoryBatch.of(training)  # chooses the best iterate
-    parameters = list(module.parameters())
-    lr = spec.optimizer.lr
-    optimizer = _optimizer(spec, parameters, lr) if parameters else None
-    sampler = torch.Generator().manual_seed(spec.seed + 1)
-    history: list[IterationReport] = []
-    previous: _Step | None = None  # (module state, optimizer state, gradients) before the last step
-    # (loss on selection_batch, iteration, module state) of the best iterate so far
-    best: tuple[float, int, dict[str, Any]] | None = None
-    stopped = False
-    shortened = rejected = 0
-    backoffs: list[Backoff] = []
-
-    iterations = spec.iterations if parameters else 0
-    iteration = 0
-    while iteration < iterations:
-        chosen = torch.randperm(len(training), generator=sampler)[: spec.batch_size].tolist()
-        batch = TrajectoryBatch.of([training[i] for i in chosen])
-        assert optimizer is not None  # iterations > 0 only with parameters
-        for attempt in range(spec.max_step_retries + 2):
+def _stacked_attempts(runs: list["_Run"]) -> list[tuple[torch.Tensor, torch.Tensor] | RobustLQRError]:
+    """Each run's first attempt at this iteration's step, from one layer call on all their
+    parameters stacked: (gains, loss) with the gradients in place, or the error that attempt met
+    (the run retakes its step alone). A stacked call that fails does not say for which problem:
+    each run then makes its first attempt alone."""
+    if len(runs) == 1:
+        return [_attempt_error(runs[0])]
+    objectives = [run.objective for run in runs]
+    try:
+        stacked = _Objective.stacked_gains(objectives)
+    except (RobustLQRError, LinAlgError):
+        return [_attempt_error(run) for run in runs]
+    steps: list[tuple[torch.Tensor, torch.Tensor] | RobustLQRError] = []
+    losses = []
+    for run, gains in zip(runs, stacked, strict=True):
+        try:
+            loss = run.objective.loss(gains, run.batch)
+            _require_finite(loss, "training loss")
+            steps.append((gains, loss))
+            losses.append(loss)
+        except RobustLQRError as error:
+            steps.append(error)
+    if losses:
+        cast(torch.Tensor, sum(losses)).backward()  # type: ignore[no-untyped-call]  # each fit's own gradients
+    for i, (run, step) in enumerate(zip(runs, steps, strict=True)):
+        if not isinstance(step, Exception):
             try:
-                optimizer.zero_grad()
-                gains = objective.gains()
-                loss = objective.loss(gains, batch)
-                _require_finite(loss, "training loss")
-                loss.backward()  # type: ignore[no-untyped-call]
-                for p in parameters:
-                    if p.grad is not None:
-                        _require_finite(p.grad, "gradient")
-                break
-            except (RobustLQRError, LinAlgError) as error:
-                if previous is None or attempt > spec.max_step_retries:
-                    where = " (at the last parameters the layer solved)" if previous else ""
-                    raise FitError(f"iteration {iteration + 1}: {error}{where}") from error
-                if attempt < spec.max_step_retries:
-                    shortened += attempt == 0
-                    _retake_previous_step(module, optimizer, previous, lr_factor=0.5 ** (attempt + 1))
-                else:  # give the step up: back to the parameters the layer solved, no momentum
-                    rejected += 1
-                    module.load_state_dict(previous[0])
-                    optimizer = _optimizer(spec, parameters, lr)
+                run.require_finite_gradients()
+            except RobustLQRError as error:
+                steps[i] = error
+    return steps
+
+
+def _outcome_or_error(run: "_Run | RobustLQRError") -> FitOutcome | RobustLQRError:
+    if not isinstance(run, _Run):
+        return run
+    try:
+        return run.outcome()
+    except RobustLQRError as error:
+        return error
+
+
+def _attempt_error(run: "_Run") -> tuple[torch.Tensor, torch.Tensor] | RobustLQRError:
+    try:
+        return run.attempt()
+    except (RobustLQRError, LinAlgError) as error:
+        return error if isinstance(error, RobustLQRError) else FitError(str(error))
+
+
+class _Run:
+    """One fit's training, an iteration at a time: `fit` runs one, `fit_group` several side by
+    side. Construction prepares it (units, split, identification, data checks, starting values,
+    the robust layer's set); each iteration is `begin_iteration`, `attempts` (or a first
+    attempt made in a group), `end_iteration`; `outcome` at the end."""
+
+    def __init__(
+        self,
+        spec: FitSpec,
+        trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
+        ground_truth: UncertainSystem | None,
+        callback: Callback | None,
+    ) -> None:
+        trajectories, n, m = check_demonstrations(trajectories)
+        # The known and initial values as tensors, checked against this data: the library's check for
+        # its callers (a fit the service queued was checked against the same n and m when it came in).
+        given = spec.check_dimensions(n, m)
+        scaling = Scaling.of(trajectories)
+        internal = scaling.trajectories(trajectories)
+        clipped = saturation(internal)
+        training, validation = split(clipped.censor(internal), spec.validation_fraction, spec.seed)
+        identification = identify(training, spec.confidence)  # the dynamics: the recorded steps
+        checks = DataChecks(clipped, expert_delay(training), measurement_noise(training), spec.action_delay)
+        # The policy's pairs (x_t, u_(t+action_delay)), censored actions marked: what is imitated.
+        delay = spec.action_delay
+        training, validation = policy_pairs(training, delay), policy_pairs(validation, delay)
+        if not training:
+            raise ShapeError(
+                f"action_delay: every training trajectory has at most {delay} steps", "action_delay"
+            )
+        K_cloned = behaviour_cloning(training)
+        start, started_from = starting_values(
+            spec, given, identification, K_cloned, validation or training, scaling, n
+        )
+        assert spec.learn is not None  # FitSpec's validation fills it in
+        module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
+        self.objective = _Objective(spec, module, n, max(t.length for t in trajectories))
+        shrink = _shrink_until_solvable(spec, module, self.objective) if _D_from_data(spec) else 1.0
         with torch.no_grad():
-            selection_loss = float(objective.loss(gains, selection_batch))
+            self.K_start = _first_gain(self.objective)
+        self.spec, self.module, self.truth, self.callback = spec, module, ground_truth, callback
+        self.scaling, self.identification = scaling, identification
+        self.training, self.validation = training, validation
+        validation_batch = TrajectoryBatch.of(validation) if validation else None
+        self.held_out = validation_batch is not None
+        self.selection_batch = validation_batch or TrajectoryBatch.of(training)  # chooses the best iterate
+        self.parameters = list(module.parameters())
+        self.lr = spec.optimizer.lr
+        self.optimizer = _optimizer(spec, self.parameters, self.lr) if self.parameters else None
+        self.sampler = torch.Generator().manual_seed(spec.seed + 1)
+        self.batch = self.selection_batch
+        self.history: list[IterationReport] = []
+        self.previous: _Step | None = None  # (module state, optimizer state, gradients) before the last step
+        # (loss on selection_batch, iteration, module state) of the best iterate so far
+        self.best: tuple[float, int, dict[str, Any]] | None = None
+        self.stopped = False
+        self.shortened = self.rejected = 0
+        self.backoffs: list[Backoff] = []
+        self.iterations = spec.iterations if self.parameters else 0
+        self.iteration = 0
+        # What the outcome says of how the fit started (beside the iterations' own record).
+        self.K_cloned, self.started_from, self.shrink, self.checks = K_cloned, started_from, shrink, checks
+
+    @property
+    def going(self) -> bool:
+        return not self.stopped and self.iteration < self.iterations
+
+    def begin_iteration(self) -> None:
+        """Draw this iteration's minibatch."""
+        chosen = torch.randperm(len(self.training), generator=self.sampler)[: self.spec.batch_size].tolist()
+        self.batch = TrajectoryBatch.of([self.training[i] for i in chosen])
+        assert self.optimizer is not None  # iterations > 0 only with parameters
+        self.optimizer.zero_grad()
+
+    def attempt(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The gains and loss at the current parameters, with their gradients."""
+        assert self.optimizer is not None
+        self.optimizer.zero_grad()
+        gains = self.objective.gains()
+        loss = self.objective.loss(gains, self.batch)
+        _require_finite(loss, "training loss")
+        loss.backward()  # type: ignore[no-untyped-call]
+        self.require_finite_gradients()
+        return gains, loss
+
+    def require_finite_gradients(self) -> None:
+        for p in self.parameters:
+            if p.grad is not None:
+                _require_finite(p.grad, "gradient")
+
+    def attempts(self, after: RobustLQRError | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """This iteration's step: its first attempt, or (`after` the first attempt failed, in a
+        group) the next ones. A failing attempt is taken again from the previous parameters with a
+        smaller learning rate, `spec.max_step_retries` times; then the step is given up (back to
+        the previous parameters, which the layer solved, without momentum) and made once more."""
+        failure: Exception | None = after
+        attempt = 0
+        while True:
+            if failure is not None:
+                self._recover(failure, attempt)
+                attempt += 1
+            try:
+                return self.attempt()
+            except (RobustLQRError, LinAlgError) as error:
+                failure = error
+
+    def _recover(self, error: Exception, attempt: int) -> None:
+        assert self.optimizer is not None
+        if self.previous is None or attempt > self.spec.max_step_retries:
+            where = " (at the last parameters the layer solved)" if self.previous else ""
+            raise FitError(f"iteration {self.iteration + 1}: {error}{where}") from error
+        if attempt < self.spec.max_step_retries:
+            self.shortened += attempt == 0
+            _retake_previous_step(self.module, self.optimizer, self.previous, lr_factor=0.5 ** (attempt + 1))
+        else:  # give the step up: back to the parameters the layer solved, no momentum
+            self.rejected += 1
+            self.module.load_state_dict(self.previous[0])
+            self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
+
+    def end_iteration(self, gains: torch.Tensor, loss: torch.Tensor) -> None:
+        """Judge the iterate on the selection batch, report it, keep it if it is the best, back off
+        if it diverged, else step; the callback may stop the fit."""
+        assert self.optimizer is not None
+        with torch.no_grad():
+            selection_loss = float(self.objective.loss(gains, self.selection_batch))
         if not math.isfinite(selection_loss):
             selection_loss = math.inf  # never a best iterate, and compared as the worst
         K = gains if gains.ndim == 2 else gains[0]
         report = IterationReport(
-            iteration=iteration + 1,
-            total=iterations,
+            iteration=self.iteration + 1,
+            total=self.iterations,
             train_loss=float(loss.detach()),
-            validation_loss=selection_loss if validation_batch else None,
-            model_losses=_model_losses(module, scaling, ground_truth, K),
+            validation_loss=selection_loss if self.held_out else None,
+            model_losses=_model_losses(self.module, self.scaling, self.truth, K),
         )
-        history.append(report)
-        if best is not None and _diverged(selection_loss, best[0]) and len(backoffs) < MAX_BACKOFFS:
+        self.history.append(report)
+        best = self.best
+        if best is not None and _diverged(selection_loss, best[0]) and len(self.backoffs) < MAX_BACKOFFS:
             # Back to the best iterate with half the learning rate and no momentum, instead of a
             # step from this iterate's gradients.
-            lr /= 2
-            backoffs.append(Backoff(iteration + 1, selection_loss, best[0], best[1], lr))
-            module.load_state_dict(best[2])
-            optimizer = _optimizer(spec, parameters, lr)
-            objective.forget_warm_start()
-            previous = None
+            self.lr /= 2
+            self.backoffs.append(Backoff(self.iteration + 1, selection_loss, best[0], best[1], self.lr))
+            self.module.load_state_dict(best[2])
+            self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
+            self.objective.forget_warm_start()
+            self.previous = None
         else:
             if best is None or selection_loss < best[0]:
-                best = (selection_loss, iteration + 1, _snapshot(module.state_dict()))
-            previous = (
-                _snapshot(module.state_dict()),
-                _snapshot(optimizer.state_dict()),
-                [None if p.grad is None else p.grad.clone() for p in parameters],
+                self.best = (selection_loss, self.iteration + 1, _snapshot(self.module.state_dict()))
+            self.previous = (
+                _snapshot(self.module.state_dict()),
+                _snapshot(self.optimizer.state_dict()),
+                [None if p.grad is None else p.grad.clone() for p in self.parameters],
             )
-            optimizer.step()
-        iteration += 1
-        if callback is not None and callback(report):
-            stopped = True
-            break
+            self.optimizer.step()
+        self.iteration += 1
+        if self.callback is not None and self.callback(report):
+            self.stopped = True
 
-    if best is not None:
-        module.load_state_dict(best[2])
-    with torch.no_grad():
-        K_final = objective.gain().detach()
-    final = FinalState(
-        spec=spec,
-        K=K_final,
-        module=module,
-        scaling=scaling,
-        identification=identification,
-        training=training,
-        validation=validation,
-        K_cloned=K_cloned,
-        started_from=started_from,
-        shrink=shrink,
-        shortened=shortened,
-        rejected=rejected,
-        backoffs=backoffs,
-        checks=checks,
-    )
-    outcome = final.outcome(history, ground_truth, iteration, best[1] if best else None, stopped)
-    return with_warnings(outcome, identification, K_final, K_start)
+    def outcome(self) -> FitOutcome:
+        """The best iterate's outcome, with its warnings."""
+        if self.best is not None:
+            self.module.load_state_dict(self.best[2])
+        with torch.no_grad():
+            K_final = self.objective.gain().detach()
+        final = FinalState(
+            spec=self.spec,
+            K=K_final,
+            module=self.module,
+            scaling=self.scaling,
+            identification=self.identification,
+            training=self.training,
+            validation=self.validation,
+            K_cloned=self.K_cloned,
+            started_from=self.started_from,
+            shrink=self.shrink,
+            shortened=self.shortened,
+            rejected=self.rejected,
+            backoffs=self.backoffs,
+            checks=self.checks,
+        )
+        best_iteration = self.best[1] if self.best else None
+        outcome = final.outcome(self.history, self.truth, self.iteration, best_iteration, self.stopped)
+        return with_warnings(outcome, self.identification, K_final, self.K_start)
 
 
 def _diverged(loss: float, best: float) -> bool:

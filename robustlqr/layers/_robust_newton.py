@@ -75,6 +75,39 @@ class Start:
     factored: torch.Tensor  # (B,) bool
     fallbacks: torch.Tensor  # (B,) int64: consecutive earlier calls that fell back to the SDP
 
+    def select(self, elements: torch.Tensor) -> "Start":
+        """The start of the given elements only, in their order."""
+        return Start(
+            {r: z[elements] for r, z in self.z.items()},
+            self.regime[elements],
+            {r: (lu[elements], pivots[elements]) for r, (lu, pivots) in self.lu.items()},
+            self.factored[elements],
+            self.fallbacks[elements],
+        )
+
+
+def cold_start(batch: int, n: int, m: int, like: torch.Tensor) -> Start:
+    """No start for any of `batch` elements: each starts cold."""
+    lu, factored = _no_factors(batch, n, m, like)
+    z = {r: like.new_zeros(batch, robust_kkt.size(n, m, r)) for r in (REGULAR, SINGULAR)}
+    regime = torch.zeros(batch, dtype=torch.int64, device=like.device)
+    return Start(z, regime, lu, factored, torch.zeros_like(regime))
+
+
+def concatenate(starts: list[Start]) -> Start:
+    """The starts of several batches, one after another."""
+    regimes = (REGULAR, SINGULAR)
+    lu = {
+        r: (torch.cat([s.lu[r][0] for s in starts]), torch.cat([s.lu[r][1] for s in starts])) for r in regimes
+    }
+    return Start(
+        {r: torch.cat([s.z[r] for s in starts]) for r in regimes},
+        torch.cat([s.regime for s in starts]),
+        lu,
+        torch.cat([s.factored for s in starts]),
+        torch.cat([s.fallbacks for s in starts]),
+    )
+
 
 @dataclass
 class KKTPoint(Start):

@@ -22,7 +22,7 @@ so the program is solved for sigma = 1 and Xi, lambda and the cost are scaled af
 """
 
 import functools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -65,6 +65,39 @@ class RobustLQRSolution:
     fell_back: torch.Tensor
     iterations: torch.Tensor
     restart: _robust_newton.Start | None = None
+
+    def part(self, index: int) -> "RobustLQRSolution":
+        """Element `index` of a solution with one batch dimension, as if it had been solved alone
+        (batch shape ()): a warm start for that problem by itself."""
+        if self.regime.ndim != 1:
+            raise ShapeError(f"part: a solution with one batch dimension, not {tuple(self.regime.shape)}")
+        fields = {name: getattr(self, name)[index] for name in _TENSOR_FIELDS}
+        restart = None if self.restart is None else self.restart.select(torch.tensor([index]))
+        return RobustLQRSolution(**fields, restart=restart)
+
+    @staticmethod
+    def stack(parts: "Sequence[RobustLQRSolution | None]") -> "RobustLQRSolution | None":
+        """Solutions of batch shape () stacked on a new batch dimension: the warm start of their
+        problems solved together. A None part (no previous solution) starts cold; all None (or a
+        part solved by method="sdp", which has no start), None."""
+        present = [p for p in parts if p is not None]
+        if not present or any(p.restart is None for p in present):
+            return None
+        template = present[0]
+        if any(p.regime.ndim != 0 for p in present):
+            raise ShapeError("stack: solutions of batch shape () (one problem each)")
+        m, n = template.K.shape
+        cold = RobustLQRSolution(
+            **{name: torch.zeros_like(getattr(template, name)) for name in _TENSOR_FIELDS},
+            restart=_robust_newton.cold_start(1, n, m, template.K),
+        )
+        filled = [p if p is not None else cold for p in parts]
+        fields = {name: torch.stack([getattr(p, name) for p in filled]) for name in _TENSOR_FIELDS}
+        restarts = [cast(_robust_newton.Start, p.restart) for p in filled]
+        return RobustLQRSolution(**fields, restart=_robust_newton.concatenate(restarts))
+
+
+_TENSOR_FIELDS = ("K", "W", "Xi", "lam", "cost", "regime", "fell_back", "iterations")
 
 
 class _CertifiedOptimum(torch.autograd.Function):

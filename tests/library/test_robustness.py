@@ -117,8 +117,17 @@ RULE_CASES = {
         "balanced",
         "set_robust",
     ),
-    "none stable on every draw: the most stable": (
-        [candidate("learned", 0.1, stable=0.5), candidate("behaviour_cloning", 0.2, stable=0.9)],
+    "none stable on every draw: the demonstrations lead, not the draws": (
+        [candidate("learned", 0.1, stable=0.5), candidate("identified_lqr", 0.2, stable=0.9)],
+        "balanced",
+        "learned",
+    ),
+    "none stable on every draw: of the gains that imitate as well, the most stable": (
+        [
+            candidate("learned", 0.1, stable=0.5),
+            candidate("behaviour_cloning", 0.105, stable=0.9),
+            candidate("set_robust", 0.5, stable=0.99),
+        ],
         "balanced",
         "behaviour_cloning",
     ),

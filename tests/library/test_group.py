@@ -1,0 +1,141 @@
+"""Fits trained side by side (`fit_group`): each one's outcome is the one it has alone."""
+
+import pytest
+import torch
+
+from robustlqr.errors import ArgumentError, InfeasibleError
+from robustlqr.imitation import FitError, FitSpec, demonstrations, fit, fit_group, group_key, synthetic_expert
+from robustlqr.params import LAYER_FUNCTIONS
+
+
+@pytest.fixture(scope="module")
+def expert():
+    system = synthetic_expert(2, 1, seed=3, D_range=(20.0, 40.0))
+    trajectories = demonstrations(system, 24, 12, torch.Generator().manual_seed(0))
+    return system, trajectories
+
+
+def assert_same(alone, together):
+    assert torch.allclose(alone.K, together.K, rtol=0, atol=1e-8)
+    assert [r.iteration for r in alone.history] == [r.iteration for r in together.history]
+    for a, b in zip(alone.history, together.history, strict=True):
+        assert abs(a.train_loss - b.train_loss) <= 1e-10 * max(1.0, abs(a.train_loss))
+    assert (alone.steps_shortened, alone.steps_rejected) == (
+        together.steps_shortened,
+        together.steps_rejected,
+    )
+    assert alone.robustness.recommended == together.robustness.recommended
+
+
+SWEEPS = {
+    "dare: learning rates, seeds, lengths and optimizers": [
+        FitSpec(layer="dare", iterations=12, seed=0),
+        FitSpec(layer="dare", iterations=7, seed=1, optimizer={"name": "adam", "lr": 0.05}),
+        FitSpec(layer="dare", iterations=12, seed=2, optimizer={"name": "sgd", "lr": 0.01, "momentum": 0.5}),
+    ],
+    "robust, the identified set learned": [
+        FitSpec(layer="robust", iterations=6, seed=0),
+        FitSpec(layer="robust", iterations=6, seed=0, optimizer={"name": "adam", "lr": 0.003}),
+        FitSpec(layer="robust", iterations=4, seed=5),
+        FitSpec(layer="robust", iterations=5, seed=1, loss="action", D_structure="full"),
+    ],
+}
+
+
+@pytest.mark.parametrize("specs", SWEEPS.values(), ids=SWEEPS.keys())
+def test_each_fit_of_a_group_is_the_fit_it_would_be_alone(expert, specs):
+    _, trajectories = expert
+    together = fit_group(specs, trajectories)
+    for spec, outcome in zip(specs, together, strict=True):
+        assert_same(fit(spec, trajectories), outcome)
+
+
+def _failing(monkeypatch, fails):
+    """The layer raises InfeasibleError on the training passes (those with gradients) for which
+    fails(count, stacked, values) is true: count the 1-based number of such passes so far,
+    stacked whether the call solves a group."""
+    calls = {"count": 0}
+
+    def failing_some(solve):
+        def fail_some(values, **kwargs):
+            if torch.is_grad_enabled():
+                calls["count"] += 1
+                if fails(calls["count"], values["A_bar"].ndim == 3, values):
+                    raise InfeasibleError("simulated infeasible step")
+            return solve(values, **kwargs)
+
+        return fail_some
+
+    for layer, solve in list(LAYER_FUNCTIONS.items()):
+        monkeypatch.setitem(LAYER_FUNCTIONS, layer, failing_some(solve))
+
+
+def test_a_stacked_call_that_fails_has_each_fit_try_alone(expert, monkeypatch):
+    _, trajectories = expert
+    specs = [FitSpec(layer="dare", iterations=5, seed=seed) for seed in range(3)]
+    alone = [fit(spec, trajectories) for spec in specs]
+    _failing(monkeypatch, lambda count, stacked, _: stacked and count == 2)
+    for a, b in zip(alone, fit_group(specs, trajectories), strict=True):
+        assert_same(a, b)
+
+
+def test_a_step_failing_for_one_fit_is_retaken_by_that_fit_only(expert, monkeypatch):
+    system, trajectories = expert
+    Q = system.Q.tolist()
+    specs = [
+        FitSpec(layer="dare", iterations=5, seed=0, known={"Q": Q}),
+        FitSpec(layer="dare", iterations=5, seed=0, known={"Q": (2 * system.Q).tolist()}),
+    ]
+
+    failed_alone = []
+
+    def second_fits_third_step(count, stacked, values):
+        """From the third pass, the group's call fails; the second fit's own first try then fails
+        once more, so that it retakes its step smaller."""
+        if count < 3 or not bool((values["Q"][..., 0, 0] > 1.5 * system.Q[0, 0]).any()):
+            return False
+        if stacked:
+            return True
+        failed_alone.append(count)
+        return len(failed_alone) == 1
+
+    _failing(monkeypatch, second_fits_third_step)
+    first, second = fit_group(specs, trajectories)
+    assert (first.steps_shortened, first.steps_rejected) == (0, 0)
+    assert second.steps_shortened >= 1 and len(second.history) == 5
+    monkeypatch.undo()
+    assert_same(fit(specs[0], trajectories), first)
+
+
+def test_a_fit_that_cannot_start_fails_alone(expert):
+    system, trajectories = expert
+    known = {name: getattr(system, name).tolist() for name in ("A_bar", "B_bar", "Q", "R")}
+    infeasible = (0.01 * torch.eye(3, dtype=torch.float64)).tolist()
+    specs = [
+        FitSpec(layer="robust", learn=["D"], known=known, init={"D": infeasible}, iterations=3),
+        FitSpec(layer="robust", learn=["D"], known=known, iterations=3),
+    ]
+    failed, fitted = fit_group(specs, trajectories)
+    assert isinstance(failed, FitError) and "iteration 1" in str(failed)
+    assert_same(fit(specs[1], trajectories), fitted)
+
+
+def test_a_callback_stops_its_own_fit_only(expert):
+    _, trajectories = expert
+    specs = [FitSpec(layer="dare", iterations=8, seed=seed) for seed in range(2)]
+    stopped, going = fit_group(specs, trajectories, callbacks=[lambda report: report.iteration == 3, None])
+    assert stopped.stopped and stopped.iterations == 3
+    assert not going.stopped and going.iterations == 8
+    assert_same(fit(specs[1], trajectories), going)
+
+
+def test_specs_that_cannot_share_a_layer_call_are_refused(expert):
+    _, trajectories = expert
+    specs = [FitSpec(layer="dare"), FitSpec(layer="robust")]
+    assert group_key(specs[0]) != group_key(specs[1])
+    sweep = FitSpec(
+        layer="dare", seed=1, loss="action", learn=["A_bar"], optimizer={"name": "adam", "lr": 0.1}
+    )
+    assert group_key(sweep) == group_key(specs[0])
+    with pytest.raises(ArgumentError, match="cannot share"):
+        fit_group(specs, trajectories)
