@@ -1,7 +1,8 @@
 """The fit queue, shared by the API and the workers.
 
 A worker claims the best queued fit (highest priority, then oldest) with one atomic UPDATE,
-holds it under a lease that its progress reports renew, and finishes it in one transaction.
+with it (`claim_group`) the queued fits of its batch that can be trained beside it, holds each
+under a lease that its progress reports renew, and finishes each in one transaction.
 Each of these is a write transaction whose reads must see the state it writes over: on
 PostgreSQL the rows are taken FOR UPDATE (the claim's with SKIP LOCKED, so concurrent workers
 pass each other instead of waiting); on SQLite, which has one writer at a time, the transaction
@@ -16,12 +17,12 @@ Every change of a fit's state is made here:
     running --release / requeue_expired--> queued       running --requeue_expired--> failed
 """
 
-from collections.abc import Iterable
-from datetime import timedelta
+from collections.abc import Iterable, Mapping
+from datetime import datetime, timedelta
 from enum import StrEnum
 from typing import Any, cast
 
-from sqlalchemy import CursorResult, delete, func, select, update
+from sqlalchemy import ColumnElement, CursorResult, delete, func, select, update
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
@@ -87,9 +88,17 @@ def requeue_expired(session: Session) -> int:
 
 def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
     """Take the next queued fit for `worker_id`, or None if the queue is empty."""
+    claimed = claim_group(session, worker_id, lease_seconds, size=1)
+    return claimed[0] if claimed else None
+
+
+def claim_group(session: Session, worker_id: str, lease_seconds: float, size: int) -> list[Fit]:
+    """Take the next queued fit for `worker_id` and, up to `size` in all, the queued fits of its
+    batch that can be trained with it (the same dataset and group key), best first; [] if the
+    queue is empty. Each is claimed as if alone: its own attempt, its own lease."""
     write_transaction(session)
     moment = now()
-    candidate = (
+    first = (
         select(Fit.id)
         .where(Fit.state == FitState.QUEUED)
         .order_by(Fit.priority.desc(), Fit.created_at, Fit.id)
@@ -97,9 +106,47 @@ def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
         .with_for_update(skip_locked=True)
         .scalar_subquery()
     )
-    claimed = session.scalar(
+    claimed = _take(session, worker_id, lease_seconds, moment, Fit.id == first)
+    if not claimed:
+        session.commit()
+        return []
+    leader = session.get(Fit, claimed[0])
+    assert leader is not None  # claimed in this transaction, which holds the write lock on its row
+    if size > 1 and leader.batch_id is not None and leader.group_key is not None:
+        mates = (
+            select(Fit.id)
+            .where(
+                Fit.state == FitState.QUEUED,
+                Fit.batch_id == leader.batch_id,
+                Fit.dataset_id == leader.dataset_id,
+                Fit.group_key == leader.group_key,
+            )
+            .order_by(Fit.priority.desc(), Fit.created_at, Fit.id)
+            .limit(size - 1)
+            .with_for_update(skip_locked=True)
+        )
+        ids = list(session.scalars(mates))
+        if ids:
+            claimed += _take(session, worker_id, lease_seconds, moment, Fit.id.in_(ids))
+    fits = []
+    for fit_id in claimed:
+        # A new attempt starts the fit afresh: an earlier attempt's progress is not its own.
+        session.execute(delete(FitMetric).where(FitMetric.fit_id == fit_id))
+        fit = session.get(Fit, fit_id)
+        assert fit is not None  # as the leader
+        session.add(FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment))
+        fits.append(fit)
+    session.commit()
+    return fits
+
+
+def _take(
+    session: Session, worker_id: str, lease_seconds: float, moment: datetime, which: ColumnElement[bool]
+) -> list[str]:
+    """Set the queued fits `which` selects running for `worker_id`: one UPDATE; their ids."""
+    taken = session.scalars(
         update(Fit)
-        .where(Fit.id == candidate, Fit.state == FitState.QUEUED)
+        .where(which, Fit.state == FitState.QUEUED)
         .values(
             state=FitState.RUNNING,
             attempts=Fit.attempts + 1,
@@ -110,40 +157,35 @@ def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
         )
         .returning(Fit.id)
     )
-    if claimed is None:
-        session.commit()
-        return None
-    # A new attempt starts the fit afresh: an earlier attempt's progress is not its own.
-    session.execute(delete(FitMetric).where(FitMetric.fit_id == claimed))
-    fit = session.get(Fit, claimed)
-    assert fit is not None  # claimed in this transaction, which holds the write lock on its row
-    session.add(FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment))
-    session.commit()
-    return fit
+    return list(taken)
 
 
 def report_progress(
-    session: Session, fit_id: str, worker_id: str, lease_seconds: float, iteration: int, metrics: list[dict]
-) -> Verdict:
-    """Write progress and new metrics and renew the lease; the verdict says whether to go on
-    (LOST: the lease expired and the fit moved on without this worker)."""
+    session: Session, worker_id: str, lease_seconds: float, progress: Mapping[str, tuple[int, list[dict]]]
+) -> dict[str, Verdict]:
+    """For each of this worker's fits in `progress` (fit id -> its iteration and new metrics):
+    write them and renew its lease, in one transaction. The verdicts say whether each is to go on
+    (LOST: its lease expired and it moved on without this worker)."""
     write_transaction(session)
     moment = now()
-    renewed = cast(
-        CursorResult[Any],  # what an UPDATE's execution returns
-        session.execute(
-            update(Fit)
-            .where(Fit.id == fit_id, Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
-            .values(iteration=iteration, lease_expires_at=moment + timedelta(seconds=lease_seconds))
-        ),
-    ).rowcount
-    if not renewed:
-        session.rollback()
-        return Verdict.LOST
-    session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
-    cancel_requested = session.scalar(select(Fit.cancel_requested).where(Fit.id == fit_id))
+    verdicts = {}
+    for fit_id, (iteration, metrics) in progress.items():
+        renewed = cast(
+            CursorResult[Any],  # what an UPDATE's execution returns
+            session.execute(
+                update(Fit)
+                .where(Fit.id == fit_id, Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
+                .values(iteration=iteration, lease_expires_at=moment + timedelta(seconds=lease_seconds))
+            ),
+        ).rowcount
+        if not renewed:
+            verdicts[fit_id] = Verdict.LOST
+            continue
+        session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
+        cancel_requested = session.scalar(select(Fit.cancel_requested).where(Fit.id == fit_id))
+        verdicts[fit_id] = Verdict.CANCEL if cancel_requested else Verdict.CONTINUE
     session.commit()
-    return Verdict.CANCEL if cancel_requested else Verdict.CONTINUE
+    return verdicts
 
 
 def finish(

@@ -161,6 +161,9 @@ class Fit(Labelled, Base):
     tenant_id: Mapped[str] = mapped_column(ForeignKey("tenants.id", ondelete="CASCADE"), index=True)
     dataset_id: Mapped[str] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"), index=True)
     batch_id: Mapped[str | None] = mapped_column(ForeignKey("batches.id", ondelete="CASCADE"), index=True)
+    # A batch's fits of one dataset with the same key are claimed and trained together
+    # (`robustlqr.imitation.group_key`); None: alone.
+    group_key: Mapped[str | None] = mapped_column(String(100), default=None)
     spec: Mapped[dict] = mapped_column(JSON)
     layer: Mapped[str] = mapped_column(String(20))
     state: Mapped[str] = mapped_column(String(12), default=FitState.QUEUED)

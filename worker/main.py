@@ -1,5 +1,7 @@
-"""The worker loop: claim, run `robustlqr.imitation.fit` with a callback that reports progress
-(at most about once a second), renews the lease and honours cancellation; store the result."""
+"""The worker loop: claim a fit and the fits of its batch that can be trained beside it
+(`fit_queue.claim_group`, at most `group_size`), run them with `robustlqr.imitation.fit_group`
+and callbacks that report progress (at most about once a second), renew the leases and honour
+each fit's cancellation; store each result as its fit ends."""
 
 import itertools
 import logging
@@ -11,6 +13,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import torch
@@ -29,7 +32,7 @@ from robustlqr.imitation import (
     IterationReport,
     Trajectory,
     UncertainSystem,
-    fit,
+    fit_group,
     warm_up,
 )
 
@@ -57,15 +60,24 @@ def _json_finite(value: Any) -> Any:
     return value
 
 
-def load(database: Database, fit_id: str) -> tuple[FitSpec, list[Trajectory], UncertainSystem | None]:
+@dataclass(frozen=True)
+class Claimed:
+    """What a group of claimed fits runs on: each fit's spec (those still there), their one
+    dataset's trajectories and its ground truth."""
+
+    specs: dict[str, FitSpec]
+    trajectories: list[Trajectory]
+    truth: UncertainSystem | None
+
+
+def load(database: Database, fit_ids: list[str]) -> Claimed:
+    """The claimed fits (claim_group gives fits of one dataset); a fit deleted since its claim,
+    with its dataset or alone, is left out (run_group logs it)."""
     with database.session() as session:
-        # Deleted with its dataset since it was claimed: run_worker logs it and goes on.
-        row = session.get(Fit, fit_id)
-        if row is None:
-            raise LookupError(f"fit {fit_id} no longer exists")
-        dataset = session.get(Dataset, row.dataset_id)
+        rows = [row for fit_id in fit_ids if (row := session.get(Fit, fit_id)) is not None]
+        dataset = session.get(Dataset, rows[0].dataset_id) if rows else None
         if dataset is None:
-            raise LookupError(f"fit {fit_id}: its dataset {row.dataset_id} no longer exists")
+            return Claimed({}, [], None)
         trajectories = [
             Trajectory(torch.tensor(t.states, dtype=F64), torch.tensor(t.actions, dtype=F64))
             for t in session.scalars(
@@ -75,10 +87,10 @@ def load(database: Database, fit_id: str) -> tuple[FitSpec, list[Trajectory], Un
             )
         ]
         truth = dataset.ground_truth
-        # The spec that queue_fit validated (alone and against this dataset's n and m) and stored:
-        # read back into the model the engine takes, validated again only because it crossed the
+        # The specs that queue_fit validated (alone and against this dataset's n and m) and stored:
+        # read back into the model the engine takes, validated again only because they crossed the
         # database as JSON.
-        spec = FitSpec.model_validate(row.spec)
+        specs = {row.id: FitSpec.model_validate(row.spec) for row in rows if row.dataset_id == dataset.id}
     system = None
     if truth is not None:
         n, m = dataset.n, dataset.m
@@ -91,7 +103,7 @@ def load(database: Database, fit_id: str) -> tuple[FitSpec, list[Trajectory], Un
             R=torch.tensor(truth["R"], dtype=F64) if truth.get("R") else torch.eye(m, dtype=F64),
             K=torch.tensor(truth["K"], dtype=F64) if truth.get("K") else None,
         )
-    return spec, trajectories, system
+    return Claimed(specs, trajectories, system)
 
 
 def retrying(operation: Callable[[], T], stopping: threading.Event, what: str) -> T:
@@ -108,42 +120,59 @@ def retrying(operation: Callable[[], T], stopping: threading.Event, what: str) -
 
 
 class ProgressReports:
-    """The fit's callback: keeps each iteration's metrics and, at most once per
-    `progress_interval_seconds`, writes them and renews the lease (`fit_queue.report_progress`);
-    asks the fit to stop once the queue's verdict is not CONTINUE or the worker is stopping."""
+    """The callbacks of a group of fits: each keeps its fit's metrics and, at most once per
+    `progress_interval_seconds`, all the group's open fits are written and their leases renewed
+    in one transaction (`fit_queue.report_progress`); a fit is asked to stop once its verdict is
+    not CONTINUE or the worker is stopping."""
 
     def __init__(
-        self, database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
+        self,
+        database: Database,
+        settings: Settings,
+        fit_ids: list[str],
+        worker_id: str,
+        stopping: threading.Event,
     ) -> None:
-        self.database, self.settings, self.fit_id, self.worker_id = database, settings, fit_id, worker_id
-        self.stopping = stopping
-        self.pending: list[dict] = []
+        self.database, self.settings, self.worker_id, self.stopping = database, settings, worker_id, stopping
+        self.pending: dict[str, list[dict]] = {fit_id: [] for fit_id in fit_ids}
+        self.iteration = dict.fromkeys(fit_ids, 0)
+        self.verdicts = dict.fromkeys(fit_ids, Verdict.CONTINUE)
+        self.open = set(fit_ids)  # claimed and not yet ended
         self.last_written = time.monotonic()
-        self.verdict = Verdict.CONTINUE
 
-    def __call__(self, report: IterationReport) -> bool:
-        self.pending.append(
-            {
-                "iteration": report.iteration,
-                "train_loss": report.train_loss,
-                "validation_loss": _finite(report.validation_loss),
-                # JSON (and PostgreSQL's json) has no infinity or NaN: such a number is left out.
-                "model_losses": {k: v for k, v in report.model_losses.items() if math.isfinite(v)},
-            }
-        )
-        if time.monotonic() - self.last_written >= self.settings.progress_interval_seconds:
-            self._write(report.iteration)
-        return self.verdict != Verdict.CONTINUE or self.stopping.is_set()
+    def callback(self, fit_id: str) -> Callable[[IterationReport], bool]:
+        def report(report: IterationReport) -> bool:
+            self.pending[fit_id].append(
+                {
+                    "iteration": report.iteration,
+                    "train_loss": report.train_loss,
+                    "validation_loss": _finite(report.validation_loss),
+                    # JSON (and PostgreSQL's json) has no infinity or NaN: such a number is left out.
+                    "model_losses": {k: v for k, v in report.model_losses.items() if math.isfinite(v)},
+                }
+            )
+            self.iteration[fit_id] = report.iteration
+            self.write_if_due()
+            return self.verdicts[fit_id] != Verdict.CONTINUE or self.stopping.is_set()
 
-    def _write(self, iteration: int) -> None:
+        return report
+
+    def write_if_due(self) -> None:
+        if self.open and time.monotonic() - self.last_written >= self.settings.progress_interval_seconds:
+            self.write()
+
+    def write(self) -> None:
+        progress = {fit_id: (self.iteration[fit_id], self.pending[fit_id]) for fit_id in self.open}
         try:
             with self.database.session() as session:
-                self.verdict = fit_queue.report_progress(
-                    session, self.fit_id, self.worker_id, self.settings.lease_seconds, iteration, self.pending
+                verdicts = fit_queue.report_progress(
+                    session, self.worker_id, self.settings.lease_seconds, progress
                 )
-            self.pending.clear()
-        except OperationalError as error:  # kept for the next report; the fit goes on
-            log.warning("fit %s: progress not saved (%s)", self.fit_id, error.orig)
+            self.verdicts.update(verdicts)
+            for fit_id in progress:
+                self.pending[fit_id] = []
+        except OperationalError as error:  # kept for the next report; the fits go on
+            log.warning("fits %s: progress not saved (%s)", ", ".join(sorted(progress)), error.orig)
         self.last_written = time.monotonic()
 
 
@@ -163,37 +192,81 @@ def stored_result(result: FitOutcome) -> dict:
     return {name: record[name] for name in RESULT_COLUMNS} | {"diagnostics": diagnostics}
 
 
-def run_one(
-    database: Database, settings: Settings, fit_id: str, worker_id: str, stopping: threading.Event
-) -> str:
-    """Run one claimed fit to its end; returns, for the log, the state it ended in, "released"
-    (the worker is stopping: the fit goes back to the queue at once) or "lost" (no longer this
+def run_group(
+    database: Database, settings: Settings, fit_ids: list[str], worker_id: str, stopping: threading.Event
+) -> dict[str, str]:
+    """Run claimed fits to their end, side by side (`robustlqr.imitation.fit_group`), each
+    stored as soon as it ends; returns, for the log, the state each ended in, "released" (the
+    worker is stopping: the fit goes back to the queue at once) or "lost" (no longer this
     worker's)."""
-    spec, trajectories, system = load(database, fit_id)
-    reports = ProgressReports(database, settings, fit_id, worker_id, stopping)
+    claimed = load(database, fit_ids)
+    ended: dict[str, str] = {}
+    for fit_id in fit_ids:
+        if fit_id not in claimed.specs:
+            log.info("fit %s: deleted since it was claimed", fit_id)
+            ended[fit_id] = Verdict.LOST
+    if not claimed.specs:
+        return ended
+    ids = list(claimed.specs)
+    reports = ProgressReports(database, settings, ids, worker_id, stopping)
 
-    def end(state: FitState, **outcome: Any) -> bool:
+    def on_outcome(i: int, outcome: FitOutcome | Exception) -> None:
+        fit_id = ids[i]
+        reports.open.discard(fit_id)
+        ended[fit_id] = _conclude(
+            database, fit_id, worker_id, claimed.specs[fit_id], outcome, reports, stopping
+        )
+        reports.write_if_due()  # the others' leases
+
+    try:
+        fit_group(
+            list(claimed.specs.values()),
+            claimed.trajectories,
+            ground_truth=claimed.truth,
+            callbacks=[reports.callback(fit_id) for fit_id in ids],
+            threads=settings.worker_threads,
+            on_outcome=on_outcome,
+        )
+    except Exception as error:  # not a fit's own failure (fit_group hands those over): all that are left fail
+        log.exception("fits %s failed", ", ".join(reports.open))
+        for fit_id in list(reports.open):
+            on_outcome(ids.index(fit_id), error)
+    return ended
+
+
+def _conclude(
+    database: Database,
+    fit_id: str,
+    worker_id: str,
+    spec: FitSpec,
+    outcome: FitOutcome | Exception,
+    reports: ProgressReports,
+    stopping: threading.Event,
+) -> str:
+    """Store how one fit ended: failed, lost, cancelled (with its partial controller), released
+    (the worker is stopping before its last iteration) or succeeded."""
+
+    def end(state: FitState, **result: Any) -> bool:
         def write() -> bool:
             with database.session() as session:
-                return fit_queue.finish(session, fit_id, worker_id, state, metrics=reports.pending, **outcome)
+                return fit_queue.finish(
+                    session, fit_id, worker_id, state, metrics=reports.pending[fit_id], **result
+                )
 
         return retrying(write, stopping, f"fit {fit_id}")
 
-    try:
-        result = fit(
-            spec, trajectories, ground_truth=system, callback=reports, threads=settings.worker_threads
-        )
-    except Exception as error:  # the fit's failure, recorded for the user; the worker goes on
-        log.warning("fit %s failed: %s", fit_id, error)
-        end(FitState.FAILED, error=str(error))
+    if isinstance(outcome, Exception):  # the fit's failure, recorded for the user; the worker goes on
+        log.warning("fit %s failed: %s", fit_id, outcome)
+        end(FitState.FAILED, error=str(outcome))
         return FitState.FAILED
-    if reports.verdict == Verdict.LOST:
+    verdict = reports.verdicts[fit_id]
+    if verdict == Verdict.LOST:
         return Verdict.LOST
-    if reports.verdict == Verdict.CANCEL:
+    if verdict == Verdict.CANCEL:
         # What it had learned when it stopped (the best iterate so far), kept as a partial controller.
-        end(FitState.CANCELLED, result=stored_result(result) | {"partial": True})
+        end(FitState.CANCELLED, result=stored_result(outcome) | {"partial": True})
         return FitState.CANCELLED
-    if stopping.is_set() and result.iterations < spec.iterations:
+    if stopping.is_set() and outcome.iterations < spec.iterations:
 
         def release() -> bool:
             with database.session() as session:
@@ -202,7 +275,7 @@ def run_one(
         retrying(release, stopping, f"fit {fit_id}")
         return AttemptOutcome.RELEASED
     try:
-        stored = end(FitState.SUCCEEDED, result=stored_result(result))
+        stored = end(FitState.SUCCEEDED, result=stored_result(outcome))
     except DBAPIError as error:
         if isinstance(error, OperationalError):
             raise  # the database is away (the worker was told to stop meanwhile): retried later
@@ -226,23 +299,25 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     warm_up()
     while not stopping.is_set():
 
-        def next_fit() -> Fit | None:
+        def next_fits() -> list[Fit]:
             with database.session() as session:
                 fit_queue.requeue_expired(session)
-                return fit_queue.claim(session, worker_id, settings.lease_seconds)
+                return fit_queue.claim_group(session, worker_id, settings.lease_seconds, settings.group_size)
 
         try:
-            claimed = retrying(next_fit, stopping, "claim")
+            claimed = retrying(next_fits, stopping, "claim")
         except OperationalError:
             break  # stopping while the database is away
-        if claimed is None:
+        if not claimed:
             if once:
                 return
             stopping.wait(poll_seconds)
             continue
+        fit_ids = [fit.id for fit in claimed]
         try:
-            outcome = run_one(database, settings, claimed.id, worker_id, stopping)
-        except Exception:  # e.g. the database went away for good: the lease runs out, the fit is retried
-            log.exception("fit %s: the worker could not finish it", claimed.id)
+            outcomes = run_group(database, settings, fit_ids, worker_id, stopping)
+        except Exception:  # e.g. the database went away for good: the leases run out, the fits are retried
+            log.exception("fits %s: the worker could not finish them", ", ".join(fit_ids))
             continue
-        log.info("fit %s: %s", claimed.id, outcome)
+        for fit_id, outcome in outcomes.items():
+            log.info("fit %s: %s", fit_id, outcome)

@@ -2,6 +2,7 @@
 
 from functools import lru_cache
 
+from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -38,6 +39,10 @@ class Settings(BaseSettings):
     # one torch thread each (the layers' matrices are small; run more workers instead).
     worker_niceness: int = 10
     worker_threads: int = 1
+    # The most fits of one batch a worker claims and trains side by side (docs/queue.md, "Groups"):
+    # each adds its parameters, optimizer state and the layer's solution (kilobytes at these sizes)
+    # and its outcome's work; 1 trains every fit alone.
+    group_size: int = Field(default=16, ge=1, le=256)
     # Evaluations (POST /v1/evaluations), per API process: processes of their own at the
     # workers' priority (0: a thread of the API's, no process), and how many may be queued or
     # running before the next is refused (503). The processes are spawned: an app embedded in

@@ -26,7 +26,7 @@ from app.services import datasets, queries
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
 from app.services.ownership import owned
 from app.services.pyplot_lock import one_at_a_time
-from robustlqr.imitation import SpecError
+from robustlqr.imitation import SpecError, group_key
 from robustlqr.params import Layer
 
 
@@ -77,6 +77,7 @@ def queue_fit(
         tenant_id=tenant.id,
         dataset_id=dataset.id,
         batch_id=batch_id,
+        group_key=None if batch_id is None else group_key(spec),
         spec=spec.model_dump(mode="json"),
         layer=spec.layer,
         priority=body.priority,

@@ -179,6 +179,7 @@ def fit_group(
     ground_truth: UncertainSystem | None = None,
     callbacks: Sequence[Callback | None] | None = None,
     threads: int = 1,
+    on_outcome: Callable[[int, FitOutcome | RobustLQRError], None] | None = None,
 ) -> list[FitOutcome | RobustLQRError]:
     """The fits of several specs to the same demonstrations, trained side by side: each
     iteration solves the layer once for all of them, their parameters stacked on its batch
@@ -186,30 +187,45 @@ def fit_group(
     minibatches, optimizer, retaken and rejected steps, back-offs, best iterate, callback and
     end; so each outcome is the one `fit` gives for that spec alone (to rounding: a batched
     solve's arithmetic is not bit for bit a single one's). A fit that fails gives its error in
-    its place; the others go on."""
+    its place; the others go on. `on_outcome(i, outcome)` is called as soon as fit i has ended
+    (the others may still be training)."""
     specs = list(specs)
     keys = {group_key(spec) for spec in specs}
     if len(keys) > 1:
         raise ArgumentError(f"fit_group: specs that cannot share a layer call ({len(keys)} kinds)", "specs")
     callbacks = list(callbacks) if callbacks is not None else [None] * len(specs)
     trajectories = list(trajectories)
+    outcomes: list[FitOutcome | RobustLQRError | None] = [None] * len(specs)
+    runs: dict[int, _Run] = {}
+
+    def ended(i: int, outcome: FitOutcome | RobustLQRError) -> None:
+        outcomes[i] = outcome
+        runs.pop(i, None)
+        if on_outcome is not None:
+            on_outcome(i, outcome)
+
     with _torch_threads(threads):
-        runs: list[_Run | RobustLQRError] = []
-        for spec, callback in zip(specs, callbacks, strict=True):
+        for i, (spec, callback) in enumerate(zip(specs, callbacks, strict=True)):
             try:
-                runs.append(_Run(spec, trajectories, ground_truth, callback))
+                runs[i] = _Run(spec, trajectories, ground_truth, callback)
             except RobustLQRError as error:
-                runs.append(error)
-        while going := [r for r in runs if isinstance(r, _Run) and r.going]:
-            for run in going:
+                ended(i, error)
+        while True:
+            for i in [i for i, run in runs.items() if not run.going]:
+                ended(i, _outcome_or_error(runs[i]))
+            if not runs:
+                break
+            going = list(runs.items())
+            for _, run in going:
                 run.begin_iteration()
-            for run, step in zip(going, _stacked_attempts(going), strict=True):
+            for (i, run), step in zip(going, _stacked_attempts([run for _, run in going]), strict=True):
                 try:
                     gains, loss = run.attempts(after=step) if isinstance(step, Exception) else step
                     run.end_iteration(gains, loss)
                 except RobustLQRError as error:
-                    runs[runs.index(run)] = error
-        return [_outcome_or_error(r) for r in runs]
+                    ended(i, error)
+    assert all(outcome is not None for outcome in outcomes)  # every run ended above
+    return cast(list[FitOutcome | RobustLQRError], outcomes)
 
 
 def group_key(spec: FitSpec) -> str:

@@ -139,3 +139,23 @@ def test_specs_that_cannot_share_a_layer_call_are_refused(expert):
     assert group_key(sweep) == group_key(specs[0])
     with pytest.raises(ArgumentError, match="cannot share"):
         fit_group(specs, trajectories)
+
+
+def test_each_outcome_is_handed_over_as_soon_as_its_fit_ends(expert):
+    _, trajectories = expert
+    specs = [FitSpec(layer="dare", iterations=iterations) for iterations in (9, 3, 6)]
+    seen = []
+
+    def recorder(i):
+        return lambda report: seen.append((i, report.iteration)) and False
+
+    order = []
+    fit_group(
+        specs,
+        trajectories,
+        callbacks=[recorder(i) for i in range(3)],
+        on_outcome=lambda i, outcome: order.append((i, len(seen))),
+    )
+    # Fit 1 ends after its third iteration, while the others are still at theirs.
+    assert [i for i, _ in order] == [1, 2, 0]
+    assert order[0][1] == 3 * 3 and order[1][1] == 3 + 6 + 6

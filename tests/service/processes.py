@@ -67,6 +67,19 @@ def long_robust_fit(client, headers, payload, iterations=2000) -> str:
     return client.post("/v1/fits", json=spec, headers=headers).json()["id"]
 
 
+def robust_sweep(client, headers, payload, seeds: int, iterations: int) -> dict:
+    """A batch of `seeds` fits as `long_robust_fit`'s, one per seed (its JSON): one group."""
+    dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
+    known = {k: payload["ground_truth"][k] for k in ("A_bar", "B_bar", "sigma", "Q", "R")}
+    spec = {"dataset_id": dataset, "layer": "robust", "learn": ["D"], "known": known}
+    spec |= {"iterations": iterations, "loss": "action"}
+    batch = client.post(
+        "/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(seeds))}}, headers=headers
+    )
+    assert batch.status_code == 202, batch.text
+    return batch.json()
+
+
 def seed_sweep(client, headers, payload, seeds: int, iterations: int) -> dict:
     """A new dataset from `payload` and a batch of `seeds` dare fits of it, one per seed (its JSON)."""
     dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]

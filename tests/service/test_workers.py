@@ -1,5 +1,6 @@
 """Workers as real processes on one database, on SQLite and on PostgreSQL: each fit run exactly
-once by many workers, a running fit cancelled, the fits of killed workers finished by others."""
+once by many workers, a running fit cancelled, the fits of killed workers (alone or a group)
+finished by others."""
 
 import os
 import signal
@@ -9,7 +10,15 @@ from sqlalchemy import select
 
 from app.models import Fit, FitAttempt, FitState
 from tests.service.conftest import BOTH_DATABASES
-from tests.service.processes import long_robust_fit, run_batch, seed_sweep, start_worker, stop, wait_for
+from tests.service.processes import (
+    long_robust_fit,
+    robust_sweep,
+    run_batch,
+    seed_sweep,
+    start_worker,
+    stop,
+    wait_for,
+)
 
 pytestmark = [BOTH_DATABASES, pytest.mark.processes]
 
@@ -20,7 +29,8 @@ EXACTLY_ONCE_WORKERS = int(os.environ.get("RLQR_EXACTLY_ONCE_WORKERS", "3"))
 
 def test_many_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):
     batch = seed_sweep(client, alice, expert_payload, seeds=EXACTLY_ONCE_FITS, iterations=10)
-    workers = [start_worker(settings) for _ in range(EXACTLY_ONCE_WORKERS)]
+    # Groups of two: with the default a first worker would claim the whole batch at once.
+    workers = [start_worker(settings, RLQR_GROUP_SIZE="2") for _ in range(EXACTLY_ONCE_WORKERS)]
     run_batch(client, alice, batch, workers, timeout=600)
     with database.session() as session:
         attempts = session.scalars(select(FitAttempt)).all()
@@ -59,21 +69,26 @@ def test_a_running_fit_cancelled_stops_and_keeps_a_partial_controller(
         assert session.get(Fit, fit_id).state == FitState.CANCELLED
 
 
+@pytest.mark.parametrize("grouped", [False, True], ids=["two fits, a worker each", "a group of three"])
 def test_the_fits_of_killed_workers_are_finished_by_another(
-    client, alice, settings, database, expert_payload
+    client, alice, settings, database, expert_payload, grouped
 ):
-    fits = [long_robust_fit(client, alice, expert_payload, iterations=150) for _ in range(2)]
+    # Long enough that the first fit cannot end between the wait below and the kills.
+    if grouped:  # one worker claims the three fits of the batch and trains them side by side
+        fits = robust_sweep(client, alice, expert_payload, seeds=3, iterations=400)["fit_ids"]
+    else:
+        fits = [long_robust_fit(client, alice, expert_payload, iterations=400) for _ in range(2)]
 
     def read() -> list[dict]:
         return [client.get(f"/v1/fits/{fit_id}", headers=alice).json() for fit_id in fits]
 
-    victims = [start_worker(settings, lease_seconds=2.0) for _ in fits]  # one fit each
+    victims = [start_worker(settings, lease_seconds=2.0) for _ in range(1 if grouped else len(fits))]
     survivor = None
     try:
         wait_for(
             lambda: all(f["state"] == "running" and f["progress"]["iteration"] > 0 for f in read()),
             120,
-            "both fits to run",
+            "the fits to run",
         )
         for victim in victims:
             victim.send_signal(signal.SIGKILL)
@@ -84,7 +99,7 @@ def test_the_fits_of_killed_workers_are_finished_by_another(
             300,
             "the surviving worker",
         )
-        assert [(f["state"], f["attempts"]) for f in ended] == [("succeeded", 2)] * 2
+        assert [(f["state"], f["attempts"]) for f in ended] == [("succeeded", 2)] * len(fits)
     finally:
         stop(*(w for w in (survivor,) if w is not None))
     with database.session() as session:

@@ -1,0 +1,105 @@
+"""A batch's fits claimed and trained together (docs/queue.md, "Groups"), on SQLite and on
+PostgreSQL: who is claimed with whom, each fit's result the one it has alone, and, with a
+worker as a process, one fit of a group cancelled (a worker killed mid-group: test_workers)."""
+
+import pytest
+import torch
+from sqlalchemy import select
+
+from app import fit_queue
+from app.models import Fit, FitAttempt
+from robustlqr.imitation import fit
+from tests.service.conftest import BOTH_DATABASES
+from tests.service.processes import robust_sweep, start_worker, stop, wait_for
+from worker.main import load, run_worker
+
+pytestmark = BOTH_DATABASES
+
+
+def dare_batch(client, headers, payload, sweep: dict, layer="dare", iterations=6) -> dict:
+    dataset = client.post("/v1/datasets", json=payload, headers=headers).json()["id"]
+    spec = {"dataset_id": dataset, "layer": layer, "iterations": iterations}
+    batch = client.post("/v1/batches", json={"spec": spec, "sweep": sweep}, headers=headers)
+    assert batch.status_code == 202, batch.text
+    return batch.json() | {"dataset_id": dataset}
+
+
+def test_a_claim_takes_the_fits_of_the_leaders_batch_that_can_be_trained_with_it(
+    client, alice, database, expert_payload
+):
+    first = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2, 3, 4]})
+    other_layer = dare_batch(client, alice, expert_payload, {"seed": [0, 1]}, layer="lmi")
+    single = client.post(
+        "/v1/fits", json={"dataset_id": first["dataset_id"], "layer": "dare"}, headers=alice
+    ).json()["id"]
+    with database.session() as session:
+        group = fit_queue.claim_group(session, "w1", lease_seconds=60, size=3)
+        assert [f.id for f in group] == first["fit_ids"][:3]
+        assert {f.state for f in group} == {"running"} and {f.worker_id for f in group} == {"w1"}
+        rest = fit_queue.claim_group(session, "w2", lease_seconds=60, size=16)
+        assert [f.id for f in rest] == first["fit_ids"][3:]
+        # Another layer's fits are a group of their own; a fit outside a batch runs alone.
+        assert [f.id for f in fit_queue.claim_group(session, "w3", 60, 16)] == other_layer["fit_ids"]
+        assert [f.id for f in fit_queue.claim_group(session, "w4", 60, 16)] == [single]
+        assert fit_queue.claim_group(session, "w5", 60, 16) == []
+        attempts = session.scalars(select(FitAttempt).order_by(FitAttempt.fit_id)).all()
+    assert len(attempts) == 5 + 2 + 1 and all(a.attempt == 1 for a in attempts)
+
+
+def test_progress_renews_each_fit_of_a_group_and_answers_for_each(client, alice, database, expert_payload):
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2]})
+    kept, cancelled, lost = batch["fit_ids"]
+    with database.session() as session:
+        fit_queue.claim_group(session, "w1", lease_seconds=60, size=3)
+        session.get(Fit, cancelled).cancel_requested = True
+        session.get(Fit, lost).worker_id = "someone else"
+        session.commit()
+        metric = {"iteration": 1, "train_loss": 0.5, "validation_loss": None, "model_losses": {}}
+        verdicts = fit_queue.report_progress(
+            session, "w1", 60, {fit_id: (1, [metric]) for fit_id in batch["fit_ids"]}
+        )
+        assert verdicts == {kept: "continue", cancelled: "cancel", lost: "lost"}
+        assert session.get(Fit, kept).iteration == 1 and session.get(Fit, lost).iteration == 0
+
+
+def test_a_groups_fits_each_get_the_result_they_have_alone(client, alice, settings, database, expert_payload):
+    optimizers = [{"name": "adam", "lr": lr} for lr in (0.003, 0.03)]
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1], "optimizer": optimizers}, iterations=8)
+    run_worker(settings.model_copy(update={"group_size": 4}), once=True)
+    with database.session() as session:
+        attempts = session.scalars(select(FitAttempt)).all()
+    assert len(attempts) == 4 and len({a.started_at for a in attempts}) == 1  # one claim
+    claimed = load(database, batch["fit_ids"])
+    for fit_id in batch["fit_ids"]:
+        controller = client.get(f"/v1/fits/{fit_id}/controller", headers=alice).json()
+        alone = fit(claimed.specs[fit_id], claimed.trajectories, ground_truth=claimed.truth)
+        assert torch.allclose(torch.tensor(controller["K"], dtype=torch.float64), alone.K, rtol=0, atol=1e-8)
+
+
+@pytest.mark.processes
+def test_one_fit_of_a_running_group_cancelled_stops_alone(client, alice, settings, database, expert_payload):
+    batch = robust_sweep(client, alice, expert_payload, seeds=3, iterations=400)
+    cancelled, *others = batch["fit_ids"]
+    worker = start_worker(settings, RLQR_PROGRESS_INTERVAL_SECONDS="0.2")
+    try:
+        wait_for(
+            lambda: client.get(f"/v1/fits/{cancelled}", headers=alice).json()["progress"]["iteration"] >= 2,
+            120,
+            "the group to run a few iterations",
+        )
+        assert client.post(f"/v1/fits/{cancelled}/cancel", headers=alice).status_code == 200
+        wait_for(
+            lambda: all(
+                client.get(f"/v1/fits/{f}", headers=alice).json()["state"] in ("succeeded", "cancelled")
+                for f in batch["fit_ids"]
+            ),
+            300,
+            "the group to end",
+        )
+    finally:
+        stop(worker)
+    ended = {f: client.get(f"/v1/fits/{f}", headers=alice).json() for f in batch["fit_ids"]}
+    assert ended[cancelled]["state"] == "cancelled" and ended[cancelled]["progress"]["iteration"] < 400
+    assert client.get(f"/v1/fits/{cancelled}/controller", headers=alice).json()["partial"] is True
+    assert [ended[f]["state"] for f in others] == ["succeeded", "succeeded"]
+    assert [ended[f]["progress"]["iteration"] for f in others] == [400, 400]
