@@ -85,18 +85,25 @@ def one_case(
     extra: dict[str, Any] = {"iterations": iterations} if iterations is not None else {}
     start = time.perf_counter()
     row: dict[str, Any] = {"system": system.name, "count": count, "seed": seed}
+    # A failed fit is a result too: recorded, not hidden.
     try:
         robust = fit(FitSpec.model_validate({"layer": "robust"} | extra), trajectories)
-        robust_seconds = time.perf_counter() - start
-        weights_only = {"layer": "robust", "learn": ["Q", "R"]} | extra
-        guaranteed = fit(FitSpec.model_validate(weights_only), trajectories)
-    except Exception as error:  # a failed fit is a result too: recorded, not hidden
+    except Exception as error:
         return row | {"error": f"{type(error).__name__}: {error}", "seconds": time.perf_counter() - start}
+    robust_seconds = time.perf_counter() - start
     K_expert = system.expert_gain()
     expert_cost = system.cost(K_expert)
     gains = {c.name: c for c in robust.robustness.candidates}
-    gains["certified_imitation"] = guaranteed.robustness.candidate("learned")
     judged: dict[str, dict[str, Any]] = {}
+    try:
+        weights_only = {"layer": "robust", "learn": ["Q", "R"]} | extra
+        guaranteed = fit(FitSpec.model_validate(weights_only), trajectories)
+        gains["certified_imitation"] = guaranteed.robustness.candidate("learned")
+    except Exception as error:
+        judged["certified_imitation"] = judge(system, None, expert_cost) | {
+            "error": f"{type(error).__name__}: {error}",
+            **dict.fromkeys(("certified_cost", "action_error", "set_stable_fraction", "set_cost_quantiles")),
+        }
     for name, candidate in gains.items():
         judged[name] = judge(system, candidate.K, expert_cost) | {
             "certified_cost": candidate.certified_worst_case_cost,

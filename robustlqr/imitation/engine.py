@@ -32,6 +32,7 @@ import contextlib
 import json
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, TypeAlias, cast
 
 import torch
@@ -39,6 +40,7 @@ from torch import nn
 
 from robustlqr import F64
 from robustlqr._checks import ArrayLike
+from robustlqr.assessment import spectral_radius
 from robustlqr.errors import ArgumentError, LinAlgError, RobustLQRError, ShapeError
 from robustlqr.imitation.actions import behaviour_cloning, policy_pairs
 from robustlqr.imitation.data import Trajectory, TrajectoryBatch, check_demonstrations, split
@@ -115,6 +117,10 @@ class _Objective:
             for i, o in enumerate(objectives):
                 o._warm_start = solution.part(i)
         return list(solution.K.unbind(0))
+
+    def bound(self) -> float | None:
+        """The robust layer's bound at the last parameters it solved (None for the others)."""
+        return None if self._warm_start is None else float(self._warm_start.cost.detach())
 
     def forget_warm_start(self) -> None:
         """After a back-off: the parameters are far from the last solution's."""
@@ -301,6 +307,18 @@ def _attempt_error(run: "_Run") -> tuple[torch.Tensor, torch.Tensor] | RobustLQR
         return error if isinstance(error, RobustLQRError) else FitError(str(error))
 
 
+@dataclass(frozen=True)
+class _Best:
+    """The best iterate so far: its loss on the selection batch, iteration, module state, and the
+    gain and robust bound (None for another layer) the layer gave at it."""
+
+    loss: float
+    iteration: int
+    state: dict[str, Any]
+    K: torch.Tensor
+    bound: float | None
+
+
 class _Run:
     """One fit's training, an iteration at a time: `fit` runs one, `fit_group` several side by
     side. Construction prepares it (units, split, identification, data checks, starting values,
@@ -338,9 +356,10 @@ class _Run:
         assert spec.learn is not None  # FitSpec's validation fills it in
         module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
         self.objective = _Objective(spec, module, n, max(t.length for t in trajectories))
-        shrink = _shrink_until_solvable(spec, module, self.objective) if _D_from_data(spec) else 1.0
+        shrink = _shrink_until_solvable(spec, module, K_cloned) if _D_from_data(spec) else 1.0
         with torch.no_grad():
             self.K_start = _first_gain(self.objective)
+        self.bound_start = self.objective.bound()
         self.spec, self.module, self.truth, self.callback = spec, module, ground_truth, callback
         self.scaling, self.identification = scaling, identification
         self.training, self.validation = training, validation
@@ -355,7 +374,7 @@ class _Run:
         self.history: list[IterationReport] = []
         self.previous: _Step | None = None  # (module state, optimizer state, gradients) before the last step
         # (loss on selection_batch, iteration, module state) of the best iterate so far
-        self.best: tuple[float, int, dict[str, Any]] | None = None
+        self.best: _Best | None = None
         self.stopped = False
         self.shortened = self.rejected = 0
         self.backoffs: list[Backoff] = []
@@ -438,18 +457,22 @@ class _Run:
         )
         self.history.append(report)
         best = self.best
-        if best is not None and _diverged(selection_loss, best[0]) and len(self.backoffs) < MAX_BACKOFFS:
+        if best is not None and _diverged(selection_loss, best.loss) and len(self.backoffs) < MAX_BACKOFFS:
             # Back to the best iterate with half the learning rate and no momentum, instead of a
             # step from this iterate's gradients.
             self.lr /= 2
-            self.backoffs.append(Backoff(self.iteration + 1, selection_loss, best[0], best[1], self.lr))
-            self.module.load_state_dict(best[2])
+            self.backoffs.append(
+                Backoff(self.iteration + 1, selection_loss, best.loss, best.iteration, self.lr)
+            )
+            self.module.load_state_dict(best.state)
             self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
             self.objective.forget_warm_start()
             self.previous = None
         else:
-            if best is None or selection_loss < best[0]:
-                self.best = (selection_loss, self.iteration + 1, _snapshot(self.module.state_dict()))
+            if best is None or selection_loss < best.loss:
+                state = _snapshot(self.module.state_dict())
+                bound = self.objective.bound()
+                self.best = _Best(selection_loss, self.iteration + 1, state, K.detach().clone(), bound)
             self.previous = (
                 _snapshot(self.module.state_dict()),
                 _snapshot(self.optimizer.state_dict()),
@@ -461,11 +484,12 @@ class _Run:
             self.stopped = True
 
     def outcome(self) -> FitOutcome:
-        """The best iterate's outcome, with its warnings."""
+        """The best iterate's outcome (its gain as the layer gave it then), with its warnings."""
         if self.best is not None:
-            self.module.load_state_dict(self.best[2])
-        with torch.no_grad():
-            K_final = self.objective.gain().detach()
+            self.module.load_state_dict(self.best.state)
+            K_final, bound = self.best.K, self.best.bound
+        else:
+            K_final, bound = self.K_start, self.bound_start
         final = FinalState(
             spec=self.spec,
             K=K_final,
@@ -481,8 +505,9 @@ class _Run:
             rejected=self.rejected,
             backoffs=self.backoffs,
             checks=self.checks,
+            robust_bound=bound,
         )
-        best_iteration = self.best[1] if self.best else None
+        best_iteration = self.best.iteration if self.best else None
         outcome = final.outcome(self.history, self.truth, self.iteration, best_iteration, self.stopped)
         return with_warnings(outcome, self.identification, K_final, self.K_start)
 
@@ -505,9 +530,9 @@ def _first_gain(objective: _Objective) -> torch.Tensor:
         raise FitError(f"iteration 1: {error}") from error
 
 
-def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Objective) -> float:
+def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, K_cloned: torch.Tensor) -> float:
     """Multiply the identified D by 4 until the robust program is feasible (`robust_solvable`);
-    the total factor (1 if it was at once). Past 4^HALVINGS, a FitError."""
+    the total factor (1 if it was at once). Past 4^HALVINGS, a FitError that says what to do."""
     D = module.parameters_by_name["D"]
     original = D().detach().clone()
     v = {name: value.detach() for name, value in module.values().items()}
@@ -517,9 +542,18 @@ def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, objective: _Obj
 
     radius = largest_solvable_radius(solvable)
     if radius is None:
+        closed_loop = float(spectral_radius(v["A_bar"], v["B_bar"], K_cloned))
+        why = (
+            f"; with the identified model, even the behaviour-cloned gain gives an unstable closed loop"
+            f" (spectral radius {closed_loop:.4g}): the data are too few, or excite too little, to"
+            " place the model"
+            if closed_loop >= 1
+            else ""
+        )
         raise FitError(
             "no gain is robustly stabilising even over the data's confidence set with"
-            f" 1/{2**HALVINGS} of its radius (D multiplied by {4**HALVINGS:g})"
+            f" 1/{2**HALVINGS} of its radius (D multiplied by {4**HALVINGS:g}){why}. More or more"
+            " varied demonstrations would help; or fit without the robust layer (layer dare)"
         )
     factor = radius**-2
     D.load_state_dict(type(D)(factor * original, *_structure_of(D)).state_dict())

@@ -25,7 +25,7 @@ from robustlqr.imitation.expert import UncertainSystem, validation_cost
 from robustlqr.imitation.identify import Identification
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec
-from robustlqr.layers import dare_lqr, robust_lqr
+from robustlqr.layers import dare_lqr
 from robustlqr.params import LQRParameters
 
 
@@ -223,6 +223,7 @@ class FinalState:
     rejected: int
     backoffs: list[Backoff]
     checks: DataChecks
+    robust_bound: float | None  # the robust layer's bound at these parameters (internal units)
 
     def outcome(
         self,
@@ -279,11 +280,12 @@ class FinalState:
     def _worst_case(
         self, values: dict[str, torch.Tensor], K: torch.Tensor
     ) -> tuple[float | None, list[FitWarning]]:
-        """The robust layer's bound (solved from a cold start), or the certificate of K over the
-        set D (internal units); and a warning where that certificate could not be computed."""
+        """The robust layer's bound (as the layer gave it at these parameters: solved again from a
+        cold start it can fail where the warm-started solve did not), or the certificate of K over
+        the set D (internal units); and a warning where that certificate could not be computed."""
         v = values
         if self.spec.layer == "robust":
-            return float(robust_lqr(v["A_bar"], v["B_bar"], v["Q"], v["R"], v["D"], v["sigma"]).cost), []
+            return self.robust_bound, []
         if "D" not in values:
             return None, []
         try:

@@ -9,8 +9,8 @@ import torch
 from robustlqr import F64
 from robustlqr.assessment import stationary_cost
 from robustlqr.errors import ShapeError
-from robustlqr.experiments.systems import dc_motor, double_integrator, expert_demonstrations
-from robustlqr.imitation import FitSpec, SpecError, fit
+from robustlqr.experiments.systems import cart_pole, dc_motor, double_integrator, expert_demonstrations
+from robustlqr.imitation import FitError, FitSpec, SpecError, fit
 from robustlqr.imitation.candidates import Candidate, recommend, set_robust_gain
 from robustlqr.imitation.evaluation_set import evaluation_set
 from robustlqr.imitation.identify import identify
@@ -211,3 +211,19 @@ def test_a_delay_the_training_data_cannot_pair_is_refused_naming_the_field():
         fit(FitSpec(layer="dare", iterations=1, action_delay=3), short)
     fine = fit(FitSpec(layer="dare", iterations=1, action_delay=2), short)  # one pair per trajectory
     assert fine.data_checks.applied_delay == 2
+
+
+def test_thin_data_no_robust_design_can_use_fail_saying_why_and_what_to_do():
+    """4 demonstrations of a cart-pole that place the model so badly that the cloned gain is
+    unstable with it: no part of the confidence set has a robust gain."""
+    trajectories = expert_demonstrations(cart_pole(), count=4, horizon=30, seed=13)
+    with pytest.raises(FitError, match="behaviour-cloned gain gives an unstable closed loop.*layer dare"):
+        fit(FitSpec(layer="robust"), trajectories)
+
+
+def test_the_robust_bound_reported_is_the_layers_at_the_best_iterate_not_a_cold_solve():
+    """2 demonstrations of a cart-pole, the weights learned: at the best iterate the warm-started
+    layer solves, a cold solve (Newton, then the SDP) fails numerically."""
+    trajectories = expert_demonstrations(cart_pole(), count=2, horizon=30, seed=14)
+    result = fit(FitSpec(layer="robust", learn=["Q", "R"]), trajectories)
+    assert result.worst_case_cost is not None and math.isfinite(result.worst_case_cost)
