@@ -4,10 +4,16 @@ minute, and whether any fit ran twice or any log line says the database was lock
     .venv/bin/python -m benchmarks.queue_throughput --fits 500 --workers 1 2
     .venv/bin/python -m benchmarks.queue_throughput --fits 200 --workers 1 2 4 8 \
         --postgres-server postgresql+psycopg://postgres@127.0.0.1:5432/postgres
+    .venv/bin/python -m benchmarks.queue_throughput --fits 64 --workers 1 --group-sizes 1 64 \
+        --sweep learning-rates
 
-Each worker count gets a fresh service and database (a new SQLite file, or a new database on
-the PostgreSQL server, dropped afterwards). A small fit: the dare layer learning
-A_bar and B_bar of the n = 2, m = 1 expert from 16 demonstrations, 20 iterations.
+Each run gets a fresh service and database (a new SQLite file, or a new database on the
+PostgreSQL server, dropped afterwards). A small fit: the dare layer (or --layer robust)
+learning A_bar and B_bar of the n = 2, m = 1 expert from 16 demonstrations, 20 iterations. The
+batch sweeps seeds, or (--sweep learning-rates) 8 learning rates of Adam times N / 8 seeds.
+--group-sizes: the workers' RLQR_GROUP_SIZE, the most fits of the batch one worker claims and
+trains side by side (docs/queue.md, "Groups"); at 1 each fit is claimed alone, as fits
+submitted one by one are.
 """
 
 import argparse
@@ -22,18 +28,38 @@ import httpx
 from benchmarks.service import expert_dataset, running_service
 from tests.postgres import scratch_database
 
+LEARNING_RATES = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 
-def drain(postgres_server: str | None, workers: int, fits: int, iterations: int) -> dict:
+
+def sweep_of(kind: str, fits: int) -> dict:
+    if kind == "seeds":
+        return {"seed": list(range(fits))}
+    optimizers = [{"name": "adam", "lr": lr} for lr in LEARNING_RATES]
+    return {"optimizer": optimizers, "seed": list(range(max(1, fits // len(optimizers))))}
+
+
+def drain(
+    postgres_server: str | None,
+    workers: int,
+    fits: int,
+    iterations: int,
+    layer: str = "dare",
+    group_size: int = 16,
+    sweep: str = "seeds",
+) -> dict:
     with contextlib.ExitStack() as stack:
         url = (
             stack.enter_context(scratch_database(postgres_server, "rlqr_bench")) if postgres_server else None
         )
-        service = stack.enter_context(running_service(url, workers, RLQR_RATE_LIMIT="1000000/second"))
+        settings = {"RLQR_RATE_LIMIT": "1000000/second", "RLQR_GROUP_SIZE": group_size}
+        service = stack.enter_context(running_service(url, workers, **settings))
         http = httpx.Client(base_url=service.base_url, headers=service.headers, timeout=120)
         dataset = http.post("/v1/datasets", json=expert_dataset()).json()["id"]
-        spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": iterations}
+        spec = {"dataset_id": dataset, "layer": layer, "learn": ["A_bar", "B_bar"], "iterations": iterations}
+        points = sweep_of(sweep, fits)
+        fits = len(points["seed"]) * len(points.get("optimizer", [None]))
         start = time.perf_counter()
-        batch = http.post("/v1/batches", json={"spec": spec, "sweep": {"seed": list(range(fits))}})
+        batch = http.post("/v1/batches", json={"spec": spec, "sweep": points})
         batch.raise_for_status()
         while True:
             status = http.get(f"/v1/batches/{batch.json()['id']}").json()
@@ -44,6 +70,8 @@ def drain(postgres_server: str | None, workers: int, fits: int, iterations: int)
         logs = service.log_text()
     return {
         "workers": workers,
+        "layer": layer,
+        "group_size": group_size,
         "fits": fits,
         "seconds": elapsed,
         "fits_per_minute": 60 * fits / elapsed,
@@ -63,20 +91,35 @@ def main(argv=None) -> None:
     parser.add_argument("--fits", type=int, default=500)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--iterations", type=int, default=20)
+    parser.add_argument("--layer", choices=["dare", "robust"], default="dare")
+    parser.add_argument("--group-sizes", type=int, nargs="+", default=[16], help="RLQR_GROUP_SIZE")
+    parser.add_argument("--sweep", choices=["seeds", "learning-rates"], default="seeds")
     parser.add_argument("--postgres-server", help="a PostgreSQL server's URL (default: SQLite files)")
     args = parser.parse_args(argv)
     rows = []
     for workers in args.workers:
-        rows.append(drain(args.postgres_server, workers, args.fits, args.iterations))
-        print(f"  {workers} workers: {rows[-1]['seconds']:.1f} s", flush=True)
+        for group_size in args.group_sizes:
+            rows.append(
+                drain(
+                    args.postgres_server,
+                    workers,
+                    args.fits,
+                    args.iterations,
+                    args.layer,
+                    group_size,
+                    args.sweep,
+                )
+            )
+            print(f"  {workers} workers, groups of {group_size}: {rows[-1]['seconds']:.1f} s", flush=True)
     database = "PostgreSQL" if args.postgres_server else "SQLite"
     print(
-        f"\n{database}; machine: {platform.machine()}, {os.cpu_count()} cores; {args.fits} fits of "
-        f"{args.iterations} iterations per run.\n"
+        f"\n{database}; machine: {platform.machine()}, {os.cpu_count()} cores; {rows[0]['fits']}"
+        f" {args.layer} fits of {args.iterations} iterations per run, a sweep of {args.sweep}.\n"
     )
     columns = [
         "database",
         "workers",
+        "group size",
         "fits",
         "seconds",
         "fits per minute",
@@ -91,6 +134,7 @@ def main(argv=None) -> None:
         cells = [
             database,
             r["workers"],
+            r["group_size"],
             r["fits"],
             f"{r['seconds']:.1f}",
             f"{r['fits_per_minute']:.0f}",

@@ -31,7 +31,7 @@ The same spec, data and seed give the same result.
 import contextlib
 import json
 import math
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeAlias, cast
 
@@ -202,6 +202,7 @@ def fit_group(
     callbacks = list(callbacks) if callbacks is not None else [None] * len(specs)
     trajectories = list(trajectories)
     outcomes: list[FitOutcome | RobustLQRError | None] = [None] * len(specs)
+    shared: dict[Hashable, Any] = {}  # the candidates judged for one fit, for the others on the same split
     runs: dict[int, _Run] = {}
 
     def ended(i: int, outcome: FitOutcome | RobustLQRError) -> None:
@@ -218,7 +219,7 @@ def fit_group(
                 ended(i, error)
         while True:
             for i in [i for i, run in runs.items() if not run.going]:
-                ended(i, _outcome_or_error(runs[i]))
+                ended(i, _outcome_or_error(runs[i], shared))
             if not runs:
                 break
             going = list(runs.items())
@@ -291,11 +292,9 @@ def _stacked_attempts(runs: list["_Run"]) -> list[tuple[torch.Tensor, torch.Tens
     return steps
 
 
-def _outcome_or_error(run: "_Run | RobustLQRError") -> FitOutcome | RobustLQRError:
-    if not isinstance(run, _Run):
-        return run
+def _outcome_or_error(run: "_Run", shared: dict[Hashable, Any]) -> FitOutcome | RobustLQRError:
     try:
-        return run.outcome()
+        return run.outcome(shared)
     except RobustLQRError as error:
         return error
 
@@ -483,8 +482,9 @@ class _Run:
         if self.callback is not None and self.callback(report):
             self.stopped = True
 
-    def outcome(self) -> FitOutcome:
-        """The best iterate's outcome (its gain as the layer gave it then), with its warnings."""
+    def outcome(self, shared: dict[Hashable, Any] | None = None) -> FitOutcome:
+        """The best iterate's outcome (its gain as the layer gave it then), with its warnings;
+        `shared`: what the outcomes of other fits on the same data judged, to judge once."""
         if self.best is not None:
             self.module.load_state_dict(self.best.state)
             K_final, bound = self.best.K, self.best.bound
@@ -508,7 +508,9 @@ class _Run:
             robust_bound=bound,
         )
         best_iteration = self.best.iteration if self.best else None
-        outcome = final.outcome(self.history, self.truth, self.iteration, best_iteration, self.stopped)
+        outcome = final.outcome(
+            self.history, self.truth, self.iteration, best_iteration, self.stopped, shared
+        )
         return with_warnings(outcome, self.identification, K_final, self.K_start)
 
 

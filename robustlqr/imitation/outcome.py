@@ -8,6 +8,7 @@ maps it to the user's units (`fit_warnings` then adds what the user must know ab
 """
 
 import dataclasses
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -17,10 +18,10 @@ import torch
 from robustlqr.assessment import spectral_radius, worst_case_bound
 from robustlqr.errors import RobustLQRError, SolverError
 from robustlqr.imitation.actions import action_error
-from robustlqr.imitation.candidates import Robustness, compare, recommend, set_robust_gain
+from robustlqr.imitation.candidates import Candidate, Robustness, compare, recommend, set_robust_gain
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.detectors import DataChecks
-from robustlqr.imitation.evaluation_set import evaluation_set
+from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
 from robustlqr.imitation.identify import Identification
 from robustlqr.imitation.scaling import Scaling
@@ -204,6 +205,16 @@ class FitOutcome:
 
 
 @dataclass(frozen=True)
+class _OtherCandidates:
+    """The candidates other than the learned gain, and the part of the set the robust one is
+    certified on (None: all of it)."""
+
+    candidates: list[Candidate]
+    part: float | None
+    part_confidence: float | None
+
+
+@dataclass(frozen=True)
 class FinalState:
     """The fit at its end, in internal units: the policy's gain K at the module's parameters
     (the best iterate's, loaded), the behaviour-cloned gain, and what the fit knows about how it
@@ -232,9 +243,10 @@ class FinalState:
         iterations: int,
         best_iteration: int | None,
         stopped: bool,
+        shared: dict[Hashable, "_OtherCandidates"] | None = None,
     ) -> FitOutcome:
         """The outcome; its warnings are only those met on the way (a certificate that could
-        not be computed)."""
+        not be computed). `shared`: the candidates other fits of a group judged (`_robustness`)."""
         n = self.identification.A_hat.shape[0]
         to_user = self.scaling.to_user
         K_internal = self.K
@@ -243,7 +255,7 @@ class FinalState:
             internal = {name: value.detach().clone() for name, value in self.module.values().items()}
             worst, notes = self._worst_case(internal, K_internal)
             radius = float(spectral_radius(internal["A_bar"], internal["B_bar"], K_internal))
-        robustness = self._robustness(internal, held_out, truth)
+        robustness = self._robustness(internal, held_out, truth, shared)
         baselines = {
             name: Baseline(robustness.candidate(name).K, robustness.candidate(name).action_error)
             for name in ("behaviour_cloning", "identified_lqr")
@@ -295,12 +307,67 @@ class FinalState:
             return None, [FitWarning(WarningCode.CERTIFICATE_FAILED, message)]
 
     def _robustness(
-        self, values: dict[str, torch.Tensor], held_out: list[Trajectory], truth: UncertainSystem | None
+        self,
+        values: dict[str, torch.Tensor],
+        held_out: list[Trajectory],
+        truth: UncertainSystem | None,
+        shared: dict[Hashable, "_OtherCandidates"] | None,
     ) -> Robustness:
-        """Every candidate gain judged on the evaluation set (`candidates`), and the one recommended."""
+        """Every candidate gain judged on the evaluation set (`candidates`), and the one
+        recommended. All but the learned gain depend only on the data's split and checks, the
+        set and the cost weights: fits of a group that agree on those (`_sharing_key`) judge them
+        once (`shared`)."""
         asked = self.spec.robustness
         evaluation = evaluation_set(asked.set, self.identification, self.scaling)
         Q, R, sigma = values["Q"], values["R"], values["sigma"]
+        seed = self.spec.seed + 2  # the draws from the set: the same for every candidate
+        key = self._sharing_key(Q, R, sigma)
+        others = shared.get(key) if shared is not None else None
+        if others is None:
+            others = self._other_candidates(evaluation, Q, R, sigma, held_out, truth, seed)
+            if shared is not None:
+                shared[key] = others
+        costs = (Q, R, sigma)
+        learned = compare(
+            {"learned": self.K}, {}, held_out, evaluation, costs, self.scaling, asked.samples, seed, truth
+        )
+        candidates = learned + others.candidates
+        distrusted: set[str] = set()
+        if self.checks.model_biased:  # the identified model, and a set made around it
+            distrusted = {"identified_lqr"} | ({"set_robust"} if evaluation.kind != "ellipsoid" else set())
+        in_sample = not self.validation
+        recommended, reason = recommend(candidates, asked.objective, asked.samples, distrusted, in_sample)
+        return Robustness(
+            set=evaluation.as_dict(self.scaling),
+            candidates=candidates,
+            recommended=recommended,
+            recommendation_reason=reason,
+            samples=asked.samples,
+            objective=asked.objective,
+            left_out=sorted(distrusted),
+            largest_certifiable_radius=others.part,
+            largest_certifiable_confidence=others.part_confidence,
+        )
+
+    def _sharing_key(self, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor) -> Hashable:
+        """What the candidates other than the learned gain depend on, beside the data: the split
+        (seed, validation fraction), what is imitated (action delay), the identification
+        (confidence), the evaluation set, its draws and the cost weights."""
+        spec = self.spec
+        weights = tuple(t.detach().numpy().tobytes() for t in (Q, R, sigma))
+        split = (spec.seed, spec.validation_fraction, spec.action_delay, spec.confidence)
+        return (*split, spec.robustness.model_dump_json(), weights)
+
+    def _other_candidates(
+        self,
+        evaluation: EvaluationSet,
+        Q: torch.Tensor,
+        R: torch.Tensor,
+        sigma: torch.Tensor,
+        held_out: list[Trajectory],
+        truth: UncertainSystem | None,
+        seed: int,
+    ) -> "_OtherCandidates":
         identification = self.identification
         notes: dict[str, str] = {}
         try:
@@ -320,35 +387,15 @@ class FinalState:
                 f"no gain is certifiable on the whole set: the robust gain of the set with {part:.3g} of"
                 f" its radius{named}"
             )
-        gains = {
-            "learned": self.K,
-            "behaviour_cloning": self.K_cloned,
-            "identified_lqr": identified,
-            "set_robust": robust.K,
-        }
+        gains = {"behaviour_cloning": self.K_cloned, "identified_lqr": identified, "set_robust": robust.K}
         if truth is not None and truth.K is not None:
             n = identification.A_hat.shape[0]
             gains["expert"] = self.scaling.to_internal("K", truth.K, n)
-        seed = self.spec.seed + 2
+        samples = self.spec.robustness.samples
         candidates = compare(
-            gains, notes, held_out, evaluation, (Q, R, sigma), self.scaling, asked.samples, seed, truth
+            gains, notes, held_out, evaluation, (Q, R, sigma), self.scaling, samples, seed, truth
         )
-        distrusted: set[str] = set()
-        if self.checks.model_biased:  # the identified model, and a set made around it
-            distrusted = {"identified_lqr"} | ({"set_robust"} if evaluation.kind != "ellipsoid" else set())
-        in_sample = not self.validation
-        recommended, reason = recommend(candidates, asked.objective, asked.samples, distrusted, in_sample)
-        return Robustness(
-            set=evaluation.as_dict(self.scaling),
-            candidates=candidates,
-            recommended=recommended,
-            recommendation_reason=reason,
-            samples=asked.samples,
-            objective=asked.objective,
-            left_out=sorted(distrusted),
-            largest_certifiable_radius=part,
-            largest_certifiable_confidence=part_confidence,
-        )
+        return _OtherCandidates(candidates, part, part_confidence)
 
     def _identification_in_user_units(self) -> Identification:
         i, n = self.identification, self.identification.A_hat.shape[0]

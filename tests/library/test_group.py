@@ -24,7 +24,19 @@ def assert_same(alone, together):
         together.steps_shortened,
         together.steps_rejected,
     )
-    assert alone.robustness.recommended == together.robustness.recommended
+    mine, theirs = _figures(alone.robustness.as_dict()), _figures(together.robustness.as_dict())
+    assert len(mine) == len(theirs)
+    for a, b in zip(mine, theirs, strict=True):
+        assert a == b or (isinstance(a, float) and abs(a - b) <= 1e-8 * max(1.0, abs(a)))
+
+
+def _figures(record):
+    """Every number of a record, in order (its strings and flags compared as they are)."""
+    if isinstance(record, dict):
+        return [x for key in sorted(record) for x in _figures(record[key])]
+    if isinstance(record, list):
+        return [x for item in record for x in _figures(item)]
+    return [record]
 
 
 SWEEPS = {
