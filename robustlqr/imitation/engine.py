@@ -68,8 +68,8 @@ class FitError(RobustLQRError):
 
 
 Callback = Callable[[IterationReport], bool | None]
-_Step: TypeAlias = tuple[dict[str, Any], dict[str, Any], list[torch.Tensor | None]]
-"""(module state, optimizer state, gradients): what a step is taken again from."""
+_Step: TypeAlias = tuple[list[torch.Tensor], dict[str, Any], list[torch.Tensor | None]]
+"""(parameter values, optimizer state, gradients): what a step is taken again from."""
 
 
 def _optimizer(spec: FitSpec, parameters: Iterable[nn.Parameter], lr: float) -> torch.optim.Optimizer:
@@ -313,7 +313,7 @@ class _Best:
 
     loss: float
     iteration: int
-    state: dict[str, Any]
+    state: list[torch.Tensor]  # the parameters' values
     K: torch.Tensor
     bound: float | None
 
@@ -432,10 +432,11 @@ class _Run:
             raise FitError(f"iteration {self.iteration + 1}: {error}{where}") from error
         if attempt < self.spec.max_step_retries:
             self.shortened += attempt == 0
-            _retake_previous_step(self.module, self.optimizer, self.previous, lr_factor=0.5 ** (attempt + 1))
+            factor = 0.5 ** (attempt + 1)
+            _retake_previous_step(self.parameters, self.optimizer, self.previous, lr_factor=factor)
         else:  # give the step up: back to the parameters the layer solved, no momentum
             self.rejected += 1
-            self.module.load_state_dict(self.previous[0])
+            _restore(self.parameters, self.previous[0])
             self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
 
     def end_iteration(self, gains: torch.Tensor, loss: torch.Tensor) -> None:
@@ -463,17 +464,17 @@ class _Run:
             self.backoffs.append(
                 Backoff(self.iteration + 1, selection_loss, best.loss, best.iteration, self.lr)
             )
-            self.module.load_state_dict(best.state)
+            _restore(self.parameters, best.state)
             self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
             self.objective.forget_warm_start()
             self.previous = None
         else:
             if best is None or selection_loss < best.loss:
-                state = _snapshot(self.module.state_dict())
+                state = _copies(self.parameters)
                 bound = self.objective.bound()
                 self.best = _Best(selection_loss, self.iteration + 1, state, K.detach().clone(), bound)
             self.previous = (
-                _snapshot(self.module.state_dict()),
+                _copies(self.parameters),
                 _snapshot(self.optimizer.state_dict()),
                 [None if p.grad is None else p.grad.clone() for p in self.parameters],
             )
@@ -486,7 +487,7 @@ class _Run:
         """The best iterate's outcome (its gain as the layer gave it then), with its warnings;
         `shared`: what the outcomes of other fits on the same data judged, to judge once."""
         if self.best is not None:
-            self.module.load_state_dict(self.best.state)
+            _restore(self.parameters, self.best.state)
             K_final, bound = self.best.K, self.best.bound
         else:
             K_final, bound = self.K_start, self.bound_start
@@ -575,6 +576,18 @@ def _require_finite(tensor: torch.Tensor, what: str) -> None:
         )
 
 
+def _copies(parameters: list[nn.Parameter]) -> list[torch.Tensor]:
+    """The parameters' values, which later steps cannot change (the module's other values are
+    known ones: they never change)."""
+    return [p.detach().clone() for p in parameters]
+
+
+def _restore(parameters: list[nn.Parameter], values: list[torch.Tensor]) -> None:
+    with torch.no_grad():
+        for p, value in zip(parameters, values, strict=True):
+            p.copy_(value)
+
+
 def _snapshot(state: Any) -> Any:
     """A copy of a module's or an optimizer's state dict that later steps cannot change: its
     tensors cloned (the optimizer updates its moments in place), the rest rebuilt or shared
@@ -589,13 +602,13 @@ def _snapshot(state: Any) -> Any:
 
 
 def _retake_previous_step(
-    module: LQRParameters, optimizer: torch.optim.Optimizer, previous: _Step, lr_factor: float
+    parameters: list[nn.Parameter], optimizer: torch.optim.Optimizer, previous: _Step, lr_factor: float
 ) -> None:
     """Back to the parameters before the last step, and take that step again, smaller."""
-    module_state, optimizer_state, gradients = previous
-    module.load_state_dict(module_state)
+    values, optimizer_state, gradients = previous
+    _restore(parameters, values)
     optimizer.load_state_dict(_snapshot(optimizer_state))
-    for p, g in zip(optimizer.param_groups[0]["params"], gradients, strict=True):
+    for p, g in zip(parameters, gradients, strict=True):
         p.grad = None if g is None else g.clone()
     learning_rates = [group["lr"] for group in optimizer.param_groups]
     for group in optimizer.param_groups:
