@@ -33,7 +33,7 @@ import json
 import math
 from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeAlias, cast
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -68,8 +68,18 @@ class FitError(RobustLQRError):
 
 
 Callback = Callable[[IterationReport], bool | None]
-_Step: TypeAlias = tuple[list[torch.Tensor], dict[str, Any], list[torch.Tensor | None]]
-"""(parameter values, optimizer state, gradients): what a step is taken again from."""
+
+
+@dataclass(frozen=True)
+class _Step:
+    """What a step is taken again from: the parameters' values before it, the optimizer's state
+    and the gradients there, and the layer's solution there (the robust layer's warm start; a
+    retaken step starts Newton from the parameters the layer solved, not from a failed try's)."""
+
+    values: list[torch.Tensor]
+    optimizer_state: dict[str, Any]
+    gradients: list[torch.Tensor | None]
+    solution: RobustLQRSolution | None
 
 
 def _optimizer(spec: FitSpec, parameters: Iterable[nn.Parameter], lr: float) -> torch.optim.Optimizer:
@@ -92,14 +102,14 @@ class _Objective:
         self.spec, self.module = spec, module
         self.layer = LAYER_FUNCTIONS[spec.layer]
         self.x0, self.horizon = torch.zeros(n, dtype=F64), spec.horizon or longest
-        self._warm_start: RobustLQRSolution | None = None
+        self.warm_start: RobustLQRSolution | None = None
 
     def gains(self) -> torch.Tensor:
         solution = self.layer(
-            self.module.values(), x0=self.x0, horizon=self.horizon, warm_start=self._warm_start
+            self.module.values(), x0=self.x0, horizon=self.horizon, warm_start=self.warm_start
         )
         if isinstance(solution, RobustLQRSolution):
-            self._warm_start = solution
+            self.warm_start = solution
         return solution.K
 
     @staticmethod
@@ -111,20 +121,16 @@ class _Objective:
         each = [o.module.values() for o in objectives]
         shared = set.intersection(*(set(v) for v in each))  # a layer takes only the values it needs
         values = {name: torch.stack([v[name] for v in each]) for name in each[0] if name in shared}
-        warm = RobustLQRSolution.stack([o._warm_start for o in objectives])
+        warm = RobustLQRSolution.stack([o.warm_start for o in objectives])
         solution = first.layer(values, x0=first.x0, horizon=first.horizon, warm_start=warm)
         if isinstance(solution, RobustLQRSolution):
             for i, o in enumerate(objectives):
-                o._warm_start = solution.part(i)
+                o.warm_start = solution.part(i)
         return list(solution.K.unbind(0))
 
     def bound(self) -> float | None:
         """The robust layer's bound at the last parameters it solved (None for the others)."""
-        return None if self._warm_start is None else float(self._warm_start.cost.detach())
-
-    def forget_warm_start(self) -> None:
-        """After a back-off: the parameters are far from the last solution's."""
-        self._warm_start = None
+        return None if self.warm_start is None else float(self.warm_start.cost.detach())
 
     def gain(self) -> torch.Tensor:
         """The policy's gain: K, or a plan's first gain."""
@@ -371,7 +377,7 @@ class _Run:
         self.sampler = torch.Generator().manual_seed(spec.seed + 1)
         self.batch = self.selection_batch
         self.history: list[IterationReport] = []
-        self.previous: _Step | None = None  # (module state, optimizer state, gradients) before the last step
+        self.previous: _Step | None = None  # before the last step
         # (loss on selection_batch, iteration, module state) of the best iterate so far
         self.best: _Best | None = None
         self.stopped = False
@@ -430,13 +436,14 @@ class _Run:
         if self.previous is None or attempt > self.spec.max_step_retries:
             where = " (at the last parameters the layer solved)" if self.previous else ""
             raise FitError(f"iteration {self.iteration + 1}: {error}{where}") from error
+        self.objective.warm_start = self.previous.solution
         if attempt < self.spec.max_step_retries:
             self.shortened += attempt == 0
             factor = 0.5 ** (attempt + 1)
             _retake_previous_step(self.parameters, self.optimizer, self.previous, lr_factor=factor)
         else:  # give the step up: back to the parameters the layer solved, no momentum
             self.rejected += 1
-            _restore(self.parameters, self.previous[0])
+            _restore(self.parameters, self.previous.values)
             self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
 
     def end_iteration(self, gains: torch.Tensor, loss: torch.Tensor) -> None:
@@ -466,17 +473,18 @@ class _Run:
             )
             _restore(self.parameters, best.state)
             self.optimizer = _optimizer(self.spec, self.parameters, self.lr)
-            self.objective.forget_warm_start()
+            self.objective.warm_start = None  # the parameters are far from the last solution's
             self.previous = None
         else:
             if best is None or selection_loss < best.loss:
                 state = _copies(self.parameters)
                 bound = self.objective.bound()
                 self.best = _Best(selection_loss, self.iteration + 1, state, K.detach().clone(), bound)
-            self.previous = (
+            self.previous = _Step(
                 _copies(self.parameters),
                 _snapshot(self.optimizer.state_dict()),
                 [None if p.grad is None else p.grad.clone() for p in self.parameters],
+                self.objective.warm_start,
             )
             self.optimizer.step()
         self.iteration += 1
@@ -605,10 +613,9 @@ def _retake_previous_step(
     parameters: list[nn.Parameter], optimizer: torch.optim.Optimizer, previous: _Step, lr_factor: float
 ) -> None:
     """Back to the parameters before the last step, and take that step again, smaller."""
-    values, optimizer_state, gradients = previous
-    _restore(parameters, values)
-    optimizer.load_state_dict(_snapshot(optimizer_state))
-    for p, g in zip(parameters, gradients, strict=True):
+    _restore(parameters, previous.values)
+    optimizer.load_state_dict(_snapshot(previous.optimizer_state))
+    for p, g in zip(parameters, previous.gradients, strict=True):
         p.grad = None if g is None else g.clone()
     learning_rates = [group["lr"] for group in optimizer.param_groups]
     for group in optimizer.param_groups:

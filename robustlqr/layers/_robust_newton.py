@@ -280,6 +280,35 @@ def restart(point: Start, start: Start, elements: torch.Tensor, earlier: Start |
 RESIDUALS = {REGULAR: _regular_residual, SINGULAR: _singular_residual}
 
 
+def _keep_certified_starts(
+    result: _newton.NewtonResult,
+    certified: torch.Tensor,
+    z0: torch.Tensor,
+    theta: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    regime: int,
+) -> None:
+    """Where Newton ended uncertified but started at a point the certificate accepts (a warm
+    start at the optimum of the same problem), the start, with the factors of the Jacobian there
+    (for the backward pass); `result` and `certified` updated in place. Newton's last step is
+    taken at its convergence test, and on badly conditioned problems it can leave an optimum:
+    an expert's Q and R six decades apart made a fit's warm start at its own certified optimum
+    end uncertified, and the SDP then wrongly called the problem infeasible."""
+    rows = torch.nonzero(~certified)[:, 0]
+    mu, D, Q, R = (t[rows] for t in theta)
+    at_start = robust_kkt.certify(z0[rows], mu, D, Q, R, regime)
+    if not bool(at_start.any()):
+        return
+    rows = rows[at_start]
+    mu, D, Q, R = (t[rows] for t in theta)
+    _, J = robust_kkt.jacobian(z0[rows], mu, D, Q, R, regime=regime)
+    lu, pivots, info = torch.linalg.lu_factor_ex(J)
+    factored = info == 0
+    rows, lu, pivots = rows[factored], lu[factored], pivots[factored]
+    result.z[rows], result.lu[rows], result.pivots[rows] = z0[rows], lu, pivots
+    result.factored[rows] = True
+    certified[rows] = True
+
+
 def solve(
     mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, warm: Start | None = None
 ) -> KKTPoint:
@@ -319,6 +348,8 @@ def solve(
         )
         point.iterations[elements] += result.iterations
         certified = result.factored & robust_kkt.certify(result.z, *th, regime)
+        if not bool(certified.all()):
+            _keep_certified_starts(result, certified, z0, th, regime)
         kept = elements[certified]
         point.z[regime][kept] = result.z[certified]
         point.lu[regime][0][kept] = result.lu[certified]

@@ -227,3 +227,17 @@ def test_the_robust_bound_reported_is_the_layers_at_the_best_iterate_not_a_cold_
     trajectories = expert_demonstrations(cart_pole(), count=2, horizon=30, seed=14)
     result = fit(FitSpec(layer="robust", learn=["Q", "R"]), trajectories)
     assert result.worst_case_cost is not None and math.isfinite(result.worst_case_cost)
+
+
+def test_a_robust_fit_with_an_experts_ill_scaled_weights_known_ends_at_the_experts_gain():
+    """Q and R six decades apart: Newton's last step at a certified warm start used to leave the
+    optimum, and the SDP then called the same problem infeasible, failing the fit."""
+    system = dc_motor()
+    Q, R = torch.diag(torch.tensor([1e3, 1.0, 1e-2], dtype=F64)), torch.tensor([[1e-3]], dtype=F64)
+    K_expert = dare_lqr(system.A, system.B, Q, R).K
+    trajectories = expert_demonstrations(system, count=16, horizon=60, seed=5, K=K_expert)
+    # The failure came at iteration 61 of 200.
+    spec = FitSpec(layer="robust", known={"Q": Q.tolist(), "R": R.tolist()}, iterations=70)
+    result = fit(spec, trajectories)
+    cost = float(stationary_cost(system.A, system.B, result.K, Q, R, 1.0))
+    assert cost <= 1.01 * float(stationary_cost(system.A, system.B, K_expert, Q, R, 1.0))
