@@ -7,6 +7,7 @@ judged the same way. Unstable closed loops have infinite stationary cost: the fu
 
 import functools
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -150,10 +151,10 @@ def worst_case_bound(
 def _certificate_value(inputs: dict[str, np.ndarray], K: np.ndarray, where: str) -> float:
     """The certificate program's value for one gain: the equality form, else the lifted one."""
     m, n = K.shape
-    fast = _solve_certificate(_certificate_problem(n, m), inputs | {"K": K})
+    fast = _solve_certificate(_certificate_problem(n, m), inputs | {"K": K}, _equality_form_violation)
     if isinstance(fast, float):
         return fast
-    lifted = _solve_certificate(_lifted_certificate_problem(inputs, K), {})
+    lifted = _solve_certificate(_lifted_certificate_problem(inputs, K), {}, _relative_violation)
     if isinstance(lifted, float):
         return lifted
     raise InaccurateSolutionError(
@@ -162,8 +163,11 @@ def _certificate_value(inputs: dict[str, np.ndarray], K: np.ndarray, where: str)
     )
 
 
-def _solve_certificate(problem: cp.Problem, values: dict[str, np.ndarray]) -> float | str:
-    """The program's optimal value (+inf if infeasible), or what went wrong, in words."""
+def _solve_certificate(
+    problem: cp.Problem, values: dict[str, np.ndarray], violation_of: Callable[[cp.Problem], float]
+) -> float | str:
+    """The program's optimal value (+inf if infeasible), or what went wrong, in words; a
+    solution is checked by `violation_of` (its constraints' largest relative violation)."""
     for parameter in problem.parameters():
         parameter.value = values[parameter.name()]
     try:
@@ -177,13 +181,39 @@ def _solve_certificate(problem: cp.Problem, values: dict[str, np.ndarray]) -> fl
         return float("inf")
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         return f"ended with status {problem.status}"
-    violation = _relative_violation(problem)
+    violation = violation_of(problem)
     if violation > CERTIFICATE_FEASIBILITY_TOLERANCE:
         return (
             f"returned a point violating its constraints by {violation:.1e} of their scale"
             f" (above {CERTIFICATE_FEASIBILITY_TOLERANCE:.0e}; status {problem.status})"
         )
     return float(problem.value)
+
+
+def _equality_form_violation(problem: cp.Problem) -> float:
+    """`_relative_violation` of the equality form (`_certificate_problem`), computed from the
+    solution's values directly (cvxpy's own evaluation of the constraints' expressions took
+    half of a certificate's time): Z^T = K W and Y = K Z elementwise, the LMI's matrix and W
+    by their smallest eigenvalues, each relative to its largest entry."""
+    data = {p.name(): p.value for p in problem.parameters()}
+    Xi = np.asarray(next(v for v in problem.variables() if v.shape != ()).value)
+    lam = float(np.asarray(next(v for v in problem.variables() if v.shape == ()).value))
+    K, n = data["K"], data["Q"].shape[0]
+    W, Z, Y = Xi[:n, :n], Xi[:n, n:], Xi[n:, n:]
+    M = np.block(
+        [
+            [W - (lam + 1) * np.eye(n) + lam * data["muDmu"], lam * data["muD"]],
+            [lam * data["muD"].T, lam * data["D"] - Xi],
+        ]
+    )
+    worst = 0.0
+    for lhs, rhs in ((Z.T, K @ W), (Y, K @ Z)):
+        scale = max(float(np.max(np.abs(lhs))), float(np.max(np.abs(rhs))))
+        worst = max(worst, float(np.max(np.abs(lhs - rhs))) / max(scale, np.finfo(float).tiny))
+    for matrix in ((M + M.T) / 2, W):
+        smallest = float(np.linalg.eigvalsh(matrix)[0])
+        worst = max(worst, max(-smallest, 0.0) / max(float(np.max(np.abs(matrix))), np.finfo(float).tiny))
+    return worst
 
 
 def _relative_violation(problem: cp.Problem) -> float:

@@ -96,3 +96,14 @@ class TrajectoryBatch:
             mask[i, : t.length] = True
             action_mask[i, : t.length] = True if t.censored is None else ~t.censored
         return TrajectoryBatch(states, actions, mask, action_mask)
+
+    def rows(self, chosen: list[int]) -> "TrajectoryBatch":
+        """The batch of the chosen trajectories, padded to the longest of them: the same as
+        `of` on those trajectories, without padding them again."""
+        longest = int(self.step_mask[chosen].sum(1).max())
+        return TrajectoryBatch(
+            self.states[chosen, : longest + 1],
+            self.actions[chosen, :longest],
+            self.step_mask[chosen, :longest],
+            self.action_mask[chosen, :longest],
+        )

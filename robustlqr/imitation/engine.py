@@ -370,7 +370,8 @@ class _Run:
         self.training, self.validation = training, validation
         validation_batch = TrajectoryBatch.of(validation) if validation else None
         self.held_out = validation_batch is not None
-        self.selection_batch = validation_batch or TrajectoryBatch.of(training)  # chooses the best iterate
+        self.training_batch = TrajectoryBatch.of(training)  # minibatches are rows of it
+        self.selection_batch = validation_batch or self.training_batch  # chooses the best iterate
         self.parameters = list(module.parameters())
         self.lr = spec.optimizer.lr
         self.optimizer = _optimizer(spec, self.parameters, self.lr) if self.parameters else None
@@ -395,7 +396,7 @@ class _Run:
     def begin_iteration(self) -> None:
         """Draw this iteration's minibatch."""
         chosen = torch.randperm(len(self.training), generator=self.sampler)[: self.spec.batch_size].tolist()
-        self.batch = TrajectoryBatch.of([self.training[i] for i in chosen])
+        self.batch = self.training_batch.rows(chosen)
         assert self.optimizer is not None  # iterations > 0 only with parameters
         self.optimizer.zero_grad()
 

@@ -82,3 +82,28 @@ def test_worst_case_bound_is_infinite_when_no_certificate_exists():
     assert float(assessment.worst_case_bound(A_bar, B_bar, K, eye(2), eye(1), 0.05 * eye(3), 0.1)) == float(
         "inf"
     )
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_certificates_own_check_of_a_solution_is_cvxpys(seed):
+    """The equality form's violation computed from the solution's values is the one cvxpy's
+    evaluation of the constraints gives: at the solver's answer, and at a point off it."""
+    n, m = 3, 2
+    A_bar, B_bar = stable_system(n, m, seed=seed)
+    D = 40.0 * spd(n + m, seed=seed)
+    K = dare_lqr(A_bar, B_bar, eye(n), eye(m)).K
+    mu = torch.cat([A_bar, B_bar], -1)
+    inputs = assessment.robust_program_inputs(mu, D, eye(n), eye(m))
+    data = dict(zip(assessment.ROBUST_PARAMETERS, inputs, strict=True))
+    problem = assessment._certificate_problem(n, m)
+    value = assessment._solve_certificate(
+        problem, {k: v.numpy() for k, v in data.items()} | {"K": K.numpy()}, assessment._relative_violation
+    )
+    assert isinstance(value, float) and np.isfinite(value)
+    ours, theirs = assessment._equality_form_violation(problem), assessment._relative_violation(problem)
+    assert ours == pytest.approx(theirs, rel=1e-9, abs=1e-15)
+    Xi, lam = problem.variables()
+    Xi.value = Xi.value + 1e-3 * np.eye(n + m)  # off the equalities and the LMI's edge
+    lam.value = 0.5 * lam.value
+    ours, theirs = assessment._equality_form_violation(problem), assessment._relative_violation(problem)
+    assert theirs > 1e-6 and ours == pytest.approx(theirs, rel=1e-9)

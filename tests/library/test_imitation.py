@@ -5,7 +5,16 @@ import torch
 from pydantic import ValidationError
 
 from robustlqr.errors import InfeasibleError
-from robustlqr.imitation import FitError, FitSpec, SpecError, demonstrations, fit, synthetic_expert
+from robustlqr.imitation import (
+    FitError,
+    FitSpec,
+    SpecError,
+    Trajectory,
+    demonstrations,
+    fit,
+    synthetic_expert,
+)
+from robustlqr.imitation.data import TrajectoryBatch
 from robustlqr.params import LAYER_FUNCTIONS
 
 
@@ -173,3 +182,21 @@ def test_spec_validation(expert):
     identified = FitSpec(layer="robust", learn=["D"], known=known_of(system, "A_bar", "B_bar"), iterations=1)
     result = fit(identified, trajectories)
     assert float(result.parameters["sigma"]) == pytest.approx(float(result.identification.sigma_hat))
+
+
+def test_a_minibatch_cut_from_the_padded_training_batch_is_the_batch_of_its_trajectories():
+    lengths = [5, 9, 3, 9, 1]
+    generator = torch.Generator().manual_seed(4)
+    trajectories = [
+        Trajectory(
+            torch.randn(t + 1, 2, dtype=torch.float64, generator=generator),
+            torch.randn(t, 1, dtype=torch.float64, generator=generator),
+            censored=torch.rand(t, generator=generator) < 0.3,
+        )
+        for t in lengths
+    ]
+    whole = TrajectoryBatch.of(trajectories)
+    for chosen in ([2, 4], [0, 2], [3, 1, 0], [4]):
+        cut, made = whole.rows(chosen), TrajectoryBatch.of([trajectories[i] for i in chosen])
+        for name in ("states", "actions", "step_mask", "action_mask"):
+            assert torch.equal(getattr(cut, name), getattr(made, name)), (chosen, name)

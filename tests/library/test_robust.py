@@ -7,6 +7,7 @@ import torch
 
 from robustlqr.assessment import (
     _certificate_problem,
+    _equality_form_violation,
     _solve_certificate,
     sampled_worst_case,
     stationary_cost,
@@ -126,7 +127,8 @@ def test_certificate_of_the_robust_gain_where_its_equality_form_has_no_interior(
     robust = robust_lqr(A, B, eye(n), eye(m), D, SIGMA)
     inputs = robust_program_inputs(torch.cat([A, B], dim=-1), D, eye(n), eye(m))
     values = {name: v.numpy() for name, v in zip(ROBUST_PARAMETERS, inputs, strict=True)}
-    fast = _solve_certificate(_certificate_problem(n, m), values | {"K": robust.K.numpy()})
+    problem = _certificate_problem(n, m)
+    fast = _solve_certificate(problem, values | {"K": robust.K.numpy()}, _equality_form_violation)
     assert isinstance(fast, str)  # the failure the lifted form exists for; if Clarabel mends it, drop this
     certified = worst_case_bound(A, B, robust.K, eye(n), eye(m), D, SIGMA)
     assert float(certified) == pytest.approx(float(robust.cost), rel=1e-5)
