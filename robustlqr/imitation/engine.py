@@ -178,6 +178,7 @@ def fit(
     thread per process made fits 3 x slower on a 2-core machine (docs/performance.md)."""
     with _torch_threads(threads):
         run = _Run(spec, trajectories, ground_truth, callback)
+        run.start()
         while run.going:
             run.begin_iteration()
             gains, loss = run.attempts()
@@ -218,9 +219,15 @@ def fit_group(
             on_outcome(i, outcome)
 
     with _torch_threads(threads):
+        shrinks: dict[Hashable, float] = {}
         for i, (spec, callback) in enumerate(zip(specs, callbacks, strict=True)):
             try:
-                runs[i] = _Run(spec, trajectories, ground_truth, callback)
+                runs[i] = _Run(spec, trajectories, ground_truth, callback, shrinks)
+            except RobustLQRError as error:
+                ended(i, error)
+        for i, gains in _stacked_starts(runs).items():
+            try:
+                runs[i].start(gains)
             except RobustLQRError as error:
                 ended(i, error)
         while True:
@@ -298,6 +305,19 @@ def _stacked_attempts(runs: list["_Run"]) -> list[tuple[torch.Tensor, torch.Tens
     return steps
 
 
+def _stacked_starts(runs: dict[int, "_Run"]) -> dict[int, torch.Tensor | None]:
+    """Each run's gains at its starting values from one layer call, or None for each (each
+    solves its own) where there is one run or that call fails."""
+    if len(runs) > 1:
+        try:
+            with torch.no_grad():
+                stacked = _Objective.stacked_gains([run.objective for run in runs.values()])
+            return dict(zip(runs, stacked, strict=True))
+        except (RobustLQRError, LinAlgError):
+            pass
+    return dict.fromkeys(runs)
+
+
 def _outcome_or_error(run: "_Run", shared: dict[Hashable, Any]) -> FitOutcome | RobustLQRError:
     try:
         return run.outcome(shared)
@@ -336,7 +356,10 @@ class _Run:
         trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
         ground_truth: UncertainSystem | None,
         callback: Callback | None,
+        shrinks: dict[Hashable, float] | None = None,
     ) -> None:
+        """`shrinks`: the factors D was multiplied by for other fits of a group, by their starting
+        values (fits on the same split start from the same set)."""
         trajectories, n, m = check_demonstrations(trajectories)
         # The known and initial values as tensors, checked against this data: the library's check for
         # its callers (a fit the service queued was checked against the same n and m when it came in).
@@ -361,10 +384,9 @@ class _Run:
         assert spec.learn is not None  # FitSpec's validation fills it in
         module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
         self.objective = _Objective(spec, module, n, max(t.length for t in trajectories))
-        shrink = _shrink_until_solvable(spec, module, K_cloned) if _D_from_data(spec) else 1.0
-        with torch.no_grad():
-            self.K_start = _first_gain(self.objective)
-        self.bound_start = self.objective.bound()
+        shrink = _shrink_until_solvable(module, K_cloned, shrinks) if _D_from_data(spec) else 1.0
+        self.K_start: torch.Tensor | None = None  # `start` solves it
+        self.bound_start: float | None = None
         self.spec, self.module, self.truth, self.callback = spec, module, ground_truth, callback
         self.scaling, self.identification = scaling, identification
         self.training, self.validation = training, validation
@@ -388,6 +410,14 @@ class _Run:
         self.iteration = 0
         # What the outcome says of how the fit started (beside the iterations' own record).
         self.K_cloned, self.started_from, self.shrink, self.checks = K_cloned, started_from, shrink, checks
+
+    def start(self, gains: torch.Tensor | None = None) -> None:
+        """The gain at the starting values: `gains`, solved with other fits', or solved here."""
+        if gains is None:
+            with torch.no_grad():
+                gains = _first_gain(self.objective)
+        self.K_start = gains if gains.ndim == 2 else gains[0]
+        self.bound_start = self.objective.bound()
 
     @property
     def going(self) -> bool:
@@ -495,6 +525,7 @@ class _Run:
     def outcome(self, shared: dict[Hashable, Any] | None = None) -> FitOutcome:
         """The best iterate's outcome (its gain as the layer gave it then), with its warnings;
         `shared`: what the outcomes of other fits on the same data judged, to judge once."""
+        assert self.K_start is not None  # started before its first iteration
         if self.best is not None:
             _restore(self.parameters, self.best.state)
             K_final, bound = self.best.K, self.best.bound
@@ -542,12 +573,20 @@ def _first_gain(objective: _Objective) -> torch.Tensor:
         raise FitError(f"iteration 1: {error}") from error
 
 
-def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, K_cloned: torch.Tensor) -> float:
+def _shrink_until_solvable(
+    module: LQRParameters, K_cloned: torch.Tensor, shrinks: dict[Hashable, float] | None = None
+) -> float:
     """Multiply the identified D by 4 until the robust program is feasible (`robust_solvable`);
-    the total factor (1 if it was at once). Past 4^HALVINGS, a FitError that says what to do."""
+    the total factor (1 if it was at once), found once per starting values in `shrinks`. Past
+    4^HALVINGS, a FitError that says what to do."""
     D = module.parameters_by_name["D"]
     original = D().detach().clone()
     v = {name: value.detach() for name, value in module.values().items()}
+    key = tuple((name, v[name].numpy().tobytes()) for name in sorted(v))
+    if shrinks is not None and key in shrinks:
+        factor = shrinks[key]
+        D.load_state_dict(type(D)(factor * original, *_structure_of(D)).state_dict())
+        return factor
 
     def solvable(radius: float) -> bool:
         return robust_solvable(v["A_bar"], v["B_bar"], v["Q"], v["R"], original / radius**2, v["sigma"])
@@ -568,6 +607,8 @@ def _shrink_until_solvable(spec: FitSpec, module: LQRParameters, K_cloned: torch
             " varied demonstrations would help; or fit without the robust layer (layer dare)"
         )
     factor = radius**-2
+    if shrinks is not None:
+        shrinks[key] = factor
     D.load_state_dict(type(D)(factor * original, *_structure_of(D)).state_dict())
     return factor
 
