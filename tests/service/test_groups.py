@@ -2,6 +2,8 @@
 PostgreSQL: who is claimed with whom, each fit's result the one it has alone, and, with a
 worker as a process, one fit of a group cancelled (a worker killed mid-group: test_workers)."""
 
+import threading
+
 import pytest
 import torch
 from sqlalchemy import select
@@ -11,7 +13,7 @@ from app.models import Fit, FitAttempt
 from robustlqr.imitation import fit
 from tests.service.conftest import BOTH_DATABASES
 from tests.service.processes import robust_sweep, start_worker, stop, wait_for
-from worker.main import load, run_worker
+from worker.main import load, run_group, run_worker
 
 pytestmark = BOTH_DATABASES
 
@@ -103,3 +105,20 @@ def test_one_fit_of_a_running_group_cancelled_stops_alone(client, alice, setting
     assert client.get(f"/v1/fits/{cancelled}/controller", headers=alice).json()["partial"] is True
     assert [ended[f]["state"] for f in others] == ["succeeded", "succeeded"]
     assert [ended[f]["progress"]["iteration"] for f in others] == [400, 400]
+
+
+def test_a_stopping_worker_gives_every_fit_of_its_group_back(
+    client, alice, settings, database, expert_payload
+):
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2]}, iterations=50)
+    with database.session() as session:
+        claimed = [fit.id for fit in fit_queue.claim_group(session, "w1", lease_seconds=60, size=3)]
+    stopping = threading.Event()
+    stopping.set()  # SIGTERM before the first iteration: each fit stops after it
+    outcomes = run_group(database, settings, claimed, "w1", stopping)
+    assert outcomes == dict.fromkeys(batch["fit_ids"], "released")
+    with database.session() as session:
+        fits = [session.get(Fit, fit_id) for fit_id in batch["fit_ids"]]
+        assert [(f.state, f.worker_id) for f in fits] == [("queued", None)] * 3
+        attempts = session.scalars(select(FitAttempt)).all()
+    assert sorted(a.outcome for a in attempts) == ["released"] * 3
