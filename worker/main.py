@@ -227,6 +227,8 @@ def run_group(
             threads=settings.worker_threads,
             on_outcome=on_outcome,
         )
+    except DBAPIError:
+        raise  # storing a fit failed (the database is away): the leases run out, the fits are retried
     except Exception as error:  # not a fit's own failure (fit_group hands those over): all that are left fail
         log.exception("fits %s failed", ", ".join(reports.open))
         for fit_id in list(reports.open):

@@ -7,6 +7,7 @@ import threading
 import pytest
 import torch
 from sqlalchemy import select
+from sqlalchemy.exc import OperationalError
 
 from app import fit_queue
 from app.models import Fit, FitAttempt
@@ -122,3 +123,32 @@ def test_a_stopping_worker_gives_every_fit_of_its_group_back(
         assert [(f.state, f.worker_id) for f in fits] == [("queued", None)] * 3
         attempts = session.scalars(select(FitAttempt)).all()
     assert sorted(a.outcome for a in attempts) == ["released"] * 3
+
+
+def test_a_result_the_database_cannot_take_fails_none_of_the_group(
+    client, alice, settings, database, expert_payload, monkeypatch
+):
+    """The database away while the first fit of a group is stored (and the worker stopping, so
+    that it gives up retrying): the error goes up to the worker loop, and every fit stays
+    running under its lease, to be queued again when it runs out; none is marked failed."""
+    # One iteration: each fit ends (to be stored) before the stopping worker would release it.
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2]}, iterations=1)
+    with database.session() as session:
+        claimed = [fit.id for fit in fit_queue.claim_group(session, "w1", lease_seconds=60, size=3)]
+
+    finish, calls = fit_queue.finish, []
+
+    def away_for_the_first_fit(*args, **kwargs):
+        calls.append(args[1])
+        if args[1] == calls[0]:  # every retry of the first fit's result
+            raise OperationalError("UPDATE fits", {}, Exception("the database is away"))
+        return finish(*args, **kwargs)
+
+    monkeypatch.setattr(fit_queue, "finish", away_for_the_first_fit)
+    monkeypatch.setattr("worker.main.MAX_BACKOFF_SECONDS", 0.0)
+    stopping = threading.Event()
+    stopping.set()
+    with pytest.raises(OperationalError):
+        run_group(database, settings, claimed, "w1", stopping)
+    with database.session() as session:
+        assert [session.get(Fit, f).state for f in batch["fit_ids"]] == ["running"] * 3
