@@ -17,7 +17,8 @@ Every change of a fit's state is made here:
     running --release / requeue_expired--> queued       running --requeue_expired--> failed
 """
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from enum import StrEnum
 from typing import Any, cast
@@ -188,6 +189,18 @@ def report_progress(
     return verdicts
 
 
+@dataclass(frozen=True)
+class Ending:
+    """How one fit's attempt ends (`finish`): its state, and the error or the result, with the
+    metrics not yet written."""
+
+    fit_id: str
+    state: FitState
+    error: str | None = None
+    result: dict | None = None
+    metrics: tuple[dict[str, Any], ...] = ()
+
+
 def finish(
     session: Session,
     fit_id: str,
@@ -199,23 +212,31 @@ def finish(
 ) -> bool:
     """End this worker's attempt: succeeded (with the result), failed or cancelled, in one
     transaction. False if the fit was no longer this worker's."""
+    return finish_all(session, worker_id, [Ending(fit_id, state, error, result, tuple(metrics))])[0]
+
+
+def finish_all(session: Session, worker_id: str, endings: Sequence[Ending]) -> list[bool]:
+    """`finish` for several of this worker's fits (those of a group that ended together), in one
+    transaction; per fit, False if it was no longer this worker's (and nothing of it written)."""
     write_transaction(session)
-    fit = session.get(Fit, fit_id, with_for_update=True)
-    if fit is None or fit.worker_id != worker_id or fit.state != FitState.RUNNING:
-        session.rollback()
-        return False
-    metrics = list(metrics)
-    session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
-    if result is not None:
-        session.add(FitResult(fit_id=fit_id, **result))
-        fit.iteration = result["iterations"]
-    elif metrics:  # a fit that fails keeps how far it got
-        fit.iteration = max(fit.iteration, max(m["iteration"] for m in metrics))
-    _end_attempt(session, fit, AttemptOutcome(state))
-    fit.state, fit.error, fit.finished_at = state, error, now()
-    fit.worker_id, fit.lease_expires_at = None, None
+    written = []
+    for ending in endings:
+        fit = session.get(Fit, ending.fit_id, with_for_update=True)
+        if fit is None or fit.worker_id != worker_id or fit.state != FitState.RUNNING:
+            written.append(False)
+            continue
+        session.add_all(FitMetric(fit_id=fit.id, **m) for m in ending.metrics)
+        if ending.result is not None:
+            session.add(FitResult(fit_id=fit.id, **ending.result))
+            fit.iteration = ending.result["iterations"]
+        elif ending.metrics:  # a fit that fails keeps how far it got
+            fit.iteration = max(fit.iteration, max(m["iteration"] for m in ending.metrics))
+        _end_attempt(session, fit, AttemptOutcome(ending.state))
+        fit.state, fit.error, fit.finished_at = ending.state, ending.error, now()
+        fit.worker_id, fit.lease_expires_at = None, None
+        written.append(True)
     session.commit()
-    return True
+    return written
 
 
 def release(session: Session, fit_id: str, worker_id: str) -> bool:

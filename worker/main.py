@@ -12,7 +12,7 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -210,12 +210,18 @@ def run_group(
     ids = list(claimed.specs)
     reports = ProgressReports(database, settings, ids, worker_id, stopping)
 
-    def on_outcome(i: int, outcome: FitOutcome | Exception) -> None:
-        fit_id = ids[i]
-        reports.open.discard(fit_id)
-        ended[fit_id] = _conclude(
-            database, fit_id, worker_id, claimed.specs[fit_id], outcome, reports, stopping
-        )
+    def on_outcomes(outcomes: Sequence[tuple[int, FitOutcome | Exception]]) -> None:
+        endings = []
+        for i, outcome in outcomes:
+            fit_id = ids[i]
+            reports.open.discard(fit_id)
+            decided = _ending(database, fit_id, worker_id, claimed.specs[fit_id], outcome, reports, stopping)
+            if isinstance(decided, fit_queue.Ending):
+                endings.append(decided)
+            else:
+                ended[fit_id] = decided
+        if endings:
+            ended.update(_store(database, worker_id, endings, stopping))
         reports.write_if_due()  # the others' leases
 
     try:
@@ -225,18 +231,17 @@ def run_group(
             ground_truth=claimed.truth,
             callbacks=[reports.callback(fit_id) for fit_id in ids],
             threads=settings.worker_threads,
-            on_outcome=on_outcome,
+            on_outcomes=on_outcomes,
         )
     except DBAPIError:
         raise  # storing a fit failed (the database is away): the leases run out, the fits are retried
     except Exception as error:  # not a fit's own failure (fit_group hands those over): all that are left fail
         log.exception("fits %s failed", ", ".join(reports.open))
-        for fit_id in list(reports.open):
-            on_outcome(ids.index(fit_id), error)
+        on_outcomes([(ids.index(fit_id), error) for fit_id in sorted(reports.open)])
     return ended
 
 
-def _conclude(
+def _ending(
     database: Database,
     fit_id: str,
     worker_id: str,
@@ -244,30 +249,21 @@ def _conclude(
     outcome: FitOutcome | Exception,
     reports: ProgressReports,
     stopping: threading.Event,
-) -> str:
-    """Store how one fit ended: failed, lost, cancelled (with its partial controller), released
-    (the worker is stopping before its last iteration) or succeeded."""
-
-    def end(state: FitState, **result: Any) -> bool:
-        def write() -> bool:
-            with database.session() as session:
-                return fit_queue.finish(
-                    session, fit_id, worker_id, state, metrics=reports.pending[fit_id], **result
-                )
-
-        return retrying(write, stopping, f"fit {fit_id}")
-
+) -> fit_queue.Ending | str:
+    """How one fit ends: failed, cancelled (with its partial controller) or succeeded, to be
+    stored (`_store`); or lost (no longer this worker's), or released (the worker is stopping
+    before its last iteration: given back here)."""
+    metrics = tuple(reports.pending[fit_id])
     if isinstance(outcome, Exception):  # the fit's failure, recorded for the user; the worker goes on
         log.warning("fit %s failed: %s", fit_id, outcome)
-        end(FitState.FAILED, error=str(outcome))
-        return FitState.FAILED
+        return fit_queue.Ending(fit_id, FitState.FAILED, error=str(outcome), metrics=metrics)
     verdict = reports.verdicts[fit_id]
     if verdict == Verdict.LOST:
         return Verdict.LOST
     if verdict == Verdict.CANCEL:
         # What it had learned when it stopped (the best iterate so far), kept as a partial controller.
-        end(FitState.CANCELLED, result=stored_result(outcome) | {"partial": True})
-        return FitState.CANCELLED
+        partial = stored_result(outcome) | {"partial": True}
+        return fit_queue.Ending(fit_id, FitState.CANCELLED, result=partial, metrics=metrics)
     if stopping.is_set() and outcome.iterations < spec.iterations:
 
         def release() -> bool:
@@ -276,17 +272,38 @@ def _conclude(
 
         retrying(release, stopping, f"fit {fit_id}")
         return AttemptOutcome.RELEASED
+    return fit_queue.Ending(fit_id, FitState.SUCCEEDED, result=stored_result(outcome), metrics=metrics)
+
+
+def _store(
+    database: Database, worker_id: str, endings: list[fit_queue.Ending], stopping: threading.Event
+) -> dict[str, str]:
+    """The endings of fits that ended together, in one transaction (`fit_queue.finish_all`);
+    each fit's state for the log ("lost" where it was no longer this worker's). A result the
+    database refuses for good (not a database that is away: that goes up, and the leases run
+    out) is said so: its fit fails with why, instead of the lease running out on every attempt
+    as if its workers had died; the others are stored."""
+
+    def write(batch: list[fit_queue.Ending]) -> list[bool]:
+        def transaction() -> list[bool]:
+            with database.session() as session:
+                return fit_queue.finish_all(session, worker_id, batch)
+
+        return retrying(transaction, stopping, f"fits {', '.join(e.fit_id for e in batch)}")
+
     try:
-        stored = end(FitState.SUCCEEDED, result=stored_result(outcome))
+        written = write(endings)
     except DBAPIError as error:
         if isinstance(error, OperationalError):
-            raise  # the database is away (the worker was told to stop meanwhile): retried later
-        # The database refuses this result for good: said so, instead of the lease running out on
-        # every attempt and the fit failing as if its workers had died.
-        log.exception("fit %s: its result could not be stored", fit_id)
-        end(FitState.FAILED, error=f"the result could not be stored: {error.orig}")
-        return FitState.FAILED
-    return FitState.SUCCEEDED if stored else Verdict.LOST
+            raise
+        if len(endings) > 1:  # which one: each alone
+            return {k: v for e in endings for k, v in _store(database, worker_id, [e], stopping).items()}
+        (refused,) = endings
+        log.exception("fit %s: its result could not be stored", refused.fit_id)
+        why = f"the result could not be stored: {error.orig}"
+        failed = fit_queue.Ending(refused.fit_id, FitState.FAILED, error=why, metrics=refused.metrics)
+        written, endings = write([failed]), [failed]
+    return {e.fit_id: e.state if stored else Verdict.LOST for e, stored in zip(endings, written, strict=True)}
 
 
 def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False) -> None:

@@ -192,7 +192,7 @@ def fit_group(
     ground_truth: UncertainSystem | None = None,
     callbacks: Sequence[Callback | None] | None = None,
     threads: int = 1,
-    on_outcome: Callable[[int, FitOutcome | RobustLQRError], None] | None = None,
+    on_outcomes: Callable[[Sequence[tuple[int, FitOutcome | RobustLQRError]]], None] | None = None,
 ) -> list[FitOutcome | RobustLQRError]:
     """The fits of several specs to the same demonstrations, trained side by side: each
     iteration solves the layer once for all of them, their parameters stacked on its batch
@@ -200,8 +200,9 @@ def fit_group(
     minibatches, optimizer, retaken and rejected steps, back-offs, best iterate, callback and
     end; so each outcome is the one `fit` gives for that spec alone (to rounding: a batched
     solve's arithmetic is not bit for bit a single one's). A fit that fails gives its error in
-    its place; the others go on. `on_outcome(i, outcome)` is called as soon as fit i has ended
-    (the others may still be training)."""
+    its place; the others go on. `on_outcomes([(i, outcome), ...])` hands over the fits that
+    ended, as soon as they have (the others may still be training), those that ended together
+    at once."""
     specs = list(specs)
     keys = {group_key(spec) for spec in specs}
     if len(keys) > 1:
@@ -212,11 +213,17 @@ def fit_group(
     shared: dict[Hashable, Any] = {}  # the candidates judged for one fit, for the others on the same split
     runs: dict[int, _Run] = {}
 
+    just_ended: list[tuple[int, FitOutcome | RobustLQRError]] = []
+
     def ended(i: int, outcome: FitOutcome | RobustLQRError) -> None:
         outcomes[i] = outcome
         runs.pop(i, None)
-        if on_outcome is not None:
-            on_outcome(i, outcome)
+        just_ended.append((i, outcome))
+
+    def hand_over() -> None:
+        if just_ended and on_outcomes is not None:
+            on_outcomes(list(just_ended))
+        just_ended.clear()
 
     with _torch_threads(threads):
         shrinks: dict[Hashable, float] = {}
@@ -233,6 +240,7 @@ def fit_group(
         while True:
             for i in [i for i, run in runs.items() if not run.going]:
                 ended(i, _outcome_or_error(runs[i], shared))
+            hand_over()
             if not runs:
                 break
             going = list(runs.items())

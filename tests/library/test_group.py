@@ -153,21 +153,20 @@ def test_specs_that_cannot_share_a_layer_call_are_refused(expert):
         fit_group(specs, trajectories)
 
 
-def test_each_outcome_is_handed_over_as_soon_as_its_fit_ends(expert):
+def test_each_outcome_is_handed_over_as_soon_as_its_fit_ends_those_ending_together_at_once(expert):
     _, trajectories = expert
-    specs = [FitSpec(layer="dare", iterations=iterations) for iterations in (9, 3, 6)]
+    specs = [FitSpec(layer="dare", iterations=iterations) for iterations in (9, 3, 6, 3)]
     seen = []
 
     def recorder(i):
         return lambda report: seen.append((i, report.iteration)) and False
 
-    order = []
+    handed = []
     fit_group(
         specs,
         trajectories,
-        callbacks=[recorder(i) for i in range(3)],
-        on_outcome=lambda i, outcome: order.append((i, len(seen))),
+        callbacks=[recorder(i) for i in range(4)],
+        on_outcomes=lambda ended: handed.append(([i for i, _ in ended], len(seen))),
     )
-    # Fit 1 ends after its third iteration, while the others are still at theirs.
-    assert [i for i, _ in order] == [1, 2, 0]
-    assert order[0][1] == 3 * 3 and order[1][1] == 3 + 6 + 6
+    # Fits 1 and 3 end after their third iteration, while the others are still at theirs.
+    assert handed == [([1, 3], 4 * 3), ([2], 4 * 3 + 2 * 3), ([0], 4 * 3 + 2 * 3 + 3)]

@@ -7,10 +7,10 @@ import threading
 import pytest
 import torch
 from sqlalchemy import select
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DataError, OperationalError
 
 from app import fit_queue
-from app.models import Fit, FitAttempt
+from app.models import Fit, FitAttempt, FitState
 from robustlqr.imitation import fit
 from tests.service.conftest import BOTH_DATABASES
 from tests.service.processes import robust_sweep, start_worker, stop, wait_for
@@ -128,27 +128,65 @@ def test_a_stopping_worker_gives_every_fit_of_its_group_back(
 def test_a_result_the_database_cannot_take_fails_none_of_the_group(
     client, alice, settings, database, expert_payload, monkeypatch
 ):
-    """The database away while the first fit of a group is stored (and the worker stopping, so
-    that it gives up retrying): the error goes up to the worker loop, and every fit stays
-    running under its lease, to be queued again when it runs out; none is marked failed."""
-    # One iteration: each fit ends (to be stored) before the stopping worker would release it.
-    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2]}, iterations=1)
+    """The database away as the first fit of a group to end is stored (the worker told to stop
+    meanwhile, so that it gives up retrying): the error goes up to the worker loop, and the
+    other fits stay running under their leases, to be queued again when they run out; none is
+    marked failed."""
+    batch = dare_batch(client, alice, expert_payload, {"iterations": [1, 50, 51]})
+    first = batch["fit_ids"][0]
     with database.session() as session:
         claimed = [fit.id for fit in fit_queue.claim_group(session, "w1", lease_seconds=60, size=3)]
-
-    finish, calls = fit_queue.finish, []
-
-    def away_for_the_first_fit(*args, **kwargs):
-        calls.append(args[1])
-        if args[1] == calls[0]:  # every retry of the first fit's result
-            raise OperationalError("UPDATE fits", {}, Exception("the database is away"))
-        return finish(*args, **kwargs)
-
-    monkeypatch.setattr(fit_queue, "finish", away_for_the_first_fit)
-    monkeypatch.setattr("worker.main.MAX_BACKOFF_SECONDS", 0.0)
     stopping = threading.Event()
-    stopping.set()
+    finish_all = fit_queue.finish_all
+
+    def away_for_the_first(session, worker_id, endings):
+        if any(e.fit_id == first for e in endings):
+            stopping.set()
+            raise OperationalError("UPDATE fits", {}, Exception("the database is away"))
+        return finish_all(session, worker_id, endings)
+
+    monkeypatch.setattr(fit_queue, "finish_all", away_for_the_first)
+    monkeypatch.setattr("worker.main.MAX_BACKOFF_SECONDS", 0.0)
     with pytest.raises(OperationalError):
         run_group(database, settings, claimed, "w1", stopping)
     with database.session() as session:
         assert [session.get(Fit, f).state for f in batch["fit_ids"]] == ["running"] * 3
+
+
+def test_fits_that_end_together_are_stored_in_one_transaction_each_checked(
+    client, alice, database, expert_payload
+):
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2]})
+    done, cancelled, lost = batch["fit_ids"]
+    with database.session() as session:
+        fit_queue.claim_group(session, "w1", lease_seconds=60, size=3)
+        session.get(Fit, lost).worker_id = "someone else"
+        session.commit()
+        metric = {"iteration": 1, "train_loss": 0.5, "validation_loss": None, "model_losses": {}}
+        endings = [
+            fit_queue.Ending(done, FitState.FAILED, error="its own failure", metrics=(metric,)),
+            fit_queue.Ending(cancelled, FitState.CANCELLED),
+            fit_queue.Ending(lost, FitState.FAILED, error="not mine to end"),
+        ]
+        assert fit_queue.finish_all(session, "w1", endings) == [True, True, False]
+        states = [(f.state, f.error, f.iteration) for f in (session.get(Fit, i) for i in batch["fit_ids"])]
+    assert states == [("failed", "its own failure", 1), ("cancelled", None, 0), ("running", None, 0)]
+
+
+def test_a_result_refused_for_good_fails_its_fit_alone_and_the_others_are_stored(
+    client, alice, settings, database, expert_payload, monkeypatch
+):
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1, 2]}, iterations=2)
+    refused = batch["fit_ids"][1]
+    finish_all = fit_queue.finish_all
+
+    def refusing_one(session, worker_id, endings):
+        if any(e.fit_id == refused and e.state == FitState.SUCCEEDED for e in endings):
+            raise DataError("INSERT INTO fit_results ...", None, ValueError("a value out of range"))
+        return finish_all(session, worker_id, endings)
+
+    monkeypatch.setattr(fit_queue, "finish_all", refusing_one)
+    run_worker(settings.model_copy(update={"group_size": 3}), poll_seconds=0.0, once=True)
+    ended = [client.get(f"/v1/fits/{f}", headers=alice).json() for f in batch["fit_ids"]]
+    assert [(f["state"], f["attempts"]) for f in ended] == [("succeeded", 1), ("failed", 1), ("succeeded", 1)]
+    assert ended[1]["error"] == "the result could not be stored: a value out of range"

@@ -106,16 +106,16 @@ def test_a_result_the_database_refuses_fails_the_fit_saying_so(
     client, alice, settings, expert_payload, monkeypatch
 ):
     """Not "lease expired on each of 3 attempts": the refusal is the fit's failure, at once."""
-    finish = fit_queue.finish
+    finish_all = fit_queue.finish_all
 
-    def refusing(session, fit_id, worker_id, state, **outcome):
-        if state == FitState.SUCCEEDED:
+    def refusing(session, worker_id, endings):
+        if any(e.state == FitState.SUCCEEDED for e in endings):
             raise DataError(
                 "INSERT INTO fit_results ...", None, ValueError("invalid input syntax for type json")
             )
-        return finish(session, fit_id, worker_id, state, **outcome)
+        return finish_all(session, worker_id, endings)
 
-    monkeypatch.setattr(fit_queue, "finish", refusing)
+    monkeypatch.setattr(fit_queue, "finish_all", refusing)
     dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
     spec = {"dataset_id": dataset, "layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 3}
     fit_id = client.post("/v1/fits", json=spec, headers=alice).json()["id"]
