@@ -32,7 +32,7 @@ import contextlib
 import json
 import math
 from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import torch
@@ -48,7 +48,7 @@ from robustlqr.imitation.detectors import DataChecks, expert_delay, measurement_
 from robustlqr.imitation.evaluation_set import HALVINGS, largest_solvable_radius, robust_solvable
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
-from robustlqr.imitation.identify import identify
+from robustlqr.imitation.identify import Identification, identify
 from robustlqr.imitation.losses import action_loss, trajectory_loss
 from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, IterationReport
 from robustlqr.imitation.scaling import Scaling
@@ -210,7 +210,7 @@ def fit_group(
     callbacks = list(callbacks) if callbacks is not None else [None] * len(specs)
     trajectories = list(trajectories)
     outcomes: list[FitOutcome | RobustLQRError | None] = [None] * len(specs)
-    shared: dict[Hashable, Any] = {}  # the candidates judged for one fit, for the others on the same split
+    shared = _Shared()
     runs: dict[int, _Run] = {}
 
     just_ended: list[tuple[int, FitOutcome | RobustLQRError]] = []
@@ -226,10 +226,9 @@ def fit_group(
         just_ended.clear()
 
     with _torch_threads(threads):
-        shrinks: dict[Hashable, float] = {}
         for i, (spec, callback) in enumerate(zip(specs, callbacks, strict=True)):
             try:
-                runs[i] = _Run(spec, trajectories, ground_truth, callback, shrinks)
+                runs[i] = _Run(spec, trajectories, ground_truth, callback, shared)
             except RobustLQRError as error:
                 ended(i, error)
         for i, gains in _stacked_starts(runs).items():
@@ -239,7 +238,7 @@ def fit_group(
                 ended(i, error)
         while True:
             for i in [i for i, run in runs.items() if not run.going]:
-                ended(i, _outcome_or_error(runs[i], shared))
+                ended(i, _outcome_or_error(runs[i], shared.candidates))
             hand_over()
             if not runs:
                 break
@@ -341,6 +340,53 @@ def _attempt_error(run: "_Run") -> tuple[torch.Tensor, torch.Tensor] | RobustLQR
 
 
 @dataclass(frozen=True)
+class _Data:
+    """The demonstrations prepared for a fit: in internal units, split, checked, the model
+    identified from the training ones and their behaviour-cloned gain (what the spec's seed,
+    validation fraction, confidence and action delay decide)."""
+
+    scaling: Scaling
+    training: list[Trajectory]  # the policy's pairs (x_t, u_(t+action_delay)), censored actions marked
+    validation: list[Trajectory]
+    identification: Identification
+    checks: DataChecks
+    K_cloned: torch.Tensor
+    n: int
+    m: int
+    longest: int  # the longest demonstration's steps
+
+
+def _prepared(spec: FitSpec, trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]]) -> _Data:
+    trajectories, n, m = check_demonstrations(trajectories)
+    scaling = Scaling.of(trajectories)
+    internal = scaling.trajectories(trajectories)
+    clipped = saturation(internal)
+    training, validation = split(clipped.censor(internal), spec.validation_fraction, spec.seed)
+    identification = identify(training, spec.confidence)  # the dynamics: the recorded steps
+    checks = DataChecks(clipped, expert_delay(training), measurement_noise(training), spec.action_delay)
+    delay = spec.action_delay
+    training, validation = policy_pairs(training, delay), policy_pairs(validation, delay)
+    if not training:
+        raise ShapeError(f"action_delay: every training trajectory has at most {delay} steps", "action_delay")
+    longest = max(t.length for t in trajectories)
+    return _Data(
+        scaling, training, validation, identification, checks, behaviour_cloning(training), n, m, longest
+    )
+
+
+@dataclass
+class _Shared:
+    """What the fits of a group (`fit_group`) compute once and share, each keyed by what it
+    depends on beside the demonstrations: the prepared data by split, the shrink factor of a
+    set by the starting values, the candidates other than each fit's own gain by split and
+    cost weights (`outcome._sharing_key`)."""
+
+    data: dict[Hashable, _Data] = field(default_factory=dict)
+    shrinks: dict[Hashable, float] = field(default_factory=dict)
+    candidates: dict[Hashable, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class _Best:
     """The best iterate so far: its loss on the selection batch, iteration, module state, and the
     gain and robust bound (None for another layer) the layer gave at it."""
@@ -364,34 +410,28 @@ class _Run:
         trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
         ground_truth: UncertainSystem | None,
         callback: Callback | None,
-        shrinks: dict[Hashable, float] | None = None,
+        shared: "_Shared | None" = None,
     ) -> None:
-        """`shrinks`: the factors D was multiplied by for other fits of a group, by their starting
-        values (fits on the same split start from the same set)."""
-        trajectories, n, m = check_demonstrations(trajectories)
+        """`shared`: what other fits of a group on the same demonstrations computed (the data's
+        preparation by split, the shrunk set by starting values), to compute once."""
+        key = (spec.seed, spec.validation_fraction, spec.confidence, spec.action_delay)
+        data = shared.data.get(key) if shared is not None else None
+        if data is None:
+            data = _prepared(spec, trajectories)
+            if shared is not None:
+                shared.data[key] = data
+        scaling, identification, checks = data.scaling, data.identification, data.checks
+        training, validation, K_cloned, n = data.training, data.validation, data.K_cloned, data.n
         # The known and initial values as tensors, checked against this data: the library's check for
         # its callers (a fit the service queued was checked against the same n and m when it came in).
-        given = spec.check_dimensions(n, m)
-        scaling = Scaling.of(trajectories)
-        internal = scaling.trajectories(trajectories)
-        clipped = saturation(internal)
-        training, validation = split(clipped.censor(internal), spec.validation_fraction, spec.seed)
-        identification = identify(training, spec.confidence)  # the dynamics: the recorded steps
-        checks = DataChecks(clipped, expert_delay(training), measurement_noise(training), spec.action_delay)
-        # The policy's pairs (x_t, u_(t+action_delay)), censored actions marked: what is imitated.
-        delay = spec.action_delay
-        training, validation = policy_pairs(training, delay), policy_pairs(validation, delay)
-        if not training:
-            raise ShapeError(
-                f"action_delay: every training trajectory has at most {delay} steps", "action_delay"
-            )
-        K_cloned = behaviour_cloning(training)
+        given = spec.check_dimensions(n, data.m)
         start, started_from = starting_values(
             spec, given, identification, K_cloned, validation or training, scaling, n
         )
         assert spec.learn is not None  # FitSpec's validation fills it in
         module = LQRParameters(**start, learn=spec.learn, D_structure=spec.D_structure)
-        self.objective = _Objective(spec, module, n, max(t.length for t in trajectories))
+        self.objective = _Objective(spec, module, n, data.longest)
+        shrinks = shared.shrinks if shared is not None else None
         shrink = _shrink_until_solvable(module, K_cloned, shrinks) if _D_from_data(spec) else 1.0
         self.K_start: torch.Tensor | None = None  # `start` solves it
         self.bound_start: float | None = None
