@@ -26,6 +26,13 @@
    identified model, never moved, diverged or had not converged.
 
 The same spec, data and seed give the same result.
+
+    results = fit_group(specs, trajectories, ground_truth=None, callbacks=None, on_outcomes=None)
+
+trains several specs on the same demonstrations side by side: step 3's layer call is made once
+for all of them (their parameters stacked on the layer's batch dimension), and what depends only
+on the data's split is prepared once (`_Shared`); everything else is each fit's own (`_Run`), so
+each result is the one `fit` gives for its spec, to rounding.
 """
 
 import contextlib
