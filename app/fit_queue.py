@@ -95,8 +95,8 @@ def claim(session: Session, worker_id: str, lease_seconds: float) -> Fit | None:
 
 def claim_group(session: Session, worker_id: str, lease_seconds: float, size: int) -> list[Fit]:
     """Take the next queued fit for `worker_id` and, up to `size` in all, the queued fits of its
-    batch that can be trained with it (the same dataset and group key), best first; [] if the
-    queue is empty. Each is claimed as if alone: its own attempt, its own lease."""
+    batch that can be trained with it (the same dataset and group key) at its priority, oldest
+    first; [] if the queue is empty. Each is claimed as if alone: its own attempt, its lease."""
     write_transaction(session)
     moment = now()
     first = (
@@ -121,6 +121,8 @@ def claim_group(session: Session, worker_id: str, lease_seconds: float, size: in
                 Fit.batch_id == leader.batch_id,
                 Fit.dataset_id == leader.dataset_id,
                 Fit.group_key == leader.group_key,
+                # Not a fit the queue would take after other batches' fits of higher priority.
+                Fit.priority == leader.priority,
             )
             .order_by(Fit.priority.desc(), Fit.created_at, Fit.id)
             .limit(size - 1)

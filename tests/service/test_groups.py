@@ -190,3 +190,21 @@ def test_a_result_refused_for_good_fails_its_fit_alone_and_the_others_are_stored
     ended = [client.get(f"/v1/fits/{f}", headers=alice).json() for f in batch["fit_ids"]]
     assert [(f["state"], f["attempts"]) for f in ended] == [("succeeded", 1), ("failed", 1), ("succeeded", 1)]
     assert ended[1]["error"] == "the result could not be stored: a value out of range"
+
+
+def test_a_fit_of_the_batch_at_another_priority_is_not_claimed_with_the_leader(
+    client, alice, database, expert_payload
+):
+    dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]
+    fits = [
+        {"dataset_id": dataset, "layer": "dare", "seed": seed, "priority": p}
+        for seed, p in enumerate((5, 5, 0))
+    ]
+    batch = client.post("/v1/batches", json={"fits": fits}, headers=alice).json()
+    urgent = client.post(
+        "/v1/fits", json={"dataset_id": dataset, "layer": "dare", "priority": 1}, headers=alice
+    )
+    with database.session() as session:
+        assert [f.id for f in fit_queue.claim_group(session, "w1", 60, 16)] == batch["fit_ids"][:2]
+        assert [f.id for f in fit_queue.claim_group(session, "w2", 60, 16)] == [urgent.json()["id"]]
+        assert [f.id for f in fit_queue.claim_group(session, "w3", 60, 16)] == batch["fit_ids"][2:]
