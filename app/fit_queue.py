@@ -17,7 +17,7 @@ Every change of a fit's state is made here:
     running --release / requeue_expired--> queued       running --requeue_expired--> failed
 """
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from enum import StrEnum
@@ -193,8 +193,8 @@ def report_progress(
 
 @dataclass(frozen=True)
 class Ending:
-    """How one fit's attempt ends (`finish`): its state, and the error or the result, with the
-    metrics not yet written."""
+    """How one fit's attempt ends (`finish_all`): its state, and the error or the result, with
+    the metrics not yet written."""
 
     fit_id: str
     state: FitState
@@ -203,23 +203,10 @@ class Ending:
     metrics: tuple[dict[str, Any], ...] = ()
 
 
-def finish(
-    session: Session,
-    fit_id: str,
-    worker_id: str,
-    state: FitState,
-    error: str | None = None,
-    result: dict | None = None,
-    metrics: Iterable[dict[str, Any]] = (),
-) -> bool:
-    """End this worker's attempt: succeeded (with the result), failed or cancelled, in one
-    transaction. False if the fit was no longer this worker's."""
-    return finish_all(session, worker_id, [Ending(fit_id, state, error, result, tuple(metrics))])[0]
-
-
 def finish_all(session: Session, worker_id: str, endings: Sequence[Ending]) -> list[bool]:
-    """`finish` for several of this worker's fits (those of a group that ended together), in one
-    transaction; per fit, False if it was no longer this worker's (and nothing of it written)."""
+    """End this worker's attempts at the fits of `endings` (one fit, or those of a group that
+    ended together): succeeded (with the result), failed or cancelled, in one transaction; per
+    fit, False if it was no longer this worker's (and nothing of it written)."""
     write_transaction(session)
     written = []
     for ending in endings:

@@ -59,7 +59,7 @@ from robustlqr.imitation.identify import Identification, identify
 from robustlqr.imitation.losses import action_loss, trajectory_loss
 from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, IterationReport
 from robustlqr.imitation.scaling import Scaling
-from robustlqr.imitation.spec import FitSpec
+from robustlqr.imitation.spec import FitSpec, preparation_key
 from robustlqr.imitation.starting import starting_values
 from robustlqr.layers import RobustLQRSolution
 from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
@@ -138,11 +138,6 @@ class _Objective:
     def bound(self) -> float | None:
         """The robust layer's bound at the last parameters it solved (None for the others)."""
         return None if self.warm_start is None else float(self.warm_start.cost.detach())
-
-    def gain(self) -> torch.Tensor:
-        """The policy's gain: K, or a plan's first gain."""
-        gains = self.gains()
-        return gains if gains.ndim == 2 else gains[0]
 
     def loss(self, gains: torch.Tensor, batch: TrajectoryBatch) -> torch.Tensor:
         if self.spec.loss == "action":
@@ -384,9 +379,9 @@ def _prepared(spec: FitSpec, trajectories: Iterable[Trajectory | Mapping[str, Ar
 @dataclass
 class _Shared:
     """What the fits of a group (`fit_group`) compute once and share, each keyed by what it
-    depends on beside the demonstrations: the prepared data by split, the shrink factor of a
-    set by the starting values, the candidates other than each fit's own gain by split and
-    cost weights (`outcome._sharing_key`)."""
+    depends on beside the demonstrations: the prepared data by `preparation_key`, the shrink
+    factor of a set by the starting values, the candidates other than each fit's own gain by
+    that key, the evaluation set and the cost weights (`outcome._sharing_key`)."""
 
     data: dict[Hashable, _Data] = field(default_factory=dict)
     shrinks: dict[Hashable, float] = field(default_factory=dict)
@@ -421,7 +416,7 @@ class _Run:
     ) -> None:
         """`shared`: what other fits of a group on the same demonstrations computed (the data's
         preparation by split, the shrunk set by starting values), to compute once."""
-        key = (spec.seed, spec.validation_fraction, spec.confidence, spec.action_delay)
+        key = preparation_key(spec)
         data = shared.data.get(key) if shared is not None else None
         if data is None:
             data = _prepared(spec, trajectories)
@@ -471,7 +466,7 @@ class _Run:
         if gains is None:
             with torch.no_grad():
                 gains = _first_gain(self.objective)
-        self.K_start = gains if gains.ndim == 2 else gains[0]
+        self.K_start = _policy_gain(gains)
         self.bound_start = self.objective.bound()
 
     @property
@@ -540,7 +535,7 @@ class _Run:
             selection_loss = float(self.objective.loss(gains, self.selection_batch))
         if not math.isfinite(selection_loss):
             selection_loss = math.inf  # never a best iterate, and compared as the worst
-        K = gains if gains.ndim == 2 else gains[0]
+        K = _policy_gain(gains)
         report = IterationReport(
             iteration=self.iteration + 1,
             total=self.iterations,
@@ -621,9 +616,14 @@ def _D_from_data(spec: FitSpec) -> bool:
     return spec.layer == "robust" and "D" not in spec.known and "D" not in spec.init
 
 
+def _policy_gain(gains: torch.Tensor) -> torch.Tensor:
+    """The policy's gain: K, or a plan's first gain."""
+    return gains if gains.ndim == 2 else gains[0]
+
+
 def _first_gain(objective: _Objective) -> torch.Tensor:
     try:
-        return objective.gain()
+        return objective.gains()
     except (RobustLQRError, LinAlgError) as error:
         raise FitError(f"iteration 1: {error}") from error
 

@@ -25,7 +25,7 @@ from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
 from robustlqr.imitation.expert import UncertainSystem, validation_cost
 from robustlqr.imitation.identify import Identification
 from robustlqr.imitation.scaling import Scaling
-from robustlqr.imitation.spec import FitSpec
+from robustlqr.imitation.spec import FitSpec, preparation_key
 from robustlqr.layers import dare_lqr
 from robustlqr.params import LQRParameters
 
@@ -350,13 +350,10 @@ class FinalState:
         )
 
     def _sharing_key(self, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor) -> Hashable:
-        """What the candidates other than the learned gain depend on, beside the data: the split
-        (seed, validation fraction), what is imitated (action delay), the identification
-        (confidence), the evaluation set, its draws and the cost weights."""
-        spec = self.spec
+        """What the candidates other than the learned gain depend on, beside the data: the
+        prepared data (`preparation_key`), the evaluation set, its draws and the cost weights."""
         weights = tuple(t.detach().numpy().tobytes() for t in (Q, R, sigma))
-        split = (spec.seed, spec.validation_fraction, spec.action_delay, spec.confidence)
-        return (*split, spec.robustness.model_dump_json(), weights)
+        return (preparation_key(self.spec), self.spec.robustness.model_dump_json(), weights)
 
     def _other_candidates(
         self,

@@ -358,6 +358,14 @@ class FitSpec(BaseModel):
         return values
 
 
+def preparation_key(spec: FitSpec) -> tuple[int, float, float, int]:
+    """What a fit's prepared data depend on beside the demonstrations: the split (seed,
+    validation fraction), the identification's confidence and what is imitated (action delay).
+    Fits trained side by side that agree on it share the data's preparation and the candidates
+    made from it."""
+    return (spec.seed, spec.validation_fraction, spec.confidence, spec.action_delay)
+
+
 def _check_ellipsoid(given: EllipsoidSet, n: int, m: int) -> None:
     for name, value in (("A_bar", given.A_bar), ("B_bar", given.B_bar), ("D", given.D)):
         try:
