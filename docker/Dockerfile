@@ -9,6 +9,8 @@ COPY app ./app
 COPY worker ./worker
 COPY cli ./cli
 RUN pip install --no-cache-dir .
+# The robust layer's compiled kernel, into numba's cache in the image (about a minute).
+RUN python -c 'import robustlqr.layers; robustlqr.layers.compile_kernels()'
 
 ENV RLQR_DATABASE_URL=sqlite:////data/rlqr.db
 VOLUME /data

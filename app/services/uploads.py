@@ -73,11 +73,13 @@ def _npy_header(archive: zipfile.ZipFile, member: str) -> _Header:
     with _reading(member), archive.open(member) as stream:
         version = np.lib.format.read_magic(stream)
         if version == (1, 0):
-            shape, _, dtype = np.lib.format.read_array_header_1_0(
+            # numpy < 2.4's stubs (numba pins numpy below 2.4) omit max_header_size, which these
+            # functions take since numpy 1.24.
+            shape, _, dtype = np.lib.format.read_array_header_1_0(  # type: ignore[call-arg]
                 stream, max_header_size=NPY_HEADER_MAX_BYTES
             )
         elif version == (2, 0):
-            shape, _, dtype = np.lib.format.read_array_header_2_0(
+            shape, _, dtype = np.lib.format.read_array_header_2_0(  # type: ignore[call-arg]
                 stream, max_header_size=NPY_HEADER_MAX_BYTES
             )
         else:
@@ -89,7 +91,9 @@ def _npy_header(archive: zipfile.ZipFile, member: str) -> _Header:
 
 def _npy_data(archive: zipfile.ZipFile, member: str) -> NDArray[np.float64]:
     with _reading(member), archive.open(member) as stream:
-        array = np.lib.format.read_array(stream, allow_pickle=False, max_header_size=NPY_HEADER_MAX_BYTES)
+        array = np.lib.format.read_array(  # type: ignore[call-arg]  # numpy < 2.4's stubs, as above
+            stream, allow_pickle=False, max_header_size=NPY_HEADER_MAX_BYTES
+        )
     return np.asarray(array, dtype=np.float64)
 
 

@@ -61,7 +61,7 @@ from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, Iterati
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec, preparation_key
 from robustlqr.imitation.starting import starting_values
-from robustlqr.layers import RobustLQRSolution
+from robustlqr.layers import RobustLQRSolution, compile_kernels
 from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
 
 # A held-out loss this many times its best so far (or not finite) is divergence: back off.
@@ -276,9 +276,12 @@ def _torch_threads(threads: int) -> Iterator[None]:
 
 
 def warm_up() -> None:
-    """Load what a process's first fit would: torch's first optimizer imports torch._dynamo
-    (2-4 s here), which a worker pays at its start instead, not inside a user's fit."""
+    """Load what a process's first fit would, which a worker pays at its start instead, not
+    inside a user's fit: torch's first optimizer imports torch._dynamo (2-4 s here), and the
+    robust layer's kernel is loaded from numba's cache (compiled, about a minute, where setup
+    did not)."""
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+    compile_kernels()
 
 
 def _stacked_attempts(runs: list["_Run"]) -> list[tuple[torch.Tensor, torch.Tensor] | RobustLQRError]:

@@ -5,8 +5,11 @@
 - `robust_lqr`: the paper's LMI-Robust-LQR layer (with the erratum's - lambda I term), solved
   exactly by Newton on its optimality conditions with a certificate, the SDP as fallback.
 - `finite_horizon_lqr`: finite-horizon LQR as in differentiable MPC.
+
+`compile_kernels` compiles the robust layer's Newton kernel (or loads it from numba's cache).
 """
 
+from robustlqr.layers._kernel_newton import compile_kernels
 from robustlqr.layers.dare import LQRSolution, dare_lqr
 from robustlqr.layers.finite_horizon import FiniteHorizonSolution, finite_horizon_lqr
 from robustlqr.layers.robust import RobustLQRSolution, robust_lqr
@@ -16,6 +19,7 @@ __all__ = [
     "FiniteHorizonSolution",
     "LQRSolution",
     "RobustLQRSolution",
+    "compile_kernels",
     "dare_lqr",
     "finite_horizon_lqr",
     "lmi_lqr",

@@ -47,7 +47,7 @@ import torch
 
 from robustlqr.errors import RobustLQRError
 from robustlqr.implicit import stein_doubling
-from robustlqr.layers import _newton, robust_kkt
+from robustlqr.layers import _kernel_newton, _newton, robust_kkt
 from robustlqr.layers.dare import dare_lqr
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
@@ -310,10 +310,19 @@ def _keep_certified_starts(
 
 
 def solve(
-    mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, warm: Start | None = None
+    mu: torch.Tensor,
+    D: torch.Tensor,
+    Q: torch.Tensor,
+    R: torch.Tensor,
+    warm: Start | None = None,
+    compiled: bool | None = None,
 ) -> KKTPoint:
-    """Certified optima where the attempts of the module docstring find them."""
+    """Certified optima where the attempts of the module docstring find them. `compiled`: Newton
+    by the compiled kernel (`_kernel_newton`) or by torch (`_newton`); by default the kernel
+    where it runs (CPU, float64)."""
     batch, n, m = len(mu), Q.shape[-1], R.shape[-1]
+    if compiled is None:
+        compiled = mu.device.type == "cpu" and mu.dtype == torch.float64
     theta = (mu, D, Q, R)
     lu, factored = _no_factors(batch, n, m, mu)
     point = KKTPoint(
@@ -336,18 +345,29 @@ def solve(
         th = cast(
             tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple(t[elements] for t in theta)
         )
-        result = _newton.solve(
-            RESIDUALS[regime],
-            functools.partial(robust_kkt.jacobian, regime=regime),
-            z0,
-            th,
-            tolerance=NEWTON_TOLERANCE,
-            max_iterations=budget[regime],
-            stop_at_boundary=_near_singular if regime == REGULAR else None,
-            factors=factors,
-        )
+        if compiled:
+            result, certified = _kernel_newton.solve(
+                regime,
+                z0,
+                th,
+                tolerance=NEWTON_TOLERANCE,
+                max_iterations=budget[regime],
+                boundary_ratio=BOUNDARY_RATIO if regime == REGULAR else None,
+                factors=factors,
+            )
+        else:
+            result = _newton.solve(
+                RESIDUALS[regime],
+                functools.partial(robust_kkt.jacobian, regime=regime),
+                z0,
+                th,
+                tolerance=NEWTON_TOLERANCE,
+                max_iterations=budget[regime],
+                stop_at_boundary=_near_singular if regime == REGULAR else None,
+                factors=factors,
+            )
+            certified = result.factored & robust_kkt.certify(result.z, *th, regime)
         point.iterations[elements] += result.iterations
-        certified = result.factored & robust_kkt.certify(result.z, *th, regime)
         if not bool(certified.all()):
             _keep_certified_starts(result, certified, z0, th, regime)
         kept = elements[certified]

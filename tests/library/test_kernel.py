@@ -1,0 +1,105 @@
+"""The compiled Newton kernel (`_kernel_newton` on `_kernel_regular`, `_kernel_singular`) against
+the torch path it replaces on the CPU: the same residuals and Jacobians, the same Newton
+iterates, and the same solutions, regimes and fallbacks on the problems of the SDP comparison."""
+
+import functools
+
+import numpy as np
+import pytest
+import torch
+
+from robustlqr.layers import _kernel_lapack, _kernel_regular, _robust_newton, robust_kkt, robust_lqr
+from tests.library.test_robust_kkt import _families, _point_near_the_start
+from tests.systems import robust_batch
+
+
+def _theta(problem):
+    mu = torch.cat([problem["A_bar"], problem["B_bar"]], -1)
+    batch = len(mu)
+    n, m = problem["Q"].shape[-1], problem["R"].shape[-1]
+    return (
+        mu.contiguous(),
+        problem["D"].expand(batch, n + m, n + m).contiguous(),
+        problem["Q"].expand(batch, n, n).contiguous(),
+        problem["R"].expand(batch, m, m).contiguous(),
+    )
+
+
+def _relative_error(a, b):
+    return float(np.abs(a - b).max() / (1 + np.abs(b).max()))
+
+
+@pytest.mark.parametrize("n,m", [(3, 3), (4, 2), (2, 1), (6, 3)])
+def test_the_compiled_regime_one_residual_and_jacobian_equal_torchs(n, m):
+    theta = _theta(robust_batch(8, seed=20 + n + m, n=n, m=m))
+    z = _point_near_the_start(theta, robust_kkt.REGULAR)
+    F_torch, J_torch = robust_kkt.regular_jacobian(z, *theta)
+    for b in range(len(z)):
+        arrays = [t[b].numpy() for t in (z, *theta)]
+        F, J = _kernel_regular.jacobian(*arrays)
+        assert _relative_error(F, F_torch[b].numpy()) <= 1e-13
+        assert _relative_error(J, J_torch[b].numpy()) <= 1e-13
+        assert _relative_error(_kernel_regular.residual(*arrays), F_torch[b].numpy()) <= 1e-13
+
+
+def test_the_lapack_helpers_report_failure_instead_of_raising():
+    singular = np.array([[1.0, 2.0], [2.0, 4.0]])
+    assert not _kernel_lapack.inverse(singular)[1]
+    assert not _kernel_lapack.inverse(np.array([[np.nan, 0.0], [0.0, 1.0]]))[1]
+    inverse, ok = _kernel_lapack.inverse(np.array([[2.0, 1.0], [1.0, 3.0]]))
+    assert ok and np.allclose(inverse @ np.array([[2.0, 1.0], [1.0, 3.0]]), np.eye(2), atol=1e-15)
+    assert not _kernel_lapack.positive_definite(np.array([[1.0, 2.0], [2.0, 1.0]]))
+    assert _kernel_lapack.positive_definite(np.array([[2.0, 1.0], [1.0, 3.0]]))
+    assert np.isnan(_kernel_lapack.symmetric_eigenvalues(np.array([[np.inf, 0.0], [0.0, 1.0]]))).all()
+
+
+def test_lu_factors_are_torchs_and_solve_as_torch_does():
+    matrix = torch.randn(7, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    lu, pivots = np.zeros((7, 7)), np.zeros(7, np.int32)
+    assert _kernel_lapack.lu_factor(matrix.numpy(), lu, pivots)
+    torch_lu, torch_pivots = torch.linalg.lu_factor(matrix)
+    assert torch.allclose(torch.from_numpy(lu).mT, torch_lu, atol=1e-14)
+    assert torch.equal(torch.from_numpy(pivots), torch_pivots)
+    rhs = np.arange(7.0)
+    assert np.allclose(matrix.numpy() @ _kernel_lapack.lu_solve(lu, pivots, rhs), rhs, atol=1e-12)
+    assert not _kernel_lapack.lu_factor(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3, np.int32))
+
+
+def _compare_points(compiled, reference, name):
+    """Two KKTPoints of the same problems: the same regimes and Jacobian counts, and the same
+    certified unknowns to rounding."""
+    assert torch.equal(compiled.regime, reference.regime), name
+    assert torch.equal(compiled.iterations, reference.iterations), name
+    for regime in (robust_kkt.REGULAR, robust_kkt.SINGULAR):
+        rows = compiled.regime == regime
+        if bool(rows.any()):
+            difference = (compiled.z[regime][rows] - reference.z[regime][rows]).abs().amax()
+            assert difference <= 1e-9 * (1 + reference.z[regime][rows].abs().amax()), name
+
+
+@pytest.mark.parametrize("name,problem", list(_families()), ids=lambda x: x if isinstance(x, str) else "")
+def test_the_compiled_solve_equals_torchs_on_the_comparison(name, problem):
+    theta = _theta(problem)
+    compiled = _robust_newton.solve(*theta, compiled=True)
+    reference = _robust_newton.solve(*theta, compiled=False)
+    _compare_points(compiled, reference, name)
+    nearby = (theta[0] * (1 + 1e-3), *theta[1:])
+    _compare_points(
+        _robust_newton.solve(*nearby, warm=compiled, compiled=True),
+        _robust_newton.solve(*nearby, warm=reference, compiled=False),
+        f"{name}, warm-started",
+    )
+
+
+def test_the_layers_gradients_through_the_compiled_kernel_equal_torchs(monkeypatch):
+    """The backward pass solves with the kernel's LU factors as with torch's."""
+    problem = robust_batch(8, seed=21)
+    solve = _robust_newton.solve
+    gradients = []
+    for compiled in (True, False):
+        monkeypatch.setattr(_robust_newton, "solve", functools.partial(solve, compiled=compiled))
+        A = problem["A_bar"].clone().requires_grad_()
+        s = robust_lqr(**(problem | {"A_bar": A}), sigma=0.1)
+        (s.K.square().sum() + s.cost.sum()).backward()
+        gradients.append(A.grad)
+    assert torch.allclose(gradients[0], gradients[1], rtol=1e-9, atol=1e-12)
