@@ -9,7 +9,7 @@
 `compile_kernels` compiles the robust layer's Newton kernel (or loads it from numba's cache).
 """
 
-from robustlqr.layers._kernel_newton import compile_kernels
+from robustlqr.layers._robust_newton import compile_kernels
 from robustlqr.layers.dare import LQRSolution, dare_lqr
 from robustlqr.layers.finite_horizon import FiniteHorizonSolution, finite_horizon_lqr
 from robustlqr.layers.robust import RobustLQRSolution, robust_lqr

@@ -16,16 +16,14 @@ backward pass solves with them as it does with torch's.
 
 import numba
 import numpy as np
-import torch
 
-from robustlqr.layers import _kernel_lapack, _kernel_regular, _kernel_singular, robust_kkt
+from robustlqr.layers import _kernel_lapack, _kernel_regular, _kernel_singular
 from robustlqr.layers._newton import (
     CHORD_CONTRACTION,
     MAX_STEP_HALVINGS,
     MERIT_MEMORY,
     STEPS_PER_JACOBIAN,
     SUFFICIENT_DECREASE,
-    NewtonResult,
 )
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
@@ -183,93 +181,188 @@ def _certify(regime, z, mu, D, Q, R):
 
 
 @numba.njit(cache=True)
-def _solve_all(regime, z0, mu, D, Q, R, tolerance, max_iterations, boundary_ratio, lu, pivots, factored):
-    """`_solve_one` for each element, then its certificate (`robust_kkt.certify`)."""
-    batch = len(z0)
-    z = np.empty_like(z0)
-    converged = np.zeros(batch, np.bool_)
-    at_boundary = np.zeros(batch, np.bool_)
-    certified = np.zeros(batch, np.bool_)
-    iterations = np.zeros(batch, np.int64)
-    for b in range(batch):
-        z[b], converged[b], at_boundary[b], iterations[b], factored[b] = _solve_one(
-            regime,
-            z0[b],
-            mu[b],
-            D[b],
-            Q[b],
-            R[b],
-            tolerance,
-            max_iterations,
-            boundary_ratio,
-            lu[b],
-            pivots[b],
-            factored[b],
+def _with_fitted_duals(z, mu, D, Q, R):
+    """Regime-2 z with its dual unknowns (P, p, tau) the least-squares solution of the dual
+    equations given the primal ones (`_robust_newton.with_fitted_duals`)."""
+    n, m = Q.shape[0], R.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
+    rows = np.concatenate((np.arange(mn + t), np.array([mn + 2 * t])))
+    columns = np.concatenate(
+        (np.arange(mn + t, mn + 2 * t), np.arange(mn + 2 * t + 1 + n, mn + 2 * t + 2 + 2 * n))
+    )
+    z = z.copy()
+    z[columns] = 0.0
+    F, J = _kernel_singular.singular_jacobian(z, mu, D, Q, R)
+    A = np.empty((len(rows), len(columns)))
+    for i in range(len(rows)):
+        for j in range(len(columns)):
+            A[i, j] = J[rows[i], columns[j]]
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(F))):
+        z[columns] = np.nan
+        return z
+    # torch.linalg.pinv's cutoff: the largest dimension times the machine epsilon
+    cutoff = max(A.shape[0], A.shape[1]) * np.finfo(np.float64).eps
+    z[columns] = -(np.linalg.pinv(A, cutoff) @ F[rows])
+    return z
+
+
+@numba.njit(cache=True)
+def _switch_to_singular(z, mu, D, Q, R):
+    """Regime-2 unknowns from a regime-1 iterate near the boundary
+    (`_robust_newton.switch_to_singular`)."""
+    n, m = Q.shape[0], R.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
+    K, W, _, lam = _kernel_regular.unknowns(z, n, m)
+    L = _kernel_regular.stacked_gain(K, n)
+    block = lam * D - L @ W @ L.T
+    start = np.zeros(mn + 2 * t + 2 + 2 * n)  # regime 2's unknowns: K, W, P, lambda, x, p, tau
+    if not np.all(np.isfinite(block)):
+        start[:] = np.nan
+        return start
+    _, vectors = np.linalg.eigh(block)
+    g = np.ascontiguousarray(vectors[:, 0])
+    if g[np.argmax(np.abs(g))] < 0:  # the sign `_robust_newton.switch_to_singular` takes
+        g = -g
+    v = g / np.sqrt(g @ (D @ g))
+    x = (D @ v)[:n]
+    start[: mn + t] = z[: mn + t]  # K and W
+    start[mn + 2 * t] = lam
+    start[mn + 2 * t + 1 : mn + 2 * t + 1 + n] = x
+    return _with_fitted_duals(start, mu, D, Q, R)
+
+
+@numba.njit(cache=True)
+def _attempt_in(regime, z0, mu, D, Q, R, tolerance, budget, boundary_ratio, lu, pivots, factored):
+    """Newton in one regime from z0 (`_solve_one`), then the certificate; where Newton's end is
+    not certified but z0 is, z0 with the factors of the Jacobian there
+    (`_robust_newton._keep_certified_starts`). Returns (certified, z, Jacobians formed)."""
+    ratio = boundary_ratio if regime == REGULAR else 0.0
+    z, _, _, iterations, factored = _solve_one(
+        regime, z0, mu, D, Q, R, tolerance, budget, ratio, lu, pivots, factored
+    )
+    if factored and _certify(regime, z, mu, D, Q, R):
+        return True, z, iterations
+    if _certify(regime, z0, mu, D, Q, R):
+        _, J = _jacobian(regime, z0, mu, D, Q, R)
+        if _kernel_lapack.lu_factor(J, lu, pivots):
+            return True, z0.copy(), iterations
+    return False, z, iterations
+
+
+@numba.njit(cache=True)
+def _attempt(regime, z0, mu, D, Q, R, tolerance, budgets, boundary_ratio, factored, out):
+    """One element's attempt (`_robust_newton.solve`'s `attempt`): Newton in `regime` from z0
+    (chord steps with the factors in out's buffers where `factored`), and where regime 1 ends
+    uncertified near its boundary, on in regime 2 from the switch. The certified unknowns and
+    the factors there go into `out` = (z1, z2, lu1, pivots1, lu2, pivots2), this element's rows.
+    Returns (the regime certified or 0, Jacobians formed)."""
+    z1, z2, lu1, pivots1, lu2, pivots2 = out
+    if regime == REGULAR:
+        certified, z, iterations = _attempt_in(
+            REGULAR, z0, mu, D, Q, R, tolerance, budgets[0], boundary_ratio, lu1, pivots1, factored
         )
-        certified[b] = factored[b] and _certify(regime, z[b], mu[b], D[b], Q[b], R[b])
-    return z, converged, at_boundary, iterations, certified
-
-
-def solve(
-    regime: int,
-    z0: torch.Tensor,
-    theta: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-    *,
-    tolerance: float,
-    max_iterations: int,
-    boundary_ratio: float | None = None,
-    factors: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
-) -> tuple[NewtonResult, torch.Tensor]:
-    """`_newton.solve` on the robust program's system in `regime` (CPU, float64), from z0 on
-    theta = (mu, D, Q, R), and whether each result is certified (`robust_kkt.certify`, with
-    factors of the Jacobian there); with `boundary_ratio`, regime-1 elements stop at the
-    boundary as `_robust_newton._near_singular` says; `factors` (lu, pivots, usable) for chord
-    steps."""
-    batch, size = z0.shape
-    arrays = [t.detach().contiguous().numpy() for t in theta]
-    lu = np.zeros((batch, size, size))
-    pivots = np.zeros((batch, size), np.int32)
-    factored = np.zeros(batch, np.bool_)
-    if factors is not None:
-        usable = factors[2].numpy()
-        lu[usable] = factors[0][factors[2]].mT.numpy()
-        pivots[usable] = factors[1][factors[2]].numpy()
-        factored[usable] = True
-    z, converged, at_boundary, iterations, certified = _solve_all(
-        regime,
-        z0.detach().contiguous().numpy(),
-        *arrays,
-        tolerance,
-        max_iterations,
-        0.0 if boundary_ratio is None else boundary_ratio,
-        lu,
-        pivots,
-        factored,
+        if certified:
+            z1[:] = z
+            return REGULAR, iterations
+        if not near_singular(z, mu, D, Q, R, boundary_ratio):
+            return 0, iterations
+        z0 = _switch_to_singular(z, mu, D, Q, R)
+        factored = False
+    else:
+        iterations = 0
+    certified, z, more = _attempt_in(
+        SINGULAR, z0, mu, D, Q, R, tolerance, budgets[1], boundary_ratio, lu2, pivots2, factored
     )
-    result = NewtonResult(
-        z=torch.from_numpy(z),
-        converged=torch.from_numpy(converged),
-        stopped_at_boundary=torch.from_numpy(at_boundary),
-        iterations=torch.from_numpy(iterations),
-        lu=torch.from_numpy(lu).mT,
-        pivots=torch.from_numpy(pivots),
-        factored=torch.from_numpy(factored),
-    )
-    return result, torch.from_numpy(certified)
+    if certified:
+        z2[:] = z
+        return SINGULAR, iterations + more
+    return 0, iterations + more
 
 
-def compile_kernels() -> None:
-    """Compile the kernel for both regimes, or load it from numba's on-disk cache (beside these
-    modules, or in the user's cache directory where that is not writable): compiling takes about
-    a minute on a 2-core machine, which setup and a worker's start pay, not a user's first fit.
-    Loading from the cache takes about a second."""
-    n = m = 1
-    theta = (
-        torch.tensor([[[0.5, 1.0]]], dtype=torch.float64),
-        torch.eye(n + m, dtype=torch.float64)[None],
-        torch.eye(n, dtype=torch.float64)[None],
-        torch.eye(m, dtype=torch.float64)[None],
-    )
-    for regime in (REGULAR, SINGULAR):
-        z0 = torch.zeros(1, robust_kkt.size(n, m, regime), dtype=torch.float64)
-        solve(regime, z0, theta, tolerance=1e-11, max_iterations=1, boundary_ratio=1e-2)
+@numba.njit(cache=True)
+def solve_warm(
+    regimes, z1, z2, factored, mu, D, Q, R, tolerance, budgets, boundary_ratio, out, solved, iterations
+):
+    """The warm attempts: each element b with regimes[b] != 0 starts from its row of z1 or z2 (the
+    previous solution's unknowns) where that is admissible, with the previous factors in out's
+    buffers where factored[b]. Fills solved (the regime certified), iterations and `out`;
+    returns which elements were tried (the others start cold)."""
+    tried = np.zeros(len(regimes), np.bool_)
+    for b in range(len(regimes)):
+        regime = regimes[b]
+        if regime == 0:
+            continue
+        z0 = z1[b] if regime == REGULAR else z2[b]
+        if regime == REGULAR:
+            admissible = _kernel_regular.admissible(z0, mu[b], D[b], Q[b], R[b])
+        else:
+            admissible = _singular_admissible(z0, Q.shape[1], R.shape[1])
+        if not admissible:
+            continue
+        tried[b] = True
+        rows = (out[0][b], out[1][b], out[2][b], out[3][b], out[4][b], out[5][b])
+        solved[b], iterations[b] = _attempt(
+            regime, z0.copy(), mu[b], D[b], Q[b], R[b], tolerance, budgets, boundary_ratio, factored[b], rows
+        )
+    return tried
+
+
+@numba.njit(cache=True)
+def _start_at_margin(K, P, W, c, spread, margin, D, doublings):
+    """Regime-1 unknowns of the nominal start with the given margin
+    (`_robust_newton.start_at_margin`), from the nominal gain K, cost-to-go P and stationary
+    covariance W and the scales c and spread."""
+    n, m = W.shape[0], K.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
+    lam = max(c, margin * spread)
+    W = (1 + lam) * W
+    L = _kernel_regular.stacked_gain(K, n)
+    Xi = L @ W @ L.T
+    for _ in range(doublings):
+        if _kernel_lapack.positive_definite(lam * D - Xi):
+            break
+        lam = 2 * lam
+    z = np.empty(mn + 2 * t + 1)
+    z[:mn] = K.copy().reshape(mn)
+    _kernel_regular.pack_upper(W, z[mn : mn + t])
+    _kernel_regular.pack_upper(P, z[mn + t : mn + 2 * t])
+    z[mn + 2 * t] = lam
+    return z
+
+
+@numba.njit(cache=True)
+def solve_cold(
+    elements,
+    K,
+    P,
+    W,
+    c,
+    spread,
+    margins,
+    doublings,
+    mu,
+    D,
+    Q,
+    R,
+    tolerance,
+    budgets,
+    boundary_ratio,
+    out,
+    solved,
+    iterations,
+):
+    """The cold attempts of the given elements, from the nominal start at each margin in turn
+    until one is certified; K, P, W, c, spread: the nominal start's parts, one row per element
+    (`_robust_newton.nominal_parts`). Fills solved, iterations and `out` as `solve_warm`."""
+    for e in range(len(elements)):
+        b = elements[e]
+        rows = (out[0][b], out[1][b], out[2][b], out[3][b], out[4][b], out[5][b])
+        for margin in margins:
+            z0 = _start_at_margin(K[e], P[e], W[e], c[e], spread[e], margin, D[b], doublings)
+            regime, spent = _attempt(
+                REGULAR, z0, mu[b], D[b], Q[b], R[b], tolerance, budgets, boundary_ratio, False, rows
+            )
+            iterations[b] += spent
+            if regime != 0:
+                solved[b] = regime
+                break

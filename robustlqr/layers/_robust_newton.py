@@ -32,17 +32,22 @@ Per batch element, in order, until one attempt is certified:
    unknowns (P, p, tau) fitted to the dual equations, which are affine in them (least squares).
    Then Newton on the regime-2 system.
 
+4. Where no attempt certified a cold element, steps 2 and 3 again from starts with other margins
+   (RETRY_MARGINS: 1, 2, 10, 20), each for the elements still uncertified. Which margin works
+   for a problem near the edge of feasibility is not predictable, and with the compiled Newton
+   (`_kernel_newton`) an attempt costs about a millisecond for a few elements, less than the
+   SDP takes for them. Measured on three paper-setting batches of 128: the retries certified
+   7 of the 12 elements the first attempt left (margins 50 and more certified none).
+
 Elements no attempt certifies within the iteration budgets are left to the caller (the SDP
-fallback). A second cold attempt from a start ten times the lambda margin certified some of
-them (problems near the edge of feasibility), but it cost more than the SDP does for them
-(measured on the paper's batch of 128: 0.45 s for 5 elements, 2 certified; the SDP takes
-0.1 s for 5), so there is none.
+fallback).
 """
 
 import functools
 from dataclasses import dataclass
 from typing import cast
 
+import numpy as np
 import torch
 
 from robustlqr.errors import RobustLQRError
@@ -57,6 +62,8 @@ WARM_ITERATIONS = 5
 BOUNDARY_RATIO = 1e-2
 MAX_LAMBDA_DOUBLINGS = 60
 START_MARGIN = 5.0
+RETRY_MARGINS = (1.0, 2.0, 10.0, 20.0)
+"""Margins of the cold attempts after the first, for the elements no earlier one certified."""
 SDP_STREAK = 2
 """An element that fell back in this many consecutive calls goes to the SDP without Newton..."""
 PROBE_PERIOD = 8
@@ -178,11 +185,23 @@ def _near_singular(
     return 1 - _spread(_covariance(z, n, m), D) / lam < BOUNDARY_RATIO
 
 
-def nominal_start(
-    mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor, margin: float = START_MARGIN
-) -> torch.Tensor | None:
-    """Regime-1 unknowns at the nominal start (module docstring); None where the nominal LQR
-    problem itself cannot be solved (the caller falls back)."""
+@dataclass
+class NominalStart:
+    """What the nominal starts of the module docstring (step 2) share whatever their margin, per
+    element: the nominal LQR gain K and cost-to-go P, the nominal closed loop's stationary
+    covariance W under unit noise, the scale c at which the gap's terms balance, and
+    lambda_max(D^-1 Xi) (`spread`)."""
+
+    K: torch.Tensor
+    P: torch.Tensor
+    W: torch.Tensor
+    c: torch.Tensor
+    spread: torch.Tensor
+
+
+def nominal_parts(mu: torch.Tensor, D: torch.Tensor, Q: torch.Tensor, R: torch.Tensor) -> NominalStart | None:
+    """The nominal start's parts; None where the nominal LQR problem itself cannot be solved
+    (the caller falls back)."""
     n = Q.shape[-1]
     A, B = mu[..., :n], mu[..., n:]
     try:
@@ -191,8 +210,7 @@ def nominal_start(
         return None
     K, P = nominal.K, nominal.P
     eye = torch.eye(n, dtype=mu.dtype, device=mu.device).expand_as(P)
-    A_cl = A + B @ K
-    W, converged = stein_doubling(A_cl, eye.clone())
+    W, converged = stein_doubling(A + B @ K, eye.clone())
     if not bool(converged.all()):
         return None
     L = torch.cat([eye, K], dim=-2)
@@ -202,14 +220,23 @@ def nominal_start(
         .clamp_min(0)
         .sqrt()
     )
-    lam = torch.maximum(c, margin * _spread(Xi, D))
-    W = (1 + lam)[:, None, None] * W
+    return NominalStart(K, P, W, c, _spread(Xi, D))
+
+
+def start_at_margin(parts: NominalStart, D: torch.Tensor, margin: float) -> torch.Tensor:
+    """Regime-1 unknowns of the nominal start with the given margin (module docstring, step 2)."""
+    n = parts.K.shape[-1]
+    lam = torch.maximum(parts.c, margin * parts.spread)
+    W = (1 + lam)[:, None, None] * parts.W
+    eye = torch.eye(n, dtype=D.dtype, device=D.device).expand_as(W)
+    L = torch.cat([eye, parts.K], dim=-2)
+    Xi = L @ W @ L.mT
     for _ in range(MAX_LAMBDA_DOUBLINGS):
-        inside = _cholesky_ok(lam[:, None, None] * D - L @ W @ L.mT)
+        inside = _cholesky_ok(lam[:, None, None] * D - Xi)
         if bool(inside.all()):
             break
         lam = torch.where(inside, lam, 2 * lam)
-    return robust_kkt.pack(robust_kkt.Unknowns(K, W, P, lam))
+    return robust_kkt.pack(robust_kkt.Unknowns(parts.K, W, parts.P, lam))
 
 
 def switch_to_singular(
@@ -220,6 +247,9 @@ def switch_to_singular(
     u = robust_kkt.unpack(z_regular, n, m, REGULAR)
     _, vectors = torch.linalg.eigh(_set_block(z_regular, D, n, m))
     g = vectors[..., 0]
+    # The eigenvector's sign is LAPACK's choice, and (x, p) follow it: fixed here (the largest
+    # entry positive) so that both paths, torch and compiled, take the same start.
+    g = g * torch.sign(g.gather(-1, g.abs().argmax(-1, keepdim=True)))
     v = g / (g * (D @ g[..., None])[..., 0]).sum(-1, keepdim=True).sqrt()
     x = (D @ v[..., None])[..., :n, 0]
     zeros = torch.zeros_like(x)
@@ -317,13 +347,12 @@ def solve(
     warm: Start | None = None,
     compiled: bool | None = None,
 ) -> KKTPoint:
-    """Certified optima where the attempts of the module docstring find them. `compiled`: Newton
-    by the compiled kernel (`_kernel_newton`) or by torch (`_newton`); by default the kernel
-    where it runs (CPU, float64)."""
+    """Certified optima where the attempts of the module docstring find them. `compiled`: the
+    attempts by the compiled kernel (`_kernel_newton`) or by torch (`_newton`, the reference);
+    by default the kernel where it runs (CPU, float64)."""
     batch, n, m = len(mu), Q.shape[-1], R.shape[-1]
     if compiled is None:
         compiled = mu.device.type == "cpu" and mu.dtype == torch.float64
-    theta = (mu, D, Q, R)
     lu, factored = _no_factors(batch, n, m, mu)
     point = KKTPoint(
         z={r: mu.new_zeros(batch, robust_kkt.size(n, m, r)) for r in (REGULAR, SINGULAR)},
@@ -333,8 +362,59 @@ def solve(
         fallbacks=torch.zeros(batch, dtype=torch.int64, device=mu.device),
         iterations=torch.zeros(batch, dtype=torch.int64, device=mu.device),
     )
+    theta = (mu, D, Q, R)
+    attempts = _CompiledAttempts(point, theta) if compiled else _TorchAttempts(point, theta)
+    cold = torch.ones(batch, dtype=torch.bool, device=mu.device)
+    if warm is not None:
+        cold &= (warm.fallbacks < SDP_STREAK) | (warm.fallbacks % PROBE_PERIOD == 0)
+        warm = Start(warm.z, torch.where(cold, warm.regime, 0), warm.lu, warm.factored, warm.fallbacks)
+        cold &= ~attempts.warm(warm)
+    unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
+    if len(unsolved):
+        parts = nominal_parts(*(t[unsolved] for t in theta))
+        if parts is not None:
+            attempts.cold(unsolved, parts)
+    point.factored = point.regime != 0
+    return point
 
-    def attempt(
+
+WARM_BUDGET = {regime: min(WARM_ITERATIONS, limit) for regime, limit in MAX_ITERATIONS.items()}
+
+
+class _TorchAttempts:
+    """The attempts of the module docstring on a batch, by torch (`_newton`), into `point`."""
+
+    def __init__(self, point: KKTPoint, theta: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]):
+        self.point, self.theta = point, theta
+
+    def warm(self, warm: Start) -> torch.Tensor:
+        """The warm attempts; which elements were tried (a usable start in its regime)."""
+        tried = torch.zeros_like(warm.factored)
+        for regime in (REGULAR, SINGULAR):
+            elements = torch.nonzero(warm.regime == regime)[:, 0]
+            if len(elements):
+                z0 = warm.z[regime][elements]
+                inside = RESIDUALS[regime](z0, *(t[elements] for t in self.theta))[1]
+                if bool(inside.any()):
+                    kept = elements[inside]
+                    factors = (warm.lu[regime][0][kept], warm.lu[regime][1][kept], warm.factored[kept])
+                    self._attempt(regime, kept, z0[inside], WARM_BUDGET, factors)
+                    tried[kept] = True
+        return tried
+
+    def cold(self, elements: torch.Tensor, parts: NominalStart) -> None:
+        """The cold attempts of the given elements, one margin after another."""
+        rows = torch.arange(len(elements), device=elements.device)
+        for margin in (START_MARGIN, *RETRY_MARGINS):
+            z0 = start_at_margin(_select(parts, rows), self.theta[1][elements], margin)
+            self._attempt(REGULAR, elements, z0, MAX_ITERATIONS)
+            unsolved = self.point.regime[elements] == 0
+            elements, rows = elements[unsolved], rows[unsolved]
+            if not len(elements):
+                break
+
+    def _attempt(
+        self,
         regime: int,
         elements: torch.Tensor,
         z0: torch.Tensor,
@@ -342,31 +422,22 @@ def solve(
         factors: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     ) -> None:
         """Newton in one regime; regime-1 elements that stop at the boundary go on in regime 2."""
+        point = self.point
         th = cast(
-            tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple(t[elements] for t in theta)
+            tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+            tuple(t[elements] for t in self.theta),
         )
-        if compiled:
-            result, certified = _kernel_newton.solve(
-                regime,
-                z0,
-                th,
-                tolerance=NEWTON_TOLERANCE,
-                max_iterations=budget[regime],
-                boundary_ratio=BOUNDARY_RATIO if regime == REGULAR else None,
-                factors=factors,
-            )
-        else:
-            result = _newton.solve(
-                RESIDUALS[regime],
-                functools.partial(robust_kkt.jacobian, regime=regime),
-                z0,
-                th,
-                tolerance=NEWTON_TOLERANCE,
-                max_iterations=budget[regime],
-                stop_at_boundary=_near_singular if regime == REGULAR else None,
-                factors=factors,
-            )
-            certified = result.factored & robust_kkt.certify(result.z, *th, regime)
+        result = _newton.solve(
+            RESIDUALS[regime],
+            functools.partial(robust_kkt.jacobian, regime=regime),
+            z0,
+            th,
+            tolerance=NEWTON_TOLERANCE,
+            max_iterations=budget[regime],
+            stop_at_boundary=_near_singular if regime == REGULAR else None,
+            factors=factors,
+        )
+        certified = result.factored & robust_kkt.certify(result.z, *th, regime)
         point.iterations[elements] += result.iterations
         if not bool(certified.all()):
             _keep_certified_starts(result, certified, z0, th, regime)
@@ -374,34 +445,76 @@ def solve(
         point.z[regime][kept] = result.z[certified]
         point.lu[regime][0][kept] = result.lu[certified]
         point.lu[regime][1][kept] = result.pivots[certified]
-        point.factored[kept] = True
         point.regime[kept] = regime
         if regime == REGULAR:
             near = ~certified & _near_singular(result.z, *th)
             if bool(near.any()):
                 switched = switch_to_singular(result.z[near], *(t[near] for t in th))
-                attempt(SINGULAR, elements[near], switched, budget)
+                self._attempt(SINGULAR, elements[near], switched, budget)
 
-    z0: torch.Tensor | None  # a warm start's unknowns, then the nominal start (None if there is none)
-    cold = torch.ones(batch, dtype=torch.bool, device=mu.device)
-    if warm is not None:
-        cold &= (warm.fallbacks < SDP_STREAK) | (warm.fallbacks % PROBE_PERIOD == 0)
-        warm = Start(warm.z, torch.where(cold, warm.regime, 0), warm.lu, warm.factored, warm.fallbacks)
-        warm_budget = {regime: min(WARM_ITERATIONS, limit) for regime, limit in MAX_ITERATIONS.items()}
+
+class _CompiledAttempts:
+    """The same attempts by the compiled kernel (`_kernel_newton`), writing into `point`'s
+    memory (numpy views of its tensors)."""
+
+    def __init__(self, point: KKTPoint, theta: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]):
+        self.point = point
+        self.theta = tuple(t.detach().contiguous().numpy() for t in theta)
+        # lu buffers are laid out as torch's factors (column-major): their transposes are C order.
+        self.out = (
+            point.z[REGULAR].numpy(),
+            point.z[SINGULAR].numpy(),
+            point.lu[REGULAR][0].mT.numpy(),
+            point.lu[REGULAR][1].numpy(),
+            point.lu[SINGULAR][0].mT.numpy(),
+            point.lu[SINGULAR][1].numpy(),
+        )
+
+    def _common(self, budget: dict[int, int]) -> tuple[object, ...]:
+        return (
+            *self.theta,
+            NEWTON_TOLERANCE,
+            (budget[REGULAR], budget[SINGULAR]),
+            BOUNDARY_RATIO,
+            self.out,
+            self.point.regime.numpy(),
+            self.point.iterations.numpy(),
+        )
+
+    def warm(self, warm: Start) -> torch.Tensor:
         for regime in (REGULAR, SINGULAR):
-            elements = torch.nonzero(warm.regime == regime)[:, 0]
-            if len(elements):
-                z0 = warm.z[regime][elements]
-                inside = RESIDUALS[regime](z0, *(t[elements] for t in theta))[1]
-                if bool(inside.any()):
-                    kept = elements[inside]
-                    factors = (warm.lu[regime][0][kept], warm.lu[regime][1][kept], warm.factored[kept])
-                    attempt(regime, kept, z0[inside], warm_budget, factors)
-                    cold[elements[inside]] = False
+            rows = warm.factored & (warm.regime == regime)
+            self.point.lu[regime][0][rows] = warm.lu[regime][0][rows]
+            self.point.lu[regime][1][rows] = warm.lu[regime][1][rows]
+        tried = _kernel_newton.solve_warm(
+            warm.regime.numpy(),
+            warm.z[REGULAR].contiguous().numpy(),
+            warm.z[SINGULAR].contiguous().numpy(),
+            warm.factored.numpy(),
+            *self._common(WARM_BUDGET),
+        )
+        return torch.from_numpy(tried)
 
-    unsolved = torch.nonzero(cold & (point.regime == 0))[:, 0]
-    if len(unsolved):
-        z0 = nominal_start(*(t[unsolved] for t in theta))  # type: ignore[arg-type]  # four tensors, not margin
-        if z0 is not None:
-            attempt(REGULAR, unsolved, z0, MAX_ITERATIONS)
-    return point
+    def cold(self, elements: torch.Tensor, parts: NominalStart) -> None:
+        _kernel_newton.solve_cold(
+            elements.numpy(),
+            *(t.contiguous().numpy() for t in (parts.K, parts.P, parts.W, parts.c, parts.spread)),
+            np.array((START_MARGIN, *RETRY_MARGINS)),
+            MAX_LAMBDA_DOUBLINGS,
+            *self._common(MAX_ITERATIONS),
+        )
+
+
+def _select(parts: NominalStart, rows: torch.Tensor) -> NominalStart:
+    return NominalStart(*(t[rows] for t in (parts.K, parts.P, parts.W, parts.c, parts.spread)))
+
+
+def compile_kernels() -> None:
+    """Compile the kernel (`_kernel_newton`), or load it from numba's on-disk cache (beside its
+    modules, or in the user's cache directory where that is not writable): compiling takes about
+    a minute on a 2-core machine, which setup and a worker's start pay, not a user's first fit;
+    loading takes about a second."""
+    mu = torch.tensor([[[0.5, 1.0]]], dtype=torch.float64)
+    eye = torch.eye(1, dtype=torch.float64)[None]
+    theta = (mu, torch.eye(2, dtype=torch.float64)[None], eye, eye)
+    solve(*theta, warm=solve(*theta, compiled=True), compiled=True)

@@ -8,9 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from robustlqr.layers import _kernel_lapack, _kernel_regular, _robust_newton, robust_kkt, robust_lqr
+from robustlqr.layers import (
+    _kernel_lapack,
+    _kernel_regular,
+    _kernel_singular,
+    _robust_newton,
+    robust_kkt,
+    robust_lqr,
+)
 from tests.library.test_robust_kkt import _families, _point_near_the_start
-from tests.systems import robust_batch
+from tests.systems import paper_setting_problem, robust_batch
 
 
 def _theta(problem):
@@ -103,3 +110,24 @@ def test_the_layers_gradients_through_the_compiled_kernel_equal_torchs(monkeypat
         (s.K.square().sum() + s.cost.sum()).backward()
         gradients.append(A.grad)
     assert torch.allclose(gradients[0], gradients[1], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("regime", [1, 2])
+def test_the_compiled_certificate_accepts_an_optimum_and_rejects_it_perturbed(regime):
+    p = paper_setting_problem(regime)
+    mu = torch.cat([p["A_bar"], p["B_bar"]], -1)[None]
+    theta = (mu, p["D"][None], p["Q"][None].contiguous(), p["R"][None].contiguous())
+    point = _robust_newton.solve(*theta, compiled=True)
+    assert int(point.regime) == regime
+    z = point.z[regime][0].numpy()
+    arrays = [t[0].numpy() for t in theta]
+    certify = _kernel_regular.certify if regime == 1 else _kernel_singular.certify
+    assert certify(z, *arrays)
+    for index in (0, len(z) // 2, len(z) - 1):
+        perturbed = z.copy()
+        perturbed[index] += 1e-6 * (1 + abs(perturbed[index]))
+        assert not certify(perturbed, *arrays)
+        assert not bool(robust_kkt.certify(torch.from_numpy(perturbed)[None], *theta, regime))
+    nan = z.copy()
+    nan[0] = np.nan
+    assert not certify(nan, *arrays)

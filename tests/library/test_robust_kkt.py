@@ -3,12 +3,11 @@ its fallback, warm starts and the closed-form Jacobian."""
 
 import functools
 
-import numpy as np
 import pytest
 import torch
 
 from robustlqr.experiments.problems import feasible_problems, stable_system
-from robustlqr.layers import _kernel_newton, _newton, _robust_newton, robust_kkt, robust_lqr
+from robustlqr.layers import _newton, _robust_newton, robust_kkt, robust_lqr
 from tests.systems import F64, eye, paper_setting_problem, robust_batch, spd
 
 COST_TOLERANCE = 1e-8
@@ -85,35 +84,23 @@ def test_the_certificate_rejects_a_perturbed_solution(regime):
         assert not bool(robust_kkt.certify(perturbed, *theta, regime))
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "torch"])
-def test_a_rejected_element_falls_back_to_the_sdp(monkeypatch, compiled):
+def test_a_rejected_element_falls_back_to_the_sdp(monkeypatch):
     """A Newton answer spoilt after the fact (for one problem of the batch, in every attempt) is
     caught by the certificate; the SDP solves that element and the solution says so; the others
-    keep Newton's answer."""
+    keep Newton's answer. (On the torch path, where Newton's answer can be reached from here; the
+    compiled path's certificate is the one tested in test_kernel.)"""
     problem = robust_batch(4, seed=5, D_range=(30.0, 60.0))
     spoilt_D = problem["D"][1]
-    if compiled:
-        solve_all = _kernel_newton._solve_all
+    solve = _newton.solve
 
-        def spoilt_kernel(regime, z0, mu, D, Q, R, *args):
-            z, converged, at_boundary, iterations, certified = solve_all(regime, z0, mu, D, Q, R, *args)
-            for row in np.nonzero((D == spoilt_D.numpy()).reshape(len(D), -1).all(1))[0]:
-                z[row, 0] += 1e-5
-                certified[row] = _kernel_newton._certify(regime, z[row], mu[row], D[row], Q[row], R[row])
-            return z, converged, at_boundary, iterations, certified
+    def spoilt(fun, jacobian, z0, theta, *args, **kwargs):
+        result = solve(fun, jacobian, z0, theta, *args, **kwargs)
+        rows = (theta[1] == spoilt_D).flatten(1).all(1)
+        result.z[rows, 0] += 1e-5
+        return result
 
-        monkeypatch.setattr(_kernel_newton, "_solve_all", spoilt_kernel)
-    else:
-        solve = _newton.solve
-
-        def spoilt(fun, jacobian, z0, theta, *args, **kwargs):
-            result = solve(fun, jacobian, z0, theta, *args, **kwargs)
-            rows = (theta[1] == spoilt_D).flatten(1).all(1)
-            result.z[rows, 0] += 1e-5
-            return result
-
-        monkeypatch.setattr(_newton, "solve", spoilt)
-        monkeypatch.setattr(_robust_newton, "solve", functools.partial(_robust_newton.solve, compiled=False))
+    monkeypatch.setattr(_newton, "solve", spoilt)
+    monkeypatch.setattr(_robust_newton, "solve", functools.partial(_robust_newton.solve, compiled=False))
     kkt = robust_lqr(**problem, sigma=0.1)
     sdp = robust_lqr(**problem, sigma=0.1, method="sdp")
     assert kkt.fell_back.tolist() == [False, True, False, False]
@@ -179,7 +166,9 @@ def _forward_mode_jacobian(z, theta, regime):
 
 
 def _point_near_the_start(theta, regime):
-    z = _robust_newton.nominal_start(*theta)
+    z = _robust_newton.start_at_margin(
+        _robust_newton.nominal_parts(*theta), theta[1], _robust_newton.START_MARGIN
+    )
     if regime == robust_kkt.SINGULAR:
         z = _robust_newton.switch_to_singular(z, *theta)
     return z + 1e-2 * torch.randn(z.shape, dtype=F64, generator=torch.Generator().manual_seed(regime))
