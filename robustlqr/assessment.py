@@ -20,6 +20,7 @@ from robustlqr import _checks
 from robustlqr._checks import ArrayLike
 from robustlqr.errors import InaccurateSolutionError, NotPositiveError, ShapeError
 from robustlqr.implicit import stein, stein_doubling
+from robustlqr.layers import _kernel_fixed_gain
 from robustlqr.programs import (
     ROBUST_PARAMETERS,
     robust_lmi,
@@ -116,8 +117,10 @@ def worst_case_bound(
     The optimal value of the robust SDP with K fixed (sigma^2 times the sigma = 1 value, which
     is exact). +inf where the program is infeasible: then no quadratic certificate exists, and
     the set may contain models that the gain does not stabilise. A certificate, not a layer:
-    the result carries no gradient. Shape (...). Solved in the fast equality form first, in
-    the lifted form where that fails; InaccurateSolutionError where both do.
+    the result carries no gradient. Shape (...). Solved by Newton on the program's optimality
+    conditions with a certificate (`robustlqr.layers._kernel_fixed_gain`, compiled), and where
+    that finds no certified point, as an SDP: in the fast equality form first, in the lifted
+    form where that fails; InaccurateSolutionError where both do.
     """
     A_bar, B_bar, D, n, m = uncertainty_set(A_bar, B_bar, D)
     K = _checks.matrix("K", K, rows=m, cols=n)
@@ -136,8 +139,13 @@ def worst_case_bound(
     }
     data = dict(zip(ROBUST_PARAMETERS, robust_program_inputs(**flat), strict=True))
     gains = K.detach().expand(*batch, m, n).reshape(-1, m, n)
+    by_newton, certified = _kernel_fixed_gain.bounds(
+        *(t.contiguous().numpy() for t in (gains, flat["mu"], flat["D"], flat["Q"], flat["R"]))
+    )
     bounds = [
-        _certificate_value(
+        float(by_newton[index])
+        if certified[index]
+        else _certificate_value(
             {name: values[index].numpy() for name, values in data.items()},
             gains[index].numpy(),
             _checks.at_flat_index(index, batch),

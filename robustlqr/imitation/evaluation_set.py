@@ -167,17 +167,11 @@ def robust_solvable(
     D: torch.Tensor,
     sigma: torch.Tensor,
 ) -> bool:
-    """Whether the robust program has a solution: the SDP proves infeasibility in a tenth of the
-    time Newton takes to give up; where the SDP fails numerically instead (a D whose eigenvalues
-    span 1e6 and more, as thin data give), Newton decides."""
+    """Whether the robust program has a solution: Newton's certificate proves it where Newton finds
+    one (a few milliseconds, compiled), and the layer's fallback, the SDP, decides elsewhere (it
+    proves infeasibility); an SDP that fails numerically (a D whose eigenvalues span 1e6 and
+    more, as thin data give) counts as no solution."""
     with torch.no_grad():
-        try:
-            robust_lqr(A_bar, B_bar, Q, R, D, sigma, method="sdp")
-            return True
-        except InfeasibleError:
-            return False
-        except SolverError:
-            pass
         try:
             robust_lqr(A_bar, B_bar, Q, R, D, sigma)
             return True

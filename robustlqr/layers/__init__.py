@@ -9,11 +9,23 @@
 `compile_kernels` compiles the robust layer's Newton kernel (or loads it from numba's cache).
 """
 
+from robustlqr.layers import (
+    _kernel_cache,
+    _kernel_fixed_gain,
+    _kernel_lapack,
+    _kernel_newton,
+    _kernel_regular,
+    _kernel_singular,
+)
 from robustlqr.layers._robust_newton import compile_kernels
 from robustlqr.layers.dare import LQRSolution, dare_lqr
 from robustlqr.layers.finite_horizon import FiniteHorizonSolution, finite_horizon_lqr
 from robustlqr.layers.robust import RobustLQRSolution, robust_lqr
 from robustlqr.layers.sdp import lmi_lqr
+
+_kernel_cache.keep_consistent(
+    (_kernel_lapack, _kernel_regular, _kernel_singular, _kernel_newton, _kernel_fixed_gain)
+)
 
 __all__ = [
     "FiniteHorizonSolution",

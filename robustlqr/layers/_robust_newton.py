@@ -52,7 +52,7 @@ import torch
 
 from robustlqr.errors import RobustLQRError
 from robustlqr.implicit import stein_doubling
-from robustlqr.layers import _kernel_newton, _newton, robust_kkt
+from robustlqr.layers import _kernel_fixed_gain, _kernel_newton, _newton, robust_kkt
 from robustlqr.layers.dare import dare_lqr
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
@@ -510,11 +510,12 @@ def _select(parts: NominalStart, rows: torch.Tensor) -> NominalStart:
 
 
 def compile_kernels() -> None:
-    """Compile the kernel (`_kernel_newton`), or load it from numba's on-disk cache (beside its
-    modules, or in the user's cache directory where that is not writable): compiling takes about
-    a minute on a 2-core machine, which setup and a worker's start pay, not a user's first fit;
-    loading takes about a second."""
+    """Compile the kernels (`_kernel_newton`, `_kernel_fixed_gain`), or load them from numba's
+    on-disk cache (beside their modules, or in the user's cache directory where that is not
+    writable): compiling takes a few minutes on a 2-core machine, which setup and a worker's start
+    pay, not a user's first fit; loading takes about a second."""
     mu = torch.tensor([[[0.5, 1.0]]], dtype=torch.float64)
     eye = torch.eye(1, dtype=torch.float64)[None]
     theta = (mu, torch.eye(2, dtype=torch.float64)[None], eye, eye)
     solve(*theta, warm=solve(*theta, compiled=True), compiled=True)
+    _kernel_fixed_gain.bounds(mu[:, :, 1:].numpy().copy(), *(t.numpy() for t in theta))

@@ -8,14 +8,18 @@ import numpy as np
 import pytest
 import torch
 
+from robustlqr import assessment
 from robustlqr.layers import (
+    _kernel_fixed_gain,
     _kernel_lapack,
     _kernel_regular,
     _kernel_singular,
     _robust_newton,
+    dare_lqr,
     robust_kkt,
     robust_lqr,
 )
+from robustlqr.programs import ROBUST_PARAMETERS, robust_program_inputs
 from tests.library.test_robust_kkt import _families, _point_near_the_start
 from tests.systems import paper_setting_problem, robust_batch
 
@@ -131,3 +135,49 @@ def test_the_compiled_certificate_accepts_an_optimum_and_rejects_it_perturbed(re
     nan = z.copy()
     nan[0] = np.nan
     assert not certify(nan, *arrays)
+
+
+def _fixed_gain_cases():
+    """(problems, gains): the robust layer's own gains, the nominal LQR gains and a mix of the two,
+    on batches of the paper's setting and of other shapes."""
+    for seed, (n, m, D_range) in enumerate([(3, 3, (8.0, 20.0)), (2, 1, (8.0, 20.0)), (4, 2, (20.0, 60.0))]):
+        problem = robust_batch(8, seed=30 + seed, n=n, m=m, D_range=D_range)
+        robust = robust_lqr(**problem, sigma=1.0).K
+        nominal = dare_lqr(problem["A_bar"], problem["B_bar"], problem["Q"], problem["R"]).K
+        for K in (robust, nominal, 0.9 * robust + 0.1 * nominal):
+            yield problem, K.detach()
+
+
+def test_the_compiled_fixed_gain_bound_equals_the_certificate_sdps():
+    """Newton's certified value of the robust program with K fixed against the SDP's (Clarabel,
+    whose own accuracy is about 1e-8 relative here)."""
+    certified_count = total = 0
+    for problem, K in _fixed_gain_cases():
+        theta = _theta(problem)
+        n, m = theta[2].shape[-1], theta[3].shape[-1]
+        values, certified = _kernel_fixed_gain.bounds(K.contiguous().numpy(), *(t.numpy() for t in theta))
+        inputs = dict(zip(ROBUST_PARAMETERS, robust_program_inputs(*theta), strict=True))
+        for b in range(len(K)):
+            total += 1
+            if not certified[b]:
+                continue
+            certified_count += 1
+            reference = assessment._certificate_value(
+                {k: v[b].numpy() for k, v in inputs.items()}, K[b].numpy(), ""
+            )
+            assert abs(values[b] - reference) <= 1e-6 * reference, (n, m, b)
+    assert certified_count >= 0.9 * total
+
+
+def test_a_fixed_gain_that_does_not_stabilise_the_nominal_model_has_an_infinite_bound():
+    problem = robust_batch(2, seed=33)
+    theta = _theta(problem)
+    K = torch.zeros(2, 3, 3, dtype=torch.float64)
+    A = theta[0][:, :, :3] * 3.0  # spectral radius 2.4 with K = 0
+    mu = torch.cat([A, theta[0][:, :, 3:]], -1).contiguous()
+    values, certified = _kernel_fixed_gain.bounds(K.numpy(), mu.numpy(), *(t.numpy() for t in theta[1:]))
+    assert certified.all() and np.isinf(values).all()
+    reference = assessment.worst_case_bound(
+        A[0], theta[0][0, :, 3:], K[0], theta[2][0], theta[3][0], theta[1][0]
+    )
+    assert torch.isinf(reference)
