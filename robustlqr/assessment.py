@@ -20,7 +20,7 @@ from robustlqr import _checks
 from robustlqr._checks import ArrayLike
 from robustlqr.errors import InaccurateSolutionError, NotPositiveError, ShapeError
 from robustlqr.implicit import stein, stein_doubling
-from robustlqr.layers import _kernel_fixed_gain
+from robustlqr.layers import _blas_threads, _kernel_fixed_gain
 from robustlqr.programs import (
     ROBUST_PARAMETERS,
     robust_lmi,
@@ -139,9 +139,10 @@ def worst_case_bound(
     }
     data = dict(zip(ROBUST_PARAMETERS, robust_program_inputs(**flat), strict=True))
     gains = K.detach().expand(*batch, m, n).reshape(-1, m, n)
-    by_newton, certified = _kernel_fixed_gain.bounds(
-        *(t.contiguous().numpy() for t in (gains, flat["mu"], flat["D"], flat["Q"], flat["R"]))
-    )
+    with _blas_threads.single_threaded():
+        by_newton, certified = _kernel_fixed_gain.bounds(
+            *(t.contiguous().numpy() for t in (gains, flat["mu"], flat["D"], flat["Q"], flat["R"]))
+        )
     bounds = [
         float(by_newton[index])
         if certified[index]

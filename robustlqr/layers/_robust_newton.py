@@ -52,7 +52,7 @@ import torch
 
 from robustlqr.errors import RobustLQRError
 from robustlqr.implicit import stein_doubling
-from robustlqr.layers import _kernel_fixed_gain, _kernel_newton, _newton, robust_kkt
+from robustlqr.layers import _blas_threads, _kernel_fixed_gain, _kernel_newton, _newton, robust_kkt
 from robustlqr.layers.dare import dare_lqr
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
@@ -486,23 +486,25 @@ class _CompiledAttempts:
             rows = warm.factored & (warm.regime == regime)
             self.point.lu[regime][0][rows] = warm.lu[regime][0][rows]
             self.point.lu[regime][1][rows] = warm.lu[regime][1][rows]
-        tried = _kernel_newton.solve_warm(
-            warm.regime.numpy(),
-            warm.z[REGULAR].contiguous().numpy(),
-            warm.z[SINGULAR].contiguous().numpy(),
-            warm.factored.numpy(),
-            *self._common(WARM_BUDGET),
-        )
+        with _blas_threads.single_threaded():
+            tried = _kernel_newton.solve_warm(
+                warm.regime.numpy(),
+                warm.z[REGULAR].contiguous().numpy(),
+                warm.z[SINGULAR].contiguous().numpy(),
+                warm.factored.numpy(),
+                *self._common(WARM_BUDGET),
+            )
         return torch.from_numpy(tried)
 
     def cold(self, elements: torch.Tensor, parts: NominalStart) -> None:
-        _kernel_newton.solve_cold(
-            elements.numpy(),
-            *(t.contiguous().numpy() for t in (parts.K, parts.P, parts.W, parts.c, parts.spread)),
-            np.array((START_MARGIN, *RETRY_MARGINS)),
-            MAX_LAMBDA_DOUBLINGS,
-            *self._common(MAX_ITERATIONS),
-        )
+        with _blas_threads.single_threaded():
+            _kernel_newton.solve_cold(
+                elements.numpy(),
+                *(t.contiguous().numpy() for t in (parts.K, parts.P, parts.W, parts.c, parts.spread)),
+                np.array((START_MARGIN, *RETRY_MARGINS)),
+                MAX_LAMBDA_DOUBLINGS,
+                *self._common(MAX_ITERATIONS),
+            )
 
 
 def _select(parts: NominalStart, rows: torch.Tensor) -> NominalStart:
