@@ -10,6 +10,7 @@
 """
 
 from robustlqr.layers import (
+    _kernel_algebra,
     _kernel_cache,
     _kernel_fixed_gain,
     _kernel_lapack,
@@ -24,7 +25,7 @@ from robustlqr.layers.robust import RobustLQRSolution, robust_lqr
 from robustlqr.layers.sdp import lmi_lqr
 
 _kernel_cache.keep_consistent(
-    (_kernel_lapack, _kernel_regular, _kernel_singular, _kernel_newton, _kernel_fixed_gain)
+    (_kernel_lapack, _kernel_algebra, _kernel_regular, _kernel_singular, _kernel_newton, _kernel_fixed_gain)
 )
 
 __all__ = [

@@ -5,12 +5,30 @@ operation. The packing of the unknowns z and the order of the residual's rows ar
 `robust_kkt`'s.
 
 Every function takes z (N,), mu (n, n+m), D (n+m, n+m), Q (n, n), R (m, m), float64.
+
+The algebra is `_kernel_algebra`'s loops, and the Jacobian is written entry by entry rather than as
+a sum of Kronecker blocks, for the same reason: at these sizes numpy's temporaries and the calls
+into BLAS cost more than the arithmetic. L = [I; K] is read as its two blocks, so no product runs
+over the identity's zeros.
 """
 
 import numba
 import numpy as np
 
 from robustlqr.layers import _kernel_lapack
+from robustlqr.layers._kernel_algebra import (
+    ab,
+    abt,
+    add_to,
+    all_finite,
+    atb,
+    block_from,
+    inner,
+    max_abs,
+    positive_definite,
+    symmetric_inverse,
+    transpose,
+)
 from robustlqr.layers.robust_kkt import DEFINITENESS_TOLERANCE, GAP_TOLERANCE, RESIDUAL_TOLERANCE
 
 
@@ -42,7 +60,10 @@ def pack_upper(matrix, out):
 def unknowns(z, n, m):
     """(K, W, P, lambda) of packed z."""
     t = n * (n + 1) // 2
-    K = z[: m * n].copy().reshape(m, n)
+    K = np.empty((m, n))
+    for a in range(m):
+        for j in range(n):
+            K[a, j] = z[a * n + j]
     W = unpack_symmetric(z[m * n : m * n + t], n)
     P = unpack_symmetric(z[m * n + t : m * n + 2 * t], n)
     return K, W, P, z[m * n + 2 * t]
@@ -60,130 +81,262 @@ def stacked_gain(K, n):
 
 
 @numba.njit(cache=True)
+def _times_gain(X, K):
+    """X L (X r x (n+m))."""
+    m, n = K.shape
+    out = np.empty((X.shape[0], n))
+    for i in range(X.shape[0]):
+        for j in range(n):
+            out[i, j] = X[i, j]
+        for a in range(m):
+            x = X[i, n + a]
+            for j in range(n):
+                out[i, j] += x * K[a, j]
+    return out
+
+
+@numba.njit(cache=True)
+def _gain_transposed_times(K, X):
+    """L^T X (X (n+m) x c)."""
+    m, n = K.shape
+    out = np.empty((n, X.shape[1]))
+    for i in range(n):
+        for j in range(X.shape[1]):
+            out[i, j] = X[i, j]
+    for a in range(m):
+        for i in range(n):
+            k = K[a, i]
+            for j in range(X.shape[1]):
+                out[i, j] += k * X[n + a, j]
+    return out
+
+
+@numba.njit(cache=True)
+def _gain_covariance(K, W):
+    """Xi = L W L^T = [[W, (K W)^T], [K W, K W K^T]], symmetric by construction (the block tests
+    below read one triangle)."""
+    m, n = K.shape
+    Xi = np.zeros((n + m, n + m))
+    for i in range(n):
+        for j in range(n):
+            Xi[i, j] = W[i, j]
+    for a in range(m):
+        for q in range(n):
+            k = K[a, q]
+            for j in range(n):
+                Xi[n + a, j] += k * W[q, j]
+        for j in range(n):
+            Xi[j, n + a] = Xi[n + a, j]
+        for b in range(a + 1):
+            total = 0.0
+            for q in range(n):
+                total += Xi[n + a, q] * K[b, q]
+            Xi[n + a, n + b] = total
+            Xi[n + b, n + a] = total
+    return Xi
+
+
+@numba.njit(cache=True)
+def _set_block(lam, D, Xi):
+    """lambda D - Xi."""
+    block = np.empty_like(Xi)
+    for i in range(Xi.shape[0]):
+        for j in range(Xi.shape[1]):
+            block[i, j] = lam * D[i, j] - Xi[i, j]
+    return block
+
+
+@numba.njit(cache=True)
 def admissible(z, mu, D, Q, R):
     """Whether z is where regime-1 Newton keeps its iterates: W > 0 and lambda D - Xi > 0."""
     n, m = Q.shape[0], R.shape[0]
     K, W, _, lam = unknowns(z, n, m)
-    if not _kernel_lapack.positive_definite(W):
-        return False
-    L = stacked_gain(K, n)
-    return _kernel_lapack.positive_definite(lam * D - L @ W @ L.T)
+    return positive_definite(W) and positive_definite(_set_block(lam, D, _gain_covariance(K, W)))
 
 
 @numba.njit(cache=True)
 def _derived(z, mu, D, Q, R):
-    """What the residual and the Jacobian share (`robust_kkt.derive`, regime 1); ok False where
-    lambda D - Xi is singular."""
+    """F(z) and what the Jacobian and the certificate share with it (`robust_kkt.derive`,
+    regime 1): (F, ok, K, W, P, lambda, Xi, lambda D - Xi, Gamma, V, mu_w = mu - V = [A_w, B],
+    A = mu_w L, P A, A^T P A, B^T P A, V D, V D V^T); ok is False, and F NaN, where lambda D - Xi
+    is singular. F by the closed forms of `robust_kkt.regular_jacobian`'s docstring: S L = 0
+    reads F_K = R K + B^T P A and F_P = Q + K^T R K - P + A^T P A, and trace(D Z_22) is
+    <P, V D V^T>."""
     n, m = Q.shape[0], R.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
     K, W, P, lam = unknowns(z, n, m)
-    L = stacked_gain(K, n)
-    Xi = L @ W @ L.T
-    Gamma, ok = _kernel_lapack.inverse(lam * D - Xi)
-    V = -(mu @ Xi) @ Gamma
-    Z12 = P @ V
-    Z22 = V.T @ Z12
-    S = Z22 - mu.T @ Z12 - Z12.T @ mu + mu.T @ P @ mu
-    S[:n, :n] += Q - P
-    S[n:, n:] += R
-    return K, W, P, lam, L, Xi, Gamma, V, Z22, S, ok
-
-
-@numba.njit(cache=True)
-def _residual_of(W, P, lam, L, Xi, V, Z22, S, mu, D):
-    n, m = W.shape[0], L.shape[0] - W.shape[0]
-    t = n * (n + 1) // 2
-    F = np.empty(m * n + 2 * t + 1)
-    SL = S @ L
-    F[: m * n] = SL[n:, :].copy().reshape(m * n)
-    pack_upper(L.T @ SL, F[m * n : m * n + t])
-    covariance = W - (mu - V) @ Xi @ mu.T
+    Xi = _gain_covariance(K, W)
+    set_block = _set_block(lam, D, Xi)
+    Gamma, ok = symmetric_inverse(set_block)
+    mu_Xi = ab(mu, Xi)
+    V = ab(mu_Xi, Gamma)
+    mu_w = np.empty_like(V)
     for i in range(n):
-        covariance[i, i] -= 1 + lam
-    pack_upper(covariance, F[m * n + t : m * n + 2 * t])
-    F[m * n + 2 * t] = np.trace(P) - np.sum(D * Z22)
-    return F
+        for j in range(n + m):
+            V[i, j] = -V[i, j]
+            mu_w[i, j] = mu[i, j] - V[i, j]
+    A = _times_gain(mu_w, K)
+    PA, RK = ab(P, A), ab(R, K)
+    AtPA = atb(A, PA)
+    BtPA = np.zeros((m, n))
+    for i in range(n):
+        for a in range(m):
+            B_ia = mu_w[i, n + a]
+            for j in range(n):
+                BtPA[a, j] += B_ia * PA[i, j]
+    VD = ab(V, D)
+    VDV = abt(VD, V)
+
+    F = np.empty(mn + 2 * t + 1)
+    for a in range(m):
+        for j in range(n):
+            F[a * n + j] = RK[a, j] + BtPA[a, j]
+    index = mn
+    for i in range(n):
+        for j in range(i, n):
+            KtRK = 0.0
+            for a in range(m):
+                KtRK += K[a, i] * RK[a, j]
+            worst_case = 0.0  # mu_w Xi mu^T
+            for c in range(n + m):
+                worst_case += mu_w[i, c] * mu_Xi[j, c]
+            F[index] = Q[i, j] + KtRK - P[i, j] + AtPA[i, j]
+            F[index + t] = W[i, j] - worst_case - (1 + lam if i == j else 0.0)
+            index += 1
+    F[mn + 2 * t] = np.trace(P) - inner(P, VDV)
+    if not ok:
+        F[:] = np.nan
+    return F, ok, K, W, P, lam, Xi, set_block, Gamma, V, mu_w, A, PA, AtPA, BtPA, VD, VDV
 
 
 @numba.njit(cache=True)
 def residual(z, mu, D, Q, R):
     """F(z), as `robust_kkt.residual` in regime 1; NaN where lambda D - Xi is singular."""
-    _, W, P, lam, L, Xi, _, V, Z22, S, ok = _derived(z, mu, D, Q, R)
-    F = _residual_of(W, P, lam, L, Xi, V, Z22, S, mu, D)
-    if not ok:
-        F[:] = np.nan
-    return F
+    return _derived(z, mu, D, Q, R)[0]
 
 
-# The Jacobian's blocks, as robust_kkt's helpers of the same names build them (row-major vec:
-# vec(X dU Y^T) = kron(X, Y) vec(dU)), each added into a block of J at (row, column).
-
-
-@numba.njit(cache=True)
-def _add_kron(J, row, column, A, B, scale, rows=0, cols=0):
-    """J[row:, column:] += scale kron(A, B); where rows > 0, with kron's columns taken as
-    d/d vec(X^T) and turned into d/d vec(X), X (rows x cols) (`robust_kkt._of_transpose`)."""
-    p, q = A.shape
-    r, s = B.shape
-    for i in range(p):
-        for j in range(q):
-            a = scale * A[i, j]
-            if a != 0.0:
-                for k in range(r):
-                    for l in range(s):
-                        c = j * s + l  # X^T[c // rows, c % rows] = X[c % rows, c // rows]
-                        target = (c % rows) * cols + c // rows if rows > 0 else c
-                        J[row + i * r + k, column + target] += a * B[k, l]
+# The Jacobian's rows, entry by entry, from the factors of `robust_kkt.regular_jacobian` (whose
+# docstring derives them; its Kronecker blocks summed): mu_w = [A_w, B], A = A_w + B K,
+# H = L^T Gamma L, h = L^T Gamma J2^T, g = J2 Gamma J2^T. The column of a packed W_pq or P_pq
+# (p < q) collects the terms of both (p, q) and (q, p), the entries of the symmetric matrix it
+# stands for. The factors come transposed where that makes the innermost loops run along rows.
 
 
 @numba.njit(cache=True)
-def _kron_symmetric(X, Y):
-    """d vec(X S Y^T) / d packed(S), S symmetric (`robust_kkt._kron_symmetric`)."""
-    n = X.shape[1]
-    r, s = X.shape[0], Y.shape[0]
-    out = np.zeros((r * s, n * (n + 1) // 2))
-    index = 0
+def _gain_rows(J, Gamma, H, hT, At, Bt, R, AtPA, BtPA, BtPB, AtPAW, HW, hTW, BtPAW, FK_lam):
+    """J's rows of F_K: d F_K[a, j] / d K[b, l] = g_ab (A^T P A W)_jl + (B^T P B)_ab (H W)_jl
+    + (A^T P B)_jb (h^T W)_al + h_jb (B^T P A W)_al + S_22,ab delta_jl (S_22 = B^T P B + R);
+    d / d W_pq = h_pa (A^T P A)_jq + (B^T P A)_ap H_jq; d / d P_pq = B_pa A_qj; d / d lambda =
+    `FK_lam`."""
+    n, m = At.shape[0], Bt.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
+    for a in range(m):
+        for j in range(n):
+            row = a * n + j
+            for b in range(m):
+                g_ab, BtPB_ab, AtPB_jb, h_jb = Gamma[n + a, n + b], BtPB[a, b], BtPA[b, j], hT[b, j]
+                for l in range(n):
+                    J[row, b * n + l] = (
+                        g_ab * AtPAW[j, l] + BtPB_ab * HW[j, l] + AtPB_jb * hTW[a, l] + h_jb * BtPAW[a, l]
+                    )
+                J[row, b * n + j] += BtPB_ab + R[a, b]
+            column = mn
+            for p in range(n):
+                J[row, column] = hT[a, p] * AtPA[j, p] + BtPA[a, p] * H[j, p]
+                J[row, column + t] = Bt[a, p] * At[j, p]
+                for q in range(p + 1, n):
+                    J[row, column + q - p] = (
+                        hT[a, p] * AtPA[j, q]
+                        + BtPA[a, p] * H[j, q]
+                        + hT[a, q] * AtPA[j, p]
+                        + BtPA[a, q] * H[j, p]
+                    )
+                    J[row, column + t + q - p] = Bt[a, p] * At[j, q] + Bt[a, q] * At[j, p]
+                column += n - p
+            J[row, mn + 2 * t] = FK_lam[a, j]
+
+
+@numba.njit(cache=True)
+def _cost_to_go_rows(J, H, hT, At, AtPA, BtPA, AtPAW, HW, F, Y_lam):
+    """J's rows of F_P: dF_P = T + T^T - dP + A^T dP A, T = dK^T (S L)[n:] + dA^T P A, with
+    d T_ij / d K[b, l] = h_ib (A^T P A W)_jl + (H W)_il (A^T P B)_jb + delta_il F_K[b, j] (F_K
+    read from `F`), d T_ij / d W_pq = H_ip (A^T P A)_jq, d T / d lambda = `Y_lam`."""
+    n, m = At.shape[0], hT.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
+    row = mn
     for i in range(n):
         for j in range(i, n):
-            for a in range(r):
-                for b in range(s):
-                    value = X[a, i] * Y[b, j]
-                    if i != j:
-                        value += X[a, j] * Y[b, i]
-                    out[a * s + b, index] = value
-            index += 1
-    return out
+            for b in range(m):
+                h_ib, h_jb, AtPB_ib, AtPB_jb = hT[b, i], hT[b, j], BtPA[b, i], BtPA[b, j]
+                for l in range(n):
+                    J[row, b * n + l] = (
+                        h_ib * AtPAW[j, l] + HW[i, l] * AtPB_jb + h_jb * AtPAW[i, l] + HW[j, l] * AtPB_ib
+                    )
+                J[row, b * n + i] += F[b * n + j]
+                J[row, b * n + j] += F[b * n + i]
+            column = mn
+            for p in range(n):
+                J[row, column] = H[i, p] * AtPA[j, p] + H[j, p] * AtPA[i, p]
+                J[row, column + t] = At[i, p] * At[j, p]
+                for q in range(p + 1, n):
+                    J[row, column + q - p] = (
+                        H[i, p] * AtPA[j, q]
+                        + H[j, p] * AtPA[i, q]
+                        + H[i, q] * AtPA[j, p]
+                        + H[j, q] * AtPA[i, p]
+                    )
+                    J[row, column + t + q - p] = At[i, p] * At[j, q] + At[i, q] * At[j, p]
+                column += n - p
+            J[row, row + t] -= 1.0  # -dP: F_P's packed rows are in P's packed order
+            J[row, mn + 2 * t] = Y_lam[i, j] + Y_lam[j, i]
+            row += 1
 
 
 @numba.njit(cache=True)
-def _add_rows(J, row, column, block, upper_of, symmetrise):
-    """J[row:, column:] += block, its rows vec(Y) (Y n x n) taken as those of Y + Y^T where
-    `symmetrise`, and only the rows of Y's upper triangle kept where `upper_of` > 0 (= n)."""
-    if upper_of == 0:
-        for a in range(block.shape[0]):
-            for c in range(block.shape[1]):
-                J[row + a, column + c] += block[a, c]
-        return
-    n = upper_of
-    index = 0
+def _covariance_rows(J, A, B, AW, VDV):
+    """J's rows of F_W: dF_W = dW + d lambda (V D V^T - I) - (B dK W A^T + A W dK^T B^T
+    + A dW A^T), so d F_W,ij / d K[b, l] = -B_ib (A W)_jl - B_jb (A W)_il and d / d W_pq =
+    delta_ip delta_jq - A_ip A_jq; none on P."""
+    n, m = A.shape[0], B.shape[1]
+    mn, t = m * n, n * (n + 1) // 2
+    row = mn + t
     for i in range(n):
         for j in range(i, n):
-            for c in range(block.shape[1]):
-                value = block[i * n + j, c]
-                if symmetrise:
-                    value += block[j * n + i, c]
-                J[row + index, column + c] += value
-            index += 1
+            for b in range(m):
+                B_ib, B_jb = B[i, b], B[j, b]
+                for l in range(n):
+                    J[row, b * n + l] = -(B_ib * AW[j, l] + B_jb * AW[i, l])
+            column = mn
+            for p in range(n):
+                J[row, column] = -A[i, p] * A[j, p]
+                for q in range(p + 1, n):
+                    J[row, column + q - p] = -(A[i, p] * A[j, q] + A[i, q] * A[j, p])
+                column += n - p
+            J[row, row - t] += 1.0  # dW: F_W's packed rows are in W's packed order
+            J[row, mn + t : mn + 2 * t] = 0.0
+            J[row, mn + 2 * t] = VDV[i, j] - (1.0 if i == j else 0.0)
+            row += 1
 
 
 @numba.njit(cache=True)
-def _packed_gradient(G, J, row, column):
-    """J[row, column:] += d <G, S> / d packed(S), S symmetric."""
-    n = G.shape[0]
-    index = 0
-    for i in range(n):
-        for j in range(i, n):
-            J[row, column + index] += G[i, j] + (G[j, i] if i != j else 0.0)
-            index += 1
+def _gap_row(J, half_K, half_W, VDV, half_lam):
+    """J's row of the gap: dF_l = trace(dP) - trace(V D V^T dP) + 2 <P V D, d mu_w>, whose
+    d / d K is 2 `half_K`, d / d W 2 d <`half_W`, W> / d W and d / d lambda 2 `half_lam`."""
+    n, m = VDV.shape[0], half_K.shape[0]
+    mn, t = m * n, n * (n + 1) // 2
+    row = mn + 2 * t
+    for a in range(m):
+        for j in range(n):
+            J[row, a * n + j] = 2 * half_K[a, j]
+    column = mn
+    for p in range(n):
+        J[row, column] = 2 * half_W[p, p]
+        J[row, column + t] = 1.0 - VDV[p, p]
+        for q in range(p + 1, n):
+            J[row, column + q - p] = 2 * (half_W[p, q] + half_W[q, p])
+            J[row, column + t + q - p] = -VDV[p, q] - VDV[q, p]
+        column += n - p
+    J[row, mn + 2 * t] = 2 * half_lam
 
 
 @numba.njit(cache=True)
@@ -191,72 +344,30 @@ def jacobian(z, mu, D, Q, R):
     """(F, dF/dz) in regime 1, as `robust_kkt.regular_jacobian` (its docstring derives the
     blocks); F is NaN where lambda D - Xi is singular."""
     n, m = Q.shape[0], R.shape[0]
-    mn, t = m * n, n * (n + 1) // 2
-    N = mn + 2 * t + 1
-    _, W, P, lam, L, Xi, Gamma, V, Z22, S, ok = _derived(z, mu, D, Q, R)
-    F = _residual_of(W, P, lam, L, Xi, V, Z22, S, mu, D)
-    J = np.zeros((N, N))
+    N = m * n + n * (n + 1) + 1
+    F, ok, K, W, P, _, _, _, Gamma, _, mu_w, A, PA, AtPA, BtPA, VD, VDV = _derived(z, mu, D, Q, R)
     if not ok:
-        F[:] = np.nan
-        return F, J
-    mu_w = mu - V
-    A = mu_w @ L
-    B = np.ascontiguousarray(mu_w[:, n:])
-    eye = np.eye(n)
-    Gamma_L = Gamma @ L
-    Gamma_2 = np.ascontiguousarray(Gamma[:, n:])
-    H, h, g = L.T @ Gamma_L, L.T @ Gamma_2, np.ascontiguousarray(Gamma_2[n:, :])
-    VD = V @ D
-    dA_dlam, dB_dlam = VD @ Gamma_L, VD @ Gamma_2
-    AW, PA, BtP = A @ W, P @ A, B.T @ P
-    AtPA, AtPB = A.T @ PA, PA.T @ B
-    S22 = np.ascontiguousarray(S[n:, n:])
-    SL_2 = np.ascontiguousarray((S @ L)[n:, :])
-    K_col, W_col, P_col, l_col = 0, mn, mn + t, mn + 2 * t
-    P_row, W_row, l_row = mn, mn + t, mn + 2 * t
+        return F, np.zeros((N, N))
+    B = block_from(mu_w, 0, n)
+    Gamma_L = _times_gain(Gamma, K)
+    H, hT = _gain_transposed_times(K, Gamma_L), block_from(Gamma_L, n, 0)  # Gamma is symmetric
+    VDG = ab(VD, Gamma)
+    dA_lam, dB_lam = _times_gain(VDG, K), block_from(VDG, 0, n)
+    AW, BtP = ab(A, W), atb(B, P)
+    FK_lam = atb(dB_lam, PA)
+    add_to(FK_lam, ab(BtP, dA_lam), 1.0)
+    PVDG = ab(P, VDG)
+    PVDGL = _times_gain(PVDG, K)
+    half_gap_K = ab(atb(B, PVDGL), W)
+    add_to(half_gap_K, atb(block_from(PVDG, 0, n), AW), 1.0)
+    AtPAW, HW, hTW, BtPAW = ab(AtPA, W), ab(H, W), ab(hT, W), ab(BtP, AW)
+    At, Bt = transpose(A), transpose(B)
 
-    # F_K rows
-    _add_kron(J, 0, K_col, g, AtPA @ W, 1.0)
-    _add_kron(J, 0, K_col, BtP @ B, H @ W, 1.0)
-    _add_kron(J, 0, K_col, S22, eye, 1.0)
-    _add_kron(J, 0, K_col, h.T @ W, AtPB, 1.0, m, n)
-    _add_kron(J, 0, K_col, BtP @ AW, h, 1.0, m, n)
-    _add_rows(J, 0, W_col, _kron_symmetric(np.ascontiguousarray(h.T), AtPA), 0, False)
-    _add_rows(J, 0, W_col, _kron_symmetric(BtP @ A, H), 0, False)
-    _add_rows(J, 0, P_col, _kron_symmetric(np.ascontiguousarray(B.T), np.ascontiguousarray(A.T)), 0, False)
-    FK_l = dB_dlam.T @ PA + BtP @ dA_dlam
-    for i in range(m):
-        for j in range(n):
-            J[i * n + j, l_col] += FK_l[i, j]
-
-    # F_P rows (upper triangle of Y + Y^T)
-    FP_K = np.zeros((n * n, mn))
-    _add_kron(FP_K, 0, 0, h, AtPA @ W, 1.0)
-    _add_kron(FP_K, 0, 0, H @ W, AtPB, 1.0, m, n)
-    _add_kron(FP_K, 0, 0, eye, np.ascontiguousarray(SL_2.T), 1.0, m, n)
-    _add_rows(J, P_row, K_col, FP_K, n, True)
-    _add_rows(J, P_row, W_col, _kron_symmetric(H, AtPA), n, True)
-    At = np.ascontiguousarray(A.T)
-    _add_rows(J, P_row, P_col, _kron_symmetric(At, At) - _kron_symmetric(eye, eye), n, False)
-    _add_rows(J, P_row, l_col, (dA_dlam.T @ PA).reshape(n * n, 1), n, True)
-
-    # F_W rows
-    FW_K = np.zeros((n * n, mn))
-    _add_kron(FW_K, 0, 0, B, AW, -1.0)
-    _add_rows(J, W_row, K_col, FW_K, n, True)
-    _add_rows(J, W_row, W_col, _kron_symmetric(eye, eye) - _kron_symmetric(A, A), n, False)
-    VDV = VD @ V.T
-    _add_rows(J, W_row, l_col, (VDV - eye).reshape(n * n, 1), n, False)
-
-    # the gap's row
-    PVDG = P @ VD @ Gamma
-    Fl_K = 2 * (B.T @ PVDG @ L @ W + np.ascontiguousarray(PVDG[:, n:]).T @ AW)
-    for i in range(m):
-        for j in range(n):
-            J[l_row, K_col + i * n + j] += Fl_K[i, j]
-    _packed_gradient(2 * A.T @ PVDG @ L, J, l_row, W_col)
-    _packed_gradient(eye - VDV, J, l_row, P_col)
-    J[l_row, l_col] += 2 * np.sum(PVDG * VD)
+    J = np.empty((N, N))
+    _gain_rows(J, Gamma, H, hT, At, Bt, R, AtPA, BtPA, ab(BtP, B), AtPAW, HW, hTW, BtPAW, FK_lam)
+    _cost_to_go_rows(J, H, hT, At, AtPA, BtPA, AtPAW, HW, F, atb(dA_lam, PA))
+    _covariance_rows(J, A, B, AW, VDV)
+    _gap_row(J, half_gap_K, atb(A, PVDGL), VDV, inner(PVDG, VD))
     return F, J
 
 
@@ -264,8 +375,11 @@ def jacobian(z, mu, D, Q, R):
 def min_eigenvalue_relative(matrix, index):
     """The index-th smallest eigenvalue of matrix's symmetric part over its largest entry's
     magnitude (`robust_kkt.min_eigenvalue_relative`)."""
-    symmetric = (matrix + matrix.T) / 2
-    scale = max(np.max(np.abs(symmetric)), np.finfo(np.float64).tiny)
+    symmetric = np.empty_like(matrix)
+    for i in range(matrix.shape[0]):
+        for j in range(matrix.shape[1]):
+            symmetric[i, j] = (matrix[i, j] + matrix[j, i]) / 2
+    scale = max(max_abs(symmetric), np.finfo(np.float64).tiny)
     return _kernel_lapack.symmetric_eigenvalues(symmetric)[index] / scale
 
 
@@ -274,13 +388,17 @@ def lmi_matrix(mu, D, Xi, lam):
     """The program's M, PSD at a feasible point (`robust_kkt.lmi_matrix`)."""
     n, k = mu.shape
     M = np.empty((n + k, n + k))
-    mu_Xi = mu @ Xi
-    M[:n, :n] = Xi[:n, :n] - mu_Xi @ mu.T
+    mu_Xi = ab(mu, Xi)
+    top_left = abt(mu_Xi, mu)
     for i in range(n):
-        M[i, i] -= lam + 1
-    M[:n, n:] = mu_Xi
-    M[n:, :n] = mu_Xi.T
-    M[n:, n:] = lam * D - Xi
+        for j in range(n):
+            M[i, j] = Xi[i, j] - top_left[i, j] - (lam + 1 if i == j else 0.0)
+        for j in range(k):
+            M[i, n + j] = mu_Xi[i, j]
+            M[n + j, i] = mu_Xi[i, j]
+    for i in range(k):
+        for j in range(k):
+            M[n + i, n + j] = lam * D[i, j] - Xi[i, j]
     return M
 
 
@@ -291,16 +409,22 @@ def certified_point(z, F, W, dual, Xi, lam, set_block_ok, S, mu, D, Q, R):
     regime's test."""
     n = Q.shape[0]
     tol = DEFINITENESS_TOLERANCE
-    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(F))):
+    if not (all_finite(z) and all_finite(F)):
         return False
-    primal_cost = np.sum(Q * Xi[:n, :n]) + np.sum(R * Xi[n:, n:])
+    primal_cost = 0.0
+    for i in range(n):
+        for j in range(n):
+            primal_cost += Q[i, j] * Xi[i, j]
+    for i in range(R.shape[0]):
+        for j in range(R.shape[0]):
+            primal_cost += R[i, j] * Xi[n + i, n + j]
     dual_cost = np.trace(dual[:n, :n])
     return (
-        np.max(np.abs(F)) <= RESIDUAL_TOLERANCE * (1 + np.max(np.abs(z)))
+        max_abs(F) <= RESIDUAL_TOLERANCE * (1 + max_abs(z))
         and set_block_ok
         and min_eigenvalue_relative(W, 0) > tol
         and min_eigenvalue_relative(dual, 0) >= -tol
-        and min_eigenvalue_relative(np.ascontiguousarray(S[n:, n:]), 0) > tol
+        and min_eigenvalue_relative(block_from(S, n, n), 0) > tol
         and min_eigenvalue_relative(lmi_matrix(mu, D, Xi, lam), 0) >= -tol
         and abs(primal_cost - dual_cost) <= GAP_TOLERANCE * abs(dual_cost)
     )
@@ -309,11 +433,18 @@ def certified_point(z, F, W, dual, Xi, lam, set_block_ok, S, mu, D, Q, R):
 @numba.njit(cache=True)
 def certify(z, mu, D, Q, R):
     """True where z is certified the global optimum in regime 1 (`robust_kkt.certify`)."""
-    if not np.all(np.isfinite(z)):
+    if not all_finite(z):
         return False
-    _, W, P, lam, L, Xi, _, V, Z22, S, ok = _derived(z, mu, D, Q, R)
+    F, ok, _, W, P, lam, Xi, set_block, _, _, mu_w, _, _, _, _, _, _ = _derived(z, mu, D, Q, R)
     if not ok:
         return False
-    F = _residual_of(W, P, lam, L, Xi, V, Z22, S, mu, D)
-    set_block_ok = min_eigenvalue_relative(lam * D - Xi, 0) > DEFINITENESS_TOLERANCE
+    n = W.shape[0]
+    S = atb(mu_w, ab(P, mu_w))  # + blkdiag(Q - P, R): `robust_kkt.derive`'s sum where Z_12 = P V
+    for i in range(n):
+        for j in range(n):
+            S[i, j] += Q[i, j] - P[i, j]
+    for i in range(R.shape[0]):
+        for j in range(R.shape[0]):
+            S[n + i, n + j] += R[i, j]
+    set_block_ok = min_eigenvalue_relative(set_block, 0) > DEFINITENESS_TOLERANCE
     return certified_point(z, F, W, P, Xi, lam, set_block_ok, S, mu, D, Q, R)

@@ -5,173 +5,36 @@ cost per operation. The packing of the unknowns z and the order of the residual'
 `robust_kkt`'s.
 
 Every function takes z (N,), mu (n, n+m), D (n+m, n+m), Q (n, n), R (m, m), float64, C order.
-Where torch inverts without raising (`torch.linalg.inv_ex`), `_kernel_lapack.inverse` reports a
-singular matrix instead, and F comes back NaN: the caller takes a non-finite residual as inadmissible.
+Where torch inverts without raising (`torch.linalg.inv_ex`), `_kernel_algebra.symmetric_inverse`
+reports a singular matrix instead, and F comes back NaN: the caller takes a non-finite residual as
+inadmissible.
 
-The products and sums are loops over C-ordered arrays rather than numpy expressions: numba
-compiles each expression (a - b, A.T @ B) on its own, which made the first compilation take twice
-as long, and for matrices this small the loops are no slower than numba's calls into BLAS
-(faster at n = m = 3).
+The algebra is `_kernel_algebra`'s loops (why: there).
 """
 
 import numba
 import numpy as np
 
-from robustlqr.layers import _kernel_lapack, _kernel_regular
+from robustlqr.layers import _kernel_regular
+from robustlqr.layers._kernel_algebra import (
+    ab,
+    abt,
+    add_outer_to,
+    add_to,
+    atb,
+    atx,
+    ax,
+    block_from,
+    combination,
+    dot,
+    inner,
+    outer,
+    plus,
+    scaled,
+    symmetric_inverse,
+    transpose,
+)
 from robustlqr.layers.robust_kkt import DEFINITENESS_TOLERANCE
-
-
-@numba.njit(cache=True)
-def _mm(A, B):
-    """A B."""
-    out = np.zeros((A.shape[0], B.shape[1]))
-    for i in range(A.shape[0]):
-        for q in range(A.shape[1]):
-            a = A[i, q]
-            for j in range(B.shape[1]):
-                out[i, j] += a * B[q, j]
-    return out
-
-
-@numba.njit(cache=True)
-def _tm(A, B):
-    """A^T B."""
-    out = np.zeros((A.shape[1], B.shape[1]))
-    for q in range(A.shape[0]):
-        for i in range(A.shape[1]):
-            a = A[q, i]
-            for j in range(B.shape[1]):
-                out[i, j] += a * B[q, j]
-    return out
-
-
-@numba.njit(cache=True)
-def _mt(A, B):
-    """A B^T."""
-    out = np.empty((A.shape[0], B.shape[0]))
-    for i in range(A.shape[0]):
-        for j in range(B.shape[0]):
-            total = 0.0
-            for q in range(A.shape[1]):
-                total += A[i, q] * B[j, q]
-            out[i, j] = total
-    return out
-
-
-@numba.njit(cache=True)
-def _mv(A, x):
-    """A x."""
-    out = np.zeros(A.shape[0])
-    for i in range(A.shape[0]):
-        for q in range(A.shape[1]):
-            out[i] += A[i, q] * x[q]
-    return out
-
-
-@numba.njit(cache=True)
-def _tv(A, x):
-    """A^T x."""
-    out = np.zeros(A.shape[1])
-    for q in range(A.shape[0]):
-        for i in range(A.shape[1]):
-            out[i] += A[q, i] * x[q]
-    return out
-
-
-@numba.njit(cache=True)
-def _dot(a, b):
-    """a . b for vectors."""
-    total = 0.0
-    for i in range(a.shape[0]):
-        total += a[i] * b[i]
-    return total
-
-
-@numba.njit(cache=True)
-def _inner(A, B):
-    """<A, B> = trace(A^T B)."""
-    total = 0.0
-    for i in range(A.shape[0]):
-        for j in range(A.shape[1]):
-            total += A[i, j] * B[i, j]
-    return total
-
-
-@numba.njit(cache=True)
-def _add_to(out, term, scale):
-    """out += scale term, in place (matrices)."""
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[i, j] += scale * term[i, j]
-
-
-@numba.njit(cache=True)
-def _sum(A, B, scale):
-    """A + scale B (matrices)."""
-    total = A.copy()
-    _add_to(total, B, scale)
-    return total
-
-
-@numba.njit(cache=True)
-def _scaled(A, scale):
-    """scale A (matrices)."""
-    return _sum(np.zeros_like(A), A, scale)
-
-
-@numba.njit(cache=True)
-def _combine(a, alpha, b, beta):
-    """alpha a + beta b (vectors)."""
-    total = np.empty(a.shape[0])
-    for i in range(a.shape[0]):
-        total[i] = alpha * a[i] + beta * b[i]
-    return total
-
-
-@numba.njit(cache=True)
-def _add_outer_to(out, a, b, scale):
-    """out += scale a b^T, in place."""
-    for i in range(a.shape[0]):
-        for j in range(b.shape[0]):
-            out[i, j] += scale * a[i] * b[j]
-
-
-@numba.njit(cache=True)
-def _outer(a, b):
-    """a b^T."""
-    out = np.zeros((a.shape[0], b.shape[0]))
-    _add_outer_to(out, a, b, 1.0)
-    return out
-
-
-@numba.njit(cache=True)
-def _rows_from(matrix, start):
-    """matrix[start:, :], C order."""
-    out = np.empty((matrix.shape[0] - start, matrix.shape[1]))
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[i, j] = matrix[start + i, j]
-    return out
-
-
-@numba.njit(cache=True)
-def _columns_from(matrix, start):
-    """matrix[:, start:], C order."""
-    out = np.empty((matrix.shape[0], matrix.shape[1] - start))
-    for i in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[i, j] = matrix[i, start + j]
-    return out
-
-
-@numba.njit(cache=True)
-def _transpose(matrix):
-    """matrix^T, C order."""
-    out = np.empty((matrix.shape[1], matrix.shape[0]))
-    for i in range(matrix.shape[0]):
-        for j in range(matrix.shape[1]):
-            out[j, i] = matrix[i, j]
-    return out
 
 
 @numba.njit(cache=True)
@@ -201,22 +64,22 @@ def _derive(z, mu, D, Q, R):
     for i in range(m):
         for j in range(n):
             L[n + i, j] = z[i * n + j]
-    Xi = _mt(_mm(L, W), L)
-    D_inverse, D_ok = _kernel_lapack.inverse(D)
-    w = _mv(L, x)
-    v = _mv(D_inverse, w)
-    shifted = _sum(_scaled(D, lam), Xi, -1.0)
-    _add_outer_to(shifted, w, w, 1.0)
-    Gamma, Gamma_ok = _kernel_lapack.inverse(shifted)
-    V = _scaled(_mm(_mm(mu, Xi), Gamma), -1.0)
-    Z12 = _mm(P, V)
-    _add_outer_to(Z12, p, v, 1.0)
-    Z22 = _tm(V, Z12)
-    _add_outer_to(Z22, v, _tv(V, p), 1.0)
-    _add_outer_to(Z22, v, v, tau)
-    S = _sum(Z22, _tm(mu, Z12), -1.0)
-    _add_to(S, _tm(Z12, mu), -1.0)
-    _add_to(S, _tm(mu, _mm(P, mu)), 1.0)
+    Xi = abt(ab(L, W), L)
+    D_inverse, D_ok = symmetric_inverse(D)
+    w = ax(L, x)
+    v = ax(D_inverse, w)
+    shifted = plus(scaled(D, lam), Xi, -1.0)
+    add_outer_to(shifted, w, w, 1.0)
+    Gamma, Gamma_ok = symmetric_inverse(shifted)
+    V = scaled(ab(ab(mu, Xi), Gamma), -1.0)
+    Z12 = ab(P, V)
+    add_outer_to(Z12, p, v, 1.0)
+    Z22 = atb(V, Z12)
+    add_outer_to(Z22, v, atx(V, p), 1.0)
+    add_outer_to(Z22, v, v, tau)
+    S = plus(Z22, atb(mu, Z12), -1.0)
+    add_to(S, atb(Z12, mu), -1.0)
+    add_to(S, atb(mu, ab(P, mu)), 1.0)
     for i in range(n):
         for j in range(n):
             S[i, j] += Q[i, j] - P[i, j]
@@ -233,23 +96,23 @@ def _residual_of(W, P, lam, x, L, Xi, v, V, Z22, S, mu, D):
     mn, t = m * n, n * (n + 1) // 2
     gap = mn + 2 * t
     F = np.empty(gap + 2 + 2 * n)
-    SL = _mm(S, L)
+    SL = ab(S, L)
     for i in range(m):
         for j in range(n):
             F[i * n + j] = SL[n + i, j]
-    _kernel_regular.pack_upper(_tm(L, SL), F[mn:])
-    covariance = _sum(W, _mm(_sum(mu, V, -1.0), _mt(Xi, mu)), -1.0)
+    _kernel_regular.pack_upper(atb(L, SL), F[mn:])
+    covariance = plus(W, ab(plus(mu, V, -1.0), abt(Xi, mu)), -1.0)
     for i in range(n):
         covariance[i, i] -= 1 + lam
     _kernel_regular.pack_upper(covariance, F[mn + t :])
-    F[gap] = np.trace(P) - _inner(_transpose(D), Z22)
-    ell = _tv(L, v)  # E x, E = L^T D^-1 L
-    kernel = _mv(mu, _mv(L, x))
-    eigen = _combine(_mv(W, ell), 1.0, x, -lam)
+    F[gap] = np.trace(P) - inner(transpose(D), Z22)
+    ell = atx(L, v)  # E x, E = L^T D^-1 L
+    kernel = ax(mu, ax(L, x))
+    eigen = combination(ax(W, ell), 1.0, x, -lam)
     for i in range(n):
         F[gap + 1 + i] = kernel[i]
         F[gap + 1 + n + i] = eigen[i]
-    F[gap + 1 + 2 * n] = _dot(x, ell) - 1
+    F[gap + 1 + 2 * n] = dot(x, ell) - 1
     return F
 
 
@@ -368,16 +231,16 @@ def _add_of_mu_w(out, rows, scale, Lf, Rt, model, columns):
     Gamma, L, W, A, B, V2, VL, VD, AW_Vwx, gamma, Vw, x = model
     K_columns, K_transposed_columns, W_columns, lam_column, x_columns = columns
     n = L.shape[1]
-    GRt = _mm(Gamma, Rt)
-    GRtT_L = _tm(GRt, L)
-    Rt_gamma = _tv(Rt, gamma)
-    _add_kron(out, rows, K_columns, _mm(Lf, B), _mm(GRtT_L, W), scale)
-    _add_kron(out, rows, K_columns, _mm(Lf, V2), _outer(Rt_gamma, x), scale)
-    _add_kron(out, rows, K_transposed_columns, _mm(Lf, AW_Vwx), _transpose(_rows_from(GRt, n)), scale)
-    _add_kron(out, rows, W_columns, _mm(Lf, A), GRtT_L, scale)
-    _add_column(out, rows, lam_column, _mm(_mm(Lf, VD), GRt), scale)
-    _add_kron(out, rows, x_columns, _mm(Lf, VL), _as_column(Rt_gamma), scale)
-    _add_kron(out, rows, x_columns, _as_column(_mv(Lf, Vw)), GRtT_L, scale)
+    GRt = ab(Gamma, Rt)
+    GRtT_L = atb(GRt, L)
+    Rt_gamma = atx(Rt, gamma)
+    _add_kron(out, rows, K_columns, ab(Lf, B), ab(GRtT_L, W), scale)
+    _add_kron(out, rows, K_columns, ab(Lf, V2), outer(Rt_gamma, x), scale)
+    _add_kron(out, rows, K_transposed_columns, ab(Lf, AW_Vwx), transpose(block_from(GRt, n, 0)), scale)
+    _add_kron(out, rows, W_columns, ab(Lf, A), GRtT_L, scale)
+    _add_column(out, rows, lam_column, ab(ab(Lf, VD), GRt), scale)
+    _add_kron(out, rows, x_columns, ab(Lf, VL), _as_column(Rt_gamma), scale)
+    _add_kron(out, rows, x_columns, _as_column(ax(Lf, Vw)), GRtT_L, scale)
 
 
 @numba.njit(cache=True)
@@ -406,20 +269,20 @@ def singular_jacobian(z, mu, D, Q, R):
     columns = (K_columns, K_transposed_columns, W_columns, lam_column, x_columns)
 
     eye = np.eye(n)
-    mu_w = _sum(mu, V, -1.0)
-    A = _mm(mu_w, L)
-    B = _columns_from(mu_w, n)
-    At, Bt = _transpose(A), _transpose(B)
-    V2 = _columns_from(V, n)
+    mu_w = plus(mu, V, -1.0)
+    A = ab(mu_w, L)
+    B = block_from(mu_w, 0, n)
+    At, Bt = transpose(A), transpose(B)
+    V2 = block_from(V, 0, n)
     v2 = v[n:].copy()
-    ell = _tv(L, v)
-    gamma = _mv(Gamma, w)
-    Vw = _mv(V, w)
-    VD = _mm(V, D)
-    AW = _mm(A, W)
+    ell = atx(L, v)
+    gamma = ax(Gamma, w)
+    Vw = ax(V, w)
+    VD = ab(V, D)
+    AW = ab(A, W)
     AW_Vwx = AW.copy()
-    _add_outer_to(AW_Vwx, Vw, x, 1.0)
-    model = (Gamma, L, W, A, B, V2, _mm(V, L), VD, AW_Vwx, gamma, Vw, x)
+    add_outer_to(AW_Vwx, Vw, x, 1.0)
+    model = (Gamma, L, W, A, B, V2, ab(V, L), VD, AW_Vwx, gamma, Vw, x)
 
     # w = L x depends on K and x only: dw, dv = D^-1 dw and dl' = L^T dv are kept on those
     # columns, which w_columns place in J.
@@ -431,32 +294,32 @@ def singular_jacobian(z, mu, D, Q, R):
     for i in range(k):
         for j in range(n):
             Jw[i, mn + j] = L[i, j]
-    Jv = _mm(D_inverse, Jw)
-    Jl = _tm(L, Jv)
-    G1 = _mm(P, A)
-    _add_outer_to(G1, p, ell, -1.0)
-    G1t = _transpose(G1)
-    G2 = _mm(Bt, P)
-    _add_outer_to(G2, v2, p, -1.0)
-    g = _as_column(_combine(ell, tau, _tv(A, p), -1.0))
-    h2 = _as_column(_combine(v2, tau, _tv(B, p), -1.0))
+    Jv = ab(D_inverse, Jw)
+    Jl = atb(L, Jv)
+    G1 = ab(P, A)
+    add_outer_to(G1, p, ell, -1.0)
+    G1t = transpose(G1)
+    G2 = ab(Bt, P)
+    add_outer_to(G2, v2, p, -1.0)
+    g = _as_column(combination(ell, tau, atx(A, p), -1.0))
+    h2 = _as_column(combination(v2, tau, atx(B, p), -1.0))
 
     # F_K = (S L)[n:]
     _add_of_mu_w(J, K_rows, 1.0, G2, L, model, columns)
-    _add_of_mu_w(J, K_transposed_rows, 1.0, G1t, _columns_from(np.eye(k), n), model, columns)
-    _add_kron(J, K_rows, K_columns, _columns_from(_rows_from(S, n), n), eye, 1.0)
+    _add_of_mu_w(J, K_transposed_rows, 1.0, G1t, block_from(np.eye(k), 0, n), model, columns)
+    _add_kron(J, K_rows, K_columns, block_from(block_from(S, n, 0), 0, n), eye, 1.0)
     _add_kron(J, K_rows, P_columns, Bt, At, 1.0)
     _add_kron(J, K_rows, p_columns, Bt, _as_column(ell), -1.0)
     _add_kron(J, K_rows, p_columns, _as_column(v2), At, -1.0)
-    _add_column(J, K_rows, tau_column, _outer(v2, ell), 1.0)
+    _add_column(J, K_rows, tau_column, outer(v2, ell), 1.0)
     _add_kron(J, K_rows, w_columns, h2, Jl, 1.0)
-    _add_kron(J, K_rows, w_columns, _rows_from(Jv, n), g, 1.0)
+    _add_kron(J, K_rows, w_columns, block_from(Jv, n, 0), g, 1.0)
 
     # F_P = L^T S L = sym(T) - dP + A^T dP A + dtau l l^T; T collected on all n x n rows first
     T = np.zeros((n * n, N))
     T_rows = _span(0, n * n)
     _add_of_mu_w(T, _transposed(0, n, n), 1.0, G1t, L, model, columns)
-    _add_kron(T, T_rows, K_transposed_columns, eye, _transpose(_rows_from(_mm(S, L), n)), 1.0)
+    _add_kron(T, T_rows, K_transposed_columns, eye, transpose(block_from(ab(S, L), n, 0)), 1.0)
     _add_kron(T, T_rows, p_columns, At, _as_column(ell), -1.0)
     _add_kron(T, T_rows, w_columns, Jl, g, 1.0)
     index = P_row
@@ -467,48 +330,48 @@ def singular_jacobian(z, mu, D, Q, R):
             index += 1
     _add_kron(J, P_upper_rows, P_columns, At, At, 1.0)
     _add_kron(J, P_upper_rows, P_columns, eye, eye, -1.0)
-    _add_column(J, P_upper_rows, tau_column, _outer(ell, ell), 1.0)
+    _add_column(J, P_upper_rows, tau_column, outer(ell, ell), 1.0)
 
     # F_W = W - (1 + lambda) I - mu_w Xi mu^T
-    _add_of_mu_w(J, W_upper_rows, -1.0, eye, _mt(Xi, mu), model, columns)
-    Ab = _mm(mu, L)
-    _add_kron(J, W_upper_rows, K_columns, B, _mm(Ab, W), -1.0)
-    _add_kron(J, W_upper_rows, K_transposed_columns, AW, _columns_from(mu, n), -1.0)
+    _add_of_mu_w(J, W_upper_rows, -1.0, eye, abt(Xi, mu), model, columns)
+    Ab = ab(mu, L)
+    _add_kron(J, W_upper_rows, K_columns, B, ab(Ab, W), -1.0)
+    _add_kron(J, W_upper_rows, K_transposed_columns, AW, block_from(mu, 0, n), -1.0)
     _add_kron(J, W_upper_rows, W_columns, A, Ab, -1.0)
     _add_kron(J, W_upper_rows, W_columns, eye, eye, 1.0)
     _add_column(J, W_upper_rows, lam_column, eye, -1.0)
 
     # the gap's row
-    N0 = _mm(P, VD)
-    _add_outer_to(N0, p, w, 1.0)
-    N0G = _mm(N0, Gamma)
-    N0_gamma = _mv(N0, gamma)
-    gap_K = _mm(_mm(_mm(Bt, N0G), L), W)
-    _add_to(gap_K, _tm(_columns_from(N0G, n), AW_Vwx), 1.0)
-    _add_outer_to(gap_K, _tv(V2, N0_gamma), x, 1.0)
+    N0 = ab(P, VD)
+    add_outer_to(N0, p, w, 1.0)
+    N0G = ab(N0, Gamma)
+    N0_gamma = ax(N0, gamma)
+    gap_K = ab(ab(ab(Bt, N0G), L), W)
+    add_to(gap_K, atb(block_from(N0G, 0, n), AW_Vwx), 1.0)
+    add_outer_to(gap_K, atx(V2, N0_gamma), x, 1.0)
     for i in range(m):
         for j in range(n):
             J[gap_row, i * n + j] += 2 * gap_K[i, j]
-    _add_packed_gradient(J, gap_row, mn, _mm(_mm(At, N0G), L), 2.0)
-    _add_packed_gradient(J, gap_row, mn + t, _sum(eye, _mt(VD, V), -1.0), 1.0)
-    J[gap_row, lam_column] += 2 * _inner(N0G, VD)
-    gap_x = _combine(_tv(_mm(V, L), N0_gamma), 2.0, _tv(_mm(N0G, L), Vw), 2.0)
+    _add_packed_gradient(J, gap_row, mn, ab(ab(At, N0G), L), 2.0)
+    _add_packed_gradient(J, gap_row, mn + t, plus(eye, abt(VD, V), -1.0), 1.0)
+    J[gap_row, lam_column] += 2 * inner(N0G, VD)
+    gap_x = combination(atx(ab(V, L), N0_gamma), 2.0, atx(ab(N0G, L), Vw), 2.0)
     for i in range(n):
         J[gap_row, x_column + i] += gap_x[i]
         J[gap_row, p_column + i] -= 2 * Vw[i]
-    J[gap_row, tau_column] -= _dot(w, v)
-    c_w = _combine(_tv(V, p), 2.0, v, 2 * tau)
-    _add_block(J, np.array([gap_row]), w_columns, _tm(_as_column(c_w), Jw), -1.0)
+    J[gap_row, tau_column] -= dot(w, v)
+    c_w = combination(atx(V, p), 2.0, v, 2 * tau)
+    _add_block(J, np.array([gap_row]), w_columns, atb(_as_column(c_w), Jw), -1.0)
 
     # F_x1 = mu w; F_x2 = W l - lambda x; F_n = w . v - 1
-    _add_block(J, _span(kernel_row, n), w_columns, _mm(mu, Jw), 1.0)
-    _add_kron(J, eigen_rows, K_transposed_columns, W, _transpose(_as_column(v2)), 1.0)
-    _add_kron(J, eigen_rows, W_columns, eye, _transpose(_as_column(ell)), 1.0)
+    _add_block(J, _span(kernel_row, n), w_columns, ab(mu, Jw), 1.0)
+    _add_kron(J, eigen_rows, K_transposed_columns, W, transpose(_as_column(v2)), 1.0)
+    _add_kron(J, eigen_rows, W_columns, eye, transpose(_as_column(ell)), 1.0)
     for i in range(n):
         J[eigen_row + i, lam_column] -= x[i]
         J[eigen_row + i, x_column + i] -= lam
-    _add_block(J, eigen_rows, w_columns, _mm(W, Jl), 1.0)
-    _add_block(J, np.array([norm_row]), w_columns, _tm(_as_column(v), Jw), 2.0)
+    _add_block(J, eigen_rows, w_columns, ab(W, Jl), 1.0)
+    _add_block(J, np.array([norm_row]), w_columns, atb(_as_column(v), Jw), 2.0)
     return F, J
 
 

@@ -10,6 +10,7 @@ import torch
 
 from robustlqr import assessment
 from robustlqr.layers import (
+    _kernel_algebra,
     _kernel_fixed_gain,
     _kernel_lapack,
     _kernel_regular,
@@ -62,6 +63,44 @@ def test_the_lapack_helpers_report_failure_instead_of_raising():
     assert not _kernel_lapack.positive_definite(np.array([[1.0, 2.0], [2.0, 1.0]]))
     assert _kernel_lapack.positive_definite(np.array([[2.0, 1.0], [1.0, 3.0]]))
     assert np.isnan(_kernel_lapack.symmetric_eigenvalues(np.array([[np.inf, 0.0], [0.0, 1.0]]))).all()
+
+
+def _symmetric_matrices():
+    """Symmetric matrices on both sides of definiteness: well and badly conditioned positive
+    definite ones, indefinite and singular ones, and ones with a non-finite entry."""
+    generator = np.random.default_rng(11)
+    for size in (1, 2, 5, 9, 14):
+        root = generator.standard_normal((size, size))
+        positive = root @ root.T + 1e-3 * np.eye(size)
+        yield positive
+        yield positive + 1e6 * np.outer(root[0], root[0])
+        yield positive - (np.linalg.eigvalsh(positive)[size // 2] + 1e-9) * np.eye(size)
+        singular = positive.copy()
+        singular[:, 0] = singular[0, :] = 0.0
+        yield singular
+        broken = positive.copy()
+        broken[size - 1, size - 1] = np.nan
+        yield broken
+
+
+def test_the_loop_algebra_decides_and_inverts_as_lapack_does():
+    for matrix in _symmetric_matrices():
+        assert _kernel_algebra.positive_definite(matrix) == _kernel_lapack.positive_definite(matrix)
+        inverse, ok = _kernel_algebra.symmetric_inverse(matrix)
+        lapack_inverse, lapack_ok = _kernel_lapack.inverse(matrix)
+        assert ok == lapack_ok
+        if ok:
+            assert np.array_equal(inverse, inverse.T)
+            assert _relative_error(inverse, lapack_inverse) <= 1e-8 * np.linalg.cond(matrix)
+
+
+@pytest.mark.parametrize("rows,inner,columns", [(3, 2, 4), (8, 8, 8), (9, 8, 8), (30, 30, 30)])
+def test_the_loop_products_equal_numpys_on_both_sides_of_the_blas_size(rows, inner, columns):
+    generator = np.random.default_rng(rows + inner + columns)
+    A, B = generator.standard_normal((rows, inner)), generator.standard_normal((inner, columns))
+    assert np.allclose(_kernel_algebra.ab(A, B), A @ B, rtol=1e-14, atol=1e-13)
+    assert np.allclose(_kernel_algebra.atb(A.T.copy(), B), A @ B, rtol=1e-14, atol=1e-13)
+    assert np.allclose(_kernel_algebra.abt(A, B.T.copy()), A @ B, rtol=1e-14, atol=1e-13)
 
 
 def test_lu_factors_are_torchs_and_solve_as_torch_does():
