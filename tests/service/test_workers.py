@@ -73,11 +73,12 @@ def test_a_running_fit_cancelled_stops_and_keeps_a_partial_controller(
 def test_the_fits_of_killed_workers_are_finished_by_another(
     client, alice, settings, database, expert_payload, grouped
 ):
-    # Long enough that the first fit cannot end between the wait below and the kills.
+    # Long enough that the first fit cannot end between the wait below and the kills: 400
+    # iterations of this fit came to take under 2 s, and ended before the second worker was up.
     if grouped:  # one worker claims the three fits of the batch and trains them side by side
-        fits = robust_sweep(client, alice, expert_payload, seeds=3, iterations=400)["fit_ids"]
+        fits = robust_sweep(client, alice, expert_payload, seeds=3, iterations=4000)["fit_ids"]
     else:
-        fits = [long_robust_fit(client, alice, expert_payload, iterations=400) for _ in range(2)]
+        fits = [long_robust_fit(client, alice, expert_payload, iterations=4000) for _ in range(2)]
 
     def read() -> list[dict]:
         return [client.get(f"/v1/fits/{fit_id}", headers=alice).json() for fit_id in fits]
