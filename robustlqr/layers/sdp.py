@@ -57,8 +57,12 @@ SOLVER_ARGS = {
     "tol_gap_rel": 1e-8,
     "tol_feas": 1e-8,
     "max_iter": 200,
+    # One problem after another, not diffcp's thread per core: the layers run on one thread (a
+    # worker per core), and for the few elements the robust layer hands over, starting the pool
+    # and limiting its BLAS threads cost more than the solves (about 10 of 19 ms for 3 problems).
+    "n_jobs_forward": 1,
 }
-GRADIENT_ARGS = {"mode": "dense"}
+GRADIENT_ARGS = {"mode": "dense", "n_jobs_backward": 1}
 LMI_LQR_RESIDUAL_TOLERANCE = 1e-6
 ROBUST_FEASIBILITY_TOLERANCE = 1e-7
 NOMINAL_BOUND_TOLERANCE = 1e-6
