@@ -21,9 +21,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from enum import StrEnum
-from typing import Any, cast
+from typing import Any
 
-from sqlalchemy import ColumnElement, CursorResult, delete, func, select, update
+from sqlalchemy import ColumnElement, case, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
@@ -68,7 +68,7 @@ def requeue_expired(session: Session) -> int:
         .with_for_update(skip_locked=True)
     ).all()
     for fit in expired:
-        _end_attempt(session, fit, AttemptOutcome.LEASE_EXPIRED)
+        _end_attempts(session, {fit: AttemptOutcome.LEASE_EXPIRED})
         lost = session.scalar(
             select(func.count())
             .select_from(FitAttempt)
@@ -131,14 +131,14 @@ def claim_group(session: Session, worker_id: str, lease_seconds: float, size: in
         ids = list(session.scalars(mates))
         if ids:
             claimed += _take(session, worker_id, lease_seconds, moment, Fit.id.in_(ids))
-    fits = []
-    for fit_id in claimed:
-        # A new attempt starts the fit afresh: an earlier attempt's progress is not its own.
-        session.execute(delete(FitMetric).where(FitMetric.fit_id == fit_id))
-        fit = session.get(Fit, fit_id)
-        assert fit is not None  # as the leader
-        session.add(FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment))
-        fits.append(fit)
+    # A new attempt starts the fit afresh: an earlier attempt's progress is not its own.
+    session.execute(delete(FitMetric).where(FitMetric.fit_id.in_(claimed)))
+    rows = {fit.id: fit for fit in session.scalars(select(Fit).where(Fit.id.in_(claimed)))}
+    fits = [rows[fit_id] for fit_id in claimed]  # each claimed in this transaction, as the leader
+    session.add_all(
+        FitAttempt(fit_id=fit.id, attempt=fit.attempts, worker_id=worker_id, started_at=moment)
+        for fit in fits
+    )
     session.commit()
     return fits
 
@@ -170,25 +170,38 @@ def report_progress(
     write them and renew its lease, in one transaction. The verdicts say whether each is to go on
     (LOST: its lease expired and it moved on without this worker)."""
     write_transaction(session)
-    moment = now()
-    verdicts = {}
-    for fit_id, (iteration, metrics) in progress.items():
-        renewed = cast(
-            CursorResult[Any],  # what an UPDATE's execution returns
-            session.execute(
-                update(Fit)
-                .where(Fit.id == fit_id, Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
-                .values(iteration=iteration, lease_expires_at=moment + timedelta(seconds=lease_seconds))
-            ),
-        ).rowcount
-        if not renewed:
-            verdicts[fit_id] = Verdict.LOST
-            continue
-        session.add_all(FitMetric(fit_id=fit_id, **m) for m in metrics)
-        cancel_requested = session.scalar(select(Fit.cancel_requested).where(Fit.id == fit_id))
-        verdicts[fit_id] = Verdict.CANCEL if cancel_requested else Verdict.CONTINUE
+    if not progress:
+        session.commit()
+        return {}
+    iterations = {fit_id: iteration for fit_id, (iteration, _) in progress.items()}
+    renewed = session.execute(
+        update(Fit)
+        .where(Fit.id.in_(iterations), Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
+        .values(
+            iteration=case(iterations, value=Fit.id),
+            lease_expires_at=now() + timedelta(seconds=lease_seconds),
+        )
+        .returning(Fit.id, Fit.cancel_requested)
+        .execution_options(synchronize_session=False)
+    )
+    cancel_requested = {fit_id: requested for fit_id, requested in renewed}
+    _insert_metrics(session, {fit_id: progress[fit_id][1] for fit_id in cancel_requested})
     session.commit()
-    return verdicts
+    return {
+        fit_id: Verdict.LOST
+        if fit_id not in cancel_requested
+        else Verdict.CANCEL
+        if cancel_requested[fit_id]
+        else Verdict.CONTINUE
+        for fit_id in progress
+    }
+
+
+def _insert_metrics(session: Session, metrics: Mapping[str, Sequence[Mapping[str, Any]]]) -> None:
+    """The metrics of several fits (fit id -> its new rows), in one INSERT."""
+    rows = [{"fit_id": fit_id, **m} for fit_id, ms in metrics.items() for m in ms]
+    if rows:
+        session.execute(insert(FitMetric), rows)
 
 
 @dataclass(frozen=True)
@@ -208,24 +221,33 @@ def finish_all(session: Session, worker_id: str, endings: Sequence[Ending]) -> l
     ended together): succeeded (with the result), failed or cancelled, in one transaction; per
     fit, False if it was no longer this worker's (and nothing of it written)."""
     write_transaction(session)
-    written = []
-    for ending in endings:
-        fit = session.get(Fit, ending.fit_id, with_for_update=True)
-        if fit is None or fit.worker_id != worker_id or fit.state != FitState.RUNNING:
-            written.append(False)
-            continue
-        session.add_all(FitMetric(fit_id=fit.id, **m) for m in ending.metrics)
-        if ending.result is not None:
-            session.add(FitResult(fit_id=fit.id, **ending.result))
-            fit.iteration = ending.result["iterations"]
-        elif ending.metrics:  # a fit that fails keeps how far it got
-            fit.iteration = max(fit.iteration, max(m["iteration"] for m in ending.metrics))
-        _end_attempt(session, fit, AttemptOutcome(ending.state))
-        fit.state, fit.error, fit.finished_at = ending.state, ending.error, now()
-        fit.worker_id, fit.lease_expires_at = None, None
-        written.append(True)
+    ids = [ending.fit_id for ending in endings]
+    fits = {fit.id: fit for fit in session.scalars(select(Fit).where(Fit.id.in_(ids)).with_for_update())}
+    ours = [
+        ending
+        for ending in endings
+        if (fit := fits.get(ending.fit_id)) is not None
+        and fit.worker_id == worker_id
+        and fit.state == FitState.RUNNING
+    ]
+    with session.no_autoflush:
+        _insert_metrics(session, {ending.fit_id: ending.metrics for ending in ours})
+        results = [{"fit_id": e.fit_id, **e.result} for e in ours if e.result is not None]
+        if results:
+            session.execute(insert(FitResult), results)
+        _end_attempts(session, {fits[e.fit_id]: AttemptOutcome(e.state) for e in ours})
+        moment = now()
+        for ending in ours:
+            fit = fits[ending.fit_id]
+            if ending.result is not None:
+                fit.iteration = ending.result["iterations"]
+            elif ending.metrics:  # a fit that fails keeps how far it got
+                fit.iteration = max(fit.iteration, max(m["iteration"] for m in ending.metrics))
+            fit.state, fit.error, fit.finished_at = ending.state, ending.error, moment
+            fit.worker_id, fit.lease_expires_at = None, None
     session.commit()
-    return written
+    written = {ending.fit_id for ending in ours}
+    return [fit_id in written for fit_id in ids]
 
 
 def release(session: Session, fit_id: str, worker_id: str) -> bool:
@@ -235,13 +257,23 @@ def release(session: Session, fit_id: str, worker_id: str) -> bool:
     if fit is None or fit.worker_id != worker_id or fit.state != FitState.RUNNING:
         session.rollback()
         return False
-    _end_attempt(session, fit, AttemptOutcome.RELEASED)
+    _end_attempts(session, {fit: AttemptOutcome.RELEASED})
     fit.state, fit.worker_id, fit.lease_expires_at = FitState.QUEUED, None, None
     session.commit()
     return True
 
 
-def _end_attempt(session: Session, fit: Fit, outcome: AttemptOutcome) -> None:
-    attempt = session.get(FitAttempt, (fit.id, fit.attempts))
-    if attempt is not None and attempt.ended_at is None:
-        attempt.ended_at, attempt.outcome = now(), outcome
+def _end_attempts(session: Session, outcomes: Mapping[Fit, AttemptOutcome]) -> None:
+    """End each fit's current attempt (the last it started) with its outcome, where it is open."""
+    if not outcomes:
+        return
+    current = {(fit.id, fit.attempts): outcome for fit, outcome in outcomes.items()}
+    open_attempts = session.scalars(
+        select(FitAttempt).where(
+            FitAttempt.fit_id.in_([fit.id for fit in outcomes]), FitAttempt.ended_at.is_(None)
+        )
+    )
+    moment = now()
+    for attempt in open_attempts:
+        if (outcome := current.get((attempt.fit_id, attempt.attempt))) is not None:
+            attempt.ended_at, attempt.outcome = moment, outcome

@@ -1,5 +1,7 @@
 """Queue throughput: N small fits queued at once (one batch), drained by W workers; fits per
-minute, and whether any fit ran twice or any log line says the database was locked.
+minute (from the batch's submission to its last fit's end, and from the first claim to the last
+end: the workers' throughput, without the wait for a worker's next look at the queue), and
+whether any fit ran twice or any log line says the database was locked.
 
     .venv/bin/python -m benchmarks.queue_throughput --fits 500 --workers 1 2
     .venv/bin/python -m benchmarks.queue_throughput --fits 200 --workers 1 2 4 8 \
@@ -22,6 +24,7 @@ import json
 import os
 import platform
 import time
+from datetime import datetime
 
 import httpx
 
@@ -68,6 +71,9 @@ def drain(
             time.sleep(0.25)
         elapsed = time.perf_counter() - start
         logs = service.log_text()
+    started = min(datetime.fromisoformat(fit["started_at"]) for fit in status["fits"])
+    finished = max(datetime.fromisoformat(fit["finished_at"]) for fit in status["fits"])
+    busy = (finished - started).total_seconds()
     return {
         "workers": workers,
         "layer": layer,
@@ -75,6 +81,8 @@ def drain(
         "fits": fits,
         "seconds": elapsed,
         "fits_per_minute": 60 * fits / elapsed,
+        "busy_seconds": busy,
+        "busy_fits_per_minute": 60 * fits / busy,
         "succeeded": status["counts"]["succeeded"],
         "ran_more_than_once": sum(fit["attempts"] != 1 for fit in status["fits"]),
         "database_locked_in_logs": logs.count("database is locked"),
@@ -123,6 +131,8 @@ def main(argv=None) -> None:
         "fits",
         "seconds",
         "fits per minute",
+        "first claim to last end (s)",
+        "fits per minute of that",
         "succeeded",
         "ran twice",
         "'database is locked'",
@@ -138,6 +148,8 @@ def main(argv=None) -> None:
             r["fits"],
             f"{r['seconds']:.1f}",
             f"{r['fits_per_minute']:.0f}",
+            f"{r['busy_seconds']:.2f}",
+            f"{r['busy_fits_per_minute']:.0f}",
             r["succeeded"],
             r["ran_more_than_once"],
             r["database_locked_in_logs"],

@@ -37,20 +37,20 @@ def running_service(database_url: str | None, workers: int, api_processes: int =
             for i in range(workers):
                 with open(directory / f"worker-{i}.log", "w") as log:
                     pool.append(start_worker(served, log=log, **environment))
-            _wait_until_polling(directory, workers)
+            _wait_until_ready(directory, workers)
             yield Service(served.url, served.headers, directory, pool)
         finally:
             stop(*pool)
             served.stop()
 
 
-def _wait_until_polling(directory: Path, workers: int) -> None:
-    """Until every worker has started (imports done, logged its first line), so that a timing
-    that follows measures work, not start-up."""
+def _wait_until_ready(directory: Path, workers: int) -> None:
+    """Until every worker is ready (imports and warm-up done: its line saying so logged), so
+    that a timing that follows measures work, not start-up."""
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         logs = [(directory / f"worker-{i}.log").read_text() for i in range(workers)]
-        if all('"rlqr.worker"' in log for log in logs):
+        if all(" ready (warmed up in " in log for log in logs):
             return
         time.sleep(0.2)
     raise RuntimeError("the workers did not start")

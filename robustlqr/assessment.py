@@ -286,11 +286,14 @@ def rollout(
     horizon: int,
     sigma: ArrayLike = 0.0,
     generator: torch.Generator | None = None,
+    noise: torch.Tensor | None = None,
 ) -> Rollout:
     """Simulate u_t = K x_t on x_{t+1} = A x_t + B u_t + sigma w_t, w_t ~ N(0, I).
 
     A, B may carry a batch of models (e.g. from `sample_models`) and x0 (..., n) a batch of
-    initial states; they broadcast. sigma = 0 gives the noise-free rollout. Differentiable.
+    initial states; they broadcast. sigma = 0 gives the noise-free rollout. The w_t are drawn
+    from `generator`, or given: `noise` (horizon, ..., n), broadcast against the batch (so that
+    several gains can be run on the same draws). Differentiable.
     """
     A, B, n, m = _checks.system(A, B)
     K = _checks.matrix("K", K, rows=m, cols=n)
@@ -306,14 +309,16 @@ def rollout(
     batch = _checks.batch_shape(
         A=(A, 2), B=(B, 2), K=(K, 2), Q=(Q, 2), R=(R, 2), x0=(x0, 1), sigma=(sigma, 0)
     )
+    if noise is not None and (noise.ndim < 2 or len(noise) != horizon or noise.shape[-1] != n):
+        raise ShapeError(f"noise must have shape ({horizon}, ..., {n}), got {tuple(noise.shape)}", "noise")
     closed_loop = A + B @ K
     x = x0.expand(*batch, n)
     states, actions, costs = [x], [], []
-    for _ in range(horizon):
+    for t in range(horizon):
         u = (K @ x[..., None])[..., 0]
         costs.append((x * (Q @ x[..., None])[..., 0]).sum(-1) + (u * (R @ u[..., None])[..., 0]).sum(-1))
-        noise = torch.randn(*batch, n, dtype=torch.float64, generator=generator)
-        x = (closed_loop @ x[..., None])[..., 0] + sigma[..., None] * noise
+        w = torch.randn(*batch, n, dtype=torch.float64, generator=generator) if noise is None else noise[t]
+        x = (closed_loop @ x[..., None])[..., 0] + sigma[..., None] * w
         actions.append(u)
         states.append(x)
     return Rollout(

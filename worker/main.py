@@ -315,7 +315,9 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     signal.signal(signal.SIGTERM, lambda _signal, _frame: stopping.set())
     signal.signal(signal.SIGINT, lambda _signal, _frame: stopping.set())
     log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
+    started = time.monotonic()
     warm_up()
+    log.info("worker %s ready (warmed up in %.1f s)", worker_id, time.monotonic() - started)
     while not stopping.is_set():
 
         def next_fits() -> list[Fit]:

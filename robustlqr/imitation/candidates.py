@@ -11,12 +11,12 @@ ground truth its cost on the true system. `recommend` applies the rule of docs/f
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import torch
 
 from robustlqr.assessment import stationary_cost, worst_case_bound
-from robustlqr.errors import NotStabilizableError, RobustLQRError, SolverError
+from robustlqr.errors import RobustLQRError, SolverError
 from robustlqr.imitation.actions import action_error
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.evaluation_set import (
@@ -155,30 +155,36 @@ def compare(
     truth: UncertainSystem | None,
 ) -> list[Candidate]:
     """The candidates' figures. `gains` and (Q, R, sigma) = `costs` in internal units; a gain
-    None is a candidate the data have none for (its `notes` entry says why)."""
+    None is a candidate the data have none for (its `notes` entry says why). The gains are
+    judged together, stacked: the figures of each are the ones it gets alone."""
     n = evaluation.A_bar.shape[0]
     Q, R, sigma = costs
     generator = torch.Generator().manual_seed(seed)
     A, B = evaluation.sample(samples, generator)
+    given = [name for name, K in gains.items() if K is not None]
+    if given:
+        stacked = torch.stack([cast(torch.Tensor, gains[name]) for name in given])
+        certificates = dict(zip(given, _certificates(evaluation, stacked, Q, R, sigma, scaling), strict=True))
+        sampled = dict(zip(given, stationary_cost(A, B, stacked[:, None], Q, R, sigma), strict=True))
+        users = dict(zip(given, scaling.to_user("K", stacked, n), strict=True))
+        on_truth = dict(zip(given, _on_truth(scaling.to_user("K", stacked, n), truth), strict=True))
     candidates = []
     for name, K in gains.items():
         if K is None:
             why = notes.get(name)
             candidates.append(Candidate(name, None, None, None, why, None, None, note=why))
             continue
-        certified, certificate_error = _certificate(evaluation, K, Q, R, sigma, scaling)
-        sampled = stationary_cost(A, B, K, Q, R, sigma)
-        K_user = scaling.to_user("K", K, n)
-        true_cost, true_stable = _on_truth(K_user, truth)
+        certified, certificate_error = certificates[name]
+        true_cost, true_stable = on_truth[name]
         candidates.append(
             Candidate(
                 name=name,
-                K=K_user,
+                K=users[name],
                 action_error=action_error(K, held_out),
                 certified_worst_case_cost=certified,
                 certificate_error=certificate_error,
-                stable_fraction=float(torch.isfinite(sampled).double().mean()),
-                cost_quantiles=_quantiles(sampled, scaling),
+                stable_fraction=float(torch.isfinite(sampled[name]).double().mean()),
+                cost_quantiles=_quantiles(sampled[name], scaling),
                 true_cost=true_cost,
                 true_stable=true_stable,
                 note=notes.get(name),
@@ -187,21 +193,27 @@ def compare(
     return candidates
 
 
-def _certificate(
+def _certificates(
     evaluation: EvaluationSet,
-    K: torch.Tensor,
+    gains: torch.Tensor,
     Q: torch.Tensor,
     R: torch.Tensor,
     sigma: torch.Tensor,
     scaling: Scaling,
-) -> tuple[float | None, str | None]:
+) -> list[tuple[float | None, str | None]]:
+    """Each gain's certified worst-case cost over the set (user units), or why there is none: in
+    one call, or, where a gain's certificate cannot be computed, each alone (so that only its
+    own says so)."""
     try:
-        bound = float(worst_case_bound(evaluation.A_bar, evaluation.B_bar, K, Q, R, evaluation.D, sigma))
+        bounds = worst_case_bound(evaluation.A_bar, evaluation.B_bar, gains, Q, R, evaluation.D, sigma)
     except SolverError as error:
-        return None, f"the certificate could not be computed: {error}"
-    if not math.isfinite(bound):
-        return None, _NO_CERTIFICATE
-    return scaling.cost_to_user(bound), None
+        if len(gains) == 1:
+            return [(None, f"the certificate could not be computed: {error}")]
+        return [_certificates(evaluation, K[None], Q, R, sigma, scaling)[0] for K in gains]
+    return [
+        (scaling.cost_to_user(float(bound)), None) if math.isfinite(bound) else (None, _NO_CERTIFICATE)
+        for bound in bounds.tolist()
+    ]
 
 
 _NO_CERTIFICATE = (
@@ -219,15 +231,13 @@ def _quantiles(costs: torch.Tensor, scaling: Scaling) -> dict[str, float | None]
     return out
 
 
-def _on_truth(K: torch.Tensor, truth: UncertainSystem | None) -> tuple[float | None, bool | None]:
-    """The stationary cost of K on the true nominal model, with the truth's Q, R and sigma."""
+def _on_truth(gains: torch.Tensor, truth: UncertainSystem | None) -> list[tuple[float | None, bool | None]]:
+    """The stationary cost of each gain (G, m, n) on the true nominal model, with the truth's Q, R
+    and sigma, and whether it stabilises it."""
     if truth is None:
-        return None, None
-    try:
-        cost = float(stationary_cost(truth.A_bar, truth.B_bar, K, truth.Q, truth.R, truth.sigma))
-    except NotStabilizableError:
-        return None, False
-    return (cost, True) if math.isfinite(cost) else (None, False)
+        return [(None, None)] * len(gains)
+    costs = stationary_cost(truth.A_bar, truth.B_bar, gains, truth.Q, truth.R, truth.sigma).tolist()
+    return [(cost, True) if math.isfinite(cost) else (None, False) for cost in costs]
 
 
 def recommend(

@@ -57,7 +57,14 @@ from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.fit_warnings import with_warnings
 from robustlqr.imitation.identify import Identification, identify
 from robustlqr.imitation.losses import action_loss, trajectory_loss
-from robustlqr.imitation.outcome import Backoff, FinalState, FitOutcome, IterationReport
+from robustlqr.imitation.outcome import (
+    Backoff,
+    FinalState,
+    FitOutcome,
+    IterationReport,
+    Judged,
+    judge_together,
+)
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec, preparation_key
 from robustlqr.imitation.starting import starting_values
@@ -146,26 +153,36 @@ class _Objective:
         return trajectory_loss(v["A_bar"], v["B_bar"], gains, batch)
 
 
-def _model_losses(
-    module: LQRParameters, scaling: Scaling, truth: UncertainSystem | None, K: torch.Tensor
-) -> dict[str, float]:
+class _ModelLosses:
     """Frobenius distances of A_bar, B_bar, D and K (user units) to the truth, relative to the
-    truth's norm (absolute where the truth is zero: a relative distance to zero is infinite)."""
-    if truth is None:
-        return {}
-    n = K.shape[1]
-    values = {name: scaling.to_user(name, value, n) for name, value in module.values().items()}
-    K = scaling.to_user("K", K, n)
-    pairs = {"A_bar": truth.A_bar, "B_bar": truth.B_bar, "D": truth.D}
-    if truth.K is not None:
-        pairs["K"] = truth.K
-    current = values | {"K": K}
-    distances = {}
-    for name, target in pairs.items():
-        if name in current:
-            distance, scale = float((current[name].detach() - target).norm()), float(target.norm())
-            distances[name] = distance / scale if scale > 0 else distance
-    return distances
+    truth's norm (absolute where the truth is zero: a relative distance to zero is infinite);
+    nothing without a truth. Known parameters never move, so their distances are computed once."""
+
+    def __init__(self, module: LQRParameters, scaling: Scaling, truth: UncertainSystem | None, n: int):
+        self.module, self.scaling, self.n = module, scaling, n
+        targets = {} if truth is None else {"A_bar": truth.A_bar, "B_bar": truth.B_bar, "D": truth.D}
+        if truth is not None and truth.K is not None:
+            targets["K"] = truth.K
+        parameters = module.parameters_by_name
+        self.targets = {name: (target, float(target.norm())) for name, target in targets.items()}
+        self.moving = [name for name in targets if name == "K" or name in module.learn]
+        self.fixed = {
+            name: self._distance(name, parameters[name]())
+            for name in targets
+            if name not in self.moving and name in parameters
+        }
+
+    def _distance(self, name: str, value: torch.Tensor) -> float:
+        target, scale = self.targets[name]
+        distance = float((self.scaling.to_user(name, value.detach(), self.n) - target).norm())
+        return distance / scale if scale > 0 else distance
+
+    def __call__(self, K: torch.Tensor) -> dict[str, float]:
+        parameters = self.module.parameters_by_name
+        distances = self.fixed | {
+            name: self._distance(name, K if name == "K" else parameters[name]()) for name in self.moving
+        }
+        return {name: distances[name] for name in self.targets if name in distances}
 
 
 def fit(
@@ -239,8 +256,8 @@ def fit_group(
             except RobustLQRError as error:
                 ended(i, error)
         while True:
-            for i in [i for i, run in runs.items() if not run.going]:
-                ended(i, _outcome_or_error(runs[i], shared.candidates))
+            for i, outcome in _outcomes({i: run for i, run in runs.items() if not run.going}, shared).items():
+                ended(i, outcome)
             hand_over()
             if not runs:
                 break
@@ -330,11 +347,21 @@ def _stacked_starts(runs: dict[int, "_Run"]) -> dict[int, torch.Tensor | None]:
     return dict.fromkeys(runs)
 
 
-def _outcome_or_error(run: "_Run", shared: dict[Hashable, Any]) -> FitOutcome | RobustLQRError:
-    try:
-        return run.outcome(shared)
-    except RobustLQRError as error:
-        return error
+def _outcomes(ending: dict[int, "_Run"], shared: "_Shared") -> dict[int, FitOutcome | RobustLQRError]:
+    """The outcomes (or errors) of runs that ended together, their learned gains judged stacked
+    (`outcome.judge_together`) where they are several."""
+    finals = {i: run.final_state() for i, run in ending.items()}
+    if len(finals) > 1:
+        truth = next(iter(ending.values())).truth
+        with contextlib.suppress(RobustLQRError):  # then each judges its own, and meets its own error
+            judge_together(list(finals.values()), truth, shared.judged)
+    outcomes: dict[int, FitOutcome | RobustLQRError] = {}
+    for i, final in finals.items():
+        try:
+            outcomes[i] = ending[i].outcome(final, shared.judged)
+        except RobustLQRError as error:
+            outcomes[i] = error
+    return outcomes
 
 
 def _attempt_error(run: "_Run") -> tuple[torch.Tensor, torch.Tensor] | RobustLQRError:
@@ -383,12 +410,11 @@ def _prepared(spec: FitSpec, trajectories: Iterable[Trajectory | Mapping[str, Ar
 class _Shared:
     """What the fits of a group (`fit_group`) compute once and share, each keyed by what it
     depends on beside the demonstrations: the prepared data by `preparation_key`, the shrink
-    factor of a set by the starting values, the candidates other than each fit's own gain by
-    that key, the evaluation set and the cost weights (`outcome._sharing_key`)."""
+    factor of a set by the starting values, and what the outcomes judge once (`outcome.Judged`)."""
 
     data: dict[Hashable, _Data] = field(default_factory=dict)
     shrinks: dict[Hashable, float] = field(default_factory=dict)
-    candidates: dict[Hashable, Any] = field(default_factory=dict)
+    judged: Judged = field(default_factory=Judged)
 
 
 @dataclass(frozen=True)
@@ -441,6 +467,7 @@ class _Run:
         self.K_start: torch.Tensor | None = None  # `start` solves it
         self.bound_start: float | None = None
         self.spec, self.module, self.truth, self.callback = spec, module, ground_truth, callback
+        self.model_losses = _ModelLosses(module, scaling, ground_truth, n)
         self.scaling, self.identification = scaling, identification
         self.training, self.validation = training, validation
         validation_batch = TrajectoryBatch.of(validation) if validation else None
@@ -544,7 +571,7 @@ class _Run:
             total=self.iterations,
             train_loss=float(loss.detach()),
             validation_loss=selection_loss if self.held_out else None,
-            model_losses=_model_losses(self.module, self.scaling, self.truth, K),
+            model_losses=self.model_losses(K),
         )
         self.history.append(report)
         best = self.best
@@ -575,16 +602,16 @@ class _Run:
         if self.callback is not None and self.callback(report):
             self.stopped = True
 
-    def outcome(self, shared: dict[Hashable, Any] | None = None) -> FitOutcome:
-        """The best iterate's outcome (its gain as the layer gave it then), with its warnings;
-        `shared`: what the outcomes of other fits on the same data judged, to judge once."""
+    def final_state(self) -> FinalState:
+        """The fit at its end: the best iterate's parameters loaded (its gain as the layer gave it
+        then)."""
         assert self.K_start is not None  # started before its first iteration
         if self.best is not None:
             _restore(self.parameters, self.best.state)
             K_final, bound = self.best.K, self.best.bound
         else:
             K_final, bound = self.K_start, self.bound_start
-        final = FinalState(
+        return FinalState(
             spec=self.spec,
             K=K_final,
             module=self.module,
@@ -601,11 +628,17 @@ class _Run:
             checks=self.checks,
             robust_bound=bound,
         )
+
+    def outcome(self, final: FinalState | None = None, shared: Judged | None = None) -> FitOutcome:
+        """The outcome of `final` (this run's `final_state`), with its warnings; `shared`: what
+        the outcomes of other fits on the same data judged, to judge once."""
+        final = final or self.final_state()
         best_iteration = self.best.iteration if self.best else None
         outcome = final.outcome(
             self.history, self.truth, self.iteration, best_iteration, self.stopped, shared
         )
-        return with_warnings(outcome, self.identification, K_final, self.K_start)
+        assert self.K_start is not None  # final_state says so
+        return with_warnings(outcome, self.identification, final.K, self.K_start)
 
 
 def _diverged(loss: float, best: float) -> bool:

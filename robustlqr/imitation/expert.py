@@ -82,10 +82,20 @@ def validation_cost(
     [A_i, B_i] from the true set (`sample_models`, interior: F Gaussian scaled to spectral norm
     r = U^(1/(n(n+m)))), x_0 ~ N(0, I) and noise w_t ~ N(0, sigma^2 I), all from a generator
     seeded with `seed`, so every gain is judged on the same draws."""
+    return validation_costs(K[None], system, draws, horizon, seed)[0]
+
+
+def validation_costs(
+    gains: torch.Tensor, system: UncertainSystem, draws: int = 200, horizon: int = 50, seed: int = 12345
+) -> list[float]:
+    """`validation_cost` of each gain of `gains` (G, m, n), all run on the same draws at once."""
     generator = torch.Generator().manual_seed(seed)
     n = system.A_bar.shape[0]
     A, B = sample_models(system.A_bar, system.B_bar, system.D, draws, generator=generator)
     x0 = torch.randn(draws, n, dtype=F64, generator=generator)
+    noise = torch.randn(horizon, draws, n, dtype=F64, generator=generator)
     with torch.no_grad():
-        run = rollout(A, B, K.detach(), system.Q, system.R, x0, horizon, system.sigma, generator)
-    return float(run.costs.sum(-1).mean())
+        run = rollout(
+            A, B, gains.detach()[:, None], system.Q, system.R, x0, horizon, system.sigma, noise=noise
+        )
+    return run.costs.sum(-1).mean(-1).tolist()

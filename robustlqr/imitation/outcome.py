@@ -8,7 +8,7 @@ maps it to the user's units (`fit_warnings` then adds what the user must know ab
 """
 
 import dataclasses
-from collections.abc import Hashable
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -22,7 +22,7 @@ from robustlqr.imitation.candidates import Candidate, Robustness, compare, recom
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.detectors import DataChecks
 from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
-from robustlqr.imitation.expert import UncertainSystem, validation_cost
+from robustlqr.imitation.expert import UncertainSystem, validation_cost, validation_costs
 from robustlqr.imitation.identify import Identification
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec, preparation_key
@@ -214,6 +214,45 @@ class _OtherCandidates:
     part_confidence: float | None
 
 
+@dataclass
+class Judged:
+    """What the outcomes of fits on the same demonstrations (a group's) judge once: the
+    candidates other than the learned gain, by `FinalState.sharing_key`; and, where
+    `judge_together` judged the gains of fits that ended together stacked, each learned gain's
+    candidate figures (by sharing key and gain) and validation cost (by gain)."""
+
+    others: dict[Hashable, _OtherCandidates] = field(default_factory=dict)
+    learned: dict[Hashable, Candidate] = field(default_factory=dict)
+    validation_costs: dict[bytes, float] = field(default_factory=dict)
+
+
+def judge_together(finals: Sequence["FinalState"], truth: UncertainSystem | None, judged: Judged) -> None:
+    """The learned gains of `finals` judged stacked, into `judged`: their validation costs on
+    `truth`, and the candidate figures of those whose fits share a key (each as it would be
+    alone, to rounding), for `FinalState.outcome` to take instead of judging each alone."""
+    if truth is not None:
+        user_gains = [final.user_gain() for final in finals]
+        costs = validation_costs(torch.stack(user_gains), truth)
+        judged.validation_costs.update(zip(map(_gain_key, user_gains), costs, strict=True))
+    sharing: dict[Hashable, list[FinalState]] = {}
+    for final in finals:
+        sharing.setdefault(final.sharing_key(), []).append(final)
+    for key, members in sharing.items():
+        first = members[0]
+        evaluation, costs_weights, held_out, seed = first.judging()
+        gains = {str(i): final.K for i, final in enumerate(members)}
+        samples = first.spec.robustness.samples
+        judged_members = compare(
+            gains, {}, held_out, evaluation, costs_weights, first.scaling, samples, seed, truth
+        )
+        for final, candidate in zip(members, judged_members, strict=True):
+            judged.learned[(key, _gain_key(final.K))] = dataclasses.replace(candidate, name="learned")
+
+
+def _gain_key(K: torch.Tensor) -> bytes:
+    return K.detach().numpy().tobytes()
+
+
 @dataclass(frozen=True)
 class FinalState:
     """The fit at its end, in internal units: the policy's gain K at the module's parameters
@@ -243,10 +282,10 @@ class FinalState:
         iterations: int,
         best_iteration: int | None,
         stopped: bool,
-        shared: dict[Hashable, "_OtherCandidates"] | None = None,
+        shared: Judged | None = None,
     ) -> FitOutcome:
         """The outcome; its warnings are only those met on the way (a certificate that could
-        not be computed). `shared`: the candidates other fits of a group judged (`_robustness`)."""
+        not be computed). `shared`: what other fits of a group judged (`Judged`)."""
         n = self.identification.A_hat.shape[0]
         to_user = self.scaling.to_user
         K_internal = self.K
@@ -255,7 +294,7 @@ class FinalState:
             internal = {name: value.detach().clone() for name, value in self.module.values().items()}
             worst, notes = self._worst_case(internal, K_internal)
             radius = float(spectral_radius(internal["A_bar"], internal["B_bar"], K_internal))
-        robustness = self._robustness(internal, held_out, truth, shared)
+        robustness = self._robustness(truth, shared)
         baselines = {
             name: Baseline(robustness.candidate(name).K, robustness.candidate(name).action_error)
             for name in ("behaviour_cloning", "identified_lqr")
@@ -269,7 +308,7 @@ class FinalState:
             history=history,
             worst_case_cost=None if worst is None else self.scaling.cost_to_user(worst),
             spectral_radius=radius,
-            validation_cost=validation_cost(K, truth) if truth is not None else None,
+            validation_cost=self._validation_cost(K, truth, shared),
             iterations=iterations,
             best_iteration=best_iteration,
             stopped=stopped,
@@ -289,6 +328,18 @@ class FinalState:
             warnings=notes,
         )
 
+    def user_gain(self) -> torch.Tensor:
+        return self.scaling.to_user("K", self.K, self.identification.A_hat.shape[0])
+
+    def _validation_cost(
+        self, K: torch.Tensor, truth: UncertainSystem | None, shared: Judged | None
+    ) -> float | None:
+        if truth is None:
+            return None
+        if shared is not None and (cost := shared.validation_costs.get(_gain_key(K))) is not None:
+            return cost
+        return validation_cost(K, truth)
+
     def _worst_case(
         self, values: dict[str, torch.Tensor], K: torch.Tensor
     ) -> tuple[float | None, list[FitWarning]]:
@@ -306,32 +357,25 @@ class FinalState:
             message = f"the certificate of the gain over the fit's set D could not be computed ({error})"
             return None, [FitWarning(WarningCode.CERTIFICATE_FAILED, message)]
 
-    def _robustness(
-        self,
-        values: dict[str, torch.Tensor],
-        held_out: list[Trajectory],
-        truth: UncertainSystem | None,
-        shared: dict[Hashable, "_OtherCandidates"] | None,
-    ) -> Robustness:
+    def _robustness(self, truth: UncertainSystem | None, shared: Judged | None) -> Robustness:
         """Every candidate gain judged on the evaluation set (`candidates`), and the one
         recommended. All but the learned gain depend only on the data's split and checks, the
-        set and the cost weights: fits of a group that agree on those (`_sharing_key`) judge them
+        set and the cost weights: fits of a group that agree on those (`sharing_key`) judge them
         once (`shared`)."""
         asked = self.spec.robustness
-        evaluation = evaluation_set(asked.set, self.identification, self.scaling)
-        Q, R, sigma = values["Q"], values["R"], values["sigma"]
-        seed = self.spec.seed + 2  # the draws from the set: the same for every candidate
-        key = self._sharing_key(Q, R, sigma)
-        others = shared.get(key) if shared is not None else None
+        evaluation, costs, held_out, seed = self.judging()
+        key = self.sharing_key()
+        others = shared.others.get(key) if shared is not None else None
         if others is None:
-            others = self._other_candidates(evaluation, Q, R, sigma, held_out, truth, seed)
+            others = self._other_candidates(evaluation, *costs, held_out, truth, seed)
             if shared is not None:
-                shared[key] = others
-        costs = (Q, R, sigma)
-        learned = compare(
-            {"learned": self.K}, {}, held_out, evaluation, costs, self.scaling, asked.samples, seed, truth
-        )
-        candidates = learned + others.candidates
+                shared.others[key] = others
+        learned = shared.learned.get((key, _gain_key(self.K))) if shared is not None else None
+        if learned is None:
+            (learned,) = compare(
+                {"learned": self.K}, {}, held_out, evaluation, costs, self.scaling, asked.samples, seed, truth
+            )
+        candidates = [learned, *others.candidates]
         distrusted: set[str] = set()
         if self.checks.model_biased:  # the identified model, and a set made around it
             distrusted = {"identified_lqr"} | ({"set_robust"} if evaluation.kind != "ellipsoid" else set())
@@ -349,10 +393,22 @@ class FinalState:
             largest_certifiable_confidence=others.part_confidence,
         )
 
-    def _sharing_key(self, Q: torch.Tensor, R: torch.Tensor, sigma: torch.Tensor) -> Hashable:
+    def judging(
+        self,
+    ) -> tuple[EvaluationSet, tuple[torch.Tensor, torch.Tensor, torch.Tensor], list[Trajectory], int]:
+        """What the candidates are judged on: the evaluation set, the cost weights (Q, R, sigma),
+        the held-out demonstrations and the seed of the draws from the set (internal units)."""
+        values = self.module.values()
+        costs = (values["Q"].detach(), values["R"].detach(), values["sigma"].detach())
+        evaluation = evaluation_set(self.spec.robustness.set, self.identification, self.scaling)
+        seed = self.spec.seed + 2  # the draws from the set: the same for every candidate
+        return evaluation, costs, self.validation or self.training, seed
+
+    def sharing_key(self) -> Hashable:
         """What the candidates other than the learned gain depend on, beside the data: the
         prepared data (`preparation_key`), the evaluation set, its draws and the cost weights."""
-        weights = tuple(t.detach().numpy().tobytes() for t in (Q, R, sigma))
+        values = self.module.values()
+        weights = tuple(values[name].detach().numpy().tobytes() for name in ("Q", "R", "sigma"))
         return (preparation_key(self.spec), self.spec.robustness.model_dump_json(), weights)
 
     def _other_candidates(

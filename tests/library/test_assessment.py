@@ -6,6 +6,7 @@ import scipy.linalg
 import torch
 
 from robustlqr import assessment
+from robustlqr.errors import ShapeError
 from robustlqr.experiments.problems import stable_system
 from robustlqr.layers import dare_lqr
 from tests.systems import F64, eye, random_system, spd
@@ -74,6 +75,22 @@ def test_noise_free_rollout_follows_the_closed_loop():
     assert torch.allclose(rollout.states[-1], expected)
     assert torch.allclose(rollout.actions[0], K @ x0)
     assert float(rollout.costs[0]) == pytest.approx(float(x0 @ x0 + (K @ x0) @ (K @ x0)))
+
+
+def test_gains_rolled_out_on_given_noise_each_see_the_same_draws():
+    A, B = stable_system(3, 2, seed=8)
+    gains = torch.stack([dare_lqr(A, B, eye(3), r * eye(2)).K for r in (0.5, 1.0, 4.0)])
+    x0 = torch.randn(5, 3, dtype=F64, generator=torch.Generator().manual_seed(1))
+    noise = torch.randn(7, 5, 3, dtype=F64, generator=torch.Generator().manual_seed(2))
+    together = assessment.rollout(A, B, gains[:, None], eye(3), eye(2), x0, 7, 0.3, noise=noise)
+    assert together.costs.shape == (3, 5, 7)
+    for i, K in enumerate(gains):
+        alone = assessment.rollout(A, B, K, eye(3), eye(2), x0, 7, 0.3, noise=noise)
+        assert torch.allclose(together.states[i], alone.states, rtol=1e-13, atol=1e-13)
+    x1 = (A + B @ gains[0]) @ x0[0] + 0.3 * noise[0, 0]
+    assert torch.allclose(together.states[0, 0, 1], x1)
+    with pytest.raises(ShapeError, match="noise"):
+        assessment.rollout(A, B, gains[0], eye(3), eye(2), x0, 6, 0.3, noise=noise)
 
 
 def test_worst_case_bound_is_infinite_when_no_certificate_exists():

@@ -62,6 +62,25 @@ def test_each_fit_of_a_group_is_the_fit_it_would_be_alone(expert, specs):
         assert_same(fit(spec, trajectories), outcome)
 
 
+def test_fits_ending_together_are_judged_together_each_as_alone(expert):
+    # Two learning rates on each of two seeds (two minibatch orders), ending at once: each seed's
+    # learned gains are judged in one stacked comparison, and all four validation costs in one
+    # run of the truth. Started away from the identified model, so that the four gains differ.
+    system, trajectories = expert
+    start = {"A_bar": [[0.5, 0.0], [0.0, 0.5]]}
+    specs = [
+        FitSpec(layer="dare", iterations=15, seed=seed, init=start, optimizer={"name": "adam", "lr": lr})
+        for seed in (0, 1)
+        for lr in (0.01, 0.1)
+    ]
+    together = fit_group(specs, trajectories, ground_truth=system)
+    for spec, outcome in zip(specs, together, strict=True):
+        alone = fit(spec, trajectories, ground_truth=system)
+        assert_same(alone, outcome)
+        assert abs(alone.validation_cost - outcome.validation_cost) <= 1e-10 * alone.validation_cost
+    assert len({outcome.validation_cost for outcome in together}) == len(specs)  # four gains, four costs
+
+
 def _failing(monkeypatch, fails):
     """The layer raises InfeasibleError on the training passes (those with gradients) for which
     fails(count, stacked, values) is true: count the 1-based number of such passes so far,
