@@ -69,16 +69,18 @@ def stein_doubling(F: torch.Tensor, C: torch.Tensor) -> tuple[torch.Tensor, torc
 
     Returns X and a boolean mask over the batch, True where the series converged (which it
     does iff the spectral radius of F is below one). The next increment is bounded by
-    |F^(2^j)|^2 |X|, so the sum stops once every |F^(2^j)| <= DOUBLING_CONVERGED.
-    No autograd: see `stein`.
+    |F^(2^j)|^2 |X|, so an element's sum stops once its |F^(2^j)| <= DOUBLING_CONVERGED: each
+    element of a batch takes the steps it would take alone. No autograd: see `stein`.
     """
     X, F_power = C.clone(), F.clone()
     for _ in range(MAX_DOUBLING_STEPS):
-        # Stops on NaN too (the comparison is False); the mask below then reports it.
-        if not bool(F_power.abs().max() > DOUBLING_CONVERGED):
+        # NaN stops its element too (the comparison is False); the mask below then reports it.
+        going = F_power.abs().amax(dim=(-2, -1)) > DOUBLING_CONVERGED
+        if not bool(going.any()):
             break
-        X = X + F_power @ X @ F_power.mT
-        F_power = F_power @ F_power
+        step = going[..., None, None]
+        X = torch.where(step, X + F_power @ X @ F_power.mT, X)
+        F_power = torch.where(step, F_power @ F_power, F_power)
     converged = (F_power.abs().amax(dim=(-2, -1)) <= DOUBLING_CONVERGED) & torch.isfinite(X).all(dim=-1).all(
         dim=-1
     )

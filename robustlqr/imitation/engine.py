@@ -96,7 +96,7 @@ class _Step:
     solution: RobustLQRSolution | None
 
 
-def _optimizer(spec: FitSpec, parameters: Iterable[nn.Parameter], lr: float) -> torch.optim.Optimizer:
+def _optimizer(spec: FitSpec, parameters: Iterable[torch.Tensor], lr: float) -> torch.optim.Optimizer:
     o = spec.optimizer
     if o.name == "rmsprop":
         return torch.optim.RMSprop(parameters, lr=lr, momentum=o.momentum)
@@ -126,31 +126,32 @@ class _Objective:
             self.warm_start = solution
         return solution.K
 
-    @staticmethod
-    def stacked_gains(objectives: Sequence["_Objective"]) -> list[torch.Tensor]:
-        """Each objective's gains from one call of their (common) layer on all their parameters,
-        stacked on a new batch dimension; each keeps its own part of the solution as its warm
-        start, as if it had been solved alone."""
-        first = objectives[0]
-        each = [o.module.values() for o in objectives]
-        shared = set.intersection(*(set(v) for v in each))  # a layer takes only the values it needs
-        values = {name: torch.stack([v[name] for v in each]) for name in each[0] if name in shared}
-        warm = RobustLQRSolution.stack([o.warm_start for o in objectives])
-        solution = first.layer(values, x0=first.x0, horizon=first.horizon, warm_start=warm)
-        if isinstance(solution, RobustLQRSolution):
-            for i, o in enumerate(objectives):
-                o.warm_start = solution.part(i)
-        return list(solution.K.unbind(0))
-
     def bound(self) -> float | None:
         """The robust layer's bound at the last parameters it solved (None for the others)."""
         return None if self.warm_start is None else float(self.warm_start.cost.detach())
 
     def loss(self, gains: torch.Tensor, batch: TrajectoryBatch) -> torch.Tensor:
+        plan = self.spec.layer == "finite_horizon"
         if self.spec.loss == "action":
-            return action_loss(gains, batch)
+            return action_loss(gains, batch, plan)
         v = self.module.values()
-        return trajectory_loss(v["A_bar"], v["B_bar"], gains, batch)
+        return trajectory_loss(v["A_bar"], v["B_bar"], gains, batch, plan)
+
+
+@dataclass
+class _Piece:
+    """Parameters of one or more fits for a layer call made for several: their values, stacked
+    on a first dimension of `size`, and their warm start (the robust layer's)."""
+
+    values: dict[str, torch.Tensor]
+    warm: RobustLQRSolution | None
+    size: int
+
+    @staticmethod
+    def of(objective: _Objective) -> "_Piece":
+        values = {name: value[None] for name, value in objective.module.values().items()}
+        warm = objective.warm_start
+        return _Piece(values, None if warm is None else RobustLQRSolution.stack([warm]), 1)
 
 
 class _ModelLosses:
@@ -177,10 +178,13 @@ class _ModelLosses:
         distance = float((self.scaling.to_user(name, value.detach(), self.n) - target).norm())
         return distance / scale if scale > 0 else distance
 
-    def __call__(self, K: torch.Tensor) -> dict[str, float]:
-        parameters = self.module.parameters_by_name
+    def __call__(self, K: torch.Tensor, values: Mapping[str, torch.Tensor] | None = None) -> dict[str, float]:
+        """The distances at the gain K and the module's values (or `values`, where they are kept
+        elsewhere: in a cohort's stacked tensors)."""
+        if values is None:
+            values = {name: self.module.parameters_by_name[name]() for name in self.moving if name != "K"}
         distances = self.fixed | {
-            name: self._distance(name, K if name == "K" else parameters[name]()) for name in self.moving
+            name: self._distance(name, K if name == "K" else values[name]) for name in self.moving
         }
         return {name: distances[name] for name in self.targets if name in distances}
 
@@ -255,17 +259,26 @@ def fit_group(
                 runs[i].start(gains)
             except RobustLQRError as error:
                 ended(i, error)
+        cohorts: list[_Cohort] = []
         while True:
-            for i, outcome in _outcomes({i: run for i, run in runs.items() if not run.going}, shared).items():
+            in_cohorts = {i for cohort in cohorts for i in cohort.indices}
+            finished = {i: run for i, run in runs.items() if not run.going and i not in in_cohorts}
+            for i, outcome in _outcomes(finished, shared).items():
                 ended(i, outcome)
             hand_over()
             if not runs:
                 break
-            going = list(runs.items())
-            for _, run in going:
-                run.begin_iteration()
-            for (i, run), step in zip(going, _stacked_attempts([run for _, run in going]), strict=True):
+            # Runs on their own (new, or out of a cohort) stacked where they agree.
+            joined = _cohorts({i: run for i, run in runs.items() if i not in in_cohorts})
+            cohorts += joined
+            in_cohorts |= {i for cohort in joined for i in cohort.indices}
+            alone = [(i, run) for i, run in runs.items() if i not in in_cohorts]
+            steps = _iteration(cohorts, alone)
+            cohorts = [cohort for cohort in cohorts if cohort.runs]
+            for i, run, step in steps:
                 try:
+                    if step is None:  # a stacked call that failed: the run's first attempt, alone
+                        step = _attempt_error(run)
                     gains, loss = run.attempts(after=step) if isinstance(step, Exception) else step
                     run.end_iteration(gains, loss)
                 except RobustLQRError as error:
@@ -301,37 +314,418 @@ def warm_up() -> None:
     compile_kernels()
 
 
-def _stacked_attempts(runs: list["_Run"]) -> list[tuple[torch.Tensor, torch.Tensor] | RobustLQRError]:
-    """Each run's first attempt at this iteration's step, from one layer call on all their
-    parameters stacked: (gains, loss) with the gradients in place, or the error that attempt met
-    (the run retakes its step alone). A stacked call that fails does not say for which problem:
-    each run then makes its first attempt alone."""
-    if len(runs) == 1:
-        return [_attempt_error(runs[0])]
-    objectives = [run.objective for run in runs]
+_Attempted = tuple[torch.Tensor, torch.Tensor] | RobustLQRError | None
+"""A run's first attempt at an iteration's step: (gains, loss) with the gradients in place, the
+error it met (the run retakes its step alone), or None (not made: the run makes it alone)."""
+
+
+def _cohorts(runs: Mapping[int, "_Run"]) -> list["_Cohort"]:
+    """The runs of a group that can be trained as one (`_cohort_key`), as cohorts of two or more."""
+    kinds: dict[Hashable, list[int]] = {}
+    for i, run in runs.items():
+        key = _cohort_key(run) if run.going else None
+        if key is not None:
+            kinds.setdefault(key, []).append(i)
+    return [_Cohort({i: runs[i] for i in members}) for members in kinds.values() if len(members) > 1]
+
+
+def _cohort_key(run: "_Run") -> Hashable | None:
+    """Runs with the same key can be trained as one `_Cohort`: the same layer (not a plan's,
+    whose gains carry a horizon), loss, minibatch size, optimizer but for its learning rate,
+    step retries, parameters (which are learned, their shapes) and shapes of the data; None for
+    a run with nothing to learn or a plan."""
+    spec = run.spec
+    if run.optimizer is None or spec.layer == "finite_horizon":
+        return None
+    tensors = tuple((name, tuple(t.shape), t.requires_grad) for name, t in _named_tensors(run.module).items())
+    batches = (tuple(run.training_batch.states.shape), tuple(run.selection_batch.states.shape), run.held_out)
+    optimizer = (spec.optimizer.model_dump_json(exclude={"lr"}), _steps_taken(run.optimizer))
+    return (group_key(spec), spec.loss, spec.batch_size, optimizer, spec.max_step_retries, tensors, batches)
+
+
+# The one entry of the optimizers' per-parameter state (SGD, RMSprop, Adam) that is not a tensor
+# of the parameter's shape but a count: stacked fits share it, so they must agree on it.
+_SHARED_STATE = "step"
+
+
+def _steps_taken(optimizer: torch.optim.Optimizer) -> float:
+    """The optimizer's step count since it was made (0 for SGD, which keeps none)."""
+    for per_parameter in optimizer.state.values():
+        if _SHARED_STATE in per_parameter:
+            return float(per_parameter[_SHARED_STATE])
+    return 0.0
+
+
+def _named_tensors(module: LQRParameters) -> dict[str, torch.Tensor]:
+    """The module's parameters and buffers by name, parameters first (the optimizer's order)."""
+    return dict(module.named_parameters()) | dict(module.named_buffers())
+
+
+def _stacked_batch(batches: Sequence[TrajectoryBatch]) -> TrajectoryBatch:
+    """Batches of equal shapes stacked on a new leading dimension, one per fit."""
+    return TrajectoryBatch(
+        *(
+            torch.stack([getattr(b, name) for b in batches])
+            for name in ("states", "actions", "step_mask", "action_mask")
+        )
+    )
+
+
+def _row_of(state: dict[str, Any], row: int, lr: float) -> dict[str, Any]:
+    """One fit's optimizer state, from the state dict of the cohort's optimizer (each state
+    tensor stacked as its parameter, the step count shared), at its learning rate `lr`."""
+    rows = {
+        index: {
+            key: _snapshot(value) if key == _SHARED_STATE or value is None else value[row].clone()
+            for key, value in per_parameter.items()
+        }
+        for index, per_parameter in state["state"].items()
+    }
+    return {"state": rows, "param_groups": [group | {"lr": lr} for group in state["param_groups"]]}
+
+
+def _stacked_state(states: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The state dict of a cohort's optimizer from its fits' own (which agree on the step
+    count), at learning rate 1; `_row_of` undoes it."""
+    first = states[0]
+    stacked = {
+        index: {
+            key: _snapshot(value)
+            if key == _SHARED_STATE or value is None
+            else torch.stack([s["state"][index][key] for s in states])
+            for key, value in per_parameter.items()
+        }
+        for index, per_parameter in first["state"].items()
+    }
+    return {"state": stacked, "param_groups": [group | {"lr": 1.0} for group in first["param_groups"]]}
+
+
+class _Cohort:
+    """Runs of a group that differ only in values (`_cohort_key`), trained as one from their
+    start: each of their parameters stacked into one tensor, one torch optimizer over those at
+    learning rate 1 with each fit's step then scaled by its own rate (SGD, RMSprop and Adam
+    apply the rate only as the step's final scale), and per iteration one layer call, one
+    training-loss and one selection-loss call. A run that needs its own handling (an attempt
+    that failed, a divergence to back off from) or that has ended leaves the cohort with its
+    state (parameters, optimizer state, previous step, best iterate, warm start) as it would be
+    had it trained alone, and goes on as the group's other runs do."""
+
+    def __init__(self, runs: dict[int, "_Run"]) -> None:
+        self.indices, self.runs = list(runs), list(runs.values())
+        first = self.runs[0]
+        self.structure, self.objective, self.spec = first.module, first.objective, first.spec
+        each = [_named_tensors(run.module) for run in self.runs]
+        stacked = {name: torch.stack([e[name].detach() for e in each]) for name in each[0]}
+        self.names = [name for name, _ in first.module.named_parameters()]
+        for name in self.names:
+            stacked[name].requires_grad_()
+        self.tensors = stacked
+        self.optimizer = _optimizer(self.spec, self._leaves(), 1.0)
+        if any(cast(torch.optim.Optimizer, run.optimizer).state for run in self.runs):
+            own = [cast(torch.optim.Optimizer, run.optimizer).state_dict() for run in self.runs]
+            self.optimizer.load_state_dict(_stacked_state(own))
+        self.lr = torch.tensor([run.lr for run in self.runs], dtype=F64)
+        self.training = _stacked_batch([run.training_batch for run in self.runs])
+        self.selection = _stacked_batch([run.selection_batch for run in self.runs])
+        self.warm = RobustLQRSolution.stack([run.objective.warm_start for run in self.runs])
+        # The stacked tensors' before the cohort's last step; until its first, each run's own.
+        self.previous: _Step | None = None
+        self.best: list[_Best | None] = [run.best for run in self.runs]
+
+    def _leaves(self) -> list[torch.Tensor]:
+        return [self.tensors[name] for name in self.names]
+
+    def begin(self) -> _Piece:
+        """This iteration's minibatches drawn, and the stacked parameters for the layer call."""
+        self.chosen = [
+            torch.randperm(len(run.training), generator=run.sampler)[: run.spec.batch_size]
+            for run in self.runs
+        ]
+        for leaf in self._leaves():
+            leaf.grad = None
+        self.values = self._values()
+        return _Piece(self.values, self.warm, len(self.runs))
+
+    def fail(self) -> list[tuple[int, "_Run", _Attempted]]:
+        """The layer call failed: every run leaves, to make its first attempt alone."""
+        return self._leave(dict.fromkeys(range(len(self.runs))), self.chosen)
+
+    def losses(self, gains: torch.Tensor, solution: RobustLQRSolution | None) -> torch.Tensor:
+        """Each run's training loss on its minibatch at `gains` (the layer's at the stacked
+        parameters; `solution`, the robust layer's, the next call's warm start)."""
+        if solution is not None:
+            self.warm = solution
+        self.gains = gains
+        rows = torch.arange(len(self.runs))[:, None]
+        picked = torch.stack(self.chosen)
+        t = self.training
+        minibatch = TrajectoryBatch(
+            t.states[rows, picked],
+            t.actions[rows, picked],
+            t.step_mask[rows, picked],
+            t.action_mask[rows, picked],
+        )
+        self.trained = self._losses(self.values, gains, minibatch)
+        return self.trained
+
+    def end(self) -> list[tuple[int, "_Run", _Attempted]]:
+        """After the backward pass: each run's iteration ended (judged, reported, stepped), but
+        those of the runs that leave now (their attempt failed, or they diverged and back off),
+        returned with their attempt for the group to end the iteration with; runs that have
+        ended leave after."""
+        gains, losses, values = self.gains, self.trained, self.values
+        with torch.no_grad():
+            selection = [_finite_or_inf(x) for x in self._losses(values, gains, self.selection).tolist()]
+        leaving = self._failures(losses)
+        for i, run in enumerate(self.runs):
+            best = self.best[i]
+            if i not in leaving and best is not None and _diverged(selection[i], best.loss):
+                if len(run.backoffs) < MAX_BACKOFFS:  # its end_iteration backs off
+                    leaving[i] = (gains[i], losses[i])
+        left = self._leave(leaving, self.chosen) if leaving else []
+        if leaving:
+            kept = [i for i in range(len(selection)) if i not in leaving]
+            gains, losses = gains[kept], losses[kept]
+            values = {name: value[kept] for name, value in values.items()}
+            selection = [selection[i] for i in kept]
+        if self.runs:
+            self._end_iteration(gains, losses.tolist(), values, selection)
+        ended = [i for i, run in enumerate(self.runs) if not run.going]
+        if ended:
+            self._leave(dict.fromkeys(ended), chosen=None)
+        return left
+
+    def _values(self) -> dict[str, torch.Tensor]:
+        """The stacked parameters' values, by the modules' own parametrisations."""
+        values = {}
+        for name, parameter in self.structure.parameters_by_name.items():
+            prefix = f"parameters_by_name.{name}."
+            own = {key[len(prefix) :]: t for key, t in self.tensors.items() if key.startswith(prefix)}
+            values[name] = torch.func.functional_call(parameter, own, ())
+        return values
+
+    def _losses(
+        self, values: dict[str, torch.Tensor], gains: torch.Tensor, batch: TrajectoryBatch
+    ) -> torch.Tensor:
+        if self.spec.loss == "action":
+            return action_loss(gains, batch)
+        return trajectory_loss(values["A_bar"], values["B_bar"], gains, batch)
+
+    def _failures(self, losses: torch.Tensor) -> dict[int, _Attempted]:
+        """The rows whose loss or gradient is not finite, with the error each run would meet."""
+        finite = torch.isfinite(losses)
+        for leaf in self._leaves():
+            if leaf.grad is not None:
+                finite &= torch.isfinite(leaf.grad).flatten(1).all(1)
+        failures: dict[int, _Attempted] = {}
+        for i in torch.nonzero(~finite)[:, 0].tolist():
+            try:
+                _require_finite(losses[i], "training loss")
+                for leaf in self._leaves():
+                    if leaf.grad is not None:
+                        _require_finite(leaf.grad[i], "gradient")
+            except FitError as error:
+                failures[i] = error
+        return failures
+
+    def _end_iteration(
+        self,
+        gains: torch.Tensor,
+        trained: list[float],
+        values: dict[str, torch.Tensor],
+        selection: list[float],
+    ) -> None:
+        """`_Run.end_iteration` for every run left in the cohort (none of which backs off)."""
+        bounds = self.warm.cost.tolist() if self.warm is not None else [None] * len(self.runs)
+        reports = []
+        for i, run in enumerate(self.runs):
+            K = gains[i]
+            report = IterationReport(
+                iteration=run.iteration + 1,
+                total=run.iterations,
+                train_loss=trained[i],
+                validation_loss=selection[i] if run.held_out else None,
+                model_losses=run.model_losses(K, {name: value[i] for name, value in values.items()}),
+            )
+            run.history.append(report)
+            reports.append(report)
+            best = self.best[i]
+            if best is None or selection[i] < best.loss:
+                state = [leaf[i].detach().clone() for leaf in self._leaves()]
+                self.best[i] = _Best(selection[i], run.iteration + 1, state, K.detach().clone(), bounds[i])
+        before = [leaf.detach().clone() for leaf in self._leaves()]
+        self.previous = _Step(
+            before,
+            _snapshot(self.optimizer.state_dict()),
+            [None if leaf.grad is None else leaf.grad.clone() for leaf in self._leaves()],
+            self.warm,
+        )
+        self.optimizer.step()
+        with torch.no_grad():
+            for leaf, old in zip(self._leaves(), before, strict=True):
+                leaf.copy_(old + self.lr.reshape(-1, *[1] * (leaf.ndim - 1)) * (leaf - old))
+        for run, report in zip(self.runs, reports, strict=True):
+            run.iteration += 1
+            if run.callback is not None and run.callback(report):
+                run.stopped = True
+
+    def _leave(
+        self, leaving: Mapping[int, _Attempted], chosen: list[torch.Tensor] | None
+    ) -> list[tuple[int, "_Run", _Attempted]]:
+        """The rows `leaving` out of the cohort, each run given its state (and, `chosen`, this
+        iteration's minibatch); the rest kept."""
+        state = self.optimizer.state_dict()
+        left = []
+        for i, step in leaving.items():
+            run = self.runs[i]
+            with torch.no_grad():
+                for parameter, leaf in zip(run.parameters, self._leaves(), strict=True):
+                    parameter.copy_(leaf[i])
+            if (p := self.previous) is not None:  # else its optimizer and previous step are its own still
+                run.optimizer = _optimizer(run.spec, run.parameters, run.lr)
+                run.optimizer.load_state_dict(_row_of(state, i, run.lr))
+                run.previous = _Step(
+                    [v[i].clone() for v in p.values],
+                    _row_of(p.optimizer_state, i, run.lr),
+                    [None if g is None else g[i].clone() for g in p.gradients],
+                    None if p.solution is None else p.solution.part(i),
+                )
+            run.best = self.best[i]
+            run.objective.warm_start = None if self.warm is None else self.warm.part(i)
+            if chosen is not None:
+                run.batch = run.training_batch.rows(chosen[i].tolist())
+            left.append((self.indices[i], run, step))
+        self._keep([i for i in range(len(self.runs)) if i not in leaving])
+        return left
+
+    def _keep(self, kept: list[int]) -> None:
+        """Only the rows `kept` of every stacked tensor and state, gradients and optimizer state
+        included."""
+        if len(kept) == len(self.runs):
+            return
+        state = self.optimizer.state_dict()
+        tensors = {}
+        for name, tensor in self.tensors.items():
+            tensors[name] = tensor.detach()[kept]
+            if tensor.requires_grad:
+                tensors[name].requires_grad_()
+                tensors[name].grad = None if tensor.grad is None else tensor.grad[kept]
+        self.tensors = tensors
+        self.optimizer = _optimizer(self.spec, self._leaves(), 1.0)
+        self.optimizer.load_state_dict(_rows_of(state, kept))
+        if self.previous is not None:
+            p = self.previous
+            self.previous = _Step(
+                [v[kept] for v in p.values],
+                _rows_of(p.optimizer_state, kept),
+                [None if g is None else g[kept] for g in p.gradients],
+                _solution_rows(p.solution, kept),
+            )
+        self.warm = _solution_rows(self.warm, kept)
+        self.lr = self.lr[kept]
+        self.training, self.selection = (
+            TrajectoryBatch(
+                *(getattr(b, name)[kept] for name in ("states", "actions", "step_mask", "action_mask"))
+            )
+            for b in (self.training, self.selection)
+        )
+        self.best = [self.best[i] for i in kept]
+        self.runs = [self.runs[i] for i in kept]
+        self.indices = [self.indices[i] for i in kept]
+
+
+def _rows_of(state: dict[str, Any], rows: list[int]) -> dict[str, Any]:
+    """A stacked optimizer's state dict with only the given rows of each state tensor."""
+    kept = {
+        index: {
+            key: value if key == _SHARED_STATE or value is None else value[rows]
+            for key, value in per_parameter.items()
+        }
+        for index, per_parameter in state["state"].items()
+    }
+    return {"state": kept, "param_groups": state["param_groups"]}
+
+
+def _solution_rows(solution: RobustLQRSolution | None, rows: list[int]) -> RobustLQRSolution | None:
+    return None if solution is None or not rows else RobustLQRSolution.stack([solution.part(i) for i in rows])
+
+
+def _finite_or_inf(loss: float) -> float:
+    """A loss that is not finite as +inf: never a best iterate, and compared as the worst."""
+    return loss if math.isfinite(loss) else math.inf
+
+
+def _solve_together(
+    objective: _Objective, pieces: Sequence[_Piece]
+) -> list[tuple[torch.Tensor, RobustLQRSolution | None]]:
+    """One call of the (common) layer on every piece's parameters, one after another on its
+    batch dimension (`objective`: any of theirs); each piece's gains, and its part of the
+    solution where it is the robust layer's (the next call's warm start)."""
+    shared = set.intersection(*(set(piece.values) for piece in pieces))  # a layer takes only what it needs
+    values = {
+        name: torch.cat([piece.values[name] for piece in pieces])
+        for name in pieces[0].values
+        if name in shared
+    }
+    sizes = [piece.size for piece in pieces]
+    warm = RobustLQRSolution.concatenate([piece.warm for piece in pieces], sizes)
+    solution = objective.layer(values, x0=objective.x0, horizon=objective.horizon, warm_start=warm)
+    parts, start = [], 0
+    for size in sizes:
+        robust = (
+            solution.select(range(start, start + size)) if isinstance(solution, RobustLQRSolution) else None
+        )
+        parts.append((solution.K[start : start + size], robust))
+        start += size
+    return parts
+
+
+def _iteration(
+    cohorts: list["_Cohort"], alone: list[tuple[int, "_Run"]]
+) -> list[tuple[int, "_Run", _Attempted]]:
+    """Every run's first attempt at this iteration's step, from one layer call on all their
+    parameters (the cohorts' stacked tensors and the others' values) and one backward pass; the
+    cohorts end their runs' iterations themselves. Returns the runs for the group to end the
+    iteration of, each with its attempt: the runs on their own and those that left a cohort. A
+    layer call that fails does not say for which problem: each run then makes its first attempt
+    alone."""
+    for _, run in alone:
+        run.begin_iteration()
+    if len(alone) == 1 and not cohorts:
+        i, run = alone[0]
+        return [(i, run, _attempt_error(run))]
+    pieces = [cohort.begin() for cohort in cohorts] + [_Piece.of(run.objective) for _, run in alone]
+    objective = cohorts[0].objective if cohorts else alone[0][1].objective
     try:
-        stacked = _Objective.stacked_gains(objectives)
+        solutions = _solve_together(objective, pieces)
     except (RobustLQRError, LinAlgError):
-        return [_attempt_error(run) for run in runs]
-    steps: list[tuple[torch.Tensor, torch.Tensor] | RobustLQRError] = []
-    losses = []
-    for run, gains in zip(runs, stacked, strict=True):
+        return [left for cohort in cohorts for left in cohort.fail()] + [(i, run, None) for i, run in alone]
+    total: list[torch.Tensor] = []
+    for cohort, (gains, robust) in zip(cohorts, solutions, strict=False):
+        total.append(cohort.losses(gains, robust).sum())
+    attempts: list[tuple[int, _Run, _Attempted]] = []
+    for (i, run), (stacked, robust) in zip(alone, solutions[len(cohorts) :], strict=True):
+        if robust is not None:
+            run.objective.warm_start = robust.part(0)
+        gains = stacked[0]
         try:
             loss = run.objective.loss(gains, run.batch)
             _require_finite(loss, "training loss")
-            steps.append((gains, loss))
-            losses.append(loss)
+            attempts.append((i, run, (gains, loss)))
+            total.append(loss)
         except RobustLQRError as error:
-            steps.append(error)
-    if losses:
-        cast(torch.Tensor, sum(losses)).backward()  # type: ignore[no-untyped-call]  # each fit's own gradients
-    for i, (run, step) in enumerate(zip(runs, steps, strict=True)):
+            attempts.append((i, run, error))
+    if total:
+        cast(torch.Tensor, sum(total)).backward()  # type: ignore[no-untyped-call]  # each fit's own gradients
+    for k, (i, run, step) in enumerate(attempts):
         if not isinstance(step, Exception):
             try:
                 run.require_finite_gradients()
             except RobustLQRError as error:
-                steps[i] = error
-    return steps
+                attempts[k] = (i, run, error)
+    for cohort in cohorts:
+        attempts += cohort.end()
+    return attempts
 
 
 def _stacked_starts(runs: dict[int, "_Run"]) -> dict[int, torch.Tensor | None]:
@@ -340,8 +734,14 @@ def _stacked_starts(runs: dict[int, "_Run"]) -> dict[int, torch.Tensor | None]:
     if len(runs) > 1:
         try:
             with torch.no_grad():
-                stacked = _Objective.stacked_gains([run.objective for run in runs.values()])
-            return dict(zip(runs, stacked, strict=True))
+                objectives = [run.objective for run in runs.values()]
+                solutions = _solve_together(objectives[0], [_Piece.of(o) for o in objectives])
+            gains: dict[int, torch.Tensor | None] = {}
+            for (i, run), (stacked, robust) in zip(runs.items(), solutions, strict=True):
+                if robust is not None:
+                    run.objective.warm_start = robust.part(0)
+                gains[i] = stacked[0]
+            return gains
         except (RobustLQRError, LinAlgError):
             pass
     return dict.fromkeys(runs)
@@ -562,9 +962,7 @@ class _Run:
         if it diverged, else step; the callback may stop the fit."""
         assert self.optimizer is not None
         with torch.no_grad():
-            selection_loss = float(self.objective.loss(gains, self.selection_batch))
-        if not math.isfinite(selection_loss):
-            selection_loss = math.inf  # never a best iterate, and compared as the worst
+            selection_loss = _finite_or_inf(float(self.objective.loss(gains, self.selection_batch)))
         K = _policy_gain(gains)
         report = IterationReport(
             iteration=self.iteration + 1,

@@ -74,23 +74,26 @@ def _structured_doubling(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(H_k, A_k) after convergence or the step limit: H_k -> P, and A_k -> 0 (as the closed
     loop's spectral radius to the power 2^k) exactly when P is stabilising. H's next increment
-    is A_k^T H_k (I + G_k H_k)^{-1} A_k, so once every |A_k| <= SDA_CONVERGED it is below
-    machine precision relative to H, and the iteration stops."""
+    is A_k^T H_k (I + G_k H_k)^{-1} A_k, so once |A_k| <= SDA_CONVERGED it is below machine
+    precision relative to H, and that element stops: each element of a batch takes the steps
+    it would take alone (so a batch's answers are its elements' own)."""
     n = A.shape[-1]
     eye = torch.eye(n, dtype=A.dtype).expand_as(A)
     A_k = A.clone()
     G_k = B @ torch.linalg.solve(R, B.mT)
     H_k = Q.clone()
     for _ in range(MAX_SDA_STEPS):
-        # Stops on NaN too (the comparison is False); the caller's checks then reject P.
-        if not bool(A_k.abs().max() > SDA_CONVERGED):
+        # NaN stops its element too (the comparison is False); the caller's checks then reject P.
+        going = A_k.abs().amax(dim=(-2, -1)) > SDA_CONVERGED
+        if not bool(going.any()):
             break
         # solve_ex: no per-step sync on singularity; a failure shows up as non-finite H.
         W_inv_AG = torch.linalg.solve_ex(eye + G_k @ H_k, torch.cat([A_k, G_k], dim=-1))[0]
         W_inv_A, W_inv_G = W_inv_AG[..., :n], W_inv_AG[..., n:]
-        H_k = H_k + A_k.mT @ H_k @ W_inv_A
-        G_k = G_k + A_k @ W_inv_G @ A_k.mT
-        A_k = A_k @ W_inv_A
+        step = going[..., None, None]
+        H_k = torch.where(step, H_k + A_k.mT @ H_k @ W_inv_A, H_k)
+        G_k = torch.where(step, G_k + A_k @ W_inv_G @ A_k.mT, G_k)
+        A_k = torch.where(step, A_k @ W_inv_A, A_k)
     return (H_k + H_k.mT) / 2, A_k
 
 
@@ -129,11 +132,12 @@ def _solve_dare(A: torch.Tensor, B: torch.Tensor, Q: torch.Tensor, R: torch.Tens
     stabilising = finite & (A_k.abs().amax(dim=(-2, -1)) <= SDA_CONVERGED)
     residual = dare_residual(P, A, B, Q, R)
     for _ in range(NEWTON_STEPS):
-        if bool((residual[stabilising] <= RESIDUAL_TOLERANCE).all()):
+        unsettled = stabilising & ~(residual <= RESIDUAL_TOLERANCE)  # refined as each would be alone
+        if not bool(unsettled.any()):
             break
         refined = _newton_step(P, A, B, Q, R)
         refined_residual = dare_residual(refined, A, B, Q, R)
-        better = stabilising & (refined_residual < residual)
+        better = unsettled & (refined_residual < residual)
         P = torch.where(better[..., None, None], refined, P)
         residual = torch.where(better, refined_residual, residual)
     good = stabilising & (residual <= RESIDUAL_TOLERANCE)

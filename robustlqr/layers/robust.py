@@ -21,6 +21,7 @@ so the program is solved for sigma = 1 and Xi, lambda and the cost are scaled af
 (dK/dsigma = 0; a sigma^2 that overflows the scaled outputs raises NonFiniteError).
 """
 
+import dataclasses
 import functools
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -75,26 +76,58 @@ class RobustLQRSolution:
         restart = None if self.restart is None else self.restart.select(torch.tensor([index]))
         return RobustLQRSolution(**fields, restart=restart)
 
+    def select(self, indices: Sequence[int]) -> "RobustLQRSolution":
+        """The given elements of a solution with one batch dimension, in their order."""
+        if self.regime.ndim != 1:
+            raise ShapeError(f"select: a solution with one batch dimension, not {tuple(self.regime.shape)}")
+        rows = torch.tensor(list(indices), dtype=torch.int64)
+        fields = {name: getattr(self, name)[rows] for name in _TENSOR_FIELDS}
+        return RobustLQRSolution(
+            **fields, restart=None if self.restart is None else self.restart.select(rows)
+        )
+
     @staticmethod
-    def stack(parts: "Sequence[RobustLQRSolution | None]") -> "RobustLQRSolution | None":
-        """Solutions of batch shape () stacked on a new batch dimension: the warm start of their
-        problems solved together. A None part (no previous solution) starts cold; all None (or a
-        part solved by method="sdp", which has no start), None."""
-        present = [p for p in parts if p is not None]
+    def concatenate(
+        pieces: "Sequence[RobustLQRSolution | None]", sizes: Sequence[int]
+    ) -> "RobustLQRSolution | None":
+        """Solutions with one batch dimension, of `sizes` elements each, one after another: the
+        warm start of all their problems solved together. A None piece (no previous solution)
+        starts cold; all None (or a piece solved by method="sdp", which has no start), None."""
+        present = [p for p in pieces if p is not None]
         if not present or any(p.restart is None for p in present):
             return None
         template = present[0]
-        if any(p.regime.ndim != 0 for p in present):
-            raise ShapeError("stack: solutions of batch shape () (one problem each)")
-        m, n = template.K.shape
-        cold = RobustLQRSolution(
-            **{name: torch.zeros_like(getattr(template, name)) for name in _TENSOR_FIELDS},
-            restart=_robust_newton.cold_start(1, n, m, template.K),
-        )
-        filled = [p if p is not None else cold for p in parts]
-        fields = {name: torch.stack([getattr(p, name) for p in filled]) for name in _TENSOR_FIELDS}
-        restarts = [cast(_robust_newton.Start, p.restart) for p in filled]
+        if any(p.regime.ndim != 1 for p in present):
+            raise ShapeError("concatenate: solutions with one batch dimension")
+        m, n = template.K.shape[-2:]
+
+        def filled(piece: "RobustLQRSolution | None", size: int) -> "RobustLQRSolution":
+            if piece is not None:
+                return piece
+            zeros = {
+                name: getattr(template, name).new_zeros(size, *getattr(template, name).shape[1:])
+                for name in _TENSOR_FIELDS
+            }
+            return RobustLQRSolution(**zeros, restart=_robust_newton.cold_start(size, n, m, template.K))
+
+        whole = [filled(piece, size) for piece, size in zip(pieces, sizes, strict=True)]
+        fields = {name: torch.cat([getattr(p, name) for p in whole]) for name in _TENSOR_FIELDS}
+        restarts = [cast(_robust_newton.Start, p.restart) for p in whole]
         return RobustLQRSolution(**fields, restart=_robust_newton.concatenate(restarts))
+
+    @staticmethod
+    def stack(parts: "Sequence[RobustLQRSolution | None]") -> "RobustLQRSolution | None":
+        """Solutions of batch shape () (`part`s) stacked on a new batch dimension: `concatenate`
+        of them as pieces of one element each."""
+        if any(p is not None and p.regime.ndim != 0 for p in parts):
+            raise ShapeError("stack: solutions of batch shape () (one problem each)")
+        pieces = [
+            None
+            if p is None
+            else dataclasses.replace(p, **{name: getattr(p, name)[None] for name in _TENSOR_FIELDS})
+            for p in parts
+        ]
+        return RobustLQRSolution.concatenate(pieces, [1] * len(parts))
 
 
 _TENSOR_FIELDS = ("K", "W", "Xi", "lam", "cost", "regime", "fell_back", "iterations")

@@ -4,7 +4,16 @@ import pytest
 import torch
 
 from robustlqr.errors import ArgumentError, InfeasibleError
-from robustlqr.imitation import FitError, FitSpec, demonstrations, fit, fit_group, group_key, synthetic_expert
+from robustlqr.imitation import (
+    FitError,
+    FitSpec,
+    demonstrations,
+    engine,
+    fit,
+    fit_group,
+    group_key,
+    synthetic_expert,
+)
 from robustlqr.params import LAYER_FUNCTIONS
 
 
@@ -79,6 +88,38 @@ def test_fits_ending_together_are_judged_together_each_as_alone(expert):
         assert_same(alone, outcome)
         assert abs(alone.validation_cost - outcome.validation_cost) <= 1e-10 * alone.validation_cost
     assert len({outcome.validation_cost for outcome in together}) == len(specs)  # four gains, four costs
+
+
+@pytest.mark.parametrize(
+    "optimizer",
+    [{"name": "adam"}, {"name": "sgd", "momentum": 0.5}, {"name": "rmsprop", "momentum": 0.3}],
+    ids=["adam", "sgd", "rmsprop"],
+)
+def test_a_cohort_steps_each_fit_at_its_own_rate_and_lets_the_ones_that_diverge_back_off(
+    expert, optimizer, monkeypatch
+):
+    # One optimizer over the stacked parameters at rate 1, each fit's step scaled by its own
+    # rate: equal to each fit's own optimizer, to rounding. The largest rates diverge and back
+    # off; those fits leave the cohort and, restarted together, form new ones. (At a rate of 3,
+    # RMSprop's second step lands where the DARE solve passes or fails by the last bit of A:
+    # there rounding decides, alone as in a group.)
+    system, trajectories = expert
+    start = {"A_bar": [[0.5, 0.0], [0.0, 0.5]]}
+    specs = [
+        FitSpec(layer="dare", iterations=12, seed=seed, init=start, optimizer=optimizer | {"lr": lr})
+        for seed in (0, 1)
+        for lr in (0.003, 0.03, 0.3, 1.0)
+    ]
+    stepped = []
+    end = engine._Cohort.end
+    monkeypatch.setattr(engine._Cohort, "end", lambda cohort: stepped.append(len(cohort.runs)) or end(cohort))
+    together = fit_group(specs, trajectories, ground_truth=system)
+    assert max(stepped) == len(specs)  # all trained as one at first
+    assert any(outcome.backoffs for outcome in together)
+    for spec, outcome in zip(specs, together, strict=True):
+        alone = fit(spec, trajectories, ground_truth=system)
+        assert_same(alone, outcome)
+        assert [b.iteration for b in alone.backoffs] == [b.iteration for b in outcome.backoffs]
 
 
 def _failing(monkeypatch, fails):

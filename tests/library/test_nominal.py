@@ -5,6 +5,7 @@ import pytest
 import scipy.linalg
 import torch
 
+from robustlqr.implicit import stein_doubling
 from robustlqr.layers import dare_lqr, lmi_lqr
 from tests.systems import F64, random_system, spd
 
@@ -64,3 +65,22 @@ def test_closed_loop_of_the_gain_is_stable():
     A, B = random_system(4, 2, seed=9, batch=(32,))
     K = dare_lqr(A, B, spd(4, 1), spd(2, 2)).K
     assert float(torch.linalg.eigvals(A + B @ K).abs().max()) < 1
+
+
+def test_each_element_of_a_batch_is_summed_as_it_would_be_alone():
+    # One element's series never converges (NaN): the others still sum to their own answers,
+    # as they would in batches of their own.
+    F = torch.stack(
+        [
+            torch.full((2, 2), float("nan"), dtype=F64),
+            0.5 * torch.eye(2, dtype=F64),
+            0.9 * torch.eye(2, dtype=F64),
+        ]
+    )
+    C = torch.eye(2, dtype=F64).expand(3, 2, 2)
+    X, converged = stein_doubling(F, C)
+    assert converged.tolist() == [False, True, True]
+    for i in (1, 2):
+        alone, _ = stein_doubling(F[i], C[i])
+        assert torch.equal(X[i], alone)
+        assert torch.allclose(X[i], torch.eye(2, dtype=F64) / (1 - F[i, 0, 0] ** 2), rtol=1e-12)
