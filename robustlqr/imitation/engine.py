@@ -36,6 +36,7 @@ each result is the one `fit` gives for its spec, to rounding.
 """
 
 import contextlib
+import functools
 import json
 import math
 from collections.abc import Callable, Hashable, Iterable, Iterator, Mapping, Sequence
@@ -168,25 +169,38 @@ class _ModelLosses:
         self.targets = {name: (target, float(target.norm())) for name, target in targets.items()}
         self.moving = [name for name in targets if name == "K" or name in module.learn]
         self.fixed = {
-            name: self._distance(name, parameters[name]())
+            name: float(self._distance(name, parameters[name]()))
             for name in targets
             if name not in self.moving and name in parameters
         }
 
-    def _distance(self, name: str, value: torch.Tensor) -> float:
+    def _distance(self, name: str, value: torch.Tensor) -> torch.Tensor:
+        """The distance of `value` (..., r, c) to the truth, for each leading index."""
         target, scale = self.targets[name]
-        distance = float((self.scaling.to_user(name, value.detach(), self.n) - target).norm())
+        difference = self.scaling.to_user(name, value.detach(), self.n) - target
+        distance: torch.Tensor = torch.linalg.matrix_norm(difference)
         return distance / scale if scale > 0 else distance
 
-    def __call__(self, K: torch.Tensor, values: Mapping[str, torch.Tensor] | None = None) -> dict[str, float]:
-        """The distances at the gain K and the module's values (or `values`, where they are kept
-        elsewhere: in a cohort's stacked tensors)."""
-        if values is None:
-            values = {name: self.module.parameters_by_name[name]() for name in self.moving if name != "K"}
-        distances = self.fixed | {
-            name: self._distance(name, K if name == "K" else values[name]) for name in self.moving
+    def __call__(self, K: torch.Tensor) -> dict[str, float]:
+        """The distances at the gain K and the module's values."""
+        values = {name: self.module.parameters_by_name[name]()[None] for name in self.moving if name != "K"}
+        return self.with_fixed(self.moving_distances(K[None], values)[0])
+
+    def moving_distances(
+        self, gains: torch.Tensor, values: Mapping[str, torch.Tensor]
+    ) -> list[dict[str, float]]:
+        """The distances of what moves, for several fits at once (a cohort's, which share the
+        truth and the units): gains (G, m, n) and the learned values stacked the same way."""
+        moving = {
+            name: self._distance(name, gains if name == "K" else values[name]).tolist()
+            for name in self.moving
         }
-        return {name: distances[name] for name in self.targets if name in distances}
+        return [{name: distances[i] for name, distances in moving.items()} for i in range(len(gains))]
+
+    def with_fixed(self, moving: Mapping[str, float]) -> dict[str, float]:
+        """All the distances, in the truth's order: `moving`'s and the known parameters'."""
+        every = self.fixed | dict(moving)
+        return {name: every[name] for name in self.targets if name in every}
 
 
 def fit(
@@ -330,17 +344,11 @@ def _cohorts(runs: Mapping[int, "_Run"]) -> list["_Cohort"]:
 
 
 def _cohort_key(run: "_Run") -> Hashable | None:
-    """Runs with the same key can be trained as one `_Cohort`: the same layer (not a plan's,
-    whose gains carry a horizon), loss, minibatch size, optimizer but for its learning rate,
-    step retries, parameters (which are learned, their shapes) and shapes of the data; None for
-    a run with nothing to learn or a plan."""
-    spec = run.spec
-    if run.optimizer is None or spec.layer == "finite_horizon":
+    """Runs with the same key can be trained as one `_Cohort`: the same `_Run.kind` and as many
+    optimizer steps taken; None for a run with nothing to learn or a plan."""
+    if run.kind is None:
         return None
-    tensors = tuple((name, tuple(t.shape), t.requires_grad) for name, t in _named_tensors(run.module).items())
-    batches = (tuple(run.training_batch.states.shape), tuple(run.selection_batch.states.shape), run.held_out)
-    optimizer = (spec.optimizer.model_dump_json(exclude={"lr"}), _steps_taken(run.optimizer))
-    return (group_key(spec), spec.loss, spec.batch_size, optimizer, spec.max_step_retries, tensors, batches)
+    return (run.kind, _steps_taken(cast(torch.optim.Optimizer, run.optimizer)))
 
 
 # The one entry of the optimizers' per-parameter state (SGD, RMSprop, Adam) that is not a tensor
@@ -537,6 +545,7 @@ class _Cohort:
     ) -> None:
         """`_Run.end_iteration` for every run left in the cohort (none of which backs off)."""
         bounds = self.warm.cost.tolist() if self.warm is not None else [None] * len(self.runs)
+        moving = self.runs[0].model_losses.moving_distances(gains, values)
         reports = []
         for i, run in enumerate(self.runs):
             K = gains[i]
@@ -545,7 +554,7 @@ class _Cohort:
                 total=run.iterations,
                 train_loss=trained[i],
                 validation_loss=selection[i] if run.held_out else None,
-                model_losses=run.model_losses(K, {name: value[i] for name, value in values.items()}),
+                model_losses=run.model_losses.with_fixed(moving[i]),
             )
             run.history.append(report)
             reports.append(report)
@@ -902,6 +911,34 @@ class _Run:
     @property
     def going(self) -> bool:
         return not self.stopped and self.iteration < self.iterations
+
+    @functools.cached_property
+    def kind(self) -> Hashable | None:
+        """What runs stacked in a `_Cohort` share: the layer (not a plan's, whose gains carry a
+        horizon), loss, minibatch size, optimizer but for its learning rate, step retries,
+        parameters (which are learned, their shapes) and the data's shapes; None for a run with
+        nothing to learn or a plan."""
+        spec = self.spec
+        if self.optimizer is None or spec.layer == "finite_horizon":
+            return None
+        tensors = tuple(
+            (name, tuple(t.shape), t.requires_grad) for name, t in _named_tensors(self.module).items()
+        )
+        batches = (
+            tuple(self.training_batch.states.shape),
+            tuple(self.selection_batch.states.shape),
+            self.held_out,
+        )
+        optimizer = spec.optimizer.model_dump_json(exclude={"lr"})
+        return (
+            group_key(spec),
+            spec.loss,
+            spec.batch_size,
+            optimizer,
+            spec.max_step_retries,
+            tensors,
+            batches,
+        )
 
     def begin_iteration(self) -> None:
         """Draw this iteration's minibatch."""

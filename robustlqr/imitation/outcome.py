@@ -18,7 +18,14 @@ import torch
 from robustlqr.assessment import spectral_radius, worst_case_bound
 from robustlqr.errors import RobustLQRError, SolverError
 from robustlqr.imitation.actions import action_error
-from robustlqr.imitation.candidates import Candidate, Robustness, compare, recommend, set_robust_gain
+from robustlqr.imitation.candidates import (
+    Candidate,
+    Robustness,
+    SetRobustGain,
+    compare,
+    recommend,
+    set_robust_gain,
+)
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.detectors import DataChecks
 from robustlqr.imitation.evaluation_set import EvaluationSet, evaluation_set
@@ -217,11 +224,13 @@ class _OtherCandidates:
 @dataclass
 class Judged:
     """What the outcomes of fits on the same demonstrations (a group's) judge once: the
-    candidates other than the learned gain, by `FinalState.sharing_key`; and, where
+    candidates other than the learned gain, by `FinalState.sharing_key`, the set's robust gain
+    by the set and the weights; and, where
     `judge_together` judged the gains of fits that ended together stacked, each learned gain's
     candidate figures (by sharing key and gain) and validation cost (by gain)."""
 
     others: dict[Hashable, _OtherCandidates] = field(default_factory=dict)
+    robust_gains: dict[Hashable, SetRobustGain] = field(default_factory=dict)
     learned: dict[Hashable, Candidate] = field(default_factory=dict)
     validation_costs: dict[bytes, float] = field(default_factory=dict)
 
@@ -367,7 +376,7 @@ class FinalState:
         key = self.sharing_key()
         others = shared.others.get(key) if shared is not None else None
         if others is None:
-            others = self._other_candidates(evaluation, *costs, held_out, truth, seed)
+            others = self._other_candidates(evaluation, *costs, held_out, truth, seed, shared)
             if shared is not None:
                 shared.others[key] = others
         learned = shared.learned.get((key, _gain_key(self.K))) if shared is not None else None
@@ -420,6 +429,7 @@ class FinalState:
         held_out: list[Trajectory],
         truth: UncertainSystem | None,
         seed: int,
+        shared: "Judged | None",
     ) -> "_OtherCandidates":
         identification = self.identification
         notes: dict[str, str] = {}
@@ -428,7 +438,16 @@ class FinalState:
         except RobustLQRError as error:  # not stabilisable, or a Riccati solve that failed
             identified = None
             notes["identified_lqr"] = f"no LQR gain for the identified model: {error}"
-        robust = set_robust_gain(evaluation, Q, R, sigma)
+        # The set's robust gain depends on the set and the weights only, not on the draws.
+        key = tuple(
+            t.detach().numpy().tobytes()
+            for t in (evaluation.A_bar, evaluation.B_bar, evaluation.D, Q, R, sigma)
+        )
+        robust = shared.robust_gains.get(key) if shared is not None else None
+        if robust is None:
+            robust = set_robust_gain(evaluation, Q, R, sigma)
+            if shared is not None:
+                shared.robust_gains[key] = robust
         # The part of the set the robust gain is certified on, when it is not the whole set.
         part = robust.radius if robust.radius is not None and robust.radius < 1 else None
         part_confidence = evaluation.scaled(part).confidence if part is not None else None
