@@ -17,6 +17,7 @@ adjoint system is solved is the caller's, so each layer keeps its structure:
   adjoint system is one Stein equation S = M S M^T + X_bar, solved by doubling.
 """
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
@@ -74,8 +75,10 @@ def stein_doubling(F: torch.Tensor, C: torch.Tensor) -> tuple[torch.Tensor, torc
     """
     X, F_power = C.clone(), F.clone()
     for _ in range(MAX_DOUBLING_STEPS):
-        # NaN stops its element too (the comparison is False); the mask below then reports it.
-        going = F_power.abs().amax(dim=(-2, -1)) > DOUBLING_CONVERGED
+        # An element whose power overflowed diverges: it stops too (NaN compares False), and the
+        # mask below reports it.
+        largest = F_power.abs().amax(dim=(-2, -1))
+        going = (largest > DOUBLING_CONVERGED) & (largest < math.inf)
         if not bool(going.any()):
             break
         step = going[..., None, None]

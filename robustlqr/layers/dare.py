@@ -11,6 +11,7 @@ dRic/dP [dP] = A_cl^T dP A_cl with A_cl = A + B K, so the adjoint is one Stein e
 (an adjoint Lyapunov equation), never an unrolled iteration.
 """
 
+import math
 from dataclasses import dataclass
 from typing import cast
 
@@ -83,8 +84,10 @@ def _structured_doubling(
     G_k = B @ torch.linalg.solve(R, B.mT)
     H_k = Q.clone()
     for _ in range(MAX_SDA_STEPS):
-        # NaN stops its element too (the comparison is False); the caller's checks then reject P.
-        going = A_k.abs().amax(dim=(-2, -1)) > SDA_CONVERGED
+        # An element that overflowed stops too (NaN compares False); the caller's checks then
+        # reject its P.
+        largest = A_k.abs().amax(dim=(-2, -1))
+        going = (largest > SDA_CONVERGED) & (largest < math.inf)
         if not bool(going.any()):
             break
         # solve_ex: no per-step sync on singularity; a failure shows up as non-finite H.
