@@ -84,3 +84,12 @@ def test_each_element_of_a_batch_is_summed_as_it_would_be_alone():
         alone, _ = stein_doubling(F[i], C[i])
         assert torch.equal(X[i], alone)
         assert torch.allclose(X[i], torch.eye(2, dtype=F64) / (1 - F[i, 0, 0] ** 2), rtol=1e-12)
+
+
+def test_a_series_that_overflows_stops_without_holding_up_a_slow_one():
+    # 2 [[1, 1], [1, 1]]'s powers overflow to inf (never NaN); 0.999 I's series takes ~13
+    # doublings: the first is reported diverged, the second summed.
+    F = torch.stack([2 * torch.ones(2, 2, dtype=F64), 0.999 * torch.eye(2, dtype=F64)])
+    X, converged = stein_doubling(F, torch.eye(2, dtype=F64).expand(2, 2, 2))
+    assert converged.tolist() == [False, True]
+    assert torch.allclose(X[1], torch.eye(2, dtype=F64) / (1 - 0.999**2), rtol=1e-9)
