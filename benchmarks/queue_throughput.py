@@ -68,7 +68,7 @@ def drain(
             status = http.get(f"/v1/batches/{batch.json()['id']}").json()
             if status["counts"]["succeeded"] + status["counts"]["failed"] == fits:
                 break
-            time.sleep(0.05)
+            time.sleep(0.25)
         elapsed = time.perf_counter() - start
         logs = service.log_text()
     started = min(datetime.fromisoformat(fit["started_at"]) for fit in status["fits"])

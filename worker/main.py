@@ -3,6 +3,7 @@
 and callbacks that report progress (at most about once a second), renew the leases and honour
 each fit's cancellation; store each result as its fit ends."""
 
+import gc
 import itertools
 import logging
 import math
@@ -317,6 +318,11 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
     started = time.monotonic()
     warm_up()
+    # What start-up built (some 460,000 objects: torch, numba, SQLAlchemy) lives as long as the
+    # process. Frozen, the garbage collector no longer walks it: a full collection took 0.15 s
+    # here, and one that fell inside a group of 64 small fits made it take 0.75 s, not 0.5.
+    gc.collect()
+    gc.freeze()
     log.info("worker %s ready (warmed up in %.1f s)", worker_id, time.monotonic() - started)
     while not stopping.is_set():
 
