@@ -2,9 +2,10 @@
 synthetic expert."""
 
 from robustlqr.imitation.data import Trajectory
-from robustlqr.imitation.engine import FitError, fit, fit_group, group_key, warm_up
+from robustlqr.imitation.engine import fit, fit_group, warm_up
 from robustlqr.imitation.expert import UncertainSystem, demonstrations, synthetic_expert, validation_cost
 from robustlqr.imitation.outcome import FitOutcome, IterationReport
+from robustlqr.imitation.run import FitError, group_key
 from robustlqr.imitation.spec import FitSpec, SpecError
 
 __all__ = [

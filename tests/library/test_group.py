@@ -8,12 +8,12 @@ from robustlqr.imitation import (
     FitError,
     FitSpec,
     demonstrations,
-    engine,
     fit,
     fit_group,
     group_key,
     synthetic_expert,
 )
+from robustlqr.imitation.cohort import Cohort
 from robustlqr.params import LAYER_FUNCTIONS
 
 
@@ -111,8 +111,8 @@ def test_a_cohort_steps_each_fit_at_its_own_rate_and_lets_the_ones_that_diverge_
         for lr in (0.003, 0.03, 0.3, 1.0)
     ]
     stepped = []
-    end = engine._Cohort.end
-    monkeypatch.setattr(engine._Cohort, "end", lambda cohort: stepped.append(len(cohort.runs)) or end(cohort))
+    end = Cohort.end
+    monkeypatch.setattr(Cohort, "end", lambda cohort: stepped.append(len(cohort.runs)) or end(cohort))
     together = fit_group(specs, trajectories, ground_truth=system)
     assert max(stepped) == len(specs)  # all trained as one at first
     assert any(outcome.backoffs for outcome in together)
