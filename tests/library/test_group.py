@@ -122,6 +122,30 @@ def test_a_cohort_steps_each_fit_at_its_own_rate_and_lets_the_ones_that_diverge_
         assert [b.iteration for b in alone.backoffs] == [b.iteration for b in outcome.backoffs]
 
 
+def test_a_robust_cohort_learning_its_set_keeps_each_fits_warm_starts(expert, monkeypatch):
+    # The robust layer's solutions are stacked, split and re-stacked with the cohort (its warm
+    # starts, with Newton's factors): each fit still equals its own run.
+    _, trajectories = expert
+    specs = [
+        FitSpec(
+            layer="robust",
+            iterations=6,
+            seed=seed,
+            learn=["A_bar", "B_bar", "D"],
+            optimizer={"name": "adam", "lr": lr},
+        )
+        for seed in (0, 1)
+        for lr in (0.001, 0.01)
+    ]
+    stepped = []
+    end = Cohort.end
+    monkeypatch.setattr(Cohort, "end", lambda cohort: stepped.append(len(cohort.runs)) or end(cohort))
+    together = fit_group(specs, trajectories)
+    assert max(stepped) == len(specs)
+    for spec, outcome in zip(specs, together, strict=True):
+        assert_same(fit(spec, trajectories), outcome)
+
+
 def _failing(monkeypatch, fails):
     """The layer raises InfeasibleError on the training passes (those with gradients) for which
     fails(count, stacked, values) is true: count the 1-based number of such passes so far,
