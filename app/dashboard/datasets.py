@@ -29,7 +29,7 @@ async def datasets_page(
 ) -> Response:
     def view(session: Session, tenant: Tenant) -> HTMLResponse:
         try:
-            query = queries.newest_datasets(tenant)
+            query = datasets.listing(tenant)
             page, pager = listed(session, query, settings, "/datasets", {}, page_token, page_size)
         except Problem as error:
             return refusal(request, tenant, error)

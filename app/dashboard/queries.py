@@ -9,7 +9,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import Select, func, select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.models import Batch, Dataset, Fit, FitAttempt, FitResult, FitState, Tenant
@@ -87,14 +87,9 @@ class FitDetail:
         return self.result is not None
 
 
-def newest_datasets(tenant: Tenant) -> Select[Dataset]:
-    """The tenant's datasets, newest first (the API lists them oldest first)."""
-    return datasets.listing(tenant).order_by(None).order_by(Dataset.created_at.desc(), Dataset.id.desc())
-
-
 def choices(session: Session, tenant: Tenant, limit: int = 200) -> tuple[list[Dataset], list[Batch]]:
     """The tenant's newest datasets and batches, for the fits page's filter menus."""
-    recent_datasets = list(session.scalars(newest_datasets(tenant).limit(limit)))
+    recent_datasets = list(session.scalars(datasets.listing(tenant).limit(limit)))
     recent_batches = list(
         session.scalars(batches.listing(tenant, sort=batches.BatchSort.NEWEST).limit(limit))
     )

@@ -46,8 +46,13 @@ def store(
 
 
 def listing(tenant: Tenant) -> Select[Dataset]:
-    """The tenant's datasets, oldest first."""
-    return select(Dataset).where(Dataset.tenant_id == tenant.id).order_by(Dataset.created_at, Dataset.id)
+    """The tenant's datasets, newest first (as fits are listed): past a page, the newest are
+    the ones a caller is looking for."""
+    return (
+        select(Dataset)
+        .where(Dataset.tenant_id == tenant.id)
+        .order_by(Dataset.created_at.desc(), Dataset.id.desc())
+    )
 
 
 def trajectories_of(dataset: Dataset) -> Select[DatasetTrajectory]:

@@ -132,3 +132,17 @@ def test_a_dataset_with_queued_or_running_fits_is_not_deleted(client, alice, set
     assert client.delete(f"/v1/datasets/{dataset}", headers=alice).status_code == 204
     for fit in (finished, queued):  # finished fits go with their dataset
         assert client.get(f"/v1/fits/{fit}", headers=alice).status_code == 404
+
+
+def test_datasets_are_listed_newest_first_page_by_page(client, alice, expert_payload):
+    # Past a page, the newest are the ones a caller is looking for (as with fits).
+    made = [
+        client.post("/v1/datasets", json=expert_payload | {"name": f"set {i}"}, headers=alice).json()["id"]
+        for i in range(3)
+    ]
+    first = client.get("/v1/datasets?page_size=2", headers=alice).json()
+    second = client.get(
+        f"/v1/datasets?page_size=2&page_token={first['next_page_token']}", headers=alice
+    ).json()
+    assert [d["id"] for d in first["items"] + second["items"]] == made[::-1]
+    assert second["next_page_token"] is None
