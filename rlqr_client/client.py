@@ -17,6 +17,7 @@ lists or as anything with `tolist()` (NumPy arrays, torch tensors); this package
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import time
@@ -32,6 +33,7 @@ from rlqr_client.errors import (
     ConnectionFailed,
     FitCancelled,
     FitFailed,
+    Invalid,
     NoWorkerError,
     NoWorkerWarning,
     ProblemError,
@@ -115,17 +117,28 @@ def _problem(response: httpx.Response) -> ProblemError:
     )
 
 
-def _matrix(value: MatrixLike) -> list[list[float]]:
-    rows = jsonable(value)
-    return [list(row) for row in rows]
+def _matrix(value: MatrixLike, field: str) -> list[list[float]]:
+    """The rows of `value`, refused as the service would refuse them (`Invalid`, naming the
+    entry) where a number is not finite: JSON cannot carry NaN or infinity."""
+    rows = [list(row) for row in jsonable(value)]
+    for i, row in enumerate(rows):
+        for j, number in enumerate(row):
+            if isinstance(number, float) and not math.isfinite(number):
+                where = f"{field}[{i}][{j}]"
+                raise Invalid(
+                    422,
+                    "Invalid request",
+                    f"{where} is {number}: numbers must be finite",
+                    errors=[{"field": where, "message": "Input should be a finite number"}],
+                )
+    return rows
 
 
-def _trajectory(item: Any) -> dict[str, Any]:
+def _trajectory(item: Any, index: int) -> dict[str, Any]:
     """{"states", "actions"} from a mapping with those keys or a (states, actions) pair."""
-    if isinstance(item, Mapping):
-        return {"states": _matrix(item["states"]), "actions": _matrix(item["actions"])}
-    states, actions = item
-    return {"states": _matrix(states), "actions": _matrix(actions)}
+    states, actions = (item["states"], item["actions"]) if isinstance(item, Mapping) else item
+    field = f"trajectories[{index}]"
+    return {"states": _matrix(states, f"{field}.states"), "actions": _matrix(actions, f"{field}.actions")}
 
 
 def _export_format(path: Path, format: ExportFormat | None) -> ExportFormat:
@@ -240,7 +253,10 @@ class Client:
         with those keys: states x_0..x_T as T+1 rows of n numbers, actions u_0..u_(T-1) as T rows
         of m. From arrays `X` (N, T+1, n) and `U` (N, T, m): `trajectories=zip(X, U)`.
         `ground_truth` (synthetic data): A_bar, B_bar, D, sigma and optionally Q, R, K."""
-        body: dict[str, Any] = {"name": name, "trajectories": [_trajectory(t) for t in trajectories]}
+        body: dict[str, Any] = {
+            "name": name,
+            "trajectories": [_trajectory(t, i) for i, t in enumerate(trajectories)],
+        }
         if ground_truth is not None:
             body["ground_truth"] = jsonable(ground_truth)
         return cast(
@@ -614,7 +630,7 @@ class Client:
         (A_bar, B_bar, D) for the certified worst-case bound. With `fit_id`, what is not given
         (K, A_bar, B_bar, D, Q, R, sigma) is that fit's controller's. Stored: `list_evaluations`."""
         given = {"K": K, "A": A, "B": B, "A_bar": A_bar, "B_bar": B_bar, "D": D, "Q": Q, "R": R}
-        body: dict[str, Any] = {k: _matrix(v) for k, v in given.items() if v is not None}
+        body: dict[str, Any] = {k: _matrix(v, k) for k, v in given.items() if v is not None}
         if fit_id is not None:
             body["fit_id"] = fit_id
         if sigma is not None:

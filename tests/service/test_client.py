@@ -232,6 +232,25 @@ def answering(*responses: httpx.Response) -> httpx.MockTransport:
     return httpx.MockTransport(lambda request: queue.pop(0))
 
 
+def test_a_number_json_cannot_carry_is_refused_naming_its_entry_before_anything_is_sent():
+    sent = []
+    transport = httpx.MockTransport(lambda request: sent.append(request) or httpx.Response(201, json={}))
+    states, actions = np.zeros((4, 2)), np.zeros((3, 1))
+    broken = actions.copy()
+    broken[2, 0] = np.nan
+    with Client("http://rlqr.test", "k", transport=transport) as client:
+        with pytest.raises(Invalid) as raised:
+            client.create_dataset("runs", [(states, actions), (states, broken)])
+        with pytest.raises(Invalid, match=r"K\[0\]\[1\]"):
+            client.evaluate(K=[[0.0, float("inf")]], A=[[0.5, 0.0], [0.0, 0.5]], B=[[1.0], [0.0]])
+    assert raised.value.status == 422
+    assert raised.value.errors == [
+        {"field": "trajectories[1].actions[2][0]", "message": "Input should be a finite number"}
+    ]
+    assert "trajectories[1].actions[2][0] is nan" in str(raised.value)
+    assert sent == []
+
+
 def test_rate_limits_and_answers_that_are_not_problems():
     limited = httpx.Response(
         429, headers={"Retry-After": "0"}, json={"title": "Too many", "detail": "slow down"}
