@@ -2194,6 +2194,27 @@ components:
           - type: 'null'
           description: 'what the checks of the demonstrations found: clipped actions,
             a late expert, noisy states; null for results stored before them'
+        best_iteration:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Best Iteration
+          description: the iteration whose parameters these are (the lowest held-out
+            loss); null when the fit ran no iteration
+        steps_shortened:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Steps Shortened
+          description: iterations whose step the layer could not solve, taken again
+            smaller
+        steps_rejected:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Steps Rejected
+          description: 'iterations whose step was given up after max_step_retries:
+            the fit stayed where it was'
       type: object
       required:
       - fit_id
@@ -2221,6 +2242,9 @@ components:
       - started_from
       - backoffs
       - data_checks
+      - best_iteration
+      - steps_shortened
+      - steps_rejected
       title: ControllerOut
       description: |-
         The learned gain (u = K x, in the demonstrations' units) and the model it was computed

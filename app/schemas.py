@@ -363,6 +363,16 @@ class ControllerOut(BaseModel):
         description="what the checks of the demonstrations found: clipped actions, a late expert, noisy"
         " states; null for results stored before them"
     )
+    best_iteration: int | None = Field(
+        description="the iteration whose parameters these are (the lowest held-out loss); null when the"
+        " fit ran no iteration"
+    )
+    steps_shortened: int | None = Field(
+        description="iterations whose step the layer could not solve, taken again smaller"
+    )
+    steps_rejected: int | None = Field(
+        description="iterations whose step was given up after max_step_retries: the fit stayed where it was"
+    )
 
 
 class MetricOut(BaseModel):

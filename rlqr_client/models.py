@@ -127,6 +127,9 @@ class ControllerJSON(TypedDict):
     robustness: RobustnessJSON | None
     backoffs: list[dict[str, Any]] | None
     data_checks: dict[str, Any] | None
+    best_iteration: int | None
+    steps_shortened: int | None
+    steps_rejected: int | None
 
 
 class MetricJSON(TypedDict):

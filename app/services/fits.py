@@ -212,6 +212,9 @@ DIAGNOSTIC_FIELDS = (
     "robustness",
     "backoffs",
     "data_checks",
+    "best_iteration",
+    "steps_shortened",
+    "steps_rejected",
 )
 
 

@@ -33,6 +33,9 @@ def test_a_fit_is_queued_run_by_a_worker_and_read_back(client, alice, settings, 
     assert len(controller["K"]) == 1 and len(controller["K"][0]) == 2
     assert controller["worst_case_cost"] > 0 and controller["validation_cost"] > 0
     assert controller["spectral_radius"] < 1
+    # How the training went, as docs/fitting.md names it.
+    assert 1 <= controller["best_iteration"] <= 6
+    assert controller["steps_shortened"] >= 0 and controller["steps_rejected"] >= 0
     # The identification and the baselines are stored and served beside the gain. The synthetic
     # expert's actions are exactly K x: the data do not identify [A, B], and the result says so.
     identification = controller["identification"]
