@@ -75,9 +75,19 @@ def controller_file(controller: ControllerOut, format: ControllerFormat) -> byte
 SUMMARY_COLUMNS = (*Metric, "iterations")
 
 
+# A text cell a spreadsheet would read as a formula (=HYPERLINK(...), +SUM(1,1), @SUM(A1), or
+# after a tab or a carriage return) is written with a leading apostrophe, which the spreadsheet
+# shows as text; numbers, which can start with - too, are written as they are.
+_FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def _cell(value: Any) -> Any:
+    return f"'{value}" if isinstance(value, str) and value.startswith(_FORMULA_STARTS) else value
+
+
 def summary_csv(summary: BatchSummary) -> str:
     """One line per fit: id, name, state, each swept field, the metrics, whether it is the best,
-    and K as JSON (a matrix in one cell)."""
+    and K as JSON (a matrix in one cell); text that reads as a formula is written as text."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(["fit_id", "name", "state", *summary.swept, *SUMMARY_COLUMNS, "best", "K"])
@@ -90,5 +100,6 @@ def summary_csv(summary: BatchSummary) -> str:
         ]
         metrics = [getattr(row, name) for name in SUMMARY_COLUMNS]
         best = row.fit_id == summary.best_fit_id
-        writer.writerow([row.fit_id, row.name or "", row.state, *values, *metrics, best, json.dumps(row.K)])
+        cells = [row.fit_id, row.name or "", row.state, *values, *metrics, best, json.dumps(row.K)]
+        writer.writerow([_cell(cell) for cell in cells])
     return out.getvalue()

@@ -1,8 +1,14 @@
 """Batches: sweeps run every combination once, a bad fit refuses the whole batch naming it, cancellation."""
 
+import csv
+import io
+
 from sqlalchemy import func, select
 
-from app.models import Batch, Dataset, DatasetTrajectory, Fit, FitAttempt
+from app.metrics import Metric
+from app.models import Batch, Dataset, DatasetTrajectory, Fit, FitAttempt, FitState
+from app.schemas import BatchSummary, SummaryRow
+from app.services import exports
 from worker.main import run_worker
 
 
@@ -107,3 +113,31 @@ def test_a_sweep_that_names_its_data_twice_is_refused(client, alice, database, e
     with database.session() as session:
         assert session.scalar(select(func.count()).select_from(Dataset)) == 1
         assert session.scalar(select(func.count()).select_from(Batch)) == 0
+
+
+def test_the_summary_csv_writes_text_that_reads_as_a_formula_as_text():
+    # Names are the user's: a spreadsheet opening the summary must not run them.
+    names = ['=HYPERLINK("http://example.test","x")', "+SUM(1,1)", "@SUM(A1)", "-2+3", "\tcmd", "plain"]
+    rows = [
+        SummaryRow(
+            fit_id=f"fit_{i}",
+            name=name,
+            state=FitState.SUCCEEDED,
+            values={"seed": -i},
+            K=[[-0.5]],
+            train_loss=0.25,
+            validation_loss=None,
+            worst_case_cost=None,
+            validation_cost=None,
+            spectral_radius=0.5,
+            duration_seconds=1.0,
+            iterations=3,
+        )
+        for i, name in enumerate(names)
+    ]
+    summary = BatchSummary(
+        batch_id="b", swept=["seed"], best_by=Metric.TRAIN_LOSS, best_fit_id=None, rows=rows
+    )
+    written = list(csv.reader(io.StringIO(exports.summary_csv(summary))))
+    assert [line[1] for line in written[1:]] == ["'" + name for name in names[:-1]] + ["plain"]
+    assert [line[3] for line in written[1:]] == [str(-i) for i in range(len(names))]  # numbers as they are
