@@ -206,21 +206,15 @@ def plot(
 
 
 def _figure(columns: int = 1, width: float = 6.0) -> tuple[Any, Any]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # with the Agg backend: every plot is drawn `one_at_a_time`
 
     return plt.subplots(1, columns, figsize=(width, 3.5), squeeze=False)
 
 
 def _png(figure: Any) -> bytes:
-    import matplotlib.pyplot as plt
-
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=100)
-    plt.close(figure)
     return buffer.getvalue()
 
 

@@ -292,10 +292,7 @@ def progress_since(session: Session, fit_id: str, seen: int) -> tuple[dict, list
 @one_at_a_time
 def loss_plot(fit: Fit, rows: list[FitMetric]) -> bytes:
     """The loss curves as a PNG: training and validation imitation loss per iteration."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # with the Agg backend: every plot is drawn `one_at_a_time`
 
     figure, axis = plt.subplots(figsize=(6, 3.5))
     iterations = [r.iteration for r in rows]
@@ -311,5 +308,4 @@ def loss_plot(fit: Fit, rows: list[FitMetric]) -> bytes:
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=100)
-    plt.close(figure)
     return buffer.getvalue()

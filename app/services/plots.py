@@ -22,10 +22,7 @@ def batch_losses(session: Session, batch: Batch) -> bytes:
 
 @one_at_a_time
 def _batch_losses(session: Session, batch: Batch) -> bytes:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # with the Agg backend: every plot is drawn `one_at_a_time`
 
     members = batches.fits_of(session, batch)
     ids = [f.id for f in members]
@@ -63,5 +60,4 @@ def _batch_losses(session: Session, batch: Batch) -> bytes:
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=100)
-    plt.close(figure)
     return buffer.getvalue()

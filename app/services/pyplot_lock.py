@@ -1,6 +1,14 @@
-"""The services' plots are drawn one at a time: matplotlib's pyplot and its text layout are
-not thread-safe, and requests run in a thread pool (a fit's dashboard page asks for four plots
-at once; drawn together, they failed in matplotlib's mathtext parser)."""
+"""How the services draw their plots: one at a time, every label as plain text, every figure
+closed whatever happens.
+
+- One at a time: matplotlib's pyplot and its text layout are not thread-safe, and requests run
+  in a thread pool (a fit's dashboard page asks for four plots at once; drawn together, they
+  failed in matplotlib's mathtext parser).
+- Plain text: labels carry what users typed (fit and batch names). Parsed as mathtext, a name
+  such as `$x^$` made the plot a 500 every time, and 25 nested `\\sqrt{` took the parser long.
+- Closed: a figure left open by a drawing that raised stays in pyplot's registry for the life of
+  the process (the API grew by 600 MB over 300 such requests).
+"""
 
 import functools
 import threading
@@ -13,11 +21,20 @@ _DRAWING = threading.RLock()
 
 
 def one_at_a_time(draw: Callable[P, R]) -> Callable[P, R]:
-    """`draw`, holding the one lock every plot is drawn under."""
+    """`draw`, holding the one lock every plot is drawn under, with mathtext off, and every
+    figure closed after it, whether it returned or raised."""
 
     @functools.wraps(draw)
     def drawn(*args: P.args, **kwargs: P.kwargs) -> R:
-        with _DRAWING:
-            return draw(*args, **kwargs)
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        with _DRAWING, matplotlib.rc_context({"text.parse_math": False}):
+            try:
+                return draw(*args, **kwargs)
+            finally:
+                plt.close("all")
 
     return drawn

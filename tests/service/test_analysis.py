@@ -10,6 +10,7 @@ import torch
 from sqlalchemy import select
 
 from app.models import Fit, FitResult, FitState
+from app.services.pyplot_lock import one_at_a_time
 from robustlqr.experiments.systems import double_integrator, expert_demonstrations
 from worker.main import run_worker
 
@@ -255,3 +256,30 @@ def test_plots_drawn_from_many_threads_at_once_are_all_whole():
         drawn = list(pool.map(draw, range(32)))
     assert all(png.startswith(b"\x89PNG\r\n\x1a\n") for png in drawn)
     assert len({png for i, png in enumerate(drawn) if i % 2}) == 1  # the same plot, drawn alike
+
+
+@pytest.mark.parametrize(
+    "label", ["$x^$", "$\\foo$", "$" + "\\sqrt{" * 25 + "x" + "}" * 25 + "$", "50% $5 & $6"]
+)
+def test_what_users_typed_is_drawn_as_plain_text_and_no_figure_outlives_its_drawing(label):
+    import matplotlib.pyplot as plt
+
+    @one_at_a_time
+    def titled() -> bytes:
+        figure, axis = plt.subplots()
+        axis.plot([0, 1], [0, 1], label=label)
+        axis.set_title(label)
+        axis.legend()
+        buffer = io.BytesIO()
+        figure.savefig(buffer, format="png")
+        return buffer.getvalue()
+
+    @one_at_a_time
+    def failing() -> None:
+        plt.subplots()
+        raise RuntimeError("the drawing failed half-way")
+
+    assert titled().startswith(b"\x89PNG")  # mathtext would raise on the first three
+    with pytest.raises(RuntimeError):
+        failing()
+    assert plt.get_fignums() == []
