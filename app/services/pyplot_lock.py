@@ -5,9 +5,9 @@ closed whatever happens.
   in a thread pool (a fit's dashboard page asks for four plots at once; drawn together, they
   failed in matplotlib's mathtext parser).
 - Plain text: labels carry what users typed (fit and batch names). Parsed as mathtext, a name
-  such as `$x^$` made the plot a 500 every time, and 25 nested `\\sqrt{` took the parser long.
+  such as `$x^$`, `$\\foo$` or 25 nested `\\sqrt{` made the plot a 500 every time.
 - Closed: a figure left open by a drawing that raised stays in pyplot's registry for the life of
-  the process (the API grew by 600 MB over 300 such requests).
+  the process (a hostile round measured the API growing by about 600 MB over 300 such requests).
 """
 
 import functools

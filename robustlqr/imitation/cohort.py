@@ -374,4 +374,4 @@ def _rows_of(state: dict[str, Any], rows: list[int]) -> dict[str, Any]:
 
 
 def _solution_rows(solution: RobustLQRSolution | None, rows: list[int]) -> RobustLQRSolution | None:
-    return None if solution is None or not rows else RobustLQRSolution.stack([solution.part(i) for i in rows])
+    return None if solution is None or not rows else solution.select(rows)
