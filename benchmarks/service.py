@@ -4,12 +4,11 @@ torn down at the end."""
 
 import subprocess
 import tempfile
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from tests.service.processes import start_serve, start_worker, stop
+from tests.service.processes import start_serve, start_worker, stop, wait_until_ready
 
 
 @dataclass
@@ -37,23 +36,11 @@ def running_service(database_url: str | None, workers: int, api_processes: int =
             for i in range(workers):
                 with open(directory / f"worker-{i}.log", "w") as log:
                     pool.append(start_worker(served, log=log, **environment))
-            _wait_until_ready(directory, workers)
+            wait_until_ready([directory / f"worker-{i}.log" for i in range(workers)])
             yield Service(served.url, served.headers, directory, pool)
         finally:
             stop(*pool)
             served.stop()
-
-
-def _wait_until_ready(directory: Path, workers: int) -> None:
-    """Until every worker is ready (imports and warm-up done: its line saying so logged), so
-    that a timing that follows measures work, not start-up."""
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        logs = [(directory / f"worker-{i}.log").read_text() for i in range(workers)]
-        if all(" ready (warmed up in " in log for log in logs):
-            return
-        time.sleep(0.2)
-    raise RuntimeError("the workers did not start")
 
 
 def expert_dataset(count: int = 16, steps: int = 10) -> dict:

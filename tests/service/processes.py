@@ -35,6 +35,16 @@ def start_worker(
     )
 
 
+def wait_until_ready(logs: list[Path], timeout: float = 120) -> None:
+    """Until every worker logging to one of `logs` is ready (imports and warm-up done: its line
+    saying so logged), so that what follows meets workers that claim, not workers starting."""
+    wait_for(
+        lambda: all(" ready (warmed up in " in log.read_text() for log in logs),
+        timeout,
+        f"{len(logs)} workers to be ready",
+    )
+
+
 def wait_for(condition, timeout: float, what: str):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -18,6 +18,7 @@ from tests.service.processes import (
     start_worker,
     stop,
     wait_for,
+    wait_until_ready,
 )
 
 pytestmark = [BOTH_DATABASES, pytest.mark.processes]
@@ -27,10 +28,23 @@ EXACTLY_ONCE_FITS = int(os.environ.get("RLQR_EXACTLY_ONCE_FITS", "12"))
 EXACTLY_ONCE_WORKERS = int(os.environ.get("RLQR_EXACTLY_ONCE_WORKERS", "3"))
 
 
-def test_many_workers_run_each_fit_of_a_batch_exactly_once(client, alice, settings, database, expert_payload):
-    batch = seed_sweep(client, alice, expert_payload, seeds=EXACTLY_ONCE_FITS, iterations=10)
-    # Groups of two: with the default a first worker would claim the whole batch at once.
-    workers = [start_worker(settings, RLQR_GROUP_SIZE="2") for _ in range(EXACTLY_ONCE_WORKERS)]
+def test_many_workers_run_each_fit_of_a_batch_exactly_once(
+    client, alice, settings, database, expert_payload, tmp_path
+):
+    # The workers are ready before the batch is queued, its groups are of two and each takes
+    # longer than an idle worker's poll: else the first worker up can drain a batch of short
+    # fits before the others have claimed anything, and the test would not meet contention.
+    logs = [tmp_path / f"worker-{i}.log" for i in range(EXACTLY_ONCE_WORKERS)]
+    workers = []
+    for log in logs:
+        with open(log, "w") as file:
+            workers.append(start_worker(settings, log=file, RLQR_GROUP_SIZE="2"))
+    try:
+        wait_until_ready(logs)
+    except BaseException:
+        stop(*workers)
+        raise
+    batch = seed_sweep(client, alice, expert_payload, seeds=EXACTLY_ONCE_FITS, iterations=300)
     run_batch(client, alice, batch, workers, timeout=600)
     with database.session() as session:
         attempts = session.scalars(select(FitAttempt)).all()
