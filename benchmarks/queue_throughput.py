@@ -1,18 +1,18 @@
 """Queue throughput: N small fits queued at once (one batch), drained by W workers; fits per
-minute (from the batch's submission to its last fit's end, and from the first claim to the last
-end: the workers' throughput, without the wait for a worker's next look at the queue), and
+minute (from the batch's submission to its last fit's recorded end, and from the first claim to
+the last end: the workers' throughput, without the wait for a worker's next look at the queue), and
 whether any fit ran twice or any log line says the database was locked.
 
     .venv/bin/python -m benchmarks.queue_throughput --fits 500 --workers 1 2
     .venv/bin/python -m benchmarks.queue_throughput --fits 200 --workers 1 2 4 8 \
         --postgres-server postgresql+psycopg://postgres@127.0.0.1:5432/postgres
     .venv/bin/python -m benchmarks.queue_throughput --fits 64 --workers 1 --group-sizes 1 64 \
-        --sweep learning-rates
+        --sweep learning-rates --iterations 30 --states 3 --inputs 2
 
 Each run gets a fresh service and database (a new SQLite file, or a new database on the
 PostgreSQL server, dropped afterwards). A small fit: the dare layer (or --layer robust)
-learning A_bar and B_bar of the n = 2, m = 1 expert from 16 demonstrations, 20 iterations. The
-batch sweeps seeds, or (--sweep learning-rates) 8 learning rates of Adam times N / 8 seeds.
+learning A_bar and B_bar of the n = 2, m = 1 expert (--states, --inputs) from 16 demonstrations,
+20 iterations. The batch sweeps seeds, or (--sweep learning-rates) 8 learning rates of Adam times N / 8 seeds.
 --group-sizes: the workers' RLQR_GROUP_SIZE, the most fits of the batch one worker claims and
 trains side by side (docs/queue.md, "Groups"); at 1 each fit is claimed alone, as fits
 submitted one by one are.
@@ -49,6 +49,7 @@ def drain(
     layer: str = "dare",
     group_size: int = 16,
     sweep: str = "seeds",
+    shape: tuple[int, int] = (2, 1),
 ) -> dict:
     with contextlib.ExitStack() as stack:
         url = (
@@ -57,11 +58,11 @@ def drain(
         settings = {"RLQR_RATE_LIMIT": "1000000/second", "RLQR_GROUP_SIZE": group_size}
         service = stack.enter_context(running_service(url, workers, **settings))
         http = httpx.Client(base_url=service.base_url, headers=service.headers, timeout=120)
-        dataset = http.post("/v1/datasets", json=expert_dataset()).json()["id"]
+        dataset = http.post("/v1/datasets", json=expert_dataset(n=shape[0], m=shape[1])).json()["id"]
         spec = {"dataset_id": dataset, "layer": layer, "learn": ["A_bar", "B_bar"], "iterations": iterations}
         points = sweep_of(sweep, fits)
         fits = len(points["seed"]) * len(points.get("optimizer", [None]))
-        start = time.perf_counter()
+        submitted = datetime.now().astimezone()
         batch = http.post("/v1/batches", json={"spec": spec, "sweep": points})
         batch.raise_for_status()
         while True:
@@ -69,10 +70,12 @@ def drain(
             if status["counts"]["succeeded"] + status["counts"]["failed"] == fits:
                 break
             time.sleep(0.25)
-        elapsed = time.perf_counter() - start
         logs = service.log_text()
     started = min(datetime.fromisoformat(fit["started_at"]) for fit in status["fits"])
     finished = max(datetime.fromisoformat(fit["finished_at"]) for fit in status["fits"])
+    # To the last fit's end as its worker recorded it (the same machine's clock), not to this
+    # script's next look, which would add up to a poll's 0.25 s to every run.
+    elapsed = (finished - submitted).total_seconds()
     busy = (finished - started).total_seconds()
     return {
         "workers": workers,
@@ -102,6 +105,8 @@ def main(argv=None) -> None:
     parser.add_argument("--layer", choices=["dare", "robust"], default="dare")
     parser.add_argument("--group-sizes", type=int, nargs="+", default=[16], help="RLQR_GROUP_SIZE")
     parser.add_argument("--sweep", choices=["seeds", "learning-rates"], default="seeds")
+    parser.add_argument("--states", type=int, default=2, help="the expert's n")
+    parser.add_argument("--inputs", type=int, default=1, help="the expert's m")
     parser.add_argument("--postgres-server", help="a PostgreSQL server's URL (default: SQLite files)")
     args = parser.parse_args(argv)
     rows = []
@@ -116,6 +121,7 @@ def main(argv=None) -> None:
                     args.layer,
                     group_size,
                     args.sweep,
+                    (args.states, args.inputs),
                 )
             )
             print(f"  {workers} workers, groups of {group_size}: {rows[-1]['seconds']:.1f} s", flush=True)

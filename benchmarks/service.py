@@ -43,13 +43,13 @@ def running_service(database_url: str | None, workers: int, api_processes: int =
             served.stop()
 
 
-def expert_dataset(count: int = 16, steps: int = 10) -> dict:
-    """The small synthetic expert (n = 2, m = 1) the tests use, as a dataset body."""
+def expert_dataset(count: int = 16, steps: int = 10, n: int = 2, m: int = 1) -> dict:
+    """A synthetic expert as a dataset body; by default the small one (n = 2, m = 1) the tests use."""
     import torch
 
     from robustlqr.imitation import demonstrations, synthetic_expert
 
-    system = synthetic_expert(2, 1, seed=3, D_range=(20.0, 40.0))
+    system = synthetic_expert(n, m, seed=3, D_range=(20.0, 40.0))
     trajectories = demonstrations(system, count, steps, torch.Generator().manual_seed(0))
     return {
         "name": "benchmark expert",
