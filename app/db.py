@@ -13,10 +13,17 @@ from sqlalchemy.pool import ConnectionPoolEntry
 from app.core.config import Settings
 
 
-def make_engine(url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5) -> Engine:
+def make_engine(
+    url: str,
+    busy_timeout_seconds: float = 5.0,
+    pool_size: int = 5,
+    statement_timeout_seconds: float | None = None,
+) -> Engine:
     """`busy_timeout_seconds`: how long a statement waits for SQLite's write lock before the
     database counts as busy (the API answers 503, a worker backs off). `pool_size`: connections
-    kept open for reuse."""
+    kept open for reuse. `statement_timeout_seconds`: on PostgreSQL, how long a statement may run
+    before the server cancels it (a query a request made costly stops there, whether or not its
+    client is still waiting)."""
     if url.startswith("sqlite"):
         engine = create_engine(
             url,
@@ -33,7 +40,10 @@ def make_engine(url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5)
             cursor.close()
 
         return engine
-    return create_engine(url, pool_size=pool_size, pool_pre_ping=True)
+    connect_args = {}
+    if statement_timeout_seconds is not None and url.startswith("postgresql"):
+        connect_args["options"] = f"-c statement_timeout={round(statement_timeout_seconds * 1000)}"
+    return create_engine(url, pool_size=pool_size, pool_pre_ping=True, connect_args=connect_args)
 
 
 class DatabaseBusyError(Exception):
@@ -43,9 +53,15 @@ class DatabaseBusyError(Exception):
 class Database:
     """An engine and its session factory."""
 
-    def __init__(self, url: str, busy_timeout_seconds: float = 5.0, pool_size: int = 5) -> None:
+    def __init__(
+        self,
+        url: str,
+        busy_timeout_seconds: float = 5.0,
+        pool_size: int = 5,
+        statement_timeout_seconds: float | None = None,
+    ) -> None:
         self.url = url
-        self.engine = make_engine(url, busy_timeout_seconds, pool_size)
+        self.engine = make_engine(url, busy_timeout_seconds, pool_size, statement_timeout_seconds)
         self.sessions = sessionmaker(self.engine, expire_on_commit=False)
         self.busy_timeout_seconds = busy_timeout_seconds
         # SQLite has one writer at a time. This process's threads take turns here, where a waiting
@@ -55,7 +71,12 @@ class Database:
 
     @classmethod
     def from_settings(cls, settings: Settings) -> "Database":
-        return cls(settings.database_url, settings.database_busy_timeout_seconds, settings.database_pool_size)
+        return cls(
+            settings.database_url,
+            settings.database_busy_timeout_seconds,
+            settings.database_pool_size,
+            settings.database_statement_timeout_seconds,
+        )
 
     @contextmanager
     def session(self) -> Iterator[Session]:

@@ -7,6 +7,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from psycopg.errors import QueryCanceled
 from pydantic import BaseModel, Field
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -156,6 +157,10 @@ def install(app: FastAPI) -> None:
         # (the session rolls back), so the client may simply retry.
         log.warning("database unavailable: %s", getattr(error, "orig", error))
         detail = "the database is busy or unavailable; retry after the time in Retry-After"
+        if isinstance(getattr(error, "orig", None), QueryCanceled):  # past the statement timeout
+            detail = (
+                "the query took longer than the database allows; ask for less (fewer filters, a smaller page)"
+            )
         headers = {"Retry-After": str(RETRY_AFTER_SECONDS)}
         return problem_response(503, "Service unavailable", detail, (), request.url.path, headers)
 

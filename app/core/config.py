@@ -15,6 +15,9 @@ class Settings(BaseSettings):
     # quarter of the API's thread time at 10 clients when it was 5), up to 10 more; past that
     # they wait for one.
     database_pool_size: int = 20
+    # PostgreSQL cancels a statement that runs longer (the API answers 503): no request's query
+    # holds a backend for long, whether or not its client is still there.
+    database_statement_timeout_seconds: float = Field(default=30.0, gt=0)
     # Limits on what one request may ask for.
     max_body_bytes: int = 20 * 1024 * 1024
     max_trajectories: int = 10_000

@@ -16,7 +16,7 @@ from app.core.config import Settings
 from app.metrics import Metric
 from app.models import ACTIVE_STATES, Batch, BatchTag, Fit, FitResult, FitState, Tenant
 from app.schemas import BatchCreate, BatchSummary, FitCreate, SummaryRow
-from app.services import datasets, fits
+from app.services import datasets, fits, queries
 from app.services.errors import InvalidError, ServiceError
 from app.services.ownership import owned
 
@@ -121,8 +121,8 @@ def owned_batch(session: Session, tenant: Tenant, batch_id: str) -> Batch:
 def listing(tenant: Tenant, *, tags: Sequence[str] = (), sort: BatchSort = BatchSort.OLDEST) -> Select[Batch]:
     """The tenant's batches with every given tag, in `sort` order."""
     query = select(Batch).where(Batch.tenant_id == tenant.id)
-    for tag in tags:
-        query = query.where(Batch.id.in_(select(BatchTag.batch_id).where(BatchTag.tag == tag)))
+    if (tagged := queries.with_every_tag(Batch.id, BatchTag.batch_id, BatchTag.tag, tags)) is not None:
+        query = query.where(tagged)
     column = Batch.name if sort.removeprefix("-") == "name" else Batch.created_at
     key = column.desc() if sort.startswith("-") else column.asc()
     return query.order_by(key.nulls_last(), Batch.created_at, Batch.id)

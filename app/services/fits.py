@@ -119,8 +119,8 @@ def listing(tenant: Tenant, selection: FitSelection) -> Select[Fit]:
     ):
         if value is not None:
             query = query.where(getattr(Fit, column) == value)
-    for tag in selection.tags:
-        query = query.where(Fit.id.in_(select(FitTag.fit_id).where(FitTag.tag == tag)))
+    if (tagged := queries.with_every_tag(Fit.id, FitTag.fit_id, FitTag.tag, selection.tags)) is not None:
+        query = query.where(tagged)
     return queries.ordered(query.where(*queries.where(selection.filters)), selection.sort)
 
 

@@ -17,7 +17,8 @@ from datetime import UTC, datetime
 from typing import Any, get_args, get_origin
 
 from pydantic import BaseModel
-from sqlalchemy import ColumnElement, Select, select
+from sqlalchemy import ColumnElement, Select, func, select
+from sqlalchemy.orm import InstrumentedAttribute
 from sqlalchemy.sql.elements import KeyedColumnElement
 
 from app.metrics import ABOUT, FILTERABLE, Metric, Stored
@@ -26,6 +27,10 @@ from app.services.errors import InvalidError
 from robustlqr.imitation import FitSpec
 
 COLUMNS = ("created_at", "name", "state", "layer")
+# The most of each a listing takes: a fit or batch carries at most 20 tags (app.schemas.Tags), so
+# more could match nothing; and each filter is a subquery, which the database plans together.
+MOST_TAGS = 20
+MOST_FILTERS = 20
 FILTER = re.compile(r"^\s*(?P<field>[A-Za-z_][\w.]*)\s*(?P<op><=|>=|!=|=|<|>)\s*(?P<value>.*?)\s*$")
 
 
@@ -90,8 +95,30 @@ def field(name: str, where: str) -> FieldExpression:
     raise InvalidError(f"{where}: {name!r} is not a field to {where} by (one of {known})", where)
 
 
+def with_every_tag(
+    owner: InstrumentedAttribute[str],
+    tag_owner: InstrumentedAttribute[str],
+    tag: InstrumentedAttribute[str],
+    tags: Sequence[str],
+) -> ColumnElement[bool] | None:
+    """The condition that the row of `owner` (Fit.id, Batch.id) carries each of `tags` in the
+    table of (`tag_owner`, `tag`); None for no tags. One grouped subquery whatever the count: a
+    subquery per tag made PostgreSQL's planner take 8 s at 100 tags and over 40 s at 200."""
+    wanted = sorted(set(tags))
+    if len(wanted) > MOST_TAGS:
+        raise InvalidError(f"tag: at most {MOST_TAGS} tags, not {len(wanted)}", "tag")
+    if not wanted:
+        return None
+    carrying = (
+        select(tag_owner).where(tag.in_(wanted)).group_by(tag_owner).having(func.count() == len(wanted))
+    )
+    return owner.in_(carrying)
+
+
 def where(filters: Sequence[str]) -> list[ColumnElement[bool]]:
     """The conditions of `FIELD OP VALUE` filters (all must hold)."""
+    if len(filters) > MOST_FILTERS:
+        raise InvalidError(f"filter: at most {MOST_FILTERS} filters, not {len(filters)}", "filter")
     conditions = []
     for text in filters:
         match = FILTER.match(text)
