@@ -18,7 +18,7 @@ from app.models import ACTIVE_STATES, Batch, BatchTag, Fit, FitResult, FitState,
 from app.schemas import BatchCreate, BatchSummary, FitCreate, SummaryRow
 from app.services import datasets, fits, queries
 from app.services.errors import InvalidError, ServiceError
-from app.services.ownership import owned
+from app.services.ownership import Lock, owned
 
 
 class BatchSort(StrEnum):
@@ -114,8 +114,8 @@ def create(
     return batch, fit_ids
 
 
-def owned_batch(session: Session, tenant: Tenant, batch_id: str) -> Batch:
-    return owned(session, tenant, Batch, batch_id, "batch")
+def owned_batch(session: Session, tenant: Tenant, batch_id: str, lock: Lock | None = None) -> Batch:
+    return owned(session, tenant, Batch, batch_id, "batch", lock=lock)
 
 
 def listing(tenant: Tenant, *, tags: Sequence[str] = (), sort: BatchSort = BatchSort.OLDEST) -> Select[Batch]:

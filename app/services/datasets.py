@@ -8,11 +8,13 @@ from app.models import ACTIVE_STATES, Dataset, DatasetTrajectory, Fit, Tenant
 from app.schemas import GroundTruth, TrajectoryIn
 from app.services import validation
 from app.services.errors import ConflictError
-from app.services.ownership import owned
+from app.services.ownership import Lock, owned
 
 
-def owned_dataset(session: Session, tenant: Tenant, dataset_id: str, field: str | None = None) -> Dataset:
-    return owned(session, tenant, Dataset, dataset_id, "dataset", field)
+def owned_dataset(
+    session: Session, tenant: Tenant, dataset_id: str, field: str | None = None, lock: Lock | None = None
+) -> Dataset:
+    return owned(session, tenant, Dataset, dataset_id, "dataset", field, lock)
 
 
 def store(
@@ -67,7 +69,7 @@ def trajectories_of(dataset: Dataset) -> Select[DatasetTrajectory]:
 def remove(session: Session, tenant: Tenant, dataset_id: str) -> None:
     """Delete the dataset with its trajectories and its finished fits (their results too);
     refused while a fit on it is queued or running (cancel those first)."""
-    owned_dataset(session, tenant, dataset_id)
+    owned_dataset(session, tenant, dataset_id, lock="update")  # after fits being added to it
     active = session.scalar(
         select(func.count()).where(Fit.dataset_id == dataset_id, Fit.state.in_(ACTIVE_STATES))
     )

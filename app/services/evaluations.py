@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 
 from app.core.config import Settings
 from app.core.processes import exit_when_orphaned
-from app.models import Evaluation, Tenant
+from app.models import Evaluation, Fit, Tenant
 from app.schemas import ControllerOut, EvaluationCreate, EvaluationOut, EvaluationResult, Matrix
 from app.services.errors import BusyError, InvalidError
 from app.services.ownership import owned
@@ -89,7 +89,10 @@ def _identity(size: int) -> Matrix:
 def stored(
     session: Session, tenant: Tenant, fit_id: str | None, model: Model, result: EvaluationResult
 ) -> EvaluationOut:
-    """Keep the evaluation (what was evaluated, and the answer); the caller commits."""
+    """Keep the evaluation (what was evaluated, and the answer); the caller commits. A fit
+    deleted while it was evaluated is not found (404), its evaluation not kept."""
+    if fit_id is not None:
+        owned(session, tenant, Fit, fit_id, "fit", "fit_id", lock="share")
     names = ("A_bar", "B_bar") if model.nominal else ("A", "B")
     request = {names[0]: model.A, names[1]: model.B, "K": model.K, "Q": model.Q, "R": model.R}
     request |= {"D": model.D} if model.D is not None else {}

@@ -24,14 +24,16 @@ from app.models import (
 from app.schemas import ControllerOut, FitCreate, LabelsUpdate
 from app.services import datasets, queries
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
-from app.services.ownership import owned
+from app.services.ownership import Lock, owned
 from app.services.pyplot_lock import one_at_a_time
 from robustlqr.imitation import SpecError, group_key
 from robustlqr.params import Layer
 
 
-def owned_fit(session: Session, tenant: Tenant, fit_id: str, field: str | None = None) -> Fit:
-    return owned(session, tenant, Fit, fit_id, "fit", field)
+def owned_fit(
+    session: Session, tenant: Tenant, fit_id: str, field: str | None = None, lock: Lock | None = None
+) -> Fit:
+    return owned(session, tenant, Fit, fit_id, "fit", field, lock)
 
 
 def ensure_queue_room(session: Session, tenant: Tenant, settings: Settings, adding: int) -> None:
@@ -57,7 +59,8 @@ def queue_fit(
     if (body.dataset_id is None) == (body.trajectories is None):
         raise InvalidError("give exactly one of dataset_id and trajectories", "dataset_id")
     if body.dataset_id is not None:
-        dataset = datasets.owned_dataset(session, tenant, body.dataset_id, field="dataset_id")
+        # Shared: a deletion of the dataset waits for this fit to be queued (and refuses then).
+        dataset = datasets.owned_dataset(session, tenant, body.dataset_id, field="dataset_id", lock="share")
     else:
         assert body.trajectories is not None  # exactly one of the two (checked above)
         dataset = datasets.store(session, tenant, "inline trajectories", body.trajectories, None, settings)
@@ -157,7 +160,7 @@ def cancel(session: Session, tenant: Tenant, fit_id: str) -> Fit:
 
 def remove(session: Session, tenant: Tenant, fit_id: str) -> None:
     """Delete a fit that is not running, with its result and metrics."""
-    fit = owned_fit(session, tenant, fit_id)
+    fit = owned_fit(session, tenant, fit_id, lock="update")
     if fit.state == FitState.RUNNING:
         raise ConflictError("the fit is running: cancel it first")
     session.execute(delete(Fit).where(Fit.id == fit_id))

@@ -71,7 +71,7 @@ async def update_batch(batch_id: str, body: LabelsUpdate, caller: CallerDep) -> 
     """Rename, retag or annotate a batch: the fields given replace the old ones."""
 
     def update(session: Session, tenant: Tenant) -> BatchOut:
-        batch = batches.owned_batch(session, tenant, batch_id)
+        batch = batches.owned_batch(session, tenant, batch_id, lock="update")  # one change at a time
         fits.relabel(session, batch, body)
         session.commit()
         return batch_outs(session, [batch])[0]

@@ -92,7 +92,7 @@ async def update_fit(fit_id: str, body: LabelsUpdate, caller: CallerDep) -> FitO
     """Rename, retag or annotate a fit (in any state): the fields given replace the old ones."""
 
     def update(session: Session, tenant: Tenant) -> FitOut:
-        fit = fits.owned_fit(session, tenant, fit_id)
+        fit = fits.owned_fit(session, tenant, fit_id, lock="update")  # one change at a time
         fits.relabel(session, fit, body)
         session.commit()
         return fit_out(fit)
