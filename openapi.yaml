@@ -1509,8 +1509,71 @@ paths:
           $ref: '#/components/responses/TooManyRequests'
         '503':
           $ref: '#/components/responses/ServiceUnavailable'
+  /healthz:
+    get:
+      tags:
+      - health
+      summary: Alive
+      description: 200 while the process answers (it reads nothing).
+      operationId: alive
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Alive'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+        '422':
+          $ref: '#/components/responses/InvalidRequest'
+  /readyz:
+    get:
+      tags:
+      - health
+      summary: Ready
+      description: |-
+        200 when the database answers, its schema is at this code's newest migration and a
+        worker's heartbeat is recent (RLQR_WORKER_SEEN_WITHIN_SECONDS); else 503, a problem whose
+        `checks` (as in the 200) say which failed.
+      operationId: ready
+      responses:
+        '200':
+          description: OK
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Ready'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+        '422':
+          $ref: '#/components/responses/InvalidRequest'
+        '503':
+          description: 'Not ready: the problem''s `checks`, as in the 200, say which
+            check failed (database, migrations, workers)'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/ProblemDetail'
 components:
   schemas:
+    Alive:
+      properties:
+        status:
+          type: string
+          title: Status
+          description: 'ok: the process answers'
+      type: object
+      required:
+      - status
+      title: Alive
     AnalysisOut:
       properties:
         fit_id:
@@ -1965,6 +2028,21 @@ components:
       description: |-
         One gain judged on the evaluation set. Costs are stationary (average per step) under the
         fit's Q, R and sigma.
+    CheckOut:
+      properties:
+        ok:
+          type: boolean
+          title: Ok
+          description: whether the check passed
+        detail:
+          type: string
+          title: Detail
+          description: 'what it found: a reason where it failed'
+      type: object
+      required:
+      - ok
+      - detail
+      title: CheckOut
     ConfidenceSet:
       properties:
         kind:
@@ -3828,6 +3906,23 @@ components:
       - iteration
       - total
       title: Progress
+    Ready:
+      properties:
+        status:
+          type: string
+          title: Status
+          description: ready, or not ready (503)
+        checks:
+          additionalProperties:
+            $ref: '#/components/schemas/CheckOut'
+          type: object
+          title: Checks
+          description: database, migrations, workers
+      type: object
+      required:
+      - status
+      - checks
+      title: Ready
     RelativeSet:
       properties:
         kind:

@@ -21,13 +21,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from enum import StrEnum
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import ColumnElement, case, delete, func, insert, select, update
+from sqlalchemy.engine import CursorResult
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
-from app.models import Fit, FitAttempt, FitMetric, FitResult, FitState, now
+from app.models import Fit, FitAttempt, FitMetric, FitResult, FitState, WorkerHeartbeat, now
 
 
 class Verdict(StrEnum):
@@ -277,3 +278,34 @@ def _end_attempts(session: Session, outcomes: Mapping[Fit, AttemptOutcome]) -> N
     for attempt in open_attempts:
         if (outcome := current.get((attempt.fit_id, attempt.attempt))) is not None:
             attempt.ended_at, attempt.outcome = moment, outcome
+
+
+# A worker not seen for this long is gone for good (SIGKILL, a lost machine): its row is deleted.
+FORGET_WORKERS_AFTER = timedelta(days=1)
+
+
+def heartbeat(session: Session, worker_id: str) -> None:
+    """Record that the worker is alive now (its row made the first time), and forget workers
+    not seen for a day; committed."""
+    write_transaction(session)
+    seen = now()
+    updated = cast(
+        CursorResult,
+        session.execute(
+            update(WorkerHeartbeat).where(WorkerHeartbeat.worker_id == worker_id).values(seen_at=seen)
+        ),
+    )
+    if not updated.rowcount:
+        session.add(WorkerHeartbeat(worker_id=worker_id, started_at=seen, seen_at=seen))
+    session.execute(delete(WorkerHeartbeat).where(WorkerHeartbeat.seen_at < seen - FORGET_WORKERS_AFTER))
+    session.commit()
+
+
+def signed_off(session: Session, worker_id: str) -> None:
+    """The worker stopped as asked: it is no longer counted as seen."""
+    session.execute(delete(WorkerHeartbeat).where(WorkerHeartbeat.worker_id == worker_id))
+    session.commit()
+
+
+def workers_seen_since(session: Session, since: datetime) -> int:
+    return session.scalar(select(func.count()).where(WorkerHeartbeat.seen_at >= since)) or 0

@@ -13,7 +13,7 @@ from app.api import openapi, problems
 from app.api.deps import checked_parameters, no_nul_characters
 from app.api.limits import BodySizeLimit, PlainBodies, RequestRate
 from app.api.request_log import RequestLog
-from app.api.routes import analysis, batches, datasets, evaluations, fits
+from app.api.routes import analysis, batches, datasets, evaluations, fits, health
 from app.core.config import Settings, get_settings
 from app.core.json_logs import configure as configure_logging
 from app.db import Database
@@ -46,7 +46,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(PlainBodies)
     app.add_middleware(RequestLog)  # outermost: every response, a 413 included, is logged
-    apis = (datasets, fits, analysis, batches, evaluations)
+    apis = (datasets, fits, analysis, batches, evaluations, health)
     for api in apis:
         app.include_router(api.router, dependencies=[Depends(checked_parameters)])
     for area in dashboard.AREAS:

@@ -26,11 +26,17 @@ services:
     volumes: ["./nginx.conf:/etc/nginx/nginx.conf:ro"]
     # nginx resolves `api` once, at start: restarted with the API, it follows a new address.
     depends_on:
-      api: {condition: service_started, restart: true}
+      api: {condition: service_healthy, restart: true}
     restart: unless-stopped
   api:
     <<: *rlqr
     expose: ["8000"]
+    # /healthz: the process answers (/readyz adds the database, its schema and a worker seen
+    # lately: for a load balancer in front of several API containers, not for a restart).
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz')"]
+      interval: 5s
+      retries: 12
   worker:
     <<: *rlqr
     command: ["rlqr", "worker"]

@@ -3,6 +3,7 @@
 and callbacks that report progress (at most about once a second), renew the leases and honour
 each fit's cancellation; store each result as its fit ends."""
 
+import contextlib
 import gc
 import itertools
 import logging
@@ -324,6 +325,43 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     gc.collect()
     gc.freeze()
     log.info("worker %s ready (warmed up in %.1f s)", worker_id, time.monotonic() - started)
+    if once:
+        _claim_and_run(database, settings, worker_id, stopping, poll_seconds, once)
+        return
+    beating = threading.Thread(
+        target=_beat, args=(database, worker_id, settings.worker_heartbeat_seconds, stopping), daemon=True
+    )
+    beating.start()
+    try:
+        _claim_and_run(database, settings, worker_id, stopping, poll_seconds, once)
+    finally:
+        stopping.set()
+        beating.join(timeout=settings.database_busy_timeout_seconds + 1)
+        with contextlib.suppress(OperationalError), database.session() as session:
+            fit_queue.signed_off(session, worker_id)
+
+
+def _beat(database: Database, worker_id: str, interval: float, stopping: threading.Event) -> None:
+    """The worker's heartbeat (`fit_queue.heartbeat`) every `interval` seconds until it stops:
+    from a thread of its own, so that an iteration of minutes does not make it look gone."""
+    while True:
+        try:
+            with database.session() as session:
+                fit_queue.heartbeat(session, worker_id)
+        except OperationalError as error:
+            log.warning("heartbeat not written: database unavailable (%s)", error.orig)
+        if stopping.wait(interval):
+            return
+
+
+def _claim_and_run(
+    database: Database,
+    settings: Settings,
+    worker_id: str,
+    stopping: threading.Event,
+    poll_seconds: float,
+    once: bool,
+) -> None:
     while not stopping.is_set():
 
         def next_fits() -> list[Fit]:

@@ -113,6 +113,10 @@ OPERATION_ERRORS: dict[str, dict[int, str]] = {
     "get_controller": {409: NO_CONTROLLER},
     "get_fit_analysis": {409: NO_CONTROLLER},
     "get_fit_analysis_plot": {409: f"{NO_CONTROLLER} (the response and poles plots need it)"},
+    "ready": {
+        503: "Not ready: the problem's `checks`, as in the 200, say which check failed (database,"
+        " migrations, workers)"
+    },
     "create_evaluation": {
         404: "No fit `fit_id` for this tenant",
         409: f"{NO_CONTROLLER} (the fit `fit_id`)",

@@ -41,6 +41,10 @@ class Settings(BaseSettings):
     # Workers: below the API in CPU priority (on a shared machine the API's latency comes first),
     # one torch thread each (the layers' matrices are small; run more workers instead).
     worker_niceness: int = 10
+    # A worker's heartbeat (from a thread of its own), and how recent one must be for /readyz
+    # to count its worker as there.
+    worker_heartbeat_seconds: float = Field(default=10.0, gt=0)
+    worker_seen_within_seconds: float = Field(default=60.0, gt=0)
     worker_threads: int = 1
     # The most fits of one batch a worker claims and trains side by side (docs/queue.md, "Groups"):
     # each adds its parameters, optimizer state and the layer's solution (kilobytes at these sizes)

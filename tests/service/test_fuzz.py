@@ -12,6 +12,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 
+from app import fit_queue
 from app.core.config import Settings
 from app.core.security import digest
 from app.main import create_app
@@ -52,6 +53,7 @@ def app_under_test(settings, database):
         session.flush()
         session.add(ApiKey(tenant_id=tenant.id, prefix=FUZZ_KEY[:12], digest=digest(FUZZ_KEY)))
         session.commit()
+        fit_queue.heartbeat(session, "fuzz-worker")  # a worker seen: /readyz is a 200, not a 503
     APP.state.settings, APP.state.database = settings, database
 
 

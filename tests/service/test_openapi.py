@@ -84,7 +84,7 @@ def test_operation_ids_are_the_route_functions_names_and_the_dashboard_is_left_o
     ids = [(path, method, op["operationId"]) for path, method, op in operations(document)]
     assert all(op_id == routes[(path, method)] for path, method, op_id in ids)
     assert len({op_id for _, _, op_id in ids}) == len(ids)
-    assert all(path.startswith("/v1/") for path in document["paths"])
+    assert all(path.startswith("/v1/") or path in ("/healthz", "/readyz") for path in document["paths"])
     assert "get_controller" in {op_id for _, _, op_id in ids}
 
 
@@ -162,7 +162,8 @@ def test_each_operation_lists_the_errors_it_can_answer(document):
     for path, _, op in operations(document):
         statuses = {int(s) for s in op["responses"] if int(s) >= 400}
         body = op.get("requestBody", {}).get("content", {})
-        assert set(AUTHENTICATED_ERRORS) <= statuses, op["operationId"]
+        if op.get("security"):  # all but the probes, /healthz and /readyz
+            assert set(AUTHENTICATED_ERRORS) <= statuses, op["operationId"]
         assert (404 in statuses) == ("{" in path or 404 in OPERATION_ERRORS.get(op["operationId"], {}))
         if "application/json" in body:
             assert {400, 413, 415, 422} <= statuses, op["operationId"]

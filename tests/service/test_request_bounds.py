@@ -28,7 +28,9 @@ def test_the_most_tags_a_fit_carries_find_it_fast_and_more_are_refused(client, a
         query = "&".join(f"tag={t}" for t in asked)
         answer = client.get(f"{route}?{query}", headers=alice)
         body = answer.json()
-        return answer.status_code, [item["id"] for item in body["items"]] if answer.status_code == 200 else body
+        return answer.status_code, [
+            item["id"] for item in body["items"]
+        ] if answer.status_code == 200 else body
 
     started = time.monotonic()
     assert found("/v1/fits", tags) == (200, [every])
