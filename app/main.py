@@ -18,6 +18,7 @@ from app.core.config import Settings, get_settings
 from app.core.json_logs import configure as configure_logging
 from app.db import Database
 from app.services.evaluations import EvaluationPool
+from app.services.events import OpenStreams
 
 
 @asynccontextmanager
@@ -41,6 +42,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.evaluations = EvaluationPool(settings)
     app.state.database = database or Database.from_settings(settings)
     app.state.request_rate = RequestRate(settings.rate_limit)
+    app.state.streams = OpenStreams(settings.max_streams_per_tenant)
     problems.install(app)
     openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

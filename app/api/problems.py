@@ -21,6 +21,7 @@ from app.services.errors import (
     QueueFullError,
     RetryLaterError,
     ServiceError,
+    TooManyError,
 )
 from robustlqr.errors import RobustLQRError
 
@@ -69,6 +70,7 @@ SERVICE_ERROR_STATUSES = {
     NotFoundError: 404,
     ConflictError: 409,
     QueueFullError: 429,
+    TooManyError: 429,
     BusyError: 503,
 }
 

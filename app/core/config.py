@@ -31,6 +31,11 @@ class Settings(BaseSettings):
     # Per tenant: requests in a moving window (a `limits` rate string), fits queued or running.
     rate_limit: str = "100/second"
     max_active_fits_per_tenant: int = 10_000
+    # Per tenant and API process: event streams open at once (each polls the database twice a
+    # second), and evaluations queued or running (of `evaluation_queue` in all, so that one
+    # tenant cannot take every place).
+    max_streams_per_tenant: int = Field(default=20, ge=1)
+    max_evaluations_per_tenant: int = Field(default=2, ge=1)
     queue_full_retry_after_seconds: int = 30
     page_size_default: int = 50
     page_size_max: int = 500

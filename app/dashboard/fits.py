@@ -162,9 +162,13 @@ async def fit_plot(fit_id: str, kind: str, visitor: VisitorDep) -> Response:
 
 
 @router.get("/fits/{fit_id}/events")
-async def fit_page_events(fit_id: str, visitor: VisitorDep) -> StreamingResponse:
+async def fit_page_events(fit_id: str, request: Request, visitor: VisitorDep) -> StreamingResponse:
     """The fit's event stream (as /v1/fits/{id}/events) for the signed-in session: it ends with
-    a `revoked` event once the session is no longer valid."""
-    await visitor.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id))
+    a `revoked` event once the session is no longer valid. Counted with the tenant's API streams."""
+    tenant_id = await visitor.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id).tenant_id)
+    streams = request.app.state.streams
+    streams.refuse_past_the_most(tenant_id)
     stream = events.fit_events(visitor.database, fit_id, lambda session: visitor.tenant(session) is not None)
-    return StreamingResponse(stream, media_type="text/event-stream", headers=UNCACHED_HEADERS)
+    return StreamingResponse(
+        streams.held(tenant_id, stream), media_type="text/event-stream", headers=UNCACHED_HEADERS
+    )

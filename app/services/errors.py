@@ -71,3 +71,9 @@ class BusyError(RetryLaterError):
     """The service has no room for the work now (its evaluation processes are all taken)."""
 
     title = "Service unavailable"
+
+
+class TooManyError(RetryLaterError):
+    """The tenant has as many of these open or running as it may (event streams, evaluations)."""
+
+    title = "Too many requests"

@@ -12,6 +12,7 @@ import asyncio
 import math
 import multiprocessing
 import os
+from collections import Counter
 from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from app.core.config import Settings
 from app.core.processes import exit_when_orphaned
 from app.models import Evaluation, Fit, Tenant
 from app.schemas import ControllerOut, EvaluationCreate, EvaluationOut, EvaluationResult, Matrix
-from app.services.errors import BusyError, InvalidError
+from app.services.errors import BusyError, InvalidError, TooManyError
 from app.services.ownership import owned
 from robustlqr import assessment
 from robustlqr.errors import RobustLQRError, SolverError
@@ -174,6 +175,7 @@ class EvaluationPool:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self.in_flight = 0
+        self.in_flight_of: Counter[str] = Counter()  # by tenant
         self.executor = self._new_executor()
 
     def _new_executor(self) -> Executor:
@@ -187,23 +189,40 @@ class EvaluationPool:
             initargs=(os.getpid(), self.settings.worker_niceness, self.settings.worker_threads),
         )
 
-    async def run(self, model: Model) -> EvaluationResult:
+    async def run(self, model: Model, tenant_id: str) -> EvaluationResult:
+        """`evaluated(model)` for the tenant: TooManyError (429) past its own share of places,
+        BusyError (503) past the process's."""
+        if self.in_flight_of[tenant_id] >= self.settings.max_evaluations_per_tenant:
+            raise TooManyError(
+                f"this tenant has {self.in_flight_of[tenant_id]} evaluations queued or running here,"
+                " the most it may; retry later",
+                RETRY_AFTER_SECONDS,
+            )
         if self.in_flight >= self.settings.evaluation_queue:
             raise BusyError(
                 f"{self.in_flight} evaluations are queued or running here; retry later", RETRY_AFTER_SECONDS
             )
         self.in_flight += 1
+        self.in_flight_of[tenant_id] += 1
         try:
             for _ in range(2):
+                executor = self.executor
                 try:
-                    return await asyncio.get_running_loop().run_in_executor(self.executor, evaluated, model)
+                    return await asyncio.get_running_loop().run_in_executor(executor, evaluated, model)
                 except BrokenProcessPool:
                     # A process of the pool died (the OOM killer, a signal), before this
                     # evaluation or during it: a new pool, and this evaluation once more there.
-                    self.executor = self._new_executor()
+                    # Every evaluation in flight meets the same broken pool; the first replaces
+                    # it, the others use the replacement (each making its own started as many
+                    # pools, of 700 MB each, as there were evaluations).
+                    if self.executor is executor:
+                        self.executor = self._new_executor()
             raise BusyError("the evaluation's process died twice; retry later", RETRY_AFTER_SECONDS)
         finally:
             self.in_flight -= 1
+            self.in_flight_of[tenant_id] -= 1
+            if not self.in_flight_of[tenant_id]:
+                del self.in_flight_of[tenant_id]
 
     async def close(self) -> None:
         """Queued evaluations dropped, the running one finished (the API's graceful time covers

@@ -2,6 +2,7 @@
 
 import asyncio
 import json
+from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
@@ -11,9 +12,38 @@ from sqlalchemy.orm import Session
 from app.db import Database
 from app.models import TERMINAL_STATES, FitState
 from app.services import fits
+from app.services.errors import TooManyError
 
 POLL_SECONDS = 0.5
 REVOKED = {"error": "the API key was revoked"}
+RETRY_AFTER_SECONDS = 5
+
+
+class OpenStreams:
+    """The event streams each tenant has open in this API process, at most `most` each: every
+    open stream polls the database twice a second, and 963 of one tenant's took another
+    tenant's `GET /v1/fits` from 25 ms to 1.7 s. A stream counts from its first event to its
+    end, however it ends (`held`); one refused (`refuse_past_the_most`) never started."""
+
+    def __init__(self, most: int) -> None:
+        self.most = most
+        self.open: Counter[str] = Counter()
+
+    def refuse_past_the_most(self, tenant_id: str) -> None:
+        if self.open[tenant_id] >= self.most:
+            raise TooManyError(
+                f"this tenant has {self.open[tenant_id]} event streams open here, the most it may;"
+                " close one first",
+                RETRY_AFTER_SECONDS,
+            )
+
+    async def held(self, tenant_id: str, stream: AsyncIterator[str]) -> AsyncIterator[str]:
+        self.open[tenant_id] += 1
+        try:
+            async for event in stream:
+                yield event
+        finally:
+            self.open[tenant_id] -= 1
 
 
 async def fit_events(

@@ -139,6 +139,7 @@ def service(request, tmp_path_factory):
         worker = start_worker(served)
         client = httpx.Client(base_url=served.url, headers=served.headers, timeout=30)
         client.screenshot_path = directory / "screenshot.png"
+        client.database_url = url
         try:
             yield client
         finally:

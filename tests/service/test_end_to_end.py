@@ -9,8 +9,10 @@ import time
 import httpx
 import torch
 
+from app.db import Database
 from robustlqr.imitation import demonstrations, synthetic_expert
 from robustlqr.layers import robust_lqr
+from tests.service.conftest import key_for
 from tests.service.processes import long_robust_fit
 
 
@@ -58,29 +60,49 @@ def test_a_robust_fit_over_http_moves_K_towards_the_experts(service):
     assert error < 0.5 * initial_error
 
 
-def test_open_event_streams_leave_the_api_answering(service, expert_payload):
+def test_open_event_streams_leave_the_api_answering_and_are_bounded_per_tenant(service, expert_payload):
     """More streams than the API's thread pool has threads (AnyIO's 40), each following a fit
-    that waits in the queue (the one worker is busy): the API still answers at once."""
-    headers = dict(service.headers)
-    running = long_robust_fit(service, headers, expert_payload, iterations=10_000)
-    waiting = long_robust_fit(service, headers, expert_payload)
+    that waits in the queue (the one worker is busy), from three tenants: the API still answers at
+    once. A tenant's streams past RLQR_MAX_STREAMS_PER_TENANT (20) are refused with a 429 while
+    the others' open, and one closed makes room for the next."""
+    database = Database(service.database_url)
+    tenants = [dict(service.headers), key_for(database, "streams-b"), key_for(database, "streams-c")]
+    database.engine.dispose()
+    running = long_robust_fit(service, tenants[0], expert_payload, iterations=10_000)
+    waiting = [long_robust_fit(service, headers, expert_payload) for headers in tenants]
 
-    async def streams_then_a_request():
+    async def streams_then_requests():
         async with (
-            httpx.AsyncClient(base_url=service.base_url, headers=headers, timeout=30) as http,
+            httpx.AsyncClient(base_url=service.base_url, timeout=30) as http,
             contextlib.AsyncExitStack() as streams,
         ):
-            for _ in range(45):
-                response = await streams.enter_async_context(http.stream("GET", f"/v1/fits/{waiting}/events"))
-                assert response.status_code == 200
-            return await http.get("/v1/fits", timeout=5)
 
-    assert asyncio.run(streams_then_a_request()).status_code == 200
-    assert service.get(f"/v1/fits/{waiting}").json()["state"] == "queued"
-    # Both cancelled: the module's service is shared, and a 2000-iteration fit left in its queue
+            async def opened(i: int) -> httpx.Response:
+                stream = http.stream("GET", f"/v1/fits/{waiting[i]}/events", headers=tenants[i])
+                return await streams.enter_async_context(stream)
+
+            for i, count in ((0, 20), (1, 20), (2, 5)):
+                for _ in range(count):
+                    assert (await opened(i)).status_code == 200
+            refused = await http.get(f"/v1/fits/{waiting[0]}/events", headers=tenants[0])
+            listed = await http.get("/v1/fits", headers=tenants[2], timeout=5)
+            third = await opened(2)
+            async with http.stream("GET", f"/v1/fits/{waiting[1]}/events", headers=tenants[1]) as over:
+                over_status = over.status_code
+            return refused, listed, third.status_code, over_status
+
+    refused, listed, third, over = asyncio.run(streams_then_requests())
+    assert listed.status_code == 200 and third == 200 and over == 429
+    assert refused.status_code == 429 and refused.headers["retry-after"] == "5"
+    assert "20 event streams open here, the most it may" in refused.json()["detail"]
+    # All closed: a tenant opens again.
+    with service.stream("GET", f"/v1/fits/{waiting[0]}/events") as again:
+        assert again.status_code == 200
+    assert service.get(f"/v1/fits/{waiting[0]}").json()["state"] == "queued"
+    # Cancelled: the module's service is shared, and a 2000-iteration fit left in its queue
     # would hold up the next test's fits.
-    for fit_id in (waiting, running):
-        service.post(f"/v1/fits/{fit_id}/cancel")
+    for fit_id, headers in [*zip(waiting, tenants, strict=True), (running, tenants[0])]:
+        service.post(f"/v1/fits/{fit_id}/cancel", headers=headers)
 
 
 def _finished(service, body: dict) -> str:

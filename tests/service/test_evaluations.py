@@ -1,5 +1,6 @@
 """Evaluations of a given gain, answered at once: in a process of their own, bounded."""
 
+import asyncio
 import os
 import signal
 import threading
@@ -140,3 +141,61 @@ def test_evaluations_in_a_process_answer_as_in_the_api_and_a_dead_process_is_rep
     assert {k: again.json()[k] for k in answer} == {k: first.json()[k] for k in answer}
     replaced = [pid for pid, command in children(os.getpid()).items() if "spawn_main" in command]
     assert len(replaced) == 1 and replaced != pool
+
+
+def test_one_tenants_evaluations_past_its_share_are_429_and_leave_room_for_others(
+    settings, database, alice, bob, monkeypatch
+):
+    shared = settings.model_copy(
+        update={"evaluation_processes": 0, "evaluation_queue": 3, "max_evaluations_per_tenant": 1}
+    )
+    release, started = threading.Event(), threading.Event()
+    computed = evaluations.evaluated
+
+    def held(model):
+        started.set()
+        release.wait(timeout=30)
+        return computed(model)
+
+    monkeypatch.setattr(evaluations, "evaluated", held)
+    body = expert_evaluation(2, 1)
+    with TestClient(create_app(shared, database)) as client, ThreadPoolExecutor(2) as pool:
+        first = pool.submit(client.post, "/v1/evaluations", json=body, headers=alice)
+        assert started.wait(timeout=30)
+        refused = client.post("/v1/evaluations", json=body, headers=alice)
+        others = pool.submit(client.post, "/v1/evaluations", json=body, headers=bob)
+        release.set()
+        assert first.result().status_code == 200 and others.result().status_code == 200
+    assert refused.status_code == 429 and refused.headers["Retry-After"] == str(
+        evaluations.RETRY_AFTER_SECONDS
+    )
+    assert "1 evaluations queued or running here, the most it may" in refused.json()["detail"]
+
+
+@pytest.mark.processes
+def test_a_process_killed_under_many_evaluations_is_replaced_once(settings):
+    evaluator = evaluations.EvaluationPool(settings.model_copy(update={"evaluation_processes": 1}))
+    made = []
+    new_executor = evaluator._new_executor
+
+    def counted():
+        made.append(new_executor())
+        return made[-1]
+
+    evaluator._new_executor = counted
+    model = evaluations.checked_model(evaluations.EvaluationCreate(**expert_evaluation(2, 1)), settings)
+
+    async def four_then_a_kill():
+        tasks = [asyncio.create_task(evaluator.run(model, f"tenant-{i % 2}")) for i in range(4)]
+        while not (pool := [p for p, c in children(os.getpid()).items() if "spawn_main" in c]):
+            await asyncio.sleep(0.05)
+        os.kill(pool[0], signal.SIGKILL)  # while the four wait for it (it imports for seconds)
+        return await asyncio.gather(*tasks)
+
+    try:
+        results = asyncio.run(four_then_a_kill())
+    finally:
+        asyncio.run(evaluator.close())
+    assert len(made) == 1  # one replacement for the four, not four pools of 700 MB
+    assert len({r.stationary_cost for r in results}) == 1 and results[0].stable
+    assert len([p for p, c in children(os.getpid()).items() if "spawn_main" in c]) <= 1

@@ -97,8 +97,8 @@ def test_an_evaluation_of_a_fit_deleted_meanwhile_is_not_found_and_not_kept(
     evaluator = client.app.state.evaluations
     evaluate = evaluator.run
 
-    async def deleting_the_fit_first(model):  # the fit deleted while its numbers are worked out
-        result = await evaluate(model)
+    async def deleting_the_fit_first(model, tenant_id):  # the fit deleted while its numbers are worked out
+        result = await evaluate(model, tenant_id)
         with database.session() as session:
             session.execute(delete(Fit).where(Fit.id == fit))
             session.commit()

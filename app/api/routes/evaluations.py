@@ -18,19 +18,20 @@ async def create_evaluation(
 ) -> EvaluationOut:
     """The gain's spectral radius and stationary cost on the model, and with D its certified
     worst-case bound over the set. With fit_id, what the body leaves out is that fit's (its K,
-    A_bar, B_bar, D, Q, R, sigma), and the evaluation is listed with the fit's. 503 with
-    Retry-After while this API process has as many evaluations queued or running as it takes."""
+    A_bar, B_bar, D, Q, R, sigma), and the evaluation is listed with the fit's. 429 with
+    Retry-After while the tenant has as many evaluations queued or running in this API process as
+    it may (RLQR_MAX_EVALUATIONS_PER_TENANT), 503 while the process has as many as it takes."""
 
-    def model(session: Session, tenant: Tenant) -> evaluations.Model:
+    def model(session: Session, tenant: Tenant) -> tuple[evaluations.Model, str]:
         fit = None
         if body.fit_id is not None:
             fits.owned_fit(session, tenant, body.fit_id, field="fit_id")
             fit = fits.controller_out(fits.controller(session, tenant, body.fit_id), body.fit_id)
-        return evaluations.checked_model(body, settings, fit)
+        return evaluations.checked_model(body, settings, fit), tenant.id
 
     # The session only authenticates and reads; the numerics go to the evaluation processes.
-    checked = await caller.run(model)
-    result = await request.app.state.evaluations.run(checked)
+    checked, tenant_id = await caller.run(model)
+    result = await request.app.state.evaluations.run(checked, tenant_id)
 
     def store(session: Session, tenant: Tenant) -> EvaluationOut:
         stored = evaluations.stored(session, tenant, body.fit_id, checked, result)
