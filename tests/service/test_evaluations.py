@@ -96,7 +96,10 @@ def test_a_certificate_the_solver_cannot_settle_is_reported_beside_the_rest(
     assert body["stable"] and body["stationary_cost"] > 0
 
 
-def test_evaluations_past_the_queue_are_refused_with_retry_after(in_thread_client, alice, monkeypatch):
+@pytest.fixture
+def held_evaluations(monkeypatch):
+    """Evaluations that wait, once started, until the first event is set (the second says one
+    has started)."""
     release, started = threading.Event(), threading.Event()
     computed = evaluations.evaluated
 
@@ -106,6 +109,11 @@ def test_evaluations_past_the_queue_are_refused_with_retry_after(in_thread_clien
         return computed(model)
 
     monkeypatch.setattr(evaluations, "evaluated", held)
+    return release, started
+
+
+def test_evaluations_past_the_queue_are_refused_with_retry_after(in_thread_client, alice, held_evaluations):
+    release, started = held_evaluations
     body = expert_evaluation(2, 1)
     with ThreadPoolExecutor(1) as pool:
         first = pool.submit(in_thread_client.post, "/v1/evaluations", json=body, headers=alice)
@@ -144,20 +152,12 @@ def test_evaluations_in_a_process_answer_as_in_the_api_and_a_dead_process_is_rep
 
 
 def test_one_tenants_evaluations_past_its_share_are_429_and_leave_room_for_others(
-    settings, database, alice, bob, monkeypatch
+    settings, database, alice, bob, held_evaluations
 ):
     shared = settings.model_copy(
         update={"evaluation_processes": 0, "evaluation_queue": 3, "max_evaluations_per_tenant": 1}
     )
-    release, started = threading.Event(), threading.Event()
-    computed = evaluations.evaluated
-
-    def held(model):
-        started.set()
-        release.wait(timeout=30)
-        return computed(model)
-
-    monkeypatch.setattr(evaluations, "evaluated", held)
+    release, started = held_evaluations
     body = expert_evaluation(2, 1)
     with TestClient(create_app(shared, database)) as client, ThreadPoolExecutor(2) as pool:
         first = pool.submit(client.post, "/v1/evaluations", json=body, headers=alice)
