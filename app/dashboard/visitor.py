@@ -12,6 +12,7 @@ from fastapi.concurrency import run_in_threadpool
 from sqlalchemy import delete
 from sqlalchemy.orm import Session
 
+from app.api.limits import RequestRate
 from app.api.problems import Problem
 from app.core.security import active_key, digest, tenant_for_key_id
 from app.dashboard.pages import CSRF_COOKIE, SESSION_COOKIE, SESSION_LIFETIME, redirect, to_sign_in
@@ -31,6 +32,7 @@ class Visitor:
     session_token: str | None
     csrf_token: str | None
     database: Database
+    request_rate: RequestRate
 
     async def run(self, work: Work[Result], writes: bool = False) -> Result:
         """`work(session, tenant)` in the thread pool, as `Caller.run` runs it, the tenant that
@@ -80,6 +82,7 @@ class Visitor:
             tenant = self.tenant(session)
             if tenant is None:
                 return signed_out()
+            self.request_rate.check(tenant)  # the API's limit: pages, images and streams count alike
             return work(session, tenant)
 
     def _start_session(self, key: str) -> str | None:
@@ -114,7 +117,7 @@ async def current_visitor(
     session_token: Annotated[str | None, Cookie(alias=SESSION_COOKIE)] = None,
     csrf_token: Annotated[str | None, Cookie(alias=CSRF_COOKIE)] = None,
 ) -> Visitor:
-    return Visitor(session_token, csrf_token, request.app.state.database)
+    return Visitor(session_token, csrf_token, request.app.state.database, request.app.state.request_rate)
 
 
 VisitorDep = Annotated[Visitor, Depends(current_visitor)]

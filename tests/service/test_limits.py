@@ -5,6 +5,7 @@ from sqlalchemy import func, select
 
 from app.main import create_app
 from app.models import Fit
+from tests.service.test_dashboard import sign_in
 
 
 def test_requests_beyond_the_rate_are_429_for_that_tenant_only(settings, database, alice, bob):
@@ -37,3 +38,14 @@ def test_fits_beyond_the_tenants_queue_cap_are_429_and_not_stored(
         first = client.get("/v1/fits", headers=alice).json()["items"][0]["id"]
         client.post(f"/v1/fits/{first}/cancel", headers=alice)
         assert client.post("/v1/fits", json=spec, headers=alice).status_code == 202  # room again
+
+
+def test_dashboard_pages_count_against_the_tenants_rate_as_the_api_does(settings, database, alice, bob):
+    with TestClient(create_app(settings.model_copy(update={"rate_limit": "5/minute"}), database)) as client:
+        sign_in(client, alice)
+        answers = [client.get("/").status_code for _ in range(4)]
+        answers.append(client.get("/v1/fits", headers=alice).status_code)  # the same tenant's count
+        refused = client.get("/datasets")
+        assert answers == [200] * 5 and refused.status_code == 429, refused.text
+        assert 1 <= int(refused.headers["retry-after"]) <= 60
+        assert client.get("/v1/fits", headers=bob).status_code == 200
