@@ -2,7 +2,8 @@
 beside the expert's gain when the dataset has one, as JSON (`of_fit`) and as plots (`plot`).
 
 Everything is computed on request from the stored result (robustlqr.closed_loop), deterministic
-(sampled models from a fixed seed) and bounded: at most MAX_SAMPLES models, MAX_HORIZON steps.
+(sampled models from a fixed seed) and bounded: at most MAX_SAMPLES models, MAX_HORIZON steps,
+and at most MAX_WORK for the two together at the fit's size (`work`).
 """
 
 import io
@@ -26,6 +27,16 @@ from robustlqr import F64, closed_loop
 SEED = 0
 DEFAULT_SAMPLES, MAX_SAMPLES = 100, 200
 DEFAULT_HORIZON, MAX_HORIZON = 50, 500
+# About half a second of the API's CPU (2-core machine): a 20-state, 20-input fit at the largest
+# samples and horizon took 2-3 s for its analysis or a plot here, and 11-31 s on a slower one.
+# Fits of up to 10 states and 5 inputs take every samples and horizon within the bounds above.
+MAX_WORK = 2 * 10**8
+
+
+def work(samples: int, horizon: int, n: int, m: int) -> int:
+    """What the views cost, in multiply-adds: the responses to each of the n + m unit inputs,
+    horizon steps of an n x n closed loop, on the fit's model and on `samples` drawn ones."""
+    return (samples + 1) * horizon * (n + m) * n * n
 
 
 class PlotKind(StrEnum):
@@ -81,6 +92,14 @@ def views(
     row = fits.controller(session, tenant, fit_id)
     p = row.parameters
     K = torch.tensor(row.K, dtype=F64)
+    m, n = K.shape
+    if work(samples, horizon, n, m) > MAX_WORK:
+        most = MAX_WORK // work(0, 1, n, m)
+        raise InvalidError(
+            f"samples: (samples + 1) x horizon may be at most {most} for this fit's n = {n}, m = {m};"
+            f" {samples} samples and {horizon} steps are {(samples + 1) * horizon}",
+            "samples",
+        )
     A_bar, B_bar = torch.tensor(p["A_bar"], dtype=F64), torch.tensor(p["B_bar"], dtype=F64)
     spread = None
     if p.get("D") is not None:

@@ -10,8 +10,10 @@ import torch
 from sqlalchemy import select
 
 from app.models import Fit, FitResult, FitState
+from app.services.analysis import MAX_HORIZON, MAX_SAMPLES, MAX_WORK
 from app.services.pyplot_lock import one_at_a_time
 from robustlqr.experiments.systems import double_integrator, expert_demonstrations
+from robustlqr.imitation import demonstrations, synthetic_expert
 from worker.main import run_worker
 
 KINDS = ("losses", "model_errors", "response", "poles")
@@ -283,3 +285,28 @@ def test_what_users_typed_is_drawn_as_plain_text_and_no_figure_outlives_its_draw
     with pytest.raises(RuntimeError):
         failing()
     assert plt.get_fignums() == []
+
+
+def test_samples_and_horizon_are_bounded_together_by_the_fits_size(client, alice, settings):
+    n = m = 12
+    system = synthetic_expert(n, m, seed=1, D_range=(2000.0, 4000.0))
+    trajectories = demonstrations(system, 30, 20, torch.Generator().manual_seed(0))
+    payload = {
+        "name": "wide",
+        "trajectories": [{"states": t.states.tolist(), "actions": t.actions.tolist()} for t in trajectories],
+        "ground_truth": system.as_dict(),
+    }
+    fit = succeeded_fit(client, alice, settings, payload)
+    most = MAX_WORK // ((n + m) * n * n)  # of (samples + 1) x horizon, at this size
+    assert most < (MAX_SAMPLES + 1) * MAX_HORIZON  # the bound bites within the separate limits
+    within = {"samples": 200, "horizon": most // 201}
+    assert client.get(f"/v1/fits/{fit}/analysis", params=within, headers=alice).status_code == 200
+    past = {"samples": 200, "horizon": most // 201 + 1}
+    for path in ("analysis", "plots/response.png", "plots/poles.png"):
+        refused = client.get(f"/v1/fits/{fit}/{path}", params=past, headers=alice)
+        assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "samples", refused.text
+        assert f"at most {most} for this fit's n = 12, m = 12" in refused.json()["detail"]
+    small = client.get(  # many samples on a short horizon
+        f"/v1/fits/{fit}/analysis", params={"samples": MAX_SAMPLES, "horizon": 5}, headers=alice
+    )
+    assert small.status_code == 200
