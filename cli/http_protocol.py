@@ -10,6 +10,11 @@ only once a request head is whole. So:
 
 - a connection waiting for a request head (the first, or the next one on a kept-alive
   connection) is closed if the head is not whole within `http_header_timeout_seconds`;
+- a request body must keep coming: it may take `http_body_timeout_seconds`, and then as long as
+  it has averaged `http_body_min_bytes_per_second` (each byte buys 1 / rate more seconds, as
+  Apache's mod_reqtimeout does); a body sent a byte every 5 s held its connection and a
+  request's place for good, and 39 of them made every other client get 503 for 30 s. Time
+  while the app is not reading (uvicorn's flow control paused the socket) does not count;
 - a new connection past `http_max_connections` open ones is closed at once, before it costs
   anything but its descriptor, and the cap is kept below the open-file limit.
 
@@ -47,6 +52,8 @@ TALLY_INTERVAL_SECONDS = 10.0
 class ConnectionLimits:
     header_timeout_seconds: float
     max_connections: int
+    body_timeout_seconds: float
+    body_min_bytes_per_second: float
 
 
 @functools.cache
@@ -63,7 +70,12 @@ def connection_limits() -> ConnectionLimits:
             cap,
             soft_limit,
         )
-    return ConnectionLimits(settings.http_header_timeout_seconds, cap)
+    return ConnectionLimits(
+        settings.http_header_timeout_seconds,
+        cap,
+        settings.http_body_timeout_seconds,
+        settings.http_body_min_bytes_per_second,
+    )
 
 
 class Tally:
@@ -84,6 +96,9 @@ REFUSED = Tally("closed %d new connection(s) at once: RLQR_HTTP_MAX_CONNECTIONS 
 TIMED_OUT = Tally(
     "closed %d connection(s) whose request head was not whole in RLQR_HTTP_HEADER_TIMEOUT_SECONDS"
 )
+TOO_SLOW = Tally(
+    "closed %d connection(s) whose request body came slower than RLQR_HTTP_BODY_MIN_BYTES_PER_SECOND"
+)
 
 
 class GuardedH11Protocol(H11Protocol):
@@ -97,6 +112,9 @@ class GuardedH11Protocol(H11Protocol):
         super().__init__(config, server_state, app_state, _loop)
         self.limits = connection_limits()
         self.head_deadline: asyncio.TimerHandle | None = None
+        self.body_check: asyncio.TimerHandle | None = None
+        self.body_since = 0.0  # when the body's allowance started
+        self.body_bytes = 0  # received since then
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
@@ -106,16 +124,24 @@ class GuardedH11Protocol(H11Protocol):
             return
         self._watch_request_head()
 
+    def data_received(self, data: bytes) -> None:
+        if self.body_check is not None:
+            self.body_bytes += len(data)
+        super().data_received(data)
+
     def handle_events(self) -> None:
         super().handle_events()
         self._watch_request_head()
+        self._watch_request_body()
 
     def on_response_complete(self) -> None:
         super().on_response_complete()
         self._watch_request_head()
+        self._watch_request_body()
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._cancel_head_deadline()
+        self._cancel_body_check()
         super().connection_lost(exc)
 
     def _watch_request_head(self) -> None:
@@ -138,3 +164,36 @@ class GuardedH11Protocol(H11Protocol):
         self.head_deadline = None
         TIMED_OUT.add()
         self.transport.close()
+
+    def _watch_request_body(self) -> None:
+        """A check runs while, and only while, the connection receives a request body (h11's
+        SEND_BODY: the head whole, the body not yet)."""
+        receiving = self.conn.their_state is h11.SEND_BODY and not self.transport.is_closing()
+        if not receiving:
+            self._cancel_body_check()
+        elif self.body_check is None:
+            self.body_since, self.body_bytes = time.monotonic(), 0
+            self.body_check = self.loop.call_later(self.limits.body_timeout_seconds, self._check_body)
+
+    def _check_body(self) -> None:
+        now = time.monotonic()
+        if self.flow.read_paused:  # the app is not reading: the client is not the slow one
+            self.body_since, self.body_bytes = now, 0
+            self.body_check = self.loop.call_later(self.limits.body_timeout_seconds, self._check_body)
+            return
+        allowed_until = (
+            self.body_since
+            + self.limits.body_timeout_seconds
+            + self.body_bytes / self.limits.body_min_bytes_per_second
+        )
+        if now < allowed_until:
+            self.body_check = self.loop.call_later(allowed_until - now, self._check_body)
+            return
+        self.body_check = None
+        TOO_SLOW.add()
+        self.transport.close()
+
+    def _cancel_body_check(self) -> None:
+        if self.body_check is not None:
+            self.body_check.cancel()
+            self.body_check = None

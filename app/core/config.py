@@ -66,6 +66,9 @@ class Settings(BaseSettings):
     http_limit_concurrency: int = 1000  # connections or requests in flight past which: 503
     http_max_connections: int = 2000  # open connections past which new ones are closed at once
     http_header_timeout_seconds: float = 10.0  # a request head not whole by then: connection closed
+    # A request body may take this long, and then as long as it has averaged the rate below.
+    http_body_timeout_seconds: float = Field(default=10.0, gt=0)
+    http_body_min_bytes_per_second: float = Field(default=500.0, gt=0)
     http_keep_alive_seconds: int = 5
     http_max_header_bytes: int = 16 * 1024  # a request head larger: 400
     http_backlog: int = 2048  # connections the kernel queues before the server accepts them

@@ -2,6 +2,7 @@
 worker supervised (a dead worker restarted, both stopped with the API or with serve); the
 HTTP server's guards against clients that never finish their request head."""
 
+import contextlib
 import gc
 import logging
 import os
@@ -206,3 +207,59 @@ def _closed_by_server(connection: socket.socket) -> bool:
         return connection.recv(1) == b""
     except BlockingIOError:
         return False
+
+
+@pytest.mark.processes
+def test_request_bodies_that_trickle_are_closed_and_others_answered(tmp_path):
+    log_path = tmp_path / "serve.log"
+    with open(log_path, "w") as log:
+        served = start_serve(
+            tmp_path,
+            log=log,
+            RLQR_HTTP_BODY_TIMEOUT_SECONDS="1",
+            RLQR_HTTP_BODY_MIN_BYTES_PER_SECOND="1000",
+            RLQR_HTTP_LIMIT_CONCURRENCY="20",
+        )
+    address = ("127.0.0.1", served.client.base_url.port)
+    head = (
+        f"POST /v1/datasets HTTP/1.1\r\nHost: x\r\nAuthorization: {served.headers['Authorization']}\r\n"
+        "Content-Type: application/json\r\nContent-Length: 100000\r\n\r\n"
+    ).encode()
+    trickling = [socket.create_connection(address) for _ in range(30)]  # more than may be in flight
+    try:
+        for connection in trickling:
+            connection.sendall(head + b"{")
+        started = time.monotonic()
+        while not all(_drained_to_the_end(c) for c in trickling):
+            assert time.monotonic() - started < 15, "trickling bodies were not closed"
+            for connection in trickling:
+                with contextlib.suppress(OSError):
+                    connection.sendall(b" ")  # a byte every 0.2 s: alive, far below the rate
+            time.sleep(0.2)
+        assert 1 <= time.monotonic() - started
+        # A large body sent at once, and a small one, are answered as ever.
+        big = {
+            "name": "big",
+            "trajectories": [{"states": [[0.1, 0.2]] * 2001, "actions": [[0.3]] * 2000}] * 20,
+        }
+        assert served.client.post("/v1/datasets", json=big, headers=served.headers).status_code == 201
+        assert served.client.get("/v1/fits", headers=served.headers).status_code == 200
+    finally:
+        for connection in trickling:
+            connection.close()
+        served.stop()
+    assert "whose request body came slower than RLQR_HTTP_BODY_MIN_BYTES_PER_SECOND" in log_path.read_text()
+
+
+def _drained_to_the_end(connection: socket.socket) -> bool:
+    """Whether the server has closed it, reading all it sent (a 503's response first) without
+    waiting."""
+    connection.setblocking(False)
+    try:
+        while chunk := connection.recv(65536):
+            del chunk
+        return True
+    except BlockingIOError:
+        return False
+    except OSError:  # reset
+        return True
