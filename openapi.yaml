@@ -640,8 +640,9 @@ paths:
       - fits
       summary: Cancel Fit
       description: |-
-        A queued fit is cancelled at once; a running one stops within one iteration and keeps
-        its parameters then as a partial controller. A finished fit is refused (409).
+        A queued fit is cancelled at once; a running one stops at its worker's next progress
+        report (RLQR_PROGRESS_INTERVAL_SECONDS, 1 s by default) and the iteration under way, and
+        keeps its parameters then as a partial controller. A finished fit is refused (409).
       operationId: cancel_fit
       security:
       - HTTPBearer: []
@@ -1311,8 +1312,8 @@ paths:
       - batches
       summary: Cancel Batch
       description: |-
-        Queued fits are cancelled at once, running ones stop within one iteration; finished
-        ones stay as they are.
+        Queued fits are cancelled at once, running ones stop at their worker's next progress
+        report (1 s by default) and the iteration under way; finished ones stay as they are.
       operationId: cancel_batch
       security:
       - HTTPBearer: []
@@ -1351,8 +1352,9 @@ paths:
       description: |-
         The gain's spectral radius and stationary cost on the model, and with D its certified
         worst-case bound over the set. With fit_id, what the body leaves out is that fit's (its K,
-        A_bar, B_bar, D, Q, R, sigma), and the evaluation is listed with the fit's. 503 with
-        Retry-After while this API process has as many evaluations queued or running as it takes.
+        A_bar, B_bar, D, Q, R, sigma), and the evaluation is listed with the fit's. 429 with
+        Retry-After while the tenant has as many evaluations queued or running in this API process as
+        it may (RLQR_MAX_EVALUATIONS_PER_TENANT), 503 while the process has as many as it takes.
       operationId: create_evaluation
       security:
       - HTTPBearer: []

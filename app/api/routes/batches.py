@@ -109,8 +109,8 @@ async def get_batch_summary(
 
 @router.post("/{batch_id}/cancel", response_model=BatchDetail)
 async def cancel_batch(batch_id: str, caller: CallerDep) -> BatchDetail:
-    """Queued fits are cancelled at once, running ones stop within one iteration; finished
-    ones stay as they are."""
+    """Queued fits are cancelled at once, running ones stop at their worker's next progress
+    report (1 s by default) and the iteration under way; finished ones stay as they are."""
     return await caller.run(
         lambda session, tenant: batch_detail(session, batches.cancel(session, tenant, batch_id)), writes=True
     )

@@ -102,8 +102,9 @@ async def update_fit(fit_id: str, body: LabelsUpdate, caller: CallerDep) -> FitO
 
 @router.post("/{fit_id}/cancel", response_model=FitOut)
 async def cancel_fit(fit_id: str, caller: CallerDep) -> FitOut:
-    """A queued fit is cancelled at once; a running one stops within one iteration and keeps
-    its parameters then as a partial controller. A finished fit is refused (409)."""
+    """A queued fit is cancelled at once; a running one stops at its worker's next progress
+    report (RLQR_PROGRESS_INTERVAL_SECONDS, 1 s by default) and the iteration under way, and
+    keeps its parameters then as a partial controller. A finished fit is refused (409)."""
 
     return await caller.run(
         lambda session, tenant: fit_out(fits.cancel(session, tenant, fit_id)), writes=True
