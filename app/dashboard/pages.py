@@ -2,6 +2,8 @@
 headers and the CSRF cookie; a refusal as a page; the redirect back to sign in; images; the
 pager of a listing page. Its cookies are named and set here."""
 
+import hashlib
+import hmac
 import secrets
 from datetime import timedelta
 from pathlib import Path
@@ -25,8 +27,9 @@ Row = TypeVar("Row")
 templates = Jinja2Templates(directory=Path(__file__).parent / "templates")
 formatting.install(templates.env)
 SESSION_COOKIE = "rlqr_session"
-# Cross-site request forgery: every form carries the value of this cookie, which another site
-# can neither read nor set; a POST whose form value does not match it is refused.
+# Cross-site request forgery: every form carries a token that another site can neither read nor
+# make (`csrf_token`), and a POST whose form value is not it is refused. Before signing in, the
+# token is this cookie's value.
 CSRF_COOKIE = "rlqr_csrf"
 SESSION_LIFETIME = timedelta(hours=12)
 SECURITY_HEADERS = {
@@ -40,14 +43,23 @@ UNCACHED_HEADERS = SECURITY_HEADERS | {"Cache-Control": "no-cache"}
 PAGE_SIZE = 25
 
 
+def session_csrf_token(session_token: str) -> str:
+    """The CSRF token of a signed-in session: derived from its token (an HttpOnly cookie), so
+    bound to it. A double-submitted cookie alone was not: anyone who could set the browser's
+    cookies (a sibling subdomain) could make a cookie and a form field that agree."""
+    return hmac.new(session_token.encode(), b"rlqr dashboard form", hashlib.sha256).hexdigest()
+
+
 def render(request: Request, template: str, status: int = 200, **context: Any) -> HTMLResponse:
-    """The template as a page, with the CSRF token its forms carry (the browser's, or a new one
-    set as its cookie)."""
-    csrf = request.cookies.get(CSRF_COOKIE) or secrets.token_urlsafe(32)
+    """The template as a page, with the CSRF token its forms carry: the session's
+    (`session_csrf_token`), or before signing in the browser's CSRF cookie (a new one set)."""
+    cookie = request.cookies.get(CSRF_COOKIE) or secrets.token_urlsafe(32)
+    session = request.cookies.get(SESSION_COOKIE)
+    csrf = session_csrf_token(session) if session else cookie
     response = templates.TemplateResponse(
         request, template, context | {"csrf": csrf}, status_code=status, headers=SECURITY_HEADERS
     )
-    set_cookie(request, response, CSRF_COOKIE, csrf)
+    set_cookie(request, response, CSRF_COOKIE, cookie)
     return response
 
 

@@ -15,7 +15,14 @@ from sqlalchemy.orm import Session
 from app.api.limits import RequestRate
 from app.api.problems import Problem
 from app.core.security import active_key, digest, tenant_for_key_id
-from app.dashboard.pages import CSRF_COOKIE, SESSION_COOKIE, SESSION_LIFETIME, redirect, to_sign_in
+from app.dashboard.pages import (
+    CSRF_COOKIE,
+    SESSION_COOKIE,
+    SESSION_LIFETIME,
+    redirect,
+    session_csrf_token,
+    to_sign_in,
+)
 from app.db import Database
 from app.models import DashboardSession, Tenant, now
 from app.services.errors import ServiceError
@@ -70,9 +77,10 @@ class Visitor:
             await run_in_threadpool(self._end_session, self.session_token)
 
     def check_csrf(self, posted: str) -> None:
-        """403 unless the form's token is the browser's CSRF cookie (which another site can
-        neither read nor set)."""
-        if not self.csrf_token or not posted or not secrets.compare_digest(self.csrf_token, posted):
+        """403 unless the form's token is the one its page carried: the session's
+        (`session_csrf_token`), or before signing in the browser's CSRF cookie."""
+        expected = session_csrf_token(self.session_token) if self.session_token else self.csrf_token
+        if not expected or not posted or not secrets.compare_digest(expected, posted):
             raise Problem(
                 403, "Forbidden", "the form's CSRF token is missing or stale: reload the page", "csrf"
             )

@@ -18,11 +18,17 @@ DARE = {"layer": "dare", "learn": ["A_bar", "B_bar"], "iterations": 4}
 
 
 def sign_in(client: TestClient, headers: dict) -> str:
-    """Sign the client's browser in with the key of `headers`; its CSRF token."""
+    """Sign the client's browser in with the key of `headers`; the CSRF token its pages' forms
+    carry from then on."""
     csrf = client.get("/").cookies["rlqr_csrf"]
     key = headers["Authorization"].removeprefix("Bearer ")
     assert client.post("/login", data={"key": key, "csrf": csrf}, follow_redirects=False).status_code == 303
-    return csrf
+    return form_token(client.get("/").text)
+
+
+def form_token(page: str) -> str:
+    """The CSRF token the page's forms carry."""
+    return re.search(r'name="csrf" value="([^"]+)"', page).group(1)
 
 
 def browser(client: TestClient) -> TestClient:
@@ -83,7 +89,14 @@ def test_dashboard_forms_refuse_cross_site_requests(client, alice):
     assert signed_in.status_code == 303 and "rlqr_session" in signed_in.cookies
     assert client.post("/logout", data={}, follow_redirects=False).status_code == 403
     assert "Sign out" in client.get("/").text  # the forged sign-out changed nothing
-    assert client.post("/logout", data={"csrf": csrf}, follow_redirects=False).status_code == 303
+    # Signed in, the token is the session's: a CSRF cookie and a form field that agree (as one
+    # who can set the browser's cookies could make them) do not pass, nor the one from before.
+    client.cookies.set("rlqr_csrf", "planted")
+    assert client.post("/logout", data={"csrf": "planted"}, follow_redirects=False).status_code == 403
+    assert client.post("/logout", data={"csrf": csrf}, follow_redirects=False).status_code == 403
+    token = form_token(client.get("/").text)
+    assert token != csrf and token != "planted"
+    assert client.post("/logout", data={"csrf": token}, follow_redirects=False).status_code == 303
     assert 'id="login"' in client.get("/").text
 
 
@@ -201,7 +214,7 @@ def test_another_tenants_pages_are_not_found_and_signed_out_pages_ask_to_sign_in
         listed = other.get("/").text + other.get("/datasets").text + other.get("/batches").text
         assert "first try" not in listed and "pendulum demos" not in listed and "seed sweep" not in listed
         assert "No fits" in listed and "No datasets" in listed and "No batches" in listed
-        csrf = other.cookies["rlqr_csrf"]
+        csrf = form_token(other.get("/").text)
         for action in ("cancel", "delete"):
             refused = other.post(f"/fits/{tracked['fit']}/{action}", data={"csrf": csrf})
             assert refused.status_code == 404

@@ -42,10 +42,10 @@ def test_fits_beyond_the_tenants_queue_cap_are_429_and_not_stored(
 
 def test_dashboard_pages_count_against_the_tenants_rate_as_the_api_does(settings, database, alice, bob):
     with TestClient(create_app(settings.model_copy(update={"rate_limit": "5/minute"}), database)) as client:
-        sign_in(client, alice)
-        answers = [client.get("/").status_code for _ in range(4)]
+        sign_in(client, alice)  # its first page counts
+        answers = [client.get("/").status_code for _ in range(3)]
         answers.append(client.get("/v1/fits", headers=alice).status_code)  # the same tenant's count
         refused = client.get("/datasets")
-        assert answers == [200] * 5 and refused.status_code == 429, refused.text
+        assert answers == [200] * 4 and refused.status_code == 429, refused.text
         assert 1 <= int(refused.headers["retry-after"]) <= 60
         assert client.get("/v1/fits", headers=bob).status_code == 200
