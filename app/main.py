@@ -2,6 +2,7 @@
 process (`served_app`), and its OpenAPI document (`openapi_yaml`)."""
 
 import gc
+import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -16,6 +17,7 @@ from app.api.request_log import RequestLog
 from app.api.routes import analysis, batches, datasets, evaluations, fits, health
 from app.core.config import Settings, get_settings
 from app.core.json_logs import configure as configure_logging
+from app.core.processes import SERVE_PID_VARIABLE, exit_when_orphaned
 from app.db import Database
 from app.services.evaluations import EvaluationPool
 from app.services.events import OpenStreams
@@ -63,6 +65,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
 def served_app() -> FastAPI:
     """The app as `rlqr serve` runs it in each of its processes (settings from the environment)."""
     configure_logging()
+    serve_pid = os.environ.get(SERVE_PID_VARIABLE)
+    if serve_pid is not None and int(serve_pid) == os.getppid():  # one of uvicorn's processes
+        exit_when_orphaned(int(serve_pid))
     app = create_app()
     # What start-up built (some 300,000 objects: torch, SQLAlchemy, FastAPI, the app) lives as
     # long as the process. Frozen, the garbage collector no longer walks it: a full collection

@@ -11,6 +11,7 @@ from sqlalchemy import make_url
 
 from app.core.config import Settings
 from app.core.json_logs import configure as configure_logging
+from app.core.processes import SERVE_PID_VARIABLE
 from app.core.security import bootstrap, create_key, list_keys, revoke_key
 from app.db import Database
 from app.migrate import upgrade
@@ -62,6 +63,8 @@ def serve(args: argparse.Namespace) -> None:
         limits.header_timeout_seconds,
         settings.http_max_header_bytes,
     )
+    if args.processes > 1:
+        os.environ[SERVE_PID_VARIABLE] = str(os.getpid())
     # Our JSON-lines logging, uvicorn's own access log off (RequestLog writes one line per request).
     uvicorn.run(
         "app.main:served_app",

@@ -8,6 +8,10 @@
   running after its graceful time. Then this process dies by the signal it was sent, as
   uvicorn does.
 - Both children die with this process even if it is SIGKILLed (Linux: see `app.core.processes`).
+- Each child leads a process group of its own, which this process owns: whatever a child
+  started (the API's uvicorn processes, with `--processes` above 1) is stopped with it, and
+  anything of a group left once its leader has ended is stopped too. Before, an API child
+  killed outright left its uvicorn processes running and holding the port.
 
 Everything runs in the main thread, signal handlers only setting a flag the loop polls: the
 kernel's death signal follows the thread that started a child, and `preexec_fn` is not safe
@@ -78,6 +82,9 @@ class Supervisor:
         else:
             log.info("%s: stopping the API and the worker", signal.Signals(self.stop_signal).name)
         self._stop([(api, self.api), *([(worker, self.worker)] if worker is not None else [])])
+        for process, child in ((api, self.api), (worker, self.worker)):
+            if process is not None:
+                _end_group(process.pid, child)
         if self.stop_signal is not None:
             signal.signal(self.stop_signal, signal.SIG_DFL)
             signal.raise_signal(self.stop_signal)
@@ -87,7 +94,9 @@ class Supervisor:
         self.stop_signal = signum
 
     def _start(self, child: Child) -> subprocess.Popen[bytes]:
-        process = subprocess.Popen(child.command, env=self.environment, preexec_fn=self.preexec)
+        process = subprocess.Popen(
+            child.command, env=self.environment, preexec_fn=self.preexec, process_group=0
+        )
         log.info("started the %s (pid %d)", child.name, process.pid)
         return process
 
@@ -110,6 +119,34 @@ class Supervisor:
                 )
                 process.kill()
                 process.wait()
+
+
+def _end_group(group: int, child: Child) -> None:
+    """Whatever is left of the process group `group` (its leader, the child, has ended): SIGTERM
+    to all of it, SIGKILL to what still runs after the child's graceful time."""
+    if not _signal_group(group, signal.SIGTERM):
+        return
+    deadline = time.monotonic() + child.graceful_seconds
+    while time.monotonic() < deadline:
+        time.sleep(POLL_SECONDS)
+        if not _signal_group(group, 0):  # 0: only whether any is left
+            return
+    log.warning(
+        "processes of the %s's group %d did not stop in %.0f s: killed",
+        child.name,
+        group,
+        child.graceful_seconds,
+    )
+    _signal_group(group, signal.SIGKILL)
+
+
+def _signal_group(group: int, signum: int) -> bool:
+    """Whether the group had a process to signal."""
+    try:
+        os.killpg(group, signum)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 def _ending(returncode: int) -> str:

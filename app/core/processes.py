@@ -20,6 +20,10 @@ import time
 from collections.abc import Callable
 
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+# Set by `rlqr serve` when uvicorn runs the API in several processes of its own: their parent's
+# pid, for each to exit when that parent is gone (`exit_when_orphaned`). Else a `serve` killed
+# outright left them running, holding the port.
+SERVE_PID_VARIABLE = "RLQR_SERVE_PID"
 
 
 def dies_with(parent: int) -> Callable[[], None] | None:

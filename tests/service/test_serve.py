@@ -42,10 +42,10 @@ def test_the_served_app_leaves_its_start_up_objects_out_of_garbage_collection():
 class Supervised:
     """`rlqr serve --with-worker`, and the pids of its two children as they come and go."""
 
-    def __init__(self, directory):
+    def __init__(self, directory, *arguments: str):
         self.log_path = directory / "serve.log"
         with open(self.log_path, "w") as log:
-            self.served = start_serve(directory, "--with-worker", log=log)
+            self.served = start_serve(directory, "--with-worker", *arguments, log=log)
         self.database_url = f"sqlite:///{directory / 'rlqr.db'}"
         self.seen: set[int] = set()
 
@@ -121,6 +121,37 @@ def test_the_api_killed_stops_the_worker_and_serve(supervised):
     wait_for(lambda: gone(pids["worker"]), 30, "the worker to stop")
     assert supervised.served.process.wait(timeout=30) == 1
     assert f"the API (pid {pids['api']}) was killed by SIGKILL; stopping the worker" in supervised.log()
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize("killed", ["api", "serve"])
+def test_the_apis_own_processes_stop_with_it_and_free_the_port(tmp_path, killed):
+    supervised = Supervised(tmp_path, "--processes", "2")
+    port = supervised.served.client.base_url.port
+    try:
+        api = supervised.both()["api"]
+        def apis_own() -> list[int]:  # its two processes (and multiprocessing's resource tracker)
+            found = children(api)
+            return list(found) if sum("spawn_main" in command for command in found.values()) == 2 else []
+
+        uvicorns = wait_for(apis_own, 60, "the API's two processes")
+        if killed == "api":
+            os.kill(api, signal.SIGKILL)
+            assert supervised.served.process.wait(timeout=60) == 1
+        else:
+            supervised.served.process.kill()
+            supervised.served.process.wait(timeout=10)
+        wait_for(lambda: all(gone(pid) for pid in [api, *uvicorns]), 30, "the API's processes to stop")
+        with socket.socket() as listening:  # the port is free for the next serve
+            listening.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            listening.bind(("127.0.0.1", port))
+    finally:
+        supervised.served.client.close()
+        for pid in children(supervised.served.process.pid):
+            os.kill(pid, signal.SIGKILL)
+        if supervised.served.process.poll() is None:
+            supervised.served.process.kill()
+            supervised.served.process.wait()
 
 
 def test_serve_killed_takes_the_api_and_the_worker_with_it(supervised):
