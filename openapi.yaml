@@ -793,7 +793,8 @@ paths:
         Server-sent events: `progress` (state, iteration and the new losses) as the fit runs,
         then one `end` event with the final state. If the key that opened the stream is revoked
         while it is open, the stream ends within half a second with one `revoked` event instead,
-        `{"error": "the API key was revoked"}`, and nothing more of the fit.
+        `{"error": "the API key was revoked"}`, and nothing more of the fit. If the server shuts
+        down, the stream ends within half a second with one `closing` event: connect again.
       operationId: fit_events
       security:
       - HTTPBearer: []

@@ -3,8 +3,12 @@ process (`served_app`), and its OpenAPI document (`openapi_yaml`)."""
 
 import gc
 import os
+import signal
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from types import FrameType
+from typing import Any
 
 from fastapi import Depends, FastAPI
 from starlette.routing import Route
@@ -45,6 +49,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.database = database or Database.from_settings(settings)
     app.state.request_rate = RequestRate(settings.rate_limit)
     app.state.streams = OpenStreams(settings.max_streams_per_tenant)
+    app.state.closing = threading.Event()  # set as the server starts to shut down: streams end
     problems.install(app)
     openapi.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
@@ -69,12 +74,29 @@ def served_app() -> FastAPI:
     if serve_pid is not None and int(serve_pid) == os.getppid():  # one of uvicorn's processes
         exit_when_orphaned(int(serve_pid))
     app = create_app()
+    _close_streams_on_shutdown(app)
     # What start-up built (some 300,000 objects: torch, SQLAlchemy, FastAPI, the app) lives as
     # long as the process. Frozen, the garbage collector no longer walks it: a full collection
     # took 150 ms here, a pause that every request in flight waited through (the p99 under load).
     gc.collect()
     gc.freeze()
     return app
+
+
+def _close_streams_on_shutdown(app: FastAPI) -> None:
+    """At SIGTERM or SIGINT, before uvicorn's own handling (whose handlers are in place while the
+    app is loaded), the event streams are told to end: uvicorn's graceful shutdown waits for
+    every open request, and a stream never ends by itself. They held shutdown for its whole
+    30 s and were then cut, with no event and three tracebacks each in the log."""
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        uvicorns = signal.getsignal(signum)
+
+        def closing(received: int, frame: FrameType | None, uvicorns: Any = uvicorns) -> None:
+            app.state.closing.set()
+            if callable(uvicorns):
+                uvicorns(received, frame)
+
+        signal.signal(signum, closing)
 
 
 def openapi_yaml() -> str:

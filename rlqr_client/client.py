@@ -421,8 +421,9 @@ class Client:
 
     def events(self, fit_id: str) -> Iterator[FitEventJSON]:
         """The fit's server-sent events as they come: `progress` ({state, iteration, total,
-        losses}) while it runs, then one `end` ({state, error}) (or `revoked`); the iterator
-        ends with the stream."""
+        losses}) while it runs, then one `end` ({state, error}) (or `revoked`, or `closing` when
+        the server shuts down: call again to go on following the fit); the iterator ends with
+        the stream."""
         timeout = httpx.Timeout(self.timeout, read=None)  # quiet while the fit waits in the queue
         try:
             with self._http.stream("GET", f"/v1/fits/{fit_id}/events", timeout=timeout) as response:

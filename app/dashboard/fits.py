@@ -168,7 +168,12 @@ async def fit_page_events(fit_id: str, request: Request, visitor: VisitorDep) ->
     tenant_id = await visitor.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id).tenant_id)
     streams = request.app.state.streams
     streams.refuse_past_the_most(tenant_id)
-    stream = events.fit_events(visitor.database, fit_id, lambda session: visitor.tenant(session) is not None)
+    stream = events.fit_events(
+        visitor.database,
+        fit_id,
+        lambda session: visitor.tenant(session) is not None,
+        request.app.state.closing,
+    )
     return StreamingResponse(
         streams.held(tenant_id, stream), media_type="text/event-stream", headers=UNCACHED_HEADERS
     )

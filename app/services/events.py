@@ -2,6 +2,7 @@
 
 import asyncio
 import json
+import threading
 from collections import Counter
 from collections.abc import AsyncIterator, Callable
 from typing import Any
@@ -16,7 +17,9 @@ from app.services.errors import TooManyError
 
 POLL_SECONDS = 0.5
 REVOKED = {"error": "the API key was revoked"}
+CLOSING = {"reason": "the server is shutting down: connect again to follow the fit"}
 RETRY_AFTER_SECONDS = 5
+RECONNECT_MILLISECONDS = 2000  # after a stream ends, when a browser's EventSource connects again
 
 
 class OpenStreams:
@@ -47,11 +50,13 @@ class OpenStreams:
 
 
 async def fit_events(
-    database: Database, fit_id: str, authorised: Callable[[Session], bool]
+    database: Database, fit_id: str, authorised: Callable[[Session], bool], closing: threading.Event
 ) -> AsyncIterator[str]:
     """`progress` events (state, iteration and the new losses) as the fit runs, then one `end`
     event with the final state; or, once `authorised(session)` is False (its key was revoked),
-    one `revoked` event and nothing more of the fit. Polled every POLL_SECONDS."""
+    one `revoked` event and nothing more of the fit; or, once `closing` is set (the server is
+    shutting down), one `closing` event, so that the client connects again (a browser's
+    EventSource does so by itself, after the `retry` it was given). Polled every POLL_SECONDS."""
 
     def poll(seen: int) -> tuple[dict, list[dict]] | None:
         """`fits.progress_since`, or None once the caller is no longer authorised: one session
@@ -62,7 +67,11 @@ async def fit_events(
             return fits.progress_since(session, fit_id, seen)
 
     seen = 0
+    yield f"retry: {RECONNECT_MILLISECONDS}\n\n"
     while True:
+        if closing.is_set():
+            yield _event("closing", CLOSING)
+            return
         # Waiting between polls happens on the event loop, not in one of the thread pool's
         # threads (which every request shares).
         polled = await anyio.to_thread.run_sync(poll, seen)

@@ -117,6 +117,8 @@ def test_an_event_stream_ends_with_a_revoked_event_when_its_key_is_revoked(
     ):
         assert revoked_stream.status_code == kept_stream.status_code == 200
         revoked_lines, kept_lines = revoked_stream.iter_lines(), kept_stream.iter_lines()
+        for lines in (revoked_lines, kept_lines):  # each stream opens with when to connect again
+            assert [next(lines), next(lines)] == ["retry: 2000", ""]
         if fit_state == "running":  # both streams follow the fit
             assert next(revoked_lines) == next(kept_lines) == "event: progress"
 

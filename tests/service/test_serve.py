@@ -2,6 +2,7 @@
 worker supervised (a dead worker restarted, both stopped with the API or with serve); the
 HTTP server's guards against clients that never finish their request head."""
 
+import asyncio
 import contextlib
 import gc
 import logging
@@ -10,6 +11,7 @@ import signal
 import socket
 import time
 
+import httpx
 import pytest
 from sqlalchemy import select
 
@@ -130,6 +132,7 @@ def test_the_apis_own_processes_stop_with_it_and_free_the_port(tmp_path, killed)
     port = supervised.served.client.base_url.port
     try:
         api = supervised.both()["api"]
+
         def apis_own() -> list[int]:  # its two processes (and multiprocessing's resource tracker)
             found = children(api)
             return list(found) if sum("spawn_main" in command for command in found.values()) == 2 else []
@@ -294,3 +297,54 @@ def _drained_to_the_end(connection: socket.socket) -> bool:
         return False
     except OSError:  # reset
         return True
+
+
+@pytest.mark.processes
+def test_sigterm_ends_open_event_streams_with_an_event_and_stops_at_once(tmp_path, expert_payload):
+    log_path = tmp_path / "serve.log"
+    with open(log_path, "w") as log:
+        served = start_serve(tmp_path, log=log)
+    fit_id = short_fit(served.client, served.headers, expert_payload)  # queued: no worker runs it
+
+    async def follow_until_closed(opened: asyncio.Event, count: int) -> list[str]:
+        async with httpx.AsyncClient(base_url=served.url, headers=served.headers, timeout=60) as http:
+
+            async def one() -> str:
+                async with http.stream("GET", f"/v1/fits/{fit_id}/events") as response:
+                    assert response.status_code == 200
+                    text = ""
+                    async for chunk in response.aiter_text():
+                        text += chunk
+                        if text.startswith("retry:"):
+                            opened_count.append(1)
+                            if len(opened_count) == count:
+                                opened.set()
+                    return text
+
+            opened_count: list[int] = []
+            return await asyncio.gather(*(one() for _ in range(count)))
+
+    async def sigterm_once_open() -> tuple[list[str], float]:
+        opened = asyncio.Event()
+        streams = asyncio.create_task(follow_until_closed(opened, 5))
+        await asyncio.wait_for(opened.wait(), 30)
+        served.process.send_signal(signal.SIGTERM)
+        sent = time.monotonic()
+        texts = await streams
+        await asyncio.to_thread(served.process.wait, 60)
+        return texts, time.monotonic() - sent
+
+    try:
+        texts, took = asyncio.run(sigterm_once_open())
+    finally:
+        served.client.close()
+        if served.process.poll() is None:
+            served.process.kill()
+            served.process.wait()
+    assert served.process.returncode == -signal.SIGTERM  # died by it once done, as uvicorn does
+    assert took < 10  # not the 30 s of the graceful time
+    for text in texts:
+        assert text.rstrip().endswith(
+            'event: closing\ndata: {"reason": "the server is shutting down: connect again to follow the fit"}'
+        ), text
+    assert "Traceback" not in log_path.read_text()

@@ -178,12 +178,16 @@ async def fit_events(fit_id: str, request: Request, caller: CallerDep) -> Stream
     """Server-sent events: `progress` (state, iteration and the new losses) as the fit runs,
     then one `end` event with the final state. If the key that opened the stream is revoked
     while it is open, the stream ends within half a second with one `revoked` event instead,
-    `{"error": "the API key was revoked"}`, and nothing more of the fit."""
+    `{"error": "the API key was revoked"}`, and nothing more of the fit. If the server shuts
+    down, the stream ends within half a second with one `closing` event: connect again."""
     tenant_id = await caller.run(lambda session, tenant: fits.owned_fit(session, tenant, fit_id).tenant_id)
     streams = request.app.state.streams
     streams.refuse_past_the_most(tenant_id)
     stream = events.fit_events(
-        request.app.state.database, fit_id, lambda session: tenant_for_key(session, caller.key) is not None
+        request.app.state.database,
+        fit_id,
+        lambda session: tenant_for_key(session, caller.key) is not None,
+        request.app.state.closing,
     )
     return StreamingResponse(
         streams.held(tenant_id, stream), media_type="text/event-stream", headers={"Cache-Control": "no-cache"}
