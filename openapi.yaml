@@ -1728,7 +1728,7 @@ components:
           - type: string
             maxLength: 200
             minLength: 1
-            pattern: ^[^\x00]*$
+            pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*$
           - type: 'null'
           title: Name
           description: a name to show and sort by
@@ -1737,7 +1737,7 @@ components:
             type: string
             maxLength: 64
             minLength: 1
-            pattern: ^[^\x00\s]([^\x00]*[^\x00\s])?$
+            pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff\s]([^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff\s])?$
           type: array
           maxItems: 20
           title: Tags
@@ -1745,7 +1745,7 @@ components:
         notes:
           type: string
           maxLength: 10000
-          pattern: ^[^\x00]*$
+          pattern: ^[^\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f]*$
           title: Notes
           description: free text
           default: ''
@@ -1936,7 +1936,7 @@ components:
           type: string
           maxLength: 200
           minLength: 1
-          pattern: ^[^\x00]*$
+          pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*$
           title: Name
           description: a name to show
         file:
@@ -2418,7 +2418,7 @@ components:
           type: string
           maxLength: 200
           minLength: 1
-          pattern: ^[^\x00]*$
+          pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*$
           title: Name
           description: a name to show
         trajectories:
@@ -2884,7 +2884,7 @@ components:
           - type: string
             maxLength: 200
             minLength: 1
-            pattern: ^[^\x00]*$
+            pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*$
           - type: 'null'
           title: Name
           description: a name to show and sort by
@@ -2893,7 +2893,7 @@ components:
             type: string
             maxLength: 64
             minLength: 1
-            pattern: ^[^\x00\s]([^\x00]*[^\x00\s])?$
+            pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff\s]([^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff\s])?$
           type: array
           maxItems: 20
           title: Tags
@@ -2901,7 +2901,7 @@ components:
         notes:
           type: string
           maxLength: 10000
-          pattern: ^[^\x00]*$
+          pattern: ^[^\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f]*$
           title: Notes
           description: free text
           default: ''
@@ -3517,7 +3517,7 @@ components:
           - type: string
             maxLength: 200
             minLength: 1
-            pattern: ^[^\x00]*$
+            pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*$
           - type: 'null'
           title: Name
           description: the new name; null clears it
@@ -3527,7 +3527,7 @@ components:
               type: string
               maxLength: 64
               minLength: 1
-              pattern: ^[^\x00\s]([^\x00]*[^\x00\s])?$
+              pattern: ^[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff\s]([^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff]*[^\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff\s])?$
             type: array
             maxItems: 20
             description: labels to find it by; kept sorted, once each
@@ -3538,7 +3538,7 @@ components:
           anyOf:
           - type: string
             maxLength: 10000
-            pattern: ^[^\x00]*$
+            pattern: ^[^\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f]*$
           - type: 'null'
           title: Notes
           description: the new notes

@@ -1,9 +1,10 @@
 """Request and response bodies (pydantic v2). The fit spec itself is robustlqr's `FitSpec`."""
 
+import re
 from datetime import datetime
 from typing import Annotated, Any, Generic, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, create_model, field_validator
 
 from app.metrics import ABOUT, Metric
 from app.models import FitState
@@ -21,10 +22,55 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-Name = Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL)]
-Tag = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[^\x00\s]([^\x00]*[^\x00\s])?$")]
+# What a label (a name, a tag) may not hold: control characters (a terminal escape in a name
+# that `rlqr fit list` prints, a line break) and the invisible or reordering ones (zero-width
+# space, word joiner, byte-order mark, bidirectional embeddings, overrides and isolates), which
+# make two labels that look alike differ. Joiners that scripts and emoji need (U+200C, U+200D)
+# and the directional marks (U+200E, U+200F) are kept. Notes are free text: lines and tabs, but
+# no other control character. Each is a pattern in the OpenAPI document, and checked by
+# `_refuse` to name the character in the error.
+UNSAFE_IN_LABELS = r"\x00-\x1f\x7f-\x9f\u200b\u202a-\u202e\u2060\u2066-\u2069\ufeff"
+UNSAFE_IN_NOTES = r"\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f"
+
+
+def _refuse(unsafe: str, what: str) -> AfterValidator:
+    found = re.compile(f"[{unsafe}]")
+
+    def check(text: str) -> str:
+        if (match := found.search(text)) is not None:
+            raise ValueError(
+                f"{what} may not hold U+{ord(match.group()):04X} (at {match.start()}): {UNSAFE_WHY}"
+            )
+        return text
+
+    return AfterValidator(check)
+
+
+UNSAFE_WHY = "control characters and invisible or reordering ones are refused"
+LABEL = f"^[^{UNSAFE_IN_LABELS}]*$"
+Name = Annotated[
+    str,
+    Field(min_length=1, max_length=200, json_schema_extra={"pattern": LABEL}),
+    _refuse(UNSAFE_IN_LABELS, "a name"),
+]
+Tag = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=64,
+        pattern=r"^\S(.*\S)?$",
+        json_schema_extra={
+            "pattern": f"^[^{UNSAFE_IN_LABELS}\\s]([^{UNSAFE_IN_LABELS}]*[^{UNSAFE_IN_LABELS}\\s])?$"
+        },
+    ),
+    _refuse(UNSAFE_IN_LABELS, "a tag"),
+]
 Tags = Annotated[list[Tag], Field(max_length=20, description="labels to find it by; kept sorted, once each")]
-Notes = Annotated[str, Field(max_length=10_000, pattern=NO_NUL)]
+Notes = Annotated[
+    str,
+    Field(max_length=10_000, json_schema_extra={"pattern": f"^[^{UNSAFE_IN_NOTES}]*$"}),
+    _refuse(UNSAFE_IN_NOTES, "notes"),
+]
 
 
 def _unique_sorted(tags: list[str] | None) -> list[str] | None:
@@ -69,7 +115,7 @@ class GroundTruth(Strict):
 
 
 class DatasetCreate(Strict):
-    name: Annotated[str, Field(min_length=1, max_length=200, pattern=NO_NUL, description="a name to show")]
+    name: Annotated[Name, Field(description="a name to show")]
     trajectories: Annotated[list[TrajectoryIn], Field(min_length=1, description="the demonstrations")]
     ground_truth: GroundTruth | None = Field(
         default=None, description="the system they came from, if known (synthetic benchmarks)"

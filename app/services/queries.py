@@ -156,10 +156,15 @@ def _time(name: str, text: str) -> datetime:
     """An ISO 8601 time (UTC when it names no zone), or InvalidError."""
     try:
         value = datetime.fromisoformat(text)
-    except ValueError:
-        detail = f"filter: {name} is compared with an ISO 8601 time (2026-12-23T10:00:00Z), not {text!r}"
+        # In UTC now, as the database compares it: 9999-12-31T23:59:59-05:00 is past year 9999
+        # there (it was a 500).
+        return value.astimezone(UTC) if value.tzinfo is not None else value.replace(tzinfo=UTC)
+    except (ValueError, OverflowError):
+        detail = (
+            f"filter: {name} is compared with an ISO 8601 time between years 1 and 9999 in UTC"
+            f" (2026-12-23T10:00:00Z), not {text!r}"
+        )
         raise InvalidError(detail, "filter") from None
-    return value if value.tzinfo is not None else value.replace(tzinfo=UTC)
 
 
 def ordered(query: Select[Any], sort: str) -> Select[Any]:

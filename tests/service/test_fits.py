@@ -114,7 +114,8 @@ def test_events_stream_until_the_end_and_the_plot_is_a_png(client, alice, settin
     with client.stream("GET", f"/v1/fits/{fit['id']}/events", headers=alice) as response:
         assert response.headers["content-type"].startswith("text/event-stream")
         text = "".join(response.iter_text())
-    events = [block for block in text.split("\n\n") if block]
+    retry, *events = [block for block in text.split("\n\n") if block]
+    assert retry == "retry: 2000"  # when a browser connects again, should the stream be cut
     assert events[-1].startswith("event: end") and '"state": "succeeded"' in events[-1]
     assert '"iteration": 5' in events[0]
     png = client.get(f"/v1/fits/{fit['id']}/plot.png", headers=alice)

@@ -12,7 +12,7 @@ from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
 from app.api.responses import dataset_out
 from app.models import Tenant
-from app.schemas import NO_NUL, DatasetCreate, DatasetOut, Page, TrajectoryIn
+from app.schemas import LABEL, DatasetCreate, DatasetOut, Page, TrajectoryIn
 from app.services import datasets, uploads
 
 router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
@@ -37,7 +37,7 @@ async def create_dataset(
 async def upload_dataset(
     caller: CallerDep,
     settings: SettingsDep,
-    name: Annotated[str, Form(min_length=1, max_length=200, pattern=NO_NUL, description="a name to show")],
+    name: Annotated[str, Form(min_length=1, max_length=200, pattern=LABEL, description="a name to show")],
     file: Annotated[UploadFile, File(description=".npz or .csv (see the formats in the docs)")],
 ) -> JSONResponse:
     """A dataset from a NumPy `.npz` or a CSV file: a multipart form with `name` and `file`,
