@@ -12,11 +12,12 @@ from robustlqr.imitation import FitSpec
 from robustlqr.params import Layer
 
 
-def fit_out(fit: Fit) -> FitOut:
+def fit_out(fit: Fit, tags: list[str] | None = None) -> FitOut:
+    """`tags`: the fit's, when it was loaded without them (`fits.without_tag_objects`)."""
     return FitOut(
         id=fit.id,
         name=fit.name,
-        tags=fit.tags,
+        tags=fit.tags if tags is None else tags,
         notes=fit.notes,
         state=FitState(fit.state),
         layer=cast(Layer, fit.layer),
@@ -66,4 +67,6 @@ def batch_outs(session: Session, listed: Sequence[Batch]) -> list[BatchOut]:
 
 def batch_detail(session: Session, batch: Batch) -> BatchDetail:
     (out,) = batch_outs(session, [batch])
-    return BatchDetail(**dict(out), fits=[fit_out(f) for f in batches.fits_of(session, batch)])
+    listed = batches.fits_of(session, batch)
+    tags = fits.tags_of(session, [f.id for f in listed])
+    return BatchDetail(**dict(out), fits=[fit_out(f, tags[f.id]) for f in listed])

@@ -142,7 +142,9 @@ def counts_of(session: Session, batch_ids: Sequence[str]) -> dict[str, dict[str,
 
 
 def fits_of(session: Session, batch: Batch) -> list[Fit]:
-    return list(session.scalars(select(Fit).where(Fit.batch_id == batch.id).order_by(Fit.created_at, Fit.id)))
+    """The batch's fits, oldest first, without their tags (`fits.tags_of` reads them)."""
+    query = select(Fit).where(Fit.batch_id == batch.id).order_by(Fit.created_at, Fit.id)
+    return list(session.scalars(fits.without_tag_objects(query)))
 
 
 def state_counts(states: Iterable[str]) -> dict[str, int]:

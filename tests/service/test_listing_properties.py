@@ -49,6 +49,12 @@ filters = st.builds(lambda f, op, v: f"{f}{op}{v}", fields, st.sampled_from(OPER
 
 
 @pytest.fixture
+def settings(settings):
+    """The tenant's rate lifted: the examples come faster than 100 requests a second."""
+    return settings.model_copy(update={"rate_limit": "1000000/second"})
+
+
+@pytest.fixture
 def fits(client, alice, expert_payload) -> list[str]:
     """Three queued fits of alice's, of different seeds, learning rates and layers."""
     dataset = client.post("/v1/datasets", json=expert_payload, headers=alice).json()["id"]

@@ -75,9 +75,10 @@ async def list_fits(
     )
 
     def page(session: Session, tenant: Tenant) -> Page[FitOut]:
-        query = fits.listing(tenant, selection)
+        query = fits.without_tag_objects(fits.listing(tenant, selection))
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
-        return Page[FitOut](items=[fit_out(f) for f in items], next_page_token=token)
+        tags = fits.tags_of(session, [f.id for f in items])
+        return Page[FitOut](items=[fit_out(f, tags[f.id]) for f in items], next_page_token=token)
 
     return await caller.run(page)
 
