@@ -1,16 +1,15 @@
 """Runs of a group that differ only in values, stepped as one (`Cohort`): each of their
-parameters one stacked tensor, one torch optimizer, one loss call; a run leaves its cohort with
-its state when it needs its own handling, and runs that agree again form new cohorts
-(`cohorts`). `Piece`: the parameters of one or more fits for a layer call made for several.
+parameters one stacked tensor, one optimizer (`StackedOptimizer`), one loss call; a run leaves
+its cohort with its state when it needs its own handling, and joins it again once it has had it
+(`gather`). `Piece`: the parameters of one or more fits for a layer call made for several.
 """
 
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import cast
 
 import torch
 
-from robustlqr import F64
 from robustlqr.errors import RobustLQRError
 from robustlqr.imitation.data import TrajectoryBatch
 from robustlqr.imitation.losses import action_loss, trajectory_loss
@@ -29,8 +28,8 @@ from robustlqr.imitation.run import (
     make_optimizer,
     named_tensors,
     require_finite,
-    snapshot,
 )
+from robustlqr.imitation.stacked_optimizer import StackedOptimizer
 from robustlqr.layers import RobustLQRSolution
 
 
@@ -50,95 +49,60 @@ class Piece:
         return Piece(values, None if warm is None else RobustLQRSolution.stack([warm]), 1)
 
 
+@dataclass
+class StackedStep:
+    """A cohort's `Step`: what its rows' last step is taken again from, stacked."""
+
+    values: list[torch.Tensor]
+    optimizer: StackedOptimizer
+    gradients: list[torch.Tensor | None]
+    solution: RobustLQRSolution | None
+
+
 Attempted = tuple[torch.Tensor, torch.Tensor] | RobustLQRError | None
 """A run's first attempt at an iteration's step: (gains, loss) with the gradients in place, the
 error it met (the run retakes its step alone), or None (not made: the run makes it alone)."""
 
 
-def form_cohorts(runs: Mapping[int, "Run"]) -> list["Cohort"]:
-    """The runs of a group that can be trained as one (`_cohort_key`), as cohorts of two or more."""
+def gather(cohorts: list["Cohort"], runs: Mapping[int, "Run"]) -> list["Cohort"]:
+    """`cohorts` with the `runs` that are on their own joined to the one of their `Run.kind`, or
+    where none is, two or more of a kind as a new cohort; the others stay on their own."""
     kinds: dict[Hashable, list[int]] = {}
     for i, run in runs.items():
-        key = _cohort_key(run) if run.going else None
-        if key is not None:
-            kinds.setdefault(key, []).append(i)
-    return [Cohort({i: runs[i] for i in members}) for members in kinds.values() if len(members) > 1]
+        if run.going and run.kind is not None:
+            kinds.setdefault(run.kind, []).append(i)
+    cohorts = list(cohorts)
+    of_kind = {cohort.kind: cohort for cohort in cohorts}
+    for kind, members in kinds.items():
+        joining = {i: runs[i] for i in members}
+        if kind in of_kind:
+            of_kind[kind].join(joining)
+        elif len(members) > 1:
+            cohorts.append(Cohort(joining))
+    return cohorts
 
 
-def _cohort_key(run: "Run") -> Hashable | None:
-    """Runs with the same key can be trained as one `Cohort`: the same `Run.kind` and as many
-    optimizer steps taken; None for a run with nothing to learn or a plan."""
-    if run.kind is None:
-        return None
-    return (run.kind, _steps_taken(cast(torch.optim.Optimizer, run.optimizer)))
-
-
-# The one entry of the optimizers' per-parameter state (SGD, RMSprop, Adam) that is not a tensor
-# of the parameter's shape but a count: stacked fits share it, so they must agree on it.
-_SHARED_STATE = "step"
-
-
-def _steps_taken(optimizer: torch.optim.Optimizer) -> float:
-    """The optimizer's step count since it was made (0 for SGD, which keeps none)."""
-    for per_parameter in optimizer.state.values():
-        if _SHARED_STATE in per_parameter:
-            return float(per_parameter[_SHARED_STATE])
-    return 0.0
+_BATCH_FIELDS = ("states", "actions", "step_mask", "action_mask")
 
 
 def _stacked_batch(batches: Sequence[TrajectoryBatch]) -> TrajectoryBatch:
     """Batches of equal shapes stacked on a new leading dimension, one per fit."""
-    return TrajectoryBatch(
-        *(
-            torch.stack([getattr(b, name) for b in batches])
-            for name in ("states", "actions", "step_mask", "action_mask")
-        )
-    )
-
-
-def _row_of(state: dict[str, Any], row: int, lr: float) -> dict[str, Any]:
-    """One fit's optimizer state, from the state dict of the cohort's optimizer (each state
-    tensor stacked as its parameter, the step count shared), at its learning rate `lr`."""
-    rows = {
-        index: {
-            key: snapshot(value) if key == _SHARED_STATE or value is None else value[row].clone()
-            for key, value in per_parameter.items()
-        }
-        for index, per_parameter in state["state"].items()
-    }
-    return {"state": rows, "param_groups": [group | {"lr": lr} for group in state["param_groups"]]}
-
-
-def _stacked_state(states: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The state dict of a cohort's optimizer from its fits' own (which agree on the step
-    count), at learning rate 1; `_row_of` undoes it."""
-    first = states[0]
-    stacked = {
-        index: {
-            key: snapshot(value)
-            if key == _SHARED_STATE or value is None
-            else torch.stack([s["state"][index][key] for s in states])
-            for key, value in per_parameter.items()
-        }
-        for index, per_parameter in first["state"].items()
-    }
-    return {"state": stacked, "param_groups": [group | {"lr": 1.0} for group in first["param_groups"]]}
+    return TrajectoryBatch(*(torch.stack([getattr(b, name) for b in batches]) for name in _BATCH_FIELDS))
 
 
 class Cohort:
-    """Runs of a group that differ only in values (`_cohort_key`), trained as one from where
-    they agree (their start, or a back-off they made at the same iteration): each of their
-    parameters stacked into one tensor, one torch optimizer over those at
-    learning rate 1 with each fit's step then scaled by its own rate (SGD, RMSprop and Adam
-    apply the rate only as the step's final scale), and per iteration one layer call, one
-    training-loss and one selection-loss call. A run that needs its own handling (an attempt
-    that failed, a divergence to back off from) or that has ended leaves the cohort with its
-    state (parameters, optimizer state, previous step, best iterate, warm start) as it would be
-    had it trained alone, and goes on as the group's other runs do."""
+    """Runs of a group of one `Run.kind` (they differ only in values), trained as one: each of
+    their parameters stacked into one tensor, one optimizer stepping each row at its fit's rate
+    and step count, and per iteration one layer call, one training-loss and one selection-loss
+    call. A run that needs its own handling (an attempt that failed, a divergence to back off
+    from) or that has ended leaves the cohort with its state (parameters, optimizer state,
+    previous step, best iterate, warm start) as it would be had it trained alone, and goes on
+    as the group's other runs do; a run on its own joins with its state (`join`)."""
 
     def __init__(self, runs: dict[int, "Run"]) -> None:
         self.indices, self.runs = list(runs), list(runs.values())
         first = self.runs[0]
+        self.kind = first.kind
         self.structure, self.objective, self.spec = first.module, first.objective, first.spec
         each = [named_tensors(run.module) for run in self.runs]
         stacked = {name: torch.stack([e[name].detach() for e in each]) for name in each[0]}
@@ -146,17 +110,56 @@ class Cohort:
         for name in self.names:
             stacked[name].requires_grad_()
         self.tensors = stacked
-        self.optimizer = make_optimizer(self.spec, self._leaves(), 1.0)
-        if any(cast(torch.optim.Optimizer, run.optimizer).state for run in self.runs):
-            own = [cast(torch.optim.Optimizer, run.optimizer).state_dict() for run in self.runs]
-            self.optimizer.load_state_dict(_stacked_state(own))
-        self.lr = torch.tensor([run.lr for run in self.runs], dtype=F64)
+        self.optimizer = StackedOptimizer.of_fits(
+            self.spec.optimizer,
+            self._leaves(),
+            [cast(torch.optim.Optimizer, run.optimizer) for run in self.runs],
+        )
         self.training = _stacked_batch([run.training_batch for run in self.runs])
         self.selection = _stacked_batch([run.selection_batch for run in self.runs])
         self.warm = RobustLQRSolution.stack([run.objective.warm_start for run in self.runs])
-        # The stacked tensors' before the cohort's last step; until its first, each run's own.
-        self.previous: Step | None = None
+        # The stacked tensors' before the cohort's last step, for the rows it has stepped; the
+        # others (runs that joined since) have their own previous step still, by index.
+        self.previous: StackedStep | None = None
+        self.own_previous: dict[int, Step | None] = {i: run.previous for i, run in runs.items()}
         self.best: list[Best | None] = [run.best for run in self.runs]
+
+    def join(self, runs: dict[int, "Run"]) -> None:
+        """The `runs` (of this cohort's kind, on their own) added as rows, each with its state."""
+        other = Cohort(runs)
+        size = len(self.runs)
+        tensors = {}
+        for name, tensor in self.tensors.items():
+            tensors[name] = torch.cat([tensor.detach(), other.tensors[name].detach()])
+            if tensor.requires_grad:
+                tensors[name].requires_grad_()
+        if self.previous is not None:  # the new rows' are their own: placeholders here
+            p = self.previous
+            placeholders = other._leaves()
+            self.previous = StackedStep(
+                [torch.cat([v, new.detach()]) for v, new in zip(p.values, placeholders, strict=True)],
+                p.optimizer.extended(other.optimizer),
+                [
+                    None if g is None else torch.cat([g, torch.zeros_like(new)])
+                    for g, new in zip(p.gradients, placeholders, strict=True)
+                ],
+                RobustLQRSolution.concatenate([p.solution, None], [size, len(runs)])
+                if p.solution is not None
+                else None,
+            )
+        self.tensors = tensors
+        self.optimizer = self.optimizer.extended(other.optimizer)
+        self.training, self.selection = (
+            TrajectoryBatch(
+                *(torch.cat([getattr(mine, name), getattr(theirs, name)]) for name in _BATCH_FIELDS)
+            )
+            for mine, theirs in ((self.training, other.training), (self.selection, other.selection))
+        )
+        self.warm = RobustLQRSolution.concatenate([self.warm, other.warm], [size, len(runs)])
+        self.own_previous |= other.own_previous
+        self.best += other.best
+        self.runs += other.runs
+        self.indices += other.indices
 
     def _leaves(self) -> list[torch.Tensor]:
         return [self.tensors[name] for name in self.names]
@@ -281,16 +284,14 @@ class Cohort:
                 state = [leaf[i].detach().clone() for leaf in self._leaves()]
                 self.best[i] = Best(selection[i], run.iteration + 1, state, K.detach().clone(), bounds[i])
         before = [leaf.detach().clone() for leaf in self._leaves()]
-        self.previous = Step(
+        self.previous = StackedStep(
             before,
-            snapshot(self.optimizer.state_dict()),
+            self.optimizer.copy(),
             [None if leaf.grad is None else leaf.grad.clone() for leaf in self._leaves()],
             self.warm,
         )
-        self.optimizer.step()
-        with torch.no_grad():
-            for leaf, old in zip(self._leaves(), before, strict=True):
-                leaf.copy_(old + self.lr.reshape(-1, *[1] * (leaf.ndim - 1)) * (leaf - old))
+        self.own_previous = {}
+        self.optimizer.step(self._leaves())
         for run, report in zip(self.runs, reports, strict=True):
             run.iteration += 1
             if run.callback is not None and run.callback(report):
@@ -301,19 +302,21 @@ class Cohort:
     ) -> list[tuple[int, "Run", Attempted]]:
         """The rows `leaving` out of the cohort, each run given its state (and, `chosen`, this
         iteration's minibatch); the rest kept."""
-        state = self.optimizer.state_dict()
         left = []
         for i, step in leaving.items():
-            run = self.runs[i]
+            run, index = self.runs[i], self.indices[i]
             with torch.no_grad():
                 for parameter, leaf in zip(run.parameters, self._leaves(), strict=True):
                     parameter.copy_(leaf[i])
-            if (p := self.previous) is not None:  # else its optimizer and previous step are its own still
-                run.optimizer = make_optimizer(run.spec, run.parameters, run.lr)
-                run.optimizer.load_state_dict(_row_of(state, i, run.lr))
+            run.optimizer = make_optimizer(run.spec, run.parameters, run.lr)
+            run.optimizer.load_state_dict(self.optimizer.row(i, run.optimizer))
+            if index in self.own_previous:
+                run.previous = self.own_previous.pop(index)
+            elif (p := self.previous) is not None:
+                optimizer = make_optimizer(run.spec, run.parameters, run.lr)
                 run.previous = Step(
                     [v[i].clone() for v in p.values],
-                    _row_of(p.optimizer_state, i, run.lr),
+                    p.optimizer.row(i, optimizer),
                     [None if g is None else g[i].clone() for g in p.gradients],
                     None if p.solution is None else p.solution.part(i),
                 )
@@ -321,7 +324,7 @@ class Cohort:
             run.objective.warm_start = None if self.warm is None else self.warm.part(i)
             if chosen is not None:
                 run.batch = run.training_batch.rows(chosen[i].tolist())
-            left.append((self.indices[i], run, step))
+            left.append((index, run, step))
         self._keep([i for i in range(len(self.runs)) if i not in leaving])
         return left
 
@@ -330,7 +333,6 @@ class Cohort:
         included."""
         if len(kept) == len(self.runs):
             return
-        state = self.optimizer.state_dict()
         tensors = {}
         for name, tensor in self.tensors.items():
             tensors[name] = tensor.detach()[kept]
@@ -338,39 +340,23 @@ class Cohort:
                 tensors[name].requires_grad_()
                 tensors[name].grad = None if tensor.grad is None else tensor.grad[kept]
         self.tensors = tensors
-        self.optimizer = make_optimizer(self.spec, self._leaves(), 1.0)
-        self.optimizer.load_state_dict(_rows_of(state, kept))
+        self.optimizer = self.optimizer.rows(kept)
         if self.previous is not None:
             p = self.previous
-            self.previous = Step(
+            self.previous = StackedStep(
                 [v[kept] for v in p.values],
-                _rows_of(p.optimizer_state, kept),
+                p.optimizer.rows(kept),
                 [None if g is None else g[kept] for g in p.gradients],
                 _solution_rows(p.solution, kept),
             )
         self.warm = _solution_rows(self.warm, kept)
-        self.lr = self.lr[kept]
         self.training, self.selection = (
-            TrajectoryBatch(
-                *(getattr(b, name)[kept] for name in ("states", "actions", "step_mask", "action_mask"))
-            )
+            TrajectoryBatch(*(getattr(b, name)[kept] for name in _BATCH_FIELDS))
             for b in (self.training, self.selection)
         )
         self.best = [self.best[i] for i in kept]
         self.runs = [self.runs[i] for i in kept]
         self.indices = [self.indices[i] for i in kept]
-
-
-def _rows_of(state: dict[str, Any], rows: list[int]) -> dict[str, Any]:
-    """A stacked optimizer's state dict with only the given rows of each state tensor."""
-    kept = {
-        index: {
-            key: value if key == _SHARED_STATE or value is None else value[rows]
-            for key, value in per_parameter.items()
-        }
-        for index, per_parameter in state["state"].items()
-    }
-    return {"state": kept, "param_groups": state["param_groups"]}
 
 
 def _solution_rows(solution: RobustLQRSolution | None, rows: list[int]) -> RobustLQRSolution | None:

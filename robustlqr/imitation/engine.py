@@ -45,7 +45,7 @@ import torch
 
 from robustlqr._checks import ArrayLike
 from robustlqr.errors import ArgumentError, LinAlgError, RobustLQRError
-from robustlqr.imitation.cohort import Attempted, Cohort, Piece, form_cohorts
+from robustlqr.imitation.cohort import Attempted, Cohort, Piece, gather
 from robustlqr.imitation.data import Trajectory
 from robustlqr.imitation.expert import UncertainSystem
 from robustlqr.imitation.outcome import (
@@ -137,9 +137,8 @@ def fit_group(
             if not runs:
                 break
             # Runs on their own (new, or out of a cohort) stacked where they agree.
-            joined = form_cohorts({i: run for i, run in runs.items() if i not in in_cohorts})
-            cohorts += joined
-            in_cohorts |= {i for cohort in joined for i in cohort.indices}
+            cohorts = gather(cohorts, {i: run for i, run in runs.items() if i not in in_cohorts})
+            in_cohorts = {i for cohort in cohorts for i in cohort.indices}
             alone = [(i, run) for i, run in runs.items() if i not in in_cohorts]
             steps = _iteration(cohorts, alone)
             cohorts = [cohort for cohort in cohorts if cohort.runs]

@@ -8,6 +8,7 @@ from robustlqr.imitation import (
     FitError,
     FitSpec,
     demonstrations,
+    engine,
     fit,
     fit_group,
     group_key,
@@ -98,11 +99,12 @@ def test_fits_ending_together_are_judged_together_each_as_alone(expert):
 def test_a_cohort_steps_each_fit_at_its_own_rate_and_lets_the_ones_that_diverge_back_off(
     expert, optimizer, monkeypatch
 ):
-    # One optimizer over the stacked parameters at rate 1, each fit's step scaled by its own
-    # rate: equal to each fit's own optimizer, to rounding. The largest rates diverge and back
-    # off; those fits leave the cohort and, restarted together, form new ones. (At a rate of 3,
-    # RMSprop's second step lands where the DARE solve passes or fails by the last bit of A:
-    # there rounding decides, alone as in a group.)
+    # One optimizer over the stacked parameters, each row at its fit's own rate and step count:
+    # equal to each fit's own optimizer, to rounding. The largest rates diverge and back off, at
+    # different iterations; those fits leave the cohort for their back-off and join it again
+    # with fresh optimizer state, so every iteration is one cohort of all the fits. (At a rate
+    # of 3, RMSprop's second step lands where the DARE solve passes or fails by the last bit of
+    # A: there rounding decides, alone as in a group.)
     system, trajectories = expert
     start = {"A_bar": [[0.5, 0.0], [0.0, 0.5]]}
     specs = [
@@ -110,16 +112,24 @@ def test_a_cohort_steps_each_fit_at_its_own_rate_and_lets_the_ones_that_diverge_
         for seed in (0, 1)
         for lr in (0.003, 0.03, 0.3, 1.0)
     ]
-    stepped = []
-    end = Cohort.end
-    monkeypatch.setattr(Cohort, "end", lambda cohort: stepped.append(len(cohort.runs)) or end(cohort))
+    iterations = []
+    each_iteration = engine._iteration
+    monkeypatch.setattr(
+        engine,
+        "_iteration",
+        lambda cohorts, alone: (
+            iterations.append(([len(c.runs) for c in cohorts], alone)) or each_iteration(cohorts, alone)
+        ),
+    )
     together = fit_group(specs, trajectories, ground_truth=system)
-    assert max(stepped) == len(specs)  # all trained as one at first
+    assert iterations == [([len(specs)], [])] * 12
     assert any(outcome.backoffs for outcome in together)
     for spec, outcome in zip(specs, together, strict=True):
         alone = fit(spec, trajectories, ground_truth=system)
         assert_same(alone, outcome)
         assert [b.iteration for b in alone.backoffs] == [b.iteration for b in outcome.backoffs]
+    if optimizer["name"] == "adam":  # step counts that differ share the cohort
+        assert len({tuple(b.iteration for b in outcome.backoffs) for outcome in together}) > 2
 
 
 def test_a_robust_cohort_learning_its_set_keeps_each_fits_warm_starts(expert, monkeypatch):

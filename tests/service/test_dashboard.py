@@ -321,7 +321,8 @@ def test_the_dashboard_streams_a_fits_events_to_its_session(client, alice, setti
     with client.stream("GET", f"/fits/{fit}/events") as stream:
         assert stream.headers["content-type"].startswith("text/event-stream")
         events = "".join(stream.iter_text())
-    assert events.startswith("retry: 2000\n\nevent: progress") and 'event: end\ndata: {"state": "succeeded"' in events
+    assert events.startswith("retry: 2000\n\nevent: progress")
+    assert 'event: end\ndata: {"state": "succeeded"' in events
     assert 'data-active=""' in client.get(f"/fits/{fit}").text
 
 
