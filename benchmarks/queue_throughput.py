@@ -65,6 +65,7 @@ def drain(
         submitted = datetime.now().astimezone()
         batch = http.post("/v1/batches", json={"spec": spec, "sweep": points})
         batch.raise_for_status()
+        accepted = datetime.now().astimezone()
         while True:
             status = http.get(f"/v1/batches/{batch.json()['id']}").json()
             if status["counts"]["succeeded"] + status["counts"]["failed"] == fits:
@@ -86,6 +87,8 @@ def drain(
         "fits_per_minute": 60 * fits / elapsed,
         "busy_seconds": busy,
         "busy_fits_per_minute": 60 * fits / busy,
+        "post_seconds": (accepted - submitted).total_seconds(),
+        "to_first_claim_seconds": (started - submitted).total_seconds(),
         "succeeded": status["counts"]["succeeded"],
         "ran_more_than_once": sum(fit["attempts"] != 1 for fit in status["fits"]),
         "database_locked_in_logs": logs.count("database is locked"),
@@ -139,6 +142,8 @@ def main(argv=None) -> None:
         "fits per minute",
         "first claim to last end (s)",
         "fits per minute of that",
+        "POST (s)",
+        "submission to first claim (s)",
         "succeeded",
         "ran twice",
         "'database is locked'",
@@ -156,6 +161,8 @@ def main(argv=None) -> None:
             f"{r['fits_per_minute']:.0f}",
             f"{r['busy_seconds']:.2f}",
             f"{r['busy_fits_per_minute']:.0f}",
+            f"{r['post_seconds']:.2f}",
+            f"{r['to_first_claim_seconds']:.2f}",
             r["succeeded"],
             r["ran_more_than_once"],
             r["database_locked_in_logs"],

@@ -27,6 +27,7 @@ from app.core.config import Settings
 from app.db import Database
 from app.fit_queue import AttemptOutcome, Verdict
 from app.models import Dataset, DatasetTrajectory, Fit, FitResult, FitState
+from app.queue_wakeup import Waiter
 from robustlqr import F64
 from robustlqr.imitation import (
     FitOutcome,
@@ -325,18 +326,20 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     gc.collect()
     gc.freeze()
     log.info("worker %s ready (warmed up in %.1f s)", worker_id, time.monotonic() - started)
+    waiter = Waiter(settings.database_url)
     if once:
-        _claim_and_run(database, settings, worker_id, stopping, poll_seconds, once)
+        _claim_and_run(database, settings, worker_id, stopping, waiter, poll_seconds, once)
         return
     beating = threading.Thread(
         target=_beat, args=(database, worker_id, settings.worker_heartbeat_seconds, stopping), daemon=True
     )
     beating.start()
     try:
-        _claim_and_run(database, settings, worker_id, stopping, poll_seconds, once)
+        _claim_and_run(database, settings, worker_id, stopping, waiter, poll_seconds, once)
     finally:
         stopping.set()
         beating.join(timeout=settings.database_busy_timeout_seconds + 1)
+        waiter.close()
         with contextlib.suppress(OperationalError), database.session() as session:
             fit_queue.signed_off(session, worker_id)
 
@@ -359,6 +362,7 @@ def _claim_and_run(
     settings: Settings,
     worker_id: str,
     stopping: threading.Event,
+    waiter: Waiter,
     poll_seconds: float,
     once: bool,
 ) -> None:
@@ -376,7 +380,7 @@ def _claim_and_run(
         if not claimed:
             if once:
                 return
-            stopping.wait(poll_seconds)
+            waiter.wait(poll_seconds, stopping)  # woken as fits are queued
             continue
         fit_ids = [fit.id for fit in claimed]
         try:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from sqlalchemy import Row, Select, bindparam, delete, func, select
 from sqlalchemy.orm import Session, raiseload
 
-from app import fit_queue
+from app import fit_queue, queue_wakeup
 from app.core.config import Settings
 from app.models import (
     ACTIVE_STATES,
@@ -92,6 +92,7 @@ def queue_fit(
     )
     session.add(fit)
     session.flush()
+    queue_wakeup.announce(session)
     return fit
 
 

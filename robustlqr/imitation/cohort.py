@@ -4,6 +4,7 @@ its cohort with its state when it needs its own handling, and joins it again onc
 (`gather`). `Piece`: the parameters of one or more fits for a layer call made for several.
 """
 
+import itertools
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import cast
@@ -198,19 +199,13 @@ class Cohort:
         return self.trained
 
     def end(self) -> list[tuple[int, "Run", Attempted]]:
-        """After the backward pass: each run's iteration ended (judged, reported, stepped), but
-        those of the runs that leave now (their attempt failed, or they diverged and back off),
-        returned with their attempt for the group to end the iteration with; runs that have
-        ended leave after."""
+        """After the backward pass: each run's iteration ended (judged, reported, stepped or
+        backed off), but those of the runs whose attempt failed, which leave now, returned with
+        their attempt for the group to end the iteration with; runs that have ended leave after."""
         gains, losses, values = self.gains, self.trained, self.values
         with torch.no_grad():
             selection = [finite_or_inf(x) for x in self._losses(values, gains, self.selection).tolist()]
         leaving = self._failures(losses)
-        for i, run in enumerate(self.runs):
-            best = self.best[i]
-            if i not in leaving and best is not None and diverged(selection[i], best.loss):
-                if len(run.backoffs) < MAX_BACKOFFS:  # its end_iteration backs off
-                    leaving[i] = (gains[i], losses[i])
         left = self._leave(leaving, self.chosen) if leaving else []
         if leaving:
             kept = [i for i in range(len(selection)) if i not in leaving]
@@ -292,10 +287,31 @@ class Cohort:
         )
         self.own_previous = {}
         self.optimizer.step(self._leaves())
+        backing = [
+            i
+            for i, (run, best) in enumerate(zip(self.runs, self.best, strict=True))
+            if best is not None and diverged(selection[i], best.loss) and len(run.backoffs) < MAX_BACKOFFS
+        ]
+        if backing:
+            self._back_off(backing, selection)
         for run, report in zip(self.runs, reports, strict=True):
             run.iteration += 1
             if run.callback is not None and run.callback(report):
                 run.stopped = True
+
+    def _back_off(self, rows: list[int], selection: list[float]) -> None:
+        """`Run.end_iteration`'s back-off for the given rows (their iterates diverged), in
+        place: each back at its best iterate with half its rate, fresh optimizer state, a cold
+        start for the layer and no previous step (this iteration's step undone)."""
+        with torch.no_grad():
+            for i in rows:
+                run, best = self.runs[i], cast(Best, self.best[i])
+                run.record_backoff(selection[i], best)
+                for leaf, value in zip(self._leaves(), best.state, strict=True):
+                    leaf[i] = value
+                self.own_previous[self.indices[i]] = None
+        self.optimizer.restart(rows, [self.runs[i].lr for i in rows])
+        self.warm = _started_cold(self.warm, set(rows))
 
     def _leave(
         self, leaving: Mapping[int, Attempted], chosen: list[torch.Tensor] | None
@@ -357,6 +373,19 @@ class Cohort:
         self.best = [self.best[i] for i in kept]
         self.runs = [self.runs[i] for i in kept]
         self.indices = [self.indices[i] for i in kept]
+
+
+def _started_cold(solution: RobustLQRSolution | None, rows: set[int]) -> RobustLQRSolution | None:
+    """`solution` as the next call's warm start, but for the given rows, which start cold."""
+    if solution is None:
+        return None
+    pieces: list[RobustLQRSolution | None] = []
+    sizes = []
+    for cold, segment in itertools.groupby(range(len(solution.regime)), key=lambda i: i in rows):
+        kept = list(segment)
+        pieces.append(None if cold else solution.select(kept))
+        sizes.append(len(kept))
+    return RobustLQRSolution.concatenate(pieces, sizes)
 
 
 def _solution_rows(solution: RobustLQRSolution | None, rows: list[int]) -> RobustLQRSolution | None:

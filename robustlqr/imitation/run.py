@@ -406,10 +406,7 @@ class Run:
         if best is not None and diverged(selection_loss, best.loss) and len(self.backoffs) < MAX_BACKOFFS:
             # Back to the best iterate with half the learning rate and no momentum, instead of a
             # step from this iterate's gradients.
-            self.lr /= 2
-            self.backoffs.append(
-                Backoff(self.iteration + 1, selection_loss, best.loss, best.iteration, self.lr)
-            )
+            self.record_backoff(selection_loss, best)
             restore(self.parameters, best.state)
             self.optimizer = make_optimizer(self.spec, self.parameters, self.lr)
             self.objective.warm_start = None  # the parameters are far from the last solution's
@@ -429,6 +426,12 @@ class Run:
         self.iteration += 1
         if self.callback is not None and self.callback(report):
             self.stopped = True
+
+    def record_backoff(self, selection_loss: float, best: Best) -> None:
+        """This iteration's back-off to `best` noted, the learning rate halved (the caller puts
+        the parameters back)."""
+        self.lr /= 2
+        self.backoffs.append(Backoff(self.iteration + 1, selection_loss, best.loss, best.iteration, self.lr))
 
     def final_state(self) -> FinalState:
         """The fit at its end: the best iterate's parameters loaded (its gain as the layer gave it

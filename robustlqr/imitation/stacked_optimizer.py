@@ -113,6 +113,14 @@ class StackedOptimizer:
             grad = buffer
         param.sub_(lr * grad)
 
+    def restart(self, rows: Sequence[int], lr: Sequence[float]) -> None:
+        """The given rows in a fresh optimizer's state, at learning rates `lr`."""
+        index = list(rows)
+        for entries in self.state:
+            for value in entries.values():
+                value[index] = 0
+        self.lr[index] = torch.tensor(list(lr), dtype=F64)
+
     def copy(self) -> "StackedOptimizer":
         """A copy that later steps do not change."""
         state = [{name: value.clone() for name, value in entries.items()} for entries in self.state]

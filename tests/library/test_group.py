@@ -156,6 +156,30 @@ def test_a_robust_cohort_learning_its_set_keeps_each_fits_warm_starts(expert, mo
         assert_same(fit(spec, trajectories), outcome)
 
 
+def test_robust_fits_backing_off_in_their_cohort_are_each_as_alone(expert):
+    # A back-off is made in place in the cohort: the fit's row goes back to its best iterate
+    # and starts the layer's next solve cold, as it does alone.
+    system, trajectories = expert
+    start = {"A_bar": [[0.5, 0.0], [0.0, 0.5]]}
+    specs = [
+        FitSpec(
+            layer="robust",
+            iterations=10,
+            seed=seed,
+            init=start,
+            learn=["A_bar", "B_bar", "D"],
+            optimizer={"name": "adam", "lr": lr},
+        )
+        for seed, lr in ((0, 0.03), (0, 1.0), (1, 1.0))
+    ]
+    together = fit_group(specs, trajectories, ground_truth=system)
+    assert sum(len(outcome.backoffs) for outcome in together) >= 3
+    for spec, outcome in zip(specs, together, strict=True):
+        alone = fit(spec, trajectories, ground_truth=system)
+        assert_same(alone, outcome)
+        assert [b.iteration for b in alone.backoffs] == [b.iteration for b in outcome.backoffs]
+
+
 def _failing(monkeypatch, fails):
     """The layer raises InfeasibleError on the training passes (those with gradients) for which
     fails(count, stacked, values) is true: count the 1-based number of such passes so far,
