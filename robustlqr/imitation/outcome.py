@@ -7,6 +7,7 @@ gain, the expert's with ground truth) judged on the evaluation set, and the one 
 maps it to the user's units (`fit_warnings` then adds what the user must know about the gain).
 """
 
+import contextlib
 import dataclasses
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
@@ -221,24 +222,42 @@ class _OtherCandidates:
     part_confidence: float | None
 
 
+Judging = tuple[EvaluationSet, tuple[torch.Tensor, torch.Tensor, torch.Tensor], list[Trajectory], int]
+"""`FinalState.judging`: the evaluation set, the cost weights, the held-out data, the draws' seed."""
+
+
 @dataclass
 class Judged:
     """What the outcomes of fits on the same demonstrations (a group's) judge once: the
     candidates other than the learned gain, by `FinalState.sharing_key`, the set's robust gain
     by the set and the weights; and, where
     `judge_together` judged the gains of fits that ended together stacked, each learned gain's
-    candidate figures (by sharing key and gain) and validation cost (by gain)."""
+    candidate figures (by sharing key and gain), validation cost (by gain) and certificate over
+    its fit's set D (`_certificate_key`)."""
 
     others: dict[Hashable, _OtherCandidates] = field(default_factory=dict)
     robust_gains: dict[Hashable, SetRobustGain] = field(default_factory=dict)
     learned: dict[Hashable, Candidate] = field(default_factory=dict)
     validation_costs: dict[bytes, float] = field(default_factory=dict)
+    worst_cases: dict[Hashable, float] = field(default_factory=dict)
+    judgings: dict[Hashable, "Judging"] = field(default_factory=dict)
 
 
 def judge_together(finals: Sequence["FinalState"], truth: UncertainSystem | None, judged: Judged) -> None:
     """The learned gains of `finals` judged stacked, into `judged`: their validation costs on
     `truth`, and the candidate figures of those whose fits share a key (each as it would be
     alone, to rounding), for `FinalState.outcome` to take instead of judging each alone."""
+    certified = [final for final in finals if final.certifies_over_its_D()]
+    if certified:
+        with contextlib.suppress(SolverError):  # then each meets its own error (a warning)
+            values = [final.internal_values() for final in certified]
+            A_bar, B_bar, Q, R, D, sigma = (
+                torch.stack([v[name] for v in values]) for name in ("A_bar", "B_bar", "Q", "R", "D", "sigma")
+            )
+            K = torch.stack([final.K.detach() for final in certified])
+            bounds = worst_case_bound(A_bar, B_bar, K, Q, R, D, sigma)
+            for final, v, bound in zip(certified, values, bounds.tolist(), strict=True):
+                judged.worst_cases[_certificate_key(v, final.K)] = bound
     if truth is not None:
         user_gains = [final.user_gain() for final in finals]
         costs = validation_costs(torch.stack(user_gains), truth)
@@ -248,7 +267,7 @@ def judge_together(finals: Sequence["FinalState"], truth: UncertainSystem | None
         sharing.setdefault(final.sharing_key(), []).append(final)
     for key, members in sharing.items():
         first = members[0]
-        evaluation, costs_weights, held_out, seed = first.judging()
+        evaluation, costs_weights, held_out, seed = first.judging(judged)
         gains = {str(i): final.K for i, final in enumerate(members)}
         samples = first.spec.robustness.samples
         judged_members = compare(
@@ -260,6 +279,12 @@ def judge_together(finals: Sequence["FinalState"], truth: UncertainSystem | None
 
 def _gain_key(K: torch.Tensor) -> bytes:
     return K.detach().numpy().tobytes()
+
+
+def _certificate_key(values: dict[str, torch.Tensor], K: torch.Tensor) -> Hashable:
+    """What the certificate of K over a fit's set D depends on."""
+    named = ("A_bar", "B_bar", "Q", "R", "D", "sigma")
+    return (_gain_key(K), *(values[name].numpy().tobytes() for name in named))
 
 
 @dataclass(frozen=True)
@@ -300,8 +325,8 @@ class FinalState:
         K_internal = self.K
         held_out = self.validation or self.training
         with torch.no_grad():
-            internal = {name: value.detach().clone() for name, value in self.module.values().items()}
-            worst, notes = self._worst_case(internal, K_internal)
+            internal = self.internal_values()
+            worst, notes = self._worst_case(internal, K_internal, shared)
             radius = float(spectral_radius(internal["A_bar"], internal["B_bar"], K_internal))
         robustness = self._robustness(truth, shared)
         baselines = {
@@ -349,17 +374,30 @@ class FinalState:
             return cost
         return validation_cost(K, truth)
 
+    def internal_values(self) -> dict[str, torch.Tensor]:
+        """The parameters' values at the end, in internal units, apart from the module."""
+        with torch.no_grad():
+            return {name: value.detach().clone() for name, value in self.module.values().items()}
+
+    def certifies_over_its_D(self) -> bool:
+        """Whether the outcome's worst case is the certificate of K over the fit's D (the robust
+        layer gives its own bound; without a D there is none)."""
+        return self.spec.layer != "robust" and "D" in self.module.parameters_by_name
+
     def _worst_case(
-        self, values: dict[str, torch.Tensor], K: torch.Tensor
+        self, values: dict[str, torch.Tensor], K: torch.Tensor, shared: Judged | None
     ) -> tuple[float | None, list[FitWarning]]:
         """The robust layer's bound (as the layer gave it at these parameters: solved again from a
         cold start it can fail where the warm-started solve did not), or the certificate of K over
-        the set D (internal units); and a warning where that certificate could not be computed."""
+        the set D (internal units; `shared`'s where `judge_together` made it); and a warning where
+        that certificate could not be computed."""
         v = values
         if self.spec.layer == "robust":
             return self.robust_bound, []
-        if "D" not in values:
+        if not self.certifies_over_its_D():
             return None, []
+        if shared is not None and (bound := shared.worst_cases.get(_certificate_key(v, K))) is not None:
+            return bound, []
         try:
             return float(worst_case_bound(v["A_bar"], v["B_bar"], K, v["Q"], v["R"], v["D"], v["sigma"])), []
         except SolverError as error:  # the certificate is a report on the gain, not the fit
@@ -372,7 +410,7 @@ class FinalState:
         set and the cost weights: fits of a group that agree on those (`sharing_key`) judge them
         once (`shared`)."""
         asked = self.spec.robustness
-        evaluation, costs, held_out, seed = self.judging()
+        evaluation, costs, held_out, seed = self.judging(shared)
         key = self.sharing_key()
         others = shared.others.get(key) if shared is not None else None
         if others is None:
@@ -402,16 +440,21 @@ class FinalState:
             largest_certifiable_confidence=others.part_confidence,
         )
 
-    def judging(
-        self,
-    ) -> tuple[EvaluationSet, tuple[torch.Tensor, torch.Tensor, torch.Tensor], list[Trajectory], int]:
+    def judging(self, shared: "Judged | None" = None) -> "Judging":
         """What the candidates are judged on: the evaluation set, the cost weights (Q, R, sigma),
-        the held-out demonstrations and the seed of the draws from the set (internal units)."""
+        the held-out demonstrations and the seed of the draws from the set (internal units);
+        `shared`'s where another fit with the same `sharing_key` made it."""
+        key = self.sharing_key()
+        if shared is not None and (made := shared.judgings.get(key)) is not None:
+            return made
         values = self.module.values()
         costs = (values["Q"].detach(), values["R"].detach(), values["sigma"].detach())
         evaluation = evaluation_set(self.spec.robustness.set, self.identification, self.scaling)
         seed = self.spec.seed + 2  # the draws from the set: the same for every candidate
-        return evaluation, costs, self.validation or self.training, seed
+        judging = evaluation, costs, self.validation or self.training, seed
+        if shared is not None:
+            shared.judgings[key] = judging
+        return judging
 
     def sharing_key(self) -> Hashable:
         """What the candidates other than the learned gain depend on, beside the data: the

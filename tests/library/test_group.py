@@ -30,6 +30,10 @@ def assert_same(alone, together):
     assert [r.iteration for r in alone.history] == [r.iteration for r in together.history]
     for a, b in zip(alone.history, together.history, strict=True):
         assert abs(a.train_loss - b.train_loss) <= 1e-10 * max(1.0, abs(a.train_loss))
+    if alone.worst_case_cost in (None, float("inf")) or together.worst_case_cost is None:
+        assert alone.worst_case_cost == together.worst_case_cost
+    else:
+        assert abs(alone.worst_case_cost - together.worst_case_cost) <= 1e-8 * max(1.0, alone.worst_case_cost)
     assert (alone.steps_shortened, alone.steps_rejected) == (
         together.steps_shortened,
         together.steps_rejected,
