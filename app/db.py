@@ -1,8 +1,10 @@
 """The database: engine and sessions. SQLite (a file, WAL) by default; any SQLAlchemy URL works."""
 
+import sqlite3
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 from sqlalchemy import create_engine, event, text
 from sqlalchemy.engine import Engine
@@ -102,6 +104,39 @@ class Database:
             yield
         finally:
             self._writer_turn.release()
+
+
+class Interruptible:
+    """The statements of one session that another thread may stop (`interrupt`), between
+    `held(session)` and the end of that block: SQLite's interrupt, PostgreSQL's cancel request.
+    Never after the block, when the connection may be back in the pool and another session's."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._connection: Any = None
+        self.interrupted = False
+
+    @contextmanager
+    def held(self, session: Session) -> Iterator[None]:
+        connection = session.connection().connection.dbapi_connection
+        with self._lock:
+            self._connection = connection
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._connection = None
+
+    def interrupt(self) -> None:
+        """Stop the statement running now, and those after it in the block (it then raises)."""
+        with self._lock:
+            if self._connection is None:
+                return
+            self.interrupted = True
+            if isinstance(self._connection, sqlite3.Connection):
+                self._connection.interrupt()
+            else:
+                self._connection.cancel_safe(timeout=5)
 
 
 def write_transaction(session: Session) -> None:

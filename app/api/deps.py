@@ -6,6 +6,8 @@ thread pool per request: FastAPI runs each sync dependency, each sync route and 
 of a sync route's response in a thread of its own, and on this service's hot read routes those
 trips cost more than the queries (measured: benchmarks/load.py, docs/performance.md)."""
 
+import asyncio
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, TypeVar, get_origin
@@ -14,13 +16,14 @@ from fastapi import Depends, Request, params
 from fastapi.concurrency import run_in_threadpool
 from fastapi.dependencies.models import Dependant
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from app.api.limits import RequestRate
 from app.api.problems import Problem
 from app.core.config import Settings
 from app.core.security import tenant_for_key
-from app.db import Database
+from app.db import Database, Interruptible
 from app.models import Tenant
 
 bearer = HTTPBearer(auto_error=False)
@@ -35,21 +38,46 @@ class Caller:
     key: str
     database: Database
     request_rate: RequestRate
+    request: Request
 
     async def run(self, work: Callable[[Session, Tenant], Result], writes: bool = False) -> Result:
         """`work(session, tenant)` in the thread pool, with a new session and the key's tenant
         (401 if the key is not valid, 429 past the tenant's request rate). The session is
         closed afterwards; `work` commits what it writes, and if it `writes`, its transaction
-        is a write transaction from the start (`Database.write_session`)."""
-        return await run_in_threadpool(self._authenticated, work, writes)
+        is a write transaction from the start (`Database.write_session`). A GET's statements
+        are stopped if its client leaves before they end (`_until_the_client_leaves`)."""
+        if writes or self.request.method != "GET":
+            return await run_in_threadpool(self._authenticated, work, writes, None)
+        statements = Interruptible()
+        answer = asyncio.ensure_future(run_in_threadpool(self._authenticated, work, writes, statements))
+        leaving = asyncio.ensure_future(self._until_the_client_leaves())
+        await asyncio.wait({answer, leaving}, return_when=asyncio.FIRST_COMPLETED)
+        if leaving.done():
+            await run_in_threadpool(statements.interrupt)  # PostgreSQL's cancel is a round trip
+        leaving.cancel()
+        try:
+            return await answer
+        except OperationalError:
+            if statements.interrupted:
+                raise Problem(499, "Client closed request", "the client left before the answer") from None
+            raise
 
-    def _authenticated(self, work: Callable[[Session, Tenant], Result], writes: bool) -> Result:
+    async def _until_the_client_leaves(self) -> None:
+        """Returns when the client has gone. A GET's body (none) was read with its head, so
+        what comes next from the server is the disconnect (or, with the answer sent, its end)."""
+        while (await self.request.receive())["type"] != "http.disconnect":
+            pass
+
+    def _authenticated(
+        self, work: Callable[[Session, Tenant], Result], writes: bool, statements: Interruptible | None
+    ) -> Result:
         with self.database.write_session() if writes else self.database.session() as session:
-            tenant = tenant_for_key(session, self.key)
-            if tenant is None:
-                raise Problem(401, "Unauthorized", "the key is not valid", headers=CHALLENGE)
-            self.request_rate.check(tenant)
-            return work(session, tenant)
+            with statements.held(session) if statements is not None else contextlib.nullcontext():
+                tenant = tenant_for_key(session, self.key)
+                if tenant is None:
+                    raise Problem(401, "Unauthorized", "the key is not valid", headers=CHALLENGE)
+                self.request_rate.check(tenant)
+                return work(session, tenant)
 
 
 async def current_caller(
@@ -60,7 +88,7 @@ async def current_caller(
             401, "Unauthorized", "an Authorization: Bearer <key> header is required", headers=CHALLENGE
         )
     state = request.app.state
-    return Caller(credentials.credentials, state.database, state.request_rate)
+    return Caller(credentials.credentials, state.database, state.request_rate, request)
 
 
 # Dependencies that do no I/O are `async def`: FastAPI runs them on the event loop.

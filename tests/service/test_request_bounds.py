@@ -1,15 +1,22 @@
 """What one request may make the service do: tags and filters of a listing (each a 422 naming
 the limit past it, and one query whatever the count), and PostgreSQL's statement timeout."""
 
+import socket
+import threading
 import time
 
+import httpx
 import pytest
+import uvicorn
 from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 
+from app.api.deps import CallerDep
 from app.db import Database
+from app.main import create_app
 from app.services.queries import MOST_FILTERS, MOST_TAGS
 from tests.service.conftest import BOTH_DATABASES, POSTGRES_ONLY
+from tests.service.processes import free_port, wait_for
 from tests.service.test_dashboard import sign_in
 
 
@@ -68,3 +75,52 @@ def test_a_statement_past_the_timeout_is_cancelled_by_postgresql(database_url):
     with database.session() as session:  # the connection is fit for the next statement
         assert session.execute(text("SELECT 1")).scalar() == 1
     database.engine.dispose()
+
+
+SLOW_STATEMENTS = {  # a statement that runs for minutes unless it is stopped
+    "sqlite": "WITH RECURSIVE c(x) AS (SELECT 1 UNION ALL SELECT x + 1 FROM c WHERE x < 1000000000)"
+    " SELECT count(*) FROM c",
+    "postgresql": "SELECT pg_sleep(120)",
+}
+
+
+@BOTH_DATABASES
+def test_a_reads_statements_stop_when_its_client_leaves(settings, database, alice):
+    # A GET whose query the client stops waiting for: its statement is interrupted (SQLite) or
+    # cancelled (PostgreSQL) at once, not run to its end on a connection nobody reads, and the
+    # database goes on answering. Through uvicorn, over a socket the client closes.
+    started, stopped = threading.Event(), threading.Event()
+    app = create_app(settings, database)
+
+    async def slow(caller: CallerDep) -> dict:
+        def work(session, tenant):
+            started.set()
+            try:
+                session.execute(text(SLOW_STATEMENTS[database.engine.dialect.name])).all()
+            except OperationalError:
+                stopped.set()
+                raise
+            return {}
+
+        return await caller.run(work)
+
+    app.add_api_route("/slow", slow, methods=["GET"])
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    serving = threading.Thread(target=server.run, daemon=True)
+    serving.start()
+    try:
+        wait_for(lambda: server.started, 30, "uvicorn to start")
+        client = socket.create_connection(("127.0.0.1", port))
+        client.sendall(
+            f"GET /slow HTTP/1.1\r\nHost: x\r\nAuthorization: {alice['Authorization']}\r\n\r\n".encode()
+        )
+        assert started.wait(10), "the statement did not start"
+        assert not stopped.wait(1.0)  # it runs while the client waits
+        client.close()
+        assert stopped.wait(10), "the statement went on after its client left"
+        answer = httpx.get(f"http://127.0.0.1:{port}/v1/fits", headers=alice, timeout=10)
+        assert answer.status_code == 200
+    finally:
+        server.should_exit = True
+        serving.join(timeout=10)
