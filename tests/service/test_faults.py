@@ -49,7 +49,10 @@ def write_lock(settings):
 @pytest.mark.processes
 @BOTH_DATABASES
 def test_workers_killed_at_random_moments_lose_no_fit(client, alice, settings, database, expert_payload):
-    batch = seed_sweep(client, alice, expert_payload, seeds=4, iterations=400)
+    # Long enough that a group of the four cannot end between a worker's claim and its kill (up
+    # to 1.4 s): trained as a cohort, 400 iterations came to take about a second, and a trial
+    # then found nothing left to claim.
+    batch = seed_sweep(client, alice, expert_payload, seeds=4, iterations=2000)
     with database.session() as session:  # room for every kill: each fit must end succeeded here
         session.execute(Fit.__table__.update().values(max_attempts=KILL_TRIALS + 1))
         session.commit()
