@@ -128,7 +128,7 @@ class Interruptible:
                 self._connection = None
 
     def interrupt(self) -> None:
-        """Stop the statement running now, and those after it in the block (it then raises)."""
+        """Stop the statement running now (the block's work then raises); none is a no-op."""
         with self._lock:
             if self._connection is None:
                 return

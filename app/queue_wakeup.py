@@ -44,21 +44,19 @@ def announce(session: Session) -> None:
     bind = session.get_bind()
     if bind.dialect.name == "postgresql":
         session.execute(text(f"NOTIFY {CHANNEL}"))  # sent at commit; several in one are one
-        session.info[_ANNOUNCING] = True
-        event.listen(session, "after_commit", _announced, once=True)
-        event.listen(session, "after_rollback", _announced, once=True)
-        return
-    path = signal_file(bind.engine.url.render_as_string(hide_password=False))
-    if path is None:
-        return
+        committed = _announced
+    else:
+        path = signal_file(bind.engine.url.render_as_string(hide_password=False))
+        if path is None:
+            return
+
+        def committed(session: Session) -> None:
+            _announced(session)
+            with contextlib.suppress(OSError):  # a hint: the workers' next look finds the fits anyway
+                path.touch()
+
     session.info[_ANNOUNCING] = True
-
-    def touch(committed: Session) -> None:
-        _announced(committed)
-        with contextlib.suppress(OSError):  # a hint: the workers' next look finds the fits anyway
-            path.touch()
-
-    event.listen(session, "after_commit", touch, once=True)
+    event.listen(session, "after_commit", committed, once=True)
     event.listen(session, "after_rollback", _announced, once=True)
 
 

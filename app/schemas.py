@@ -665,3 +665,17 @@ class AnalysisOut(BaseModel):
     expert: ExpertOut | None = Field(
         description="null unless the fit's dataset has ground truth with the expert's gain K"
     )
+
+
+class Alive(BaseModel):
+    status: str = Field(description="ok: the process answers")
+
+
+class CheckOut(BaseModel):
+    ok: bool = Field(description="whether the check passed")
+    detail: str = Field(description="what it found: a reason where it failed")
+
+
+class Ready(BaseModel):
+    status: str = Field(description="ready, or not ready (503)")
+    checks: dict[str, CheckOut] = Field(description="database, migrations, workers")

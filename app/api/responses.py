@@ -12,8 +12,15 @@ from robustlqr.imitation import FitSpec
 from robustlqr.params import Layer
 
 
+def fit_outs(session: Session, listed: Sequence[Fit]) -> list[FitOut]:
+    """Fits loaded without their tag objects (`fits.without_tag_objects`), their tags read in
+    one query."""
+    tags = fits.tags_of(session, [f.id for f in listed])
+    return [fit_out(f, tags[f.id]) for f in listed]
+
+
 def fit_out(fit: Fit, tags: list[str] | None = None) -> FitOut:
-    """`tags`: the fit's, when it was loaded without them (`fits.without_tag_objects`)."""
+    """`tags`: the fit's, when it was loaded without them (`fit_outs`)."""
     return FitOut(
         id=fit.id,
         name=fit.name,
@@ -67,6 +74,4 @@ def batch_outs(session: Session, listed: Sequence[Batch]) -> list[BatchOut]:
 
 def batch_detail(session: Session, batch: Batch) -> BatchDetail:
     (out,) = batch_outs(session, [batch])
-    listed = batches.fits_of(session, batch)
-    tags = fits.tags_of(session, [f.id for f in listed])
-    return BatchDetail(**dict(out), fits=[fit_out(f, tags[f.id]) for f in listed])
+    return BatchDetail(**dict(out), fits=fit_outs(session, batches.fits_of(session, batch)))

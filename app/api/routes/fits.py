@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from app.api import idempotency, pagination
 from app.api.deps import CallerDep, SettingsDep
-from app.api.responses import fit_out
+from app.api.responses import fit_out, fit_outs
 from app.core.security import tenant_for_key
 from app.metrics import FILTERABLE
 from app.models import FitState, Tenant, id_pattern
@@ -77,8 +77,7 @@ async def list_fits(
     def page(session: Session, tenant: Tenant) -> Page[FitOut]:
         query = fits.without_tag_objects(fits.listing(tenant, selection))
         items, token = pagination.fetch(session, query, page_size, page_token, settings)
-        tags = fits.tags_of(session, [f.id for f in items])
-        return Page[FitOut](items=[fit_out(f, tags[f.id]) for f in items], next_page_token=token)
+        return Page[FitOut](items=fit_outs(session, items), next_page_token=token)
 
     return await caller.run(page)
 

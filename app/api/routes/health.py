@@ -3,26 +3,12 @@
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, Field
 
 from app.api.problems import PROBLEM_JSON, ProblemDetail
+from app.schemas import Alive, CheckOut, Ready
 from app.services import health
 
 router = APIRouter(tags=["health"])
-
-
-class Alive(BaseModel):
-    status: str = Field(description="ok: the process answers")
-
-
-class CheckOut(BaseModel):
-    ok: bool = Field(description="whether the check passed")
-    detail: str = Field(description="what it found: a reason where it failed")
-
-
-class Ready(BaseModel):
-    status: str = Field(description="ready, or not ready (503)")
-    checks: dict[str, CheckOut] = Field(description="database, migrations, workers")
 
 
 @router.get("/healthz", response_model=Alive)
