@@ -3179,6 +3179,12 @@ components:
         total:
           type: integer
           description: iterations asked for
+        phase:
+          type:
+          - string
+          - 'null'
+          description: what a running fit is doing (preparing, training, judging candidates);
+            null when it is not running
         losses:
           type: array
           items:
@@ -3904,10 +3910,19 @@ components:
           type: integer
           title: Total
           description: iterations asked for (spec.iterations)
+        phase:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Phase
+          description: 'what a running fit is doing: preparing, training, judging
+            candidates (with its step, e.g. ''judging candidates: the certificates
+            of 5 gains''); null when it is not running'
       type: object
       required:
       - iteration
       - total
+      - phase
       title: Progress
     Ready:
       properties:

@@ -2,7 +2,10 @@
 
 A worker claims the best queued fit (highest priority, then oldest) with one atomic UPDATE,
 with it (`claim_group`) the queued fits of its batch that can be trained beside it, holds each
-under a lease that its progress reports renew, and finishes each in one transaction.
+under a lease that its heartbeat renews (so a fit is never taken from a worker that lives,
+however long a phase of it lasts), and finishes each in one transaction. Its progress reports
+say what each fit is doing; a fit that shows no progress for long while its worker lives is
+failed by the watchdog (`fail_stalled`): the worker is stuck.
 Each of these is a write transaction whose reads must see the state it writes over: on
 PostgreSQL the rows are taken FOR UPDATE (the claim's with SKIP LOCKED, so concurrent workers
 pass each other instead of waiting); on SQLite, which has one writer at a time, the transaction
@@ -15,6 +18,7 @@ Every change of a fit's state is made here:
     queued  --claim-->  running  --finish-->  succeeded | failed | cancelled
     queued  --cancel--> cancelled             running --cancel--> (asked; the worker finishes it)
     running --release / requeue_expired--> queued       running --requeue_expired--> failed
+    running --fail_stalled--> failed
 """
 
 from collections.abc import Mapping, Sequence
@@ -39,6 +43,10 @@ class Verdict(StrEnum):
     LOST = "lost"  # the fit is no longer this worker's: drop it
 
 
+PREPARING = "preparing"  # a claimed fit's phase until its worker reports another
+PHASE_LENGTH = 100  # Fit.phase's column
+
+
 class AttemptOutcome(StrEnum):
     """How an attempt ended (FitAttempt.outcome): a final state, or one of these two."""
 
@@ -46,6 +54,7 @@ class AttemptOutcome(StrEnum):
     FAILED = FitState.FAILED
     CANCELLED = FitState.CANCELLED
     LEASE_EXPIRED = "lease expired"  # the worker stopped renewing (it died)
+    STALLED = "stalled"  # the worker lived but showed no progress (the watchdog failed it)
     RELEASED = "released"  # a stopping worker gave the fit back
 
 
@@ -83,7 +92,7 @@ def requeue_expired(session: Session) -> int:
             fit.error = f"the worker stopped reporting (lease expired) on each of {lost} attempts"
         else:
             fit.state = FitState.QUEUED
-        fit.worker_id, fit.lease_expires_at = None, None
+        _no_longer_running(fit)
     session.commit()
     return len(expired)
 
@@ -158,35 +167,49 @@ def _take(
             lease_expires_at=moment + timedelta(seconds=lease_seconds),
             started_at=moment,
             iteration=0,
+            phase=PREPARING,
+            progressed_at=moment,
         )
         .returning(Fit.id)
     )
     return list(taken)
 
 
+@dataclass(frozen=True)
+class Progress:
+    """What a worker reports of one of its fits: the iterations run, the metrics not yet
+    written, and what it is doing."""
+
+    iteration: int
+    metrics: list[dict[str, Any]]
+    phase: str
+
+
 def report_progress(
-    session: Session, worker_id: str, lease_seconds: float, progress: Mapping[str, tuple[int, list[dict]]]
+    session: Session, worker_id: str, lease_seconds: float, progress: Mapping[str, Progress]
 ) -> dict[str, Verdict]:
-    """For each of this worker's fits in `progress` (fit id -> its iteration and new metrics):
-    write them and renew its lease, in one transaction. The verdicts say whether each is to go on
-    (LOST: its lease expired and it moved on without this worker)."""
+    """For each of this worker's fits in `progress` (fit id -> its progress): write it and renew
+    its lease, in one transaction. The verdicts say whether each is to go on (LOST: it is no
+    longer this worker's, e.g. its lease expired or the watchdog failed it)."""
     write_transaction(session)
     if not progress:
         session.commit()
         return {}
-    iterations = {fit_id: iteration for fit_id, (iteration, _) in progress.items()}
+    moment = now()
     renewed = session.execute(
         update(Fit)
-        .where(Fit.id.in_(iterations), Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
+        .where(Fit.id.in_(progress), Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
         .values(
-            iteration=case(iterations, value=Fit.id),
-            lease_expires_at=now() + timedelta(seconds=lease_seconds),
+            iteration=case({fit_id: p.iteration for fit_id, p in progress.items()}, value=Fit.id),
+            phase=case({fit_id: p.phase[:PHASE_LENGTH] for fit_id, p in progress.items()}, value=Fit.id),
+            progressed_at=moment,
+            lease_expires_at=moment + timedelta(seconds=lease_seconds),
         )
         .returning(Fit.id, Fit.cancel_requested)
         .execution_options(synchronize_session=False)
     )
     cancel_requested = {fit_id: requested for fit_id, requested in renewed}
-    _insert_metrics(session, {fit_id: progress[fit_id][1] for fit_id in cancel_requested})
+    _insert_metrics(session, {fit_id: progress[fit_id].metrics for fit_id in cancel_requested})
     session.commit()
     return {
         fit_id: Verdict.LOST
@@ -245,7 +268,7 @@ def finish_all(session: Session, worker_id: str, endings: Sequence[Ending]) -> l
             elif ending.metrics:  # a fit that fails keeps how far it got
                 fit.iteration = max(fit.iteration, max(m["iteration"] for m in ending.metrics))
             fit.state, fit.error, fit.finished_at = ending.state, ending.error, moment
-            fit.worker_id, fit.lease_expires_at = None, None
+            _no_longer_running(fit)
     session.commit()
     written = {ending.fit_id for ending in ours}
     return [fit_id in written for fit_id in ids]
@@ -259,9 +282,15 @@ def release(session: Session, fit_id: str, worker_id: str) -> bool:
         session.rollback()
         return False
     _end_attempts(session, {fit: AttemptOutcome.RELEASED})
-    fit.state, fit.worker_id, fit.lease_expires_at = FitState.QUEUED, None, None
+    fit.state = FitState.QUEUED
+    _no_longer_running(fit)
     session.commit()
     return True
+
+
+def _no_longer_running(fit: Fit) -> None:
+    """What only a running fit has: its worker, lease and phase."""
+    fit.worker_id, fit.lease_expires_at, fit.phase = None, None, None
 
 
 def _end_attempts(session: Session, outcomes: Mapping[Fit, AttemptOutcome]) -> None:
@@ -284,9 +313,9 @@ def _end_attempts(session: Session, outcomes: Mapping[Fit, AttemptOutcome]) -> N
 FORGET_WORKERS_AFTER = timedelta(days=1)
 
 
-def heartbeat(session: Session, worker_id: str) -> None:
-    """Record that the worker is alive now (its row made the first time), and forget workers
-    not seen for a day; committed."""
+def heartbeat(session: Session, worker_id: str, lease_seconds: float) -> None:
+    """Record that the worker is alive now (its row made the first time) and renew the leases of
+    the fits it holds, and forget workers not seen for a day; committed."""
     write_transaction(session)
     seen = now()
     updated = cast(
@@ -297,8 +326,43 @@ def heartbeat(session: Session, worker_id: str) -> None:
     )
     if not updated.rowcount:
         session.add(WorkerHeartbeat(worker_id=worker_id, started_at=seen, seen_at=seen))
+    session.execute(
+        update(Fit)
+        .where(Fit.worker_id == worker_id, Fit.state == FitState.RUNNING)
+        .values(lease_expires_at=seen + timedelta(seconds=lease_seconds))
+        .execution_options(synchronize_session=False)
+    )
     session.execute(delete(WorkerHeartbeat).where(WorkerHeartbeat.seen_at < seen - FORGET_WORKERS_AFTER))
     session.commit()
+
+
+def fail_stalled(session: Session, stalled_after_seconds: float) -> int:
+    """The watchdog: running fits whose worker still renews their lease but has reported no
+    progress for `stalled_after_seconds` fail, with what they were doing (their worker is stuck;
+    when it comes back, the fit is no longer its own). Committed; how many."""
+    write_transaction(session)
+    moment = now()
+    stalled = session.scalars(
+        select(Fit)
+        .where(
+            Fit.state == FitState.RUNNING,
+            Fit.progressed_at < moment - timedelta(seconds=stalled_after_seconds),
+        )
+        .with_for_update(skip_locked=True)
+    ).all()
+    _end_attempts(session, dict.fromkeys(stalled, AttemptOutcome.STALLED))
+    for fit in stalled:
+        assert fit.progressed_at is not None  # selected on it
+        quiet = (moment - fit.progressed_at).total_seconds()
+        fit.error = (
+            f"no progress for {quiet:.0f} s while {fit.phase or PREPARING} (worker {fit.worker_id} lives"
+            f" but is stuck; the watchdog fails a fit after {stalled_after_seconds:g} s,"
+            " RLQR_FIT_STALL_SECONDS)"
+        )
+        fit.state, fit.finished_at = FitState.FAILED, moment
+        _no_longer_running(fit)
+    session.commit()
+    return len(stalled)
 
 
 def signed_off(session: Session, worker_id: str) -> None:

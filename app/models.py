@@ -172,6 +172,10 @@ class Fit(Labelled, Base):
     max_attempts: Mapped[int] = mapped_column(Integer, default=3)
     worker_id: Mapped[str | None] = mapped_column(String(100), default=None)
     lease_expires_at: Mapped[datetime | None] = mapped_column(default=None)
+    # While it runs: what it is doing ("training", "judging candidates: 2 of 5", ...) and when
+    # its worker last reported progress (the watchdog fails a fit that shows none for long).
+    phase: Mapped[str | None] = mapped_column(String(100), default=None)
+    progressed_at: Mapped[datetime | None] = mapped_column(default=None)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     iteration: Mapped[int] = mapped_column(Integer, default=0)
     total: Mapped[int] = mapped_column(Integer, default=0)

@@ -163,6 +163,11 @@ class FitCreate(FitSpec, Labels):
 class Progress(BaseModel):
     iteration: int = Field(description="iterations run")
     total: int = Field(description="iterations asked for (spec.iterations)")
+    phase: str | None = Field(
+        default=None,
+        description="what a running fit is doing: preparing, training, judging candidates (with its"
+        " step, e.g. 'judging candidates: the certificates of 5 gains'); null when it is not running",
+    )
 
 
 class LabelsOut(BaseModel):

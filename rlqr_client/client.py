@@ -466,7 +466,8 @@ class Client:
                         bar = _progress_bar(fit)
                     bar.total = max(total, 1)
                     bar.n = done
-                    bar.set_description_str(f"{state:>9}", refresh=False)
+                    phase = fit["progress"].get("phase")
+                    bar.set_description_str(f"{state:>9}" + (f" ({phase})" if phase else ""), refresh=False)
                     bar.refresh()
                 if state in TERMINAL_STATES:
                     break

@@ -40,6 +40,7 @@ class DatasetJSON(TypedDict):
 class ProgressJSON(TypedDict):
     iteration: int
     total: int
+    phase: str | None
 
 
 class FitJSON(TypedDict):

@@ -18,7 +18,13 @@ from cvxpy.atoms.affine.vec import vec
 
 from robustlqr import _checks
 from robustlqr._checks import ArrayLike
-from robustlqr.errors import InaccurateSolutionError, NotPositiveError, ShapeError
+from robustlqr.errors import (
+    InaccurateSolutionError,
+    NotPositiveError,
+    ShapeError,
+    SolverCrashedError,
+    solver_crashes_as_errors,
+)
 from robustlqr.implicit import stein, stein_doubling
 from robustlqr.layers import _blas_threads, _kernel_fixed_gain
 from robustlqr.programs import (
@@ -183,9 +189,12 @@ def _solve_certificate(
         with warnings.catch_warnings():
             # cvxpy warns on OPTIMAL_INACCURATE; such a solution is checked below instead.
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
-            problem.solve(solver=cp.CLARABEL)  # type: ignore[no-untyped-call]
+            with solver_crashes_as_errors("Clarabel"):
+                problem.solve(solver=cp.CLARABEL)  # type: ignore[no-untyped-call]
     except cp.error.SolverError:
         return "stopped on a numerical error"
+    except SolverCrashedError as crash:
+        return f"crashed ({crash.__cause__})"
     if problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return float("inf")
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):

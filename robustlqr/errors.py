@@ -6,6 +6,9 @@ with a message) without parsing strings. All derive from `RobustLQRError`, excep
 `LinAlgError`, named here for the callers that catch it.
 """
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
 
 
@@ -48,6 +51,30 @@ class UnstableClosedLoopError(RobustLQRError):
 
 class SolverError(RobustLQRError):
     """A numerical solver did not return a solution that passes its checks."""
+
+
+class SolverCrashedError(SolverError):
+    """A native solver crashed inside a call (Clarabel's Rust panics reach Python as pyo3's
+    PanicException): that solve failed; the process goes on."""
+
+
+PROCESS_EXITS = (SystemExit, KeyboardInterrupt, GeneratorExit)
+"""The BaseExceptions that end the process or a generator: never turned into a solver's failure."""
+
+
+@contextlib.contextmanager
+def solver_crashes_as_errors(what: str) -> Iterator[None]:
+    """Around a call into a native solver: a crash of it (a BaseException that is not one of
+    PROCESS_EXITS, so it would pass every `except Exception` and end the process) raised as a
+    `SolverCrashedError`, the failure of this solve alone."""
+    try:
+        yield
+    except PROCESS_EXITS:
+        raise
+    except Exception:
+        raise
+    except BaseException as crash:
+        raise SolverCrashedError(f"{what}: the solver crashed ({type(crash).__name__}: {crash})") from crash
 
 
 class InfeasibleError(SolverError):

@@ -1,7 +1,9 @@
 """The worker loop: claim a fit and the fits of its batch that can be trained beside it
 (`fit_queue.claim_group`, at most `group_size`), run them with `robustlqr.imitation.fit_group`
-and callbacks that report progress (at most about once a second), renew the leases and honour
-each fit's cancellation; store each result as its fit ends."""
+and callbacks that report progress (at most about once a second: the iterations, and what the
+fits are doing between them) and honour each fit's cancellation; store each result as its fit
+ends. A heartbeat from a thread of its own renews the leases of the fits it holds, however long
+a phase lasts, and runs the watchdog over every worker's fits (`fit_queue.fail_stalled`)."""
 
 import contextlib
 import gc
@@ -29,18 +31,22 @@ from app.fit_queue import AttemptOutcome, Verdict
 from app.models import Dataset, DatasetTrajectory, Fit, FitResult, FitState
 from app.queue_wakeup import Waiter
 from robustlqr import F64
+from robustlqr.errors import PROCESS_EXITS
 from robustlqr.imitation import (
+    FitInterruptedError,
     FitOutcome,
     FitSpec,
     IterationReport,
     Trajectory,
     UncertainSystem,
     fit_group,
+    listening,
     warm_up,
 )
 
 log = logging.getLogger("rlqr.worker")
 MAX_BACKOFF_SECONDS = 10.0
+TRAINING = "training"  # the fits' phase once their iterations report
 T = TypeVar("T")
 
 
@@ -124,9 +130,10 @@ def retrying(operation: Callable[[], T], stopping: threading.Event, what: str) -
 
 class ProgressReports:
     """The callbacks of a group of fits: each keeps its fit's metrics and, at most once per
-    `progress_interval_seconds`, all the group's open fits are written and their leases renewed
-    in one transaction (`fit_queue.report_progress`); a fit is asked to stop once its verdict is
-    not CONTINUE or the worker is stopping."""
+    `progress_interval_seconds`, all the group's open fits are written (their iterations,
+    metrics and phase) in one transaction (`fit_queue.report_progress`); a fit is asked to stop
+    once its verdict is not CONTINUE or the worker is stopping. `phase` listens to the phases
+    outside the iterations (`robustlqr.imitation.listening`), which are the whole group's."""
 
     def __init__(
         self,
@@ -139,6 +146,7 @@ class ProgressReports:
         self.database, self.settings, self.worker_id, self.stopping = database, settings, worker_id, stopping
         self.pending: dict[str, list[dict]] = {fit_id: [] for fit_id in fit_ids}
         self.iteration = dict.fromkeys(fit_ids, 0)
+        self.phase = fit_queue.PREPARING
         self.verdicts = dict.fromkeys(fit_ids, Verdict.CONTINUE)
         self.open = set(fit_ids)  # claimed and not yet ended
         self.last_written = time.monotonic()
@@ -155,17 +163,27 @@ class ProgressReports:
                 }
             )
             self.iteration[fit_id] = report.iteration
+            self.phase = TRAINING
             self.write_if_due()
             return self.verdicts[fit_id] != Verdict.CONTINUE or self.stopping.is_set()
 
         return report
+
+    def listen(self, phase: str) -> bool:
+        """The group is doing `phase` (outside its iterations); True: stop (the worker is)."""
+        self.phase = phase
+        self.write_if_due()
+        return self.stopping.is_set()
 
     def write_if_due(self) -> None:
         if self.open and time.monotonic() - self.last_written >= self.settings.progress_interval_seconds:
             self.write()
 
     def write(self) -> None:
-        progress = {fit_id: (self.iteration[fit_id], self.pending[fit_id]) for fit_id in self.open}
+        progress = {
+            fit_id: fit_queue.Progress(self.iteration[fit_id], self.pending[fit_id], self.phase)
+            for fit_id in self.open
+        }
         try:
             with self.database.session() as session:
                 verdicts = fit_queue.report_progress(
@@ -228,20 +246,40 @@ def run_group(
         reports.write_if_due()  # the others' leases
 
     try:
-        fit_group(
-            list(claimed.specs.values()),
-            claimed.trajectories,
-            ground_truth=claimed.truth,
-            callbacks=[reports.callback(fit_id) for fit_id in ids],
-            threads=settings.worker_threads,
-            on_outcomes=on_outcomes,
-        )
+        with listening(reports.listen):
+            fit_group(
+                list(claimed.specs.values()),
+                claimed.trajectories,
+                ground_truth=claimed.truth,
+                callbacks=[reports.callback(fit_id) for fit_id in ids],
+                threads=settings.worker_threads,
+                on_outcomes=on_outcomes,
+            )
     except DBAPIError:
         raise  # storing a fit failed (the database is away): the leases run out, the fits are retried
-    except Exception as error:  # not a fit's own failure (fit_group hands those over): all that are left fail
+    except FitInterruptedError as stopped:  # the worker is stopping: the fits left go back to the queue
+        log.info("fits %s: stopped while %s", ", ".join(sorted(reports.open)), stopped)
+        for fit_id in sorted(reports.open):
+            ended[fit_id] = _released(database, fit_id, worker_id, stopping)
+    except PROCESS_EXITS:
+        raise
+    except BaseException as error:  # noqa: B036
+        # Not a fit's own failure (fit_group hands those over), or a native crash the library
+        # did not see (a BaseException, which passes `except Exception`): all that are left fail.
         log.exception("fits %s failed", ", ".join(reports.open))
-        on_outcomes([(ids.index(fit_id), error) for fit_id in sorted(reports.open)])
+        failure = error if isinstance(error, Exception) else RuntimeError(f"{type(error).__name__}: {error}")
+        on_outcomes([(ids.index(fit_id), failure) for fit_id in sorted(reports.open)])
     return ended
+
+
+def _released(database: Database, fit_id: str, worker_id: str, stopping: threading.Event) -> str:
+    """A stopping worker gives the fit back, to the queue at once."""
+
+    def release() -> bool:
+        with database.session() as session:
+            return fit_queue.release(session, fit_id, worker_id)
+
+    return AttemptOutcome.RELEASED if retrying(release, stopping, f"fit {fit_id}") else Verdict.LOST
 
 
 def _ending(
@@ -268,13 +306,7 @@ def _ending(
         partial = stored_result(outcome) | {"partial": True}
         return fit_queue.Ending(fit_id, FitState.CANCELLED, result=partial, metrics=metrics)
     if stopping.is_set() and outcome.iterations < spec.iterations:
-
-        def release() -> bool:
-            with database.session() as session:
-                return fit_queue.release(session, fit_id, worker_id)
-
-        retrying(release, stopping, f"fit {fit_id}")
-        return AttemptOutcome.RELEASED
+        return _released(database, fit_id, worker_id, stopping)
     return fit_queue.Ending(fit_id, FitState.SUCCEEDED, result=stored_result(outcome), metrics=metrics)
 
 
@@ -327,12 +359,7 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     gc.freeze()
     log.info("worker %s ready (warmed up in %.1f s)", worker_id, time.monotonic() - started)
     waiter = Waiter(settings.database_url)
-    if once:
-        _claim_and_run(database, settings, worker_id, stopping, waiter, poll_seconds, once)
-        return
-    beating = threading.Thread(
-        target=_beat, args=(database, worker_id, settings.worker_heartbeat_seconds, stopping), daemon=True
-    )
+    beating = threading.Thread(target=_beat, args=(database, settings, worker_id, stopping), daemon=True)
     beating.start()
     try:
         _claim_and_run(database, settings, worker_id, stopping, waiter, poll_seconds, once)
@@ -344,16 +371,22 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
             fit_queue.signed_off(session, worker_id)
 
 
-def _beat(database: Database, worker_id: str, interval: float, stopping: threading.Event) -> None:
-    """The worker's heartbeat (`fit_queue.heartbeat`) every `interval` seconds until it stops:
-    from a thread of its own, so that an iteration of minutes does not make it look gone."""
+def _beat(database: Database, settings: Settings, worker_id: str, stopping: threading.Event) -> None:
+    """The worker's heartbeat (`fit_queue.heartbeat`: it lives, and its fits' leases renewed)
+    and the watchdog (`fit_queue.fail_stalled`) every `worker_heartbeat_seconds` until it stops:
+    from a thread of its own, so that a phase of minutes neither makes the worker look gone nor
+    loses its fits to another."""
     while True:
         try:
             with database.session() as session:
-                fit_queue.heartbeat(session, worker_id)
+                fit_queue.heartbeat(session, worker_id, settings.lease_seconds)
+            with database.session() as session:
+                if stalled := fit_queue.fail_stalled(session, settings.fit_stall_seconds):
+                    quiet = settings.fit_stall_seconds
+                    log.warning("watchdog: %d fits failed, no progress for %g s", stalled, quiet)
         except OperationalError as error:
             log.warning("heartbeat not written: database unavailable (%s)", error.orig)
-        if stopping.wait(interval):
+        if stopping.wait(settings.worker_heartbeat_seconds):
             return
 
 

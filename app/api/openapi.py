@@ -214,6 +214,11 @@ EVENT_SCHEMAS: dict[str, Schema] = {
             "state": {"$ref": "#/components/schemas/FitState", "description": "the fit's state now"},
             "iteration": {"type": "integer", "description": "iterations run"},
             "total": {"type": "integer", "description": "iterations asked for"},
+            "phase": {
+                "type": ["string", "null"],
+                "description": "what a running fit is doing (preparing, training, judging candidates);"
+                " null when it is not running",
+            },
             "losses": _LOSSES,
         },
         "required": ["state", "iteration", "total", "losses"],

@@ -30,7 +30,7 @@ def fit_out(fit: Fit, tags: list[str] | None = None) -> FitOut:
         layer=cast(Layer, fit.layer),
         dataset_id=fit.dataset_id,
         batch_id=fit.batch_id,
-        progress=Progress(iteration=fit.iteration, total=fit.total),
+        progress=Progress(iteration=fit.iteration, total=fit.total, phase=fit.phase),
         attempts=fit.attempts,
         max_attempts=fit.max_attempts,
         error=fit.error,

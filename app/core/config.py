@@ -2,7 +2,7 @@
 
 from functools import lru_cache
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -39,10 +39,13 @@ class Settings(BaseSettings):
     queue_full_retry_after_seconds: int = 30
     page_size_default: int = 50
     page_size_max: int = 500
-    # The queue.
-    lease_seconds: float = 30.0
+    # The queue: a running fit's lease, renewed by its worker's heartbeat (so it must outlast a
+    # heartbeat's interval), runs out only when the worker is gone; a fit whose worker lives but
+    # reports no progress for fit_stall_seconds is failed by the watchdog (its worker is stuck).
+    lease_seconds: float = Field(default=30.0, gt=0)
     max_attempts: int = 3
     progress_interval_seconds: float = 1.0
+    fit_stall_seconds: float = Field(default=900.0, gt=0)
     # Workers: below the API in CPU priority (on a shared machine the API's latency comes first),
     # one torch thread each (the layers' matrices are small; run more workers instead).
     worker_niceness: int = 10
@@ -72,6 +75,15 @@ class Settings(BaseSettings):
     http_keep_alive_seconds: int = 5
     http_max_header_bytes: int = 16 * 1024  # a request head larger: 400
     http_backlog: int = 2048  # connections the kernel queues before the server accepts them
+
+    @model_validator(mode="after")
+    def _heartbeat_within_lease(self) -> "Settings":
+        if self.worker_heartbeat_seconds >= self.lease_seconds:
+            raise ValueError(
+                f"RLQR_WORKER_HEARTBEAT_SECONDS ({self.worker_heartbeat_seconds:g}) must be less than"
+                f" RLQR_LEASE_SECONDS ({self.lease_seconds:g}): the heartbeat renews the leases"
+            )
+        return self
 
 
 @lru_cache

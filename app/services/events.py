@@ -84,7 +84,7 @@ async def fit_events(
             return
         seen = losses[-1]["iteration"] if losses else seen
         if losses or fit["state"] != FitState.QUEUED:
-            progress = {name: fit[name] for name in ("state", "iteration", "total")}
+            progress = {name: fit[name] for name in ("state", "iteration", "total", "phase")}
             yield _event("progress", progress | {"losses": losses})
         if fit["state"] in TERMINAL_STATES:
             yield _event("end", {"state": fit["state"], "error": fit["error"]})

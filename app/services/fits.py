@@ -307,7 +307,13 @@ def progress_since(session: Session, fit_id: str, seen: int) -> tuple[dict, list
         {"iteration": r.iteration, "train_loss": r.train_loss, "validation_loss": r.validation_loss}
         for r in metrics(session, fit_id, after=seen)
     ]
-    state = {"state": fit.state, "iteration": fit.iteration, "total": fit.total, "error": fit.error}
+    state = {
+        "state": fit.state,
+        "iteration": fit.iteration,
+        "total": fit.total,
+        "phase": fit.phase,
+        "error": fit.error,
+    }
     return state, losses
 
 

@@ -26,6 +26,7 @@ from robustlqr.imitation.evaluation_set import (
     robust_solvable,
 )
 from robustlqr.imitation.expert import UncertainSystem
+from robustlqr.imitation.phases import phase
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import Objective
 from robustlqr.layers import robust_lqr
@@ -127,6 +128,7 @@ def set_robust_gain(
     (D / r^2, `largest_solvable_radius` to within 9 %, `robust_solvable`) that has one."""
 
     def solvable(radius: float) -> bool:
+        phase(f"judging candidates: the set's robust gain at radius {radius:.3g}")
         part = evaluation.scaled(radius)
         return robust_solvable(part.A_bar, part.B_bar, Q, R, part.D, sigma)
 
@@ -164,7 +166,9 @@ def compare(
     given = [name for name, K in gains.items() if K is not None]
     if given:
         stacked = torch.stack([cast(torch.Tensor, gains[name]) for name in given])
+        phase(f"judging candidates: the certificates of {len(given)} gains")
         certificates = dict(zip(given, _certificates(evaluation, stacked, Q, R, sigma, scaling), strict=True))
+        phase(f"judging candidates: {len(given)} gains on {samples} models drawn from the set")
         sampled = dict(zip(given, stationary_cost(A, B, stacked[:, None], Q, R, sigma), strict=True))
         users = dict(zip(given, scaling.to_user("K", stacked, n), strict=True))
         on_truth = dict(zip(given, _on_truth(scaling.to_user("K", stacked, n), truth), strict=True))
@@ -209,7 +213,11 @@ def _certificates(
     except SolverError as error:
         if len(gains) == 1:
             return [(None, f"the certificate could not be computed: {error}")]
-        return [_certificates(evaluation, K[None], Q, R, sigma, scaling)[0] for K in gains]
+        alone = []
+        for i, K in enumerate(gains):
+            phase("judging candidates: certificates one gain at a time", i + 1, len(gains))
+            alone.append(_certificates(evaluation, K[None], Q, R, sigma, scaling)[0])
+        return alone
     return [
         (scaling.cost_to_user(float(bound)), None) if math.isfinite(bound) else (None, _NO_CERTIFICATE)
         for bound in bounds.tolist()

@@ -52,6 +52,7 @@ from robustlqr.imitation.outcome import (
     FitOutcome,
     judge_together,
 )
+from robustlqr.imitation.phases import phase
 from robustlqr.imitation.run import Callback, FitError, Objective, Run, Shared, group_key, require_finite
 from robustlqr.imitation.spec import FitSpec
 from robustlqr.layers import RobustLQRSolution, compile_kernels
@@ -68,12 +69,14 @@ def fit(
     threads (the setting is restored after): the layers' matrices are small, and a second
     thread per process made fits 3 x slower on a 2-core machine (docs/performance.md)."""
     with _torch_threads(threads):
+        phase("preparing")
         run = Run(spec, trajectories, ground_truth, callback)
         run.start()
         while run.going:
             run.begin_iteration()
             gains, loss = run.attempts()
             run.end_iteration(gains, loss)
+        phase("judging candidates")
         return run.outcome()
 
 
@@ -118,6 +121,7 @@ def fit_group(
 
     with _torch_threads(threads):
         for i, (spec, callback) in enumerate(zip(specs, callbacks, strict=True)):
+            phase("preparing", i + 1, len(specs))
             try:
                 runs[i] = Run(spec, trajectories, ground_truth, callback, shared)
             except RobustLQRError as error:
@@ -268,11 +272,13 @@ def _outcomes(ending: dict[int, "Run"], shared: "Shared") -> dict[int, FitOutcom
     (`outcome.judge_together`) where they are several."""
     finals = {i: run.final_state() for i, run in ending.items()}
     if len(finals) > 1:
+        phase(f"judging the {len(finals)} gains that ended together")
         truth = next(iter(ending.values())).truth
         with contextlib.suppress(RobustLQRError):  # then each judges its own, and meets its own error
             judge_together(list(finals.values()), truth, shared.judged)
     outcomes: dict[int, FitOutcome | RobustLQRError] = {}
-    for i, final in finals.items():
+    for k, (i, final) in enumerate(finals.items()):
+        phase("judging candidates: outcome", k + 1, len(finals))
         try:
             outcomes[i] = ending[i].outcome(final, shared.judged)
         except RobustLQRError as error:

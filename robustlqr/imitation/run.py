@@ -34,6 +34,7 @@ from robustlqr.imitation.outcome import (
     IterationReport,
     Judged,
 )
+from robustlqr.imitation.phases import phase
 from robustlqr.imitation.scaling import Scaling
 from robustlqr.imitation.spec import FitSpec, preparation_key
 from robustlqr.imitation.starting import starting_values
@@ -511,6 +512,7 @@ def shrink_until_solvable(
         return factor
 
     def solvable(radius: float) -> bool:
+        phase(f"preparing: the set's radius shrunk to {radius:.3g} until the robust program solves")
         return robust_solvable(v["A_bar"], v["B_bar"], v["Q"], v["R"], original / radius**2, v["sigma"])
 
     radius = largest_solvable_radius(solvable)

@@ -45,7 +45,13 @@ import torch
 
 from robustlqr import _checks
 from robustlqr._checks import ArrayLike
-from robustlqr.errors import InaccurateSolutionError, InfeasibleError, NotStabilizableError
+from robustlqr.errors import (
+    InaccurateSolutionError,
+    InfeasibleError,
+    NotStabilizableError,
+    SolverCrashedError,
+    solver_crashes_as_errors,
+)
 from robustlqr.layers._diffcp_corrections import corrected
 from robustlqr.layers.dare import LQRSolution, dare_lqr, dare_residual, is_stabilisable, lqr_gain
 from robustlqr.layers.robust_kkt import lmi_matrix, min_eigenvalue_relative
@@ -85,8 +91,9 @@ def _status_of(problem: cp.Problem, values: dict[str, npt.NDArray[np.float64]]) 
         parameter.value = values[parameter.name()]
     tolerances = {key: value for key, value in SOLVER_ARGS.items() if key.startswith("tol_")}
     try:
-        problem.solve(solver=cp.CLARABEL, **tolerances)  # type: ignore[no-untyped-call]
-    except cp.error.SolverError as error:
+        with solver_crashes_as_errors("Clarabel"):
+            problem.solve(solver=cp.CLARABEL, **tolerances)  # type: ignore[no-untyped-call]
+    except (cp.error.SolverError, SolverCrashedError) as error:
         return f"solver error ({error})"
     return problem.status
 
@@ -117,7 +124,7 @@ def lmi_lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, sigma: Array
     batch = _checks.batch_shape(A=(A, 2), B=(B, 2), Q=(Q, 2), R=(R, 2), sigma=(sigma, 0))
     inputs = [_flat(A, batch, 2), _flat(B, batch, 2), _flat(Q, batch, 2), _flat(R, batch, 2)]
     layer, problem = lmi_lqr_program(n, m)
-    with corrected():
+    with corrected(), solver_crashes_as_errors("LMI-LQR"):
         (P,) = layer(*inputs, solver_args=_solve_args(inputs))
     P = (P + P.mT) / 2
     residual = dare_residual(P.detach(), *(t.detach() for t in inputs))
@@ -156,7 +163,7 @@ def robust_sdp(
         nominal_cost = dare_lqr(mu[..., :n], mu[..., n:], Q, R, 1.0).cost
     inputs = robust_program_inputs(mu, D, Q, R)
     layer, problem = robust_program(n, m)
-    with corrected():
+    with corrected(), solver_crashes_as_errors("the robust SDP"):
         Xi, lam = layer(*inputs, solver_args=_solve_args(inputs))
     Xi = (Xi + Xi.mT) / 2
     cost = (Q * Xi[:, :n, :n]).sum((-2, -1)) + (R * Xi[:, n:, n:]).sum((-2, -1))

@@ -24,10 +24,15 @@ def start_worker(
     settings, lease_seconds: float = 30.0, log=subprocess.DEVNULL, **environment
 ) -> subprocess.Popen:
     """`rlqr worker` as a process on the database of `settings` (anything with a database_url);
-    `environment`: more RLQR_* values."""
+    `environment`: more RLQR_* values. Its heartbeat, which renews its leases, beats four times
+    a lease (at most every 10 s, the default)."""
     environment = (
         os.environ
-        | {"RLQR_DATABASE_URL": settings.database_url, "RLQR_LEASE_SECONDS": str(lease_seconds)}
+        | {
+            "RLQR_DATABASE_URL": settings.database_url,
+            "RLQR_LEASE_SECONDS": str(lease_seconds),
+            "RLQR_WORKER_HEARTBEAT_SECONDS": str(min(10.0, lease_seconds / 4)),
+        }
         | environment
     )
     return subprocess.Popen(

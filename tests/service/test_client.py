@@ -74,7 +74,7 @@ def test_the_tour_from_arrays_to_an_exported_controller(client, dataset, tmp_pat
         "from the test",
     )
     done = client.wait(fit["id"], progress=True)
-    assert done["state"] == "succeeded" and done["progress"] == {"iteration": 4, "total": 4}
+    assert done["state"] == "succeeded" and done["progress"] == {"iteration": 4, "total": 4, "phase": None}
 
     controller = client.controller(fit["id"])
     K = np.array(controller["K"])

@@ -22,7 +22,7 @@ def test_a_fit_is_queued_run_by_a_worker_and_read_back(client, alice, settings, 
     assert queued.status_code == 202, queued.text
     fit = queued.json()
     assert fit["state"] == "queued" and queued.headers["location"] == f"/v1/fits/{fit['id']}"
-    assert fit["progress"] == {"iteration": 0, "total": 6}
+    assert fit["progress"] == {"iteration": 0, "total": 6, "phase": None}
     assert client.get(f"/v1/fits/{fit['id']}/controller", headers=alice).status_code == 409
 
     run_worker(settings, once=True)

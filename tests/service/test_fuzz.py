@@ -53,7 +53,8 @@ def app_under_test(settings, database):
         session.flush()
         session.add(ApiKey(tenant_id=tenant.id, prefix=FUZZ_KEY[:12], digest=digest(FUZZ_KEY)))
         session.commit()
-        fit_queue.heartbeat(session, "fuzz-worker")  # a worker seen: /readyz is a 200, not a 503
+        # A worker seen: /readyz is a 200, not a 503.
+        fit_queue.heartbeat(session, "fuzz-worker", lease_seconds=30)
     APP.state.settings, APP.state.database = settings, database
 
 

@@ -58,9 +58,8 @@ def test_progress_renews_each_fit_of_a_group_and_answers_for_each(client, alice,
         session.get(Fit, lost).worker_id = "someone else"
         session.commit()
         metric = {"iteration": 1, "train_loss": 0.5, "validation_loss": None, "model_losses": {}}
-        verdicts = fit_queue.report_progress(
-            session, "w1", 60, {fit_id: (1, [metric]) for fit_id in batch["fit_ids"]}
-        )
+        progress = {fit_id: fit_queue.Progress(1, [metric], "training") for fit_id in batch["fit_ids"]}
+        verdicts = fit_queue.report_progress(session, "w1", 60, progress)
         assert verdicts == {kept: "continue", cancelled: "cancel", lost: "lost"}
         assert session.get(Fit, kept).iteration == 1 and session.get(Fit, lost).iteration == 0
 

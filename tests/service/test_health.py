@@ -30,7 +30,7 @@ def test_ready_once_a_worker_has_been_seen_lately_and_not_after(client, database
     assert checks_of(waiting) == {"database": True, "migrations": True, "workers": False}
     assert "no worker seen in the last 60 s" in waiting.json()["detail"]
     with database.session() as session:
-        fit_queue.heartbeat(session, "w1")
+        fit_queue.heartbeat(session, "w1", lease_seconds=30)
     ready = client.get("/readyz")
     assert ready.status_code == 200 and ready.json()["status"] == "ready", ready.text
     assert ready.json()["checks"]["migrations"]["detail"] == f"at {head_revision()}"
@@ -40,7 +40,7 @@ def test_ready_once_a_worker_has_been_seen_lately_and_not_after(client, database
         session.commit()
     assert checks_of(client.get("/readyz"))["workers"] is False
     with database.session() as session:  # beating again, then signed off
-        fit_queue.heartbeat(session, "w1")
+        fit_queue.heartbeat(session, "w1", lease_seconds=30)
         assert client.get("/readyz").status_code == 200
         fit_queue.signed_off(session, "w1")
     assert client.get("/readyz").status_code == 503
@@ -49,7 +49,7 @@ def test_ready_once_a_worker_has_been_seen_lately_and_not_after(client, database
 @BOTH_DATABASES
 def test_not_ready_on_a_schema_behind_this_code(client, database, settings):
     with database.session() as session:
-        fit_queue.heartbeat(session, "w1")
+        fit_queue.heartbeat(session, "w1", lease_seconds=30)
     database.engine.dispose()
     command.downgrade(alembic_config(settings.database_url), "0007")
     answer = client.get("/readyz")

@@ -247,7 +247,7 @@ def test_finished_fits_cannot_be_cancelled_and_failed_ones_keep_their_progress(
         ending = fit_queue.Ending(failing["id"], FitState.FAILED, error="boom", metrics=tuple(metrics))
         assert fit_queue.finish_all(session, "test-worker", [ending]) == [True]
     failed = client.get(f"/v1/fits/{failing['id']}", headers=alice).json()
-    assert failed["state"] == "failed" and failed["progress"] == {"iteration": 3, "total": 50}
+    assert failed["state"] == "failed" and failed["progress"] == {"iteration": 3, "total": 50, "phase": None}
     assert client.post(f"/v1/fits/{failing['id']}/cancel", headers=alice).status_code == 409
     with database.session() as session:
         assert len(session.scalars(select(FitMetric).where(FitMetric.fit_id == failing["id"])).all()) == 3

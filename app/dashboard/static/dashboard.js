@@ -32,6 +32,7 @@
     var bar = document.getElementById("progress");
     var iteration = document.getElementById("iteration");
     var total = document.getElementById("total");
+    var phase = document.getElementById("phase");
     var plot = document.getElementById("plot");
     var lastPlot = Date.now();
     var pending = null;
@@ -70,6 +71,7 @@
       bar.value = data.iteration;
       iteration.textContent = data.iteration;
       total.textContent = data.total;
+      phase.textContent = data.phase || "";
       live.dataset.events = String(Number(live.dataset.events || 0) + 1);
       if (data.losses && data.losses.length) {
         schedulePlot();
