@@ -219,17 +219,36 @@ def _describe(controller: ControllerJSON) -> str:
 
 
 def fit_gain(args: argparse.Namespace, client: Client) -> None:
+    """The gain to deploy on stdout, the recommended candidate's unless `--candidate` names
+    another (`learned`: the fit's own); what it is and the warnings on stderr."""
     controller = client.controller(args.fit_id)
     if args.json:
         print(json.dumps(controller, indent=1))
         return
+    robustness = controller.get("robustness")
+    recommended = robustness["recommended"] if robustness else "learned"
+    name = recommended if args.candidate == "recommended" else args.candidate
+    if name == "learned":
+        K = controller["K"]
+    else:
+        candidates = {c["name"]: c for c in robustness["candidates"]} if robustness else {}
+        if name not in candidates:
+            _exit(
+                EXIT_ERROR,
+                f"the fit has no candidate {name!r} (it has: {', '.join(['learned', *candidates])})",
+            )
+        gain = candidates[name]["K"]
+        if gain is None:
+            _exit(EXIT_ERROR, f"the candidate {name!r} has no gain: {candidates[name].get('note') or 'none'}")
+        K = gain
     print(_describe(controller), file=sys.stderr)
-    print(format_matrix(controller["K"], indent=""))
     for warning in controller["warnings"]:
         print(_warning_line(warning), file=sys.stderr)
     recommendation = _recommendation(controller)
     if recommendation:
         print(recommendation, file=sys.stderr)
+    print(f"printed: the {name} gain" + (" (recommended)" if name == recommended else ""), file=sys.stderr)
+    print(format_matrix(K, indent=""))
 
 
 def _warning_line(warning: WarningJSON | str) -> str:
@@ -428,9 +447,17 @@ def add_commands(commands: Any) -> None:
     )
     _listing_options(f)
     f = client_command(
-        fits, "gain", fit_gain, "print the learned gain K as a matrix (--json: the controller)"
+        fits,
+        "gain",
+        fit_gain,
+        "print the gain to deploy, the recommended one, as a matrix (--json: the controller)",
     )
     f.add_argument("fit_id")
+    f.add_argument(
+        "--candidate",
+        default="recommended",
+        help="which gain: recommended (default), learned (the fit's own), or another candidate's name",
+    )
     f.add_argument("--json", action="store_true", help="the whole controller as JSON")
     f = client_command(fits, "export", fit_export, "write the controller to a file (.npz, .mat, .json)")
     f.add_argument("fit_id")

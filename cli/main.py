@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from pydantic import ValidationError
 from sqlalchemy import make_url
 
 from app.core.config import Settings
@@ -25,8 +26,24 @@ WORKER_GRACEFUL_SECONDS = 30
 
 
 def _settings(args: argparse.Namespace) -> Settings:
+    """The settings from the environment and the options; an invalid one said in a line that
+    names its variable, not a traceback."""
     overrides = {"database_url": args.database_url} if getattr(args, "database_url", None) else {}
-    return Settings(**overrides)
+    try:
+        return Settings(**overrides)
+    except ValidationError as invalid:
+        for error in invalid.errors():
+            if error["loc"]:
+                variable = f"RLQR_{str(error['loc'][0]).upper()}"
+                print(
+                    f"rlqr: invalid setting {variable}: {error['msg']} (got {error['input']!r})",
+                    file=sys.stderr,
+                )
+            else:  # settings that disagree with each other
+                print(
+                    f"rlqr: invalid settings: {error['msg'].removeprefix('Value error, ')}", file=sys.stderr
+                )
+        raise SystemExit(2) from None
 
 
 def _migrated_database(settings: Settings) -> Database:
@@ -238,4 +255,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.set_defaults(run=experiment)
 
     args = parser.parse_args(argv)
-    args.run(args)
+    try:
+        args.run(args)
+    except BrokenPipeError:
+        # The reader stopped reading (`rlqr fit list | head -1`): not an error of ours. Python
+        # would flush stdout again at exit and fail there too, so it goes to /dev/null first.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(0) from None

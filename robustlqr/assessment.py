@@ -26,7 +26,8 @@ from robustlqr.errors import (
     solver_crashes_as_errors,
 )
 from robustlqr.implicit import stein, stein_doubling
-from robustlqr.layers import _blas_threads, _kernel_fixed_gain
+from robustlqr.layers import _blas_threads, _kernel_cache, _kernel_fixed_gain
+from robustlqr.layers._robust_newton import compile_kernels
 from robustlqr.programs import (
     ROBUST_PARAMETERS,
     robust_lmi,
@@ -124,7 +125,8 @@ def worst_case_bound(
     is exact). +inf where the program is infeasible: then no quadratic certificate exists, and
     the set may contain models that the gain does not stabilise. A certificate, not a layer:
     the result carries no gradient. Shape (...). Solved by Newton on the program's optimality
-    conditions with a certificate (`robustlqr.layers._kernel_fixed_gain`, compiled), and where
+    conditions with a certificate (`robustlqr.layers._kernel_fixed_gain`, compiled; not without
+    numba's JIT), and where
     that finds no certified point, as an SDP: in the fast equality form first, in the lifted
     form where that fails; InaccurateSolutionError where both do.
     """
@@ -145,10 +147,14 @@ def worst_case_bound(
     }
     data = dict(zip(ROBUST_PARAMETERS, robust_program_inputs(**flat), strict=True))
     gains = K.detach().expand(*batch, m, n).reshape(-1, m, n)
-    with _blas_threads.single_threaded():
-        by_newton, certified = _kernel_fixed_gain.bounds(
-            *(t.contiguous().numpy() for t in (gains, flat["mu"], flat["D"], flat["Q"], flat["R"]))
-        )
+    if _kernel_cache.COMPILED:
+        compile_kernels()
+        with _blas_threads.single_threaded():
+            by_newton, certified = _kernel_fixed_gain.bounds(
+                *(t.contiguous().numpy() for t in (gains, flat["mu"], flat["D"], flat["Q"], flat["R"]))
+            )
+    else:  # no compiled Newton: the SDP certifies every gain
+        by_newton, certified = np.zeros(len(gains)), np.zeros(len(gains), dtype=bool)
     bounds = [
         float(by_newton[index])
         if certified[index]

@@ -351,7 +351,7 @@ def run_worker(settings: Settings, poll_seconds: float = 0.5, once: bool = False
     signal.signal(signal.SIGINT, lambda _signal, _frame: stopping.set())
     log.info("worker %s on %s", worker_id, settings.database_url.split("@")[-1])
     started = time.monotonic()
-    warm_up()
+    warm_up(progress=lambda words: log.info("worker %s: %s", worker_id, words))
     # What start-up built (some 460,000 objects: torch, numba, SQLAlchemy) lives as long as the
     # process. Frozen, the garbage collector no longer walks it: a full collection took 0.15 s
     # here, and one that fell inside a group of 64 small fits made it take 0.75 s, not 0.5.

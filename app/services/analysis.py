@@ -21,7 +21,7 @@ from app.models import Dataset, Fit, FitMetric, Tenant
 from app.schemas import AnalysisOut, ExpertOut, ResponseSeriesOut, ResponsesOut, SpreadOut
 from app.services import fits
 from app.services.errors import InvalidError
-from app.services.pyplot_lock import one_at_a_time
+from app.services.pyplot_lock import log_scale, one_at_a_time
 from robustlqr import F64, closed_loop
 
 SEED = 0
@@ -259,8 +259,8 @@ def model_error_plot(fit: Fit, rows: Sequence[FitMetric]) -> bytes:
             points = [(r.iteration, r.model_losses[name]) for r in rows if name in (r.model_losses or {})]
             axis.plot(*zip(*points, strict=True), label=f"{name} vs truth")
             values += [value for _, value in points]
-        if min(values) > 0:
-            axis.set_yscale("log")
+        if max(values) > 0:  # a relative error of 0 (a parameter found exactly) is not drawn
+            log_scale(axis)
         axis.set_xlabel("iteration")
         axis.set_ylabel("|X - X*| / |X*|")
         axis.legend()
@@ -298,7 +298,7 @@ def response_plot(v: Views) -> bytes:
                 axis.fill_between(steps, low.tolist(), high.tolist(), color=colour, alpha=0.2, linewidth=0)
                 axis.plot(steps, median.tolist(), color=colour, linestyle="--", linewidth=0.9)
         if unstable:  # the nominal loop grows: a log scale shows its rate
-            axis.set_yscale("symlog", linthresh=1e-3)
+            log_scale(axis, "symlog", linthresh=1e-3)
         else:
             axis.set_ylim(0.0, top if top > 0 else 1.0)
         axis.set_xlabel("step t")

@@ -25,7 +25,7 @@ from app.schemas import ControllerOut, FitCreate, LabelsUpdate
 from app.services import datasets, queries
 from app.services.errors import ConflictError, InvalidError, NotFoundError, QueueFullError
 from app.services.ownership import Lock, owned
-from app.services.pyplot_lock import one_at_a_time
+from app.services.pyplot_lock import log_scale, one_at_a_time
 from robustlqr.imitation import SpecError, group_key
 from robustlqr.params import Layer
 
@@ -329,7 +329,7 @@ def loss_plot(fit: Fit, rows: list[FitMetric]) -> bytes:
     if validation:
         axis.plot(*zip(*validation, strict=True), label="validation loss")
     if rows and min(r.train_loss for r in rows) > 0:
-        axis.set_yscale("log")
+        log_scale(axis)
     axis.set_xlabel("iteration")
     axis.set_title(f"{fit.id} ({fit.layer}, {fit.state})", fontsize=9)
     axis.legend()

@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from app.models import Batch, FitMetric
 from app.services import batches
-from app.services.pyplot_lock import one_at_a_time
+from app.services.pyplot_lock import log_scale, one_at_a_time
 
 # A legend of more fits than this is unreadable: the rest are drawn, but not named.
 LEGEND_FITS = 12
@@ -49,7 +49,7 @@ def _batch_losses(session: Session, batch: Batch) -> bytes:
         values = [r.train_loss for r in metrics] + [v for _, v in validation]
         positive = positive and min(values) > 0
     if rows and positive:
-        axis.set_yscale("log")
+        log_scale(axis)
     if not rows:
         axis.text(0.5, 0.5, "no iterations yet", ha="center", va="center", transform=axis.transAxes)
     axis.set_xlabel("iteration")

@@ -1,5 +1,5 @@
 """How the services draw their plots: one at a time, every label as plain text, every figure
-closed whatever happens.
+closed whatever happens; log scales labelled in plain text too (`log_scale`).
 
 - One at a time: matplotlib's pyplot and its text layout are not thread-safe, and requests run
   in a thread pool (a fit's dashboard page asks for four plots at once; drawn together, they
@@ -11,9 +11,10 @@ closed whatever happens.
 """
 
 import functools
+import math
 import threading
 from collections.abc import Callable
-from typing import ParamSpec, TypeVar
+from typing import Any, ParamSpec, TypeVar
 
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -38,3 +39,29 @@ def one_at_a_time(draw: Callable[P, R]) -> Callable[P, R]:
                 plt.close("all")
 
     return drawn
+
+
+_SUPERSCRIPTS = str.maketrans(
+    "-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079"
+)
+
+
+def power_of_ten(value: float) -> str:
+    """A decade's tick label in plain text: 10\u207b\u00b3, 10\u2070, -10\u00b2 (matplotlib's
+    own are mathtext, shown raw with mathtext off); "0" at 0, "" between decades."""
+    if value == 0:
+        return "0"
+    exponent = math.log10(abs(value))
+    if abs(exponent - round(exponent)) > 1e-9:
+        return ""
+    return ("-" if value < 0 else "") + "10" + str(round(exponent)).translate(_SUPERSCRIPTS)
+
+
+def log_scale(axis: Any, scale: str = "log", **options: Any) -> None:
+    """The axis's y scale set to `scale` (log or symlog, with matplotlib's `options`), its
+    decades labelled in plain text."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    axis.set_yscale(scale, **options)
+    axis.yaxis.set_major_formatter(FuncFormatter(lambda value, _: power_of_ten(value)))
+    axis.yaxis.set_minor_formatter(NullFormatter())

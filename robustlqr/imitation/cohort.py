@@ -67,7 +67,8 @@ error it met (the run retakes its step alone), or None (not made: the run makes 
 
 def gather(cohorts: list["Cohort"], runs: Mapping[int, "Run"]) -> list["Cohort"]:
     """`cohorts` with the `runs` that are on their own joined to the one of their `Run.kind`, or
-    where none is, two or more of a kind as a new cohort; the others stay on their own."""
+    where none is, as a new cohort: a run alone is a cohort of one, so that it steps as it
+    would in a group (the same optimizer's arithmetic); runs of no kind stay on their own."""
     kinds: dict[Hashable, list[int]] = {}
     for i, run in runs.items():
         if run.going and run.kind is not None:
@@ -78,7 +79,7 @@ def gather(cohorts: list["Cohort"], runs: Mapping[int, "Run"]) -> list["Cohort"]
         joining = {i: runs[i] for i in members}
         if kind in of_kind:
             of_kind[kind].join(joining)
-        elif len(members) > 1:
+        else:
             cohorts.append(Cohort(joining))
     return cohorts
 
@@ -179,6 +180,27 @@ class Cohort:
     def fail(self) -> list[tuple[int, "Run", Attempted]]:
         """The layer call failed: every run leaves, to make its first attempt alone."""
         return self._leave(dict.fromkeys(range(len(self.runs))), self.chosen)
+
+    def rows(self) -> list[Piece]:
+        """This iteration's parameters row by row, each a piece of one (`begin` first)."""
+        return [
+            Piece(
+                {name: value[r : r + 1] for name, value in self.values.items()},
+                None if self.warm is None else self.warm.select([r]),
+                1,
+            )
+            for r in range(len(self.runs))
+        ]
+
+    def drop(self, failures: Mapping[int, Attempted]) -> tuple[list[tuple[int, "Run", Attempted]], Piece]:
+        """The rows whose layer call fails alone (`failures`: row -> its error) leave, to retake
+        their step alone; the others stay, with this iteration's minibatches. Returns those that
+        left with their attempts, and the piece of the rows kept."""
+        chosen = self.chosen
+        left = self._leave(failures, chosen)
+        self.chosen = [c for r, c in enumerate(chosen) if r not in failures]
+        self.values = self._values()
+        return left, Piece(self.values, self.warm, len(self.runs))
 
     def losses(self, gains: torch.Tensor, solution: RobustLQRSolution | None) -> torch.Tensor:
         """Each run's training loss on its minibatch at `gains` (the layer's at the stacked

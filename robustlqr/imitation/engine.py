@@ -65,19 +65,15 @@ def fit(
     callback: Callback | None = None,
     threads: int = 1,
 ) -> FitOutcome:
-    """The fit of `spec` to the demonstrations (module docstring). It runs with `threads` torch
-    threads (the setting is restored after): the layers' matrices are small, and a second
-    thread per process made fits 3 x slower on a 2-core machine (docs/performance.md)."""
-    with _torch_threads(threads):
-        phase("preparing")
-        run = Run(spec, trajectories, ground_truth, callback)
-        run.start()
-        while run.going:
-            run.begin_iteration()
-            gains, loss = run.attempts()
-            run.end_iteration(gains, loss)
-        phase("judging candidates")
-        return run.outcome()
+    """The fit of `spec` to the demonstrations (module docstring): a group of one
+    (`fit_group`), so that it is the same fit, to the last bit, as in any group. It runs with
+    `threads` torch threads (the setting is restored after): the layers' matrices are small,
+    and a second thread per process made fits 3 x slower on a 2-core machine
+    (docs/performance.md)."""
+    (outcome,) = fit_group([spec], trajectories, ground_truth, [callback], threads)
+    if isinstance(outcome, RobustLQRError):
+        raise outcome
+    return outcome
 
 
 def fit_group(
@@ -168,13 +164,13 @@ def _torch_threads(threads: int) -> Iterator[None]:
         torch.set_num_threads(previous_threads)
 
 
-def warm_up() -> None:
+def warm_up(progress: Callable[[str], None] | None = None) -> None:
     """Load what a process's first fit would, which a worker pays at its start instead, not
     inside a user's fit: torch's first optimizer imports torch._dynamo (2-4 s here), and the
-    robust layer's kernel is loaded from numba's cache (compiled, about a minute, where setup
-    did not)."""
+    robust layer's kernels are loaded from numba's cache (about a second), or compiled once per
+    install (about 4 minutes; `progress` told every 10 s) where no process has yet."""
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
-    compile_kernels()
+    compile_kernels(progress)
 
 
 def _solve_together(
@@ -207,19 +203,34 @@ def _iteration(cohorts: list["Cohort"], alone: list[tuple[int, "Run"]]) -> list[
     parameters (the cohorts' stacked tensors and the others' values) and one backward pass; the
     cohorts end their runs' iterations themselves. Returns the runs for the group to end the
     iteration of, each with its attempt: the runs on their own and those that left a cohort. A
-    layer call that fails does not say for which problem: each run then makes its first attempt
-    alone."""
+    layer call that fails does not say for which problem: the runs on their own then make their
+    first attempt alone (as they would have in the call), and each cohort row is solved alone,
+    so that only the rows whose own problem fails leave their cohort; the call is made again for
+    the others."""
     for _, run in alone:
         run.begin_iteration()
-    if len(alone) == 1 and not cohorts:
-        i, run = alone[0]
-        return [(i, run, _attempt_error(run))]
     pieces = [cohort.begin() for cohort in cohorts] + [Piece.of(run.objective) for _, run in alone]
     objective = cohorts[0].objective if cohorts else alone[0][1].objective
-    try:
-        solutions = _solve_together(objective, pieces)
-    except (RobustLQRError, LinAlgError):
-        return [left for cohort in cohorts for left in cohort.fail()] + [(i, run, None) for i, run in alone]
+    left: list[tuple[int, Run, Attempted]] = []
+    while True:
+        try:
+            solutions = _solve_together(objective, pieces)
+            break
+        except (RobustLQRError, LinAlgError):
+            left += [(i, run, None) for i, run in alone]
+            alone = []
+            failing = [_failing_rows(objective, cohort) for cohort in cohorts]
+            if not any(failing):  # the call fails, and no row alone: each run makes its attempt alone
+                return left + [attempt for cohort in cohorts for attempt in cohort.fail()]
+            pieces = []
+            for cohort, failures in zip(cohorts, failing, strict=True):
+                dropped, piece = cohort.drop(failures)
+                left += dropped
+                pieces.append(piece)
+            cohorts = [cohort for cohort, piece in zip(cohorts, pieces, strict=True) if piece.size]
+            pieces = [piece for piece in pieces if piece.size]
+            if not pieces:
+                return left
     total: list[torch.Tensor] = []
     for cohort, (gains, robust) in zip(cohorts, solutions, strict=False):
         total.append(cohort.losses(gains, robust).sum())
@@ -245,7 +256,19 @@ def _iteration(cohorts: list["Cohort"], alone: list[tuple[int, "Run"]]) -> list[
                 attempts[k] = (i, run, error)
     for cohort in cohorts:
         attempts += cohort.end()
-    return attempts
+    return attempts + left
+
+
+def _failing_rows(objective: Objective, cohort: Cohort) -> dict[int, Attempted]:
+    """The cohort's rows whose layer call fails alone, with the error each meets."""
+    failures: dict[int, Attempted] = {}
+    for r, row in enumerate(cohort.rows()):
+        try:
+            with torch.no_grad():
+                _solve_together(objective, [row])
+        except (RobustLQRError, LinAlgError) as error:
+            failures[r] = error if isinstance(error, RobustLQRError) else FitError(str(error))
+    return failures
 
 
 def _stacked_starts(runs: dict[int, "Run"]) -> dict[int, torch.Tensor | None]:
@@ -270,12 +293,15 @@ def _stacked_starts(runs: dict[int, "Run"]) -> dict[int, torch.Tensor | None]:
 def _outcomes(ending: dict[int, "Run"], shared: "Shared") -> dict[int, FitOutcome | RobustLQRError]:
     """The outcomes (or errors) of runs that ended together, their learned gains judged stacked
     (`outcome.judge_together`) where they are several."""
+    if not ending:
+        return {}
     finals = {i: run.final_state() for i, run in ending.items()}
-    if len(finals) > 1:
-        phase(f"judging the {len(finals)} gains that ended together")
-        truth = next(iter(ending.values())).truth
-        with contextlib.suppress(RobustLQRError):  # then each judges its own, and meets its own error
-            judge_together(list(finals.values()), truth, shared.judged)
+    # Judged stacked however many ended together (one too), so that a fit's figures are the same
+    # alone as in a group.
+    phase("judging the gain" if len(finals) == 1 else f"judging the {len(finals)} gains that ended together")
+    truth = next(iter(ending.values())).truth
+    with contextlib.suppress(RobustLQRError):  # then each judges its own, and meets its own error
+        judge_together(list(finals.values()), truth, shared.judged)
     outcomes: dict[int, FitOutcome | RobustLQRError] = {}
     for k, (i, final) in enumerate(finals.items()):
         phase("judging candidates: outcome", k + 1, len(finals))

@@ -89,12 +89,15 @@ class Objective:
         self.warm_start: RobustLQRSolution | None = None
 
     def gains(self) -> torch.Tensor:
-        solution = self.layer(
-            self.module.values(), x0=self.x0, horizon=self.horizon, warm_start=self.warm_start
-        )
+        """The gains at the module's parameters: the layer called on a batch of one, as a group's
+        stacked call calls it on this fit's row (the layers' arithmetic on a row does not depend
+        on the other rows), so that a fit alone and the same fit in a group compute alike."""
+        values = {name: value[None] for name, value in self.module.values().items()}
+        warm = RobustLQRSolution.stack([self.warm_start])
+        solution = self.layer(values, x0=self.x0, horizon=self.horizon, warm_start=warm)
         if isinstance(solution, RobustLQRSolution):
-            self.warm_start = solution
-        return solution.K
+            self.warm_start = solution.part(0)
+        return solution.K[0]
 
     def bound(self) -> float | None:
         """The robust layer's bound at the last parameters it solved (None for the others)."""

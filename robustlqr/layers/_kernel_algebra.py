@@ -7,17 +7,17 @@ more than the arithmetic, so the time went there; each expression also adds to t
 compilation. Products above `_BLAS_SIZE` multiply-adds still go to BLAS, which is faster there.
 """
 
-import numba
 import numpy as np
 
 from robustlqr.layers import _kernel_lapack
+from robustlqr.layers._kernel_cache import kernel
 
 _BLAS_SIZE = 512
 """Multiply-adds above which a product goes to BLAS: there the loops are slower (measured: equal at
 about 8 x 8 x 8, half BLAS's speed at 30 x 30 x 30)."""
 
 
-@numba.njit(cache=True)
+@kernel
 def ab(A, B):
     """A B."""
     if A.shape[0] * A.shape[1] * B.shape[1] > _BLAS_SIZE:
@@ -31,7 +31,7 @@ def ab(A, B):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def atb(A, B):
     """A^T B."""
     if A.shape[0] * A.shape[1] * B.shape[1] > _BLAS_SIZE:
@@ -45,7 +45,7 @@ def atb(A, B):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def abt(A, B):
     """A B^T."""
     if A.shape[0] * A.shape[1] * B.shape[0] > _BLAS_SIZE:
@@ -60,7 +60,7 @@ def abt(A, B):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def block_from(matrix, first_row, first_column):
     """matrix[first_row:, first_column:], C order."""
     out = np.empty((matrix.shape[0] - first_row, matrix.shape[1] - first_column))
@@ -70,7 +70,7 @@ def block_from(matrix, first_row, first_column):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def transpose(matrix):
     """matrix^T, C order."""
     out = np.empty((matrix.shape[1], matrix.shape[0]))
@@ -80,7 +80,7 @@ def transpose(matrix):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def inner(A, B):
     """<A, B> = trace(A^T B)."""
     total = 0.0
@@ -90,7 +90,7 @@ def inner(A, B):
     return total
 
 
-@numba.njit(cache=True)
+@kernel
 def all_finite(x):
     for value in x.flat:
         if not np.isfinite(value):
@@ -98,7 +98,7 @@ def all_finite(x):
     return True
 
 
-@numba.njit(cache=True)
+@kernel
 def max_abs(x):
     largest = 0.0
     for value in x.flat:
@@ -106,7 +106,7 @@ def max_abs(x):
     return largest
 
 
-@numba.njit(cache=True)
+@kernel
 def positive_definite(matrix):
     """`_kernel_lapack.positive_definite` (LAPACK's potrf succeeds) for a symmetric matrix, by
     potrf's own algorithm at these sizes (OpenBLAS's unblocked potf2, in its order of operations,
@@ -132,7 +132,7 @@ def positive_definite(matrix):
     return True
 
 
-@numba.njit(cache=True)
+@kernel
 def positive_definite_inverse(matrix):
     """(matrix^-1, True) by Gauss-Jordan elimination in place without pivoting, stable where the
     matrix is positive definite (its pivots are positive); (garbage, False) where a pivot is
@@ -157,7 +157,7 @@ def positive_definite_inverse(matrix):
     return inverse, True
 
 
-@numba.njit(cache=True)
+@kernel
 def symmetric_inverse(matrix):
     """(matrix^-1, True) for the symmetric `matrix`, symmetric, or (garbage, False) where it is
     singular or not finite (`_kernel_lapack.inverse`'s contract). Where it is positive definite,
@@ -174,7 +174,7 @@ def symmetric_inverse(matrix):
     return inverse, ok
 
 
-@numba.njit(cache=True)
+@kernel
 def ax(A, x):
     """A x."""
     out = np.zeros(A.shape[0])
@@ -184,7 +184,7 @@ def ax(A, x):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def atx(A, x):
     """A^T x."""
     out = np.zeros(A.shape[1])
@@ -194,7 +194,7 @@ def atx(A, x):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def dot(a, b):
     """a . b for vectors."""
     total = 0.0
@@ -203,7 +203,7 @@ def dot(a, b):
     return total
 
 
-@numba.njit(cache=True)
+@kernel
 def add_to(out, term, scale):
     """out += scale term, in place (matrices)."""
     for i in range(out.shape[0]):
@@ -211,7 +211,7 @@ def add_to(out, term, scale):
             out[i, j] += scale * term[i, j]
 
 
-@numba.njit(cache=True)
+@kernel
 def plus(A, B, scale):
     """A + scale B (matrices)."""
     total = A.copy()
@@ -219,13 +219,13 @@ def plus(A, B, scale):
     return total
 
 
-@numba.njit(cache=True)
+@kernel
 def scaled(A, scale):
     """scale A (matrices)."""
     return plus(np.zeros_like(A), A, scale)
 
 
-@numba.njit(cache=True)
+@kernel
 def combination(a, alpha, b, beta):
     """alpha a + beta b (vectors)."""
     total = np.empty(a.shape[0])
@@ -234,7 +234,7 @@ def combination(a, alpha, b, beta):
     return total
 
 
-@numba.njit(cache=True)
+@kernel
 def add_outer_to(out, a, b, scale):
     """out += scale a b^T, in place."""
     for i in range(a.shape[0]):
@@ -242,7 +242,7 @@ def add_outer_to(out, a, b, scale):
             out[i, j] += scale * a[i] * b[j]
 
 
-@numba.njit(cache=True)
+@kernel
 def outer(a, b):
     """a b^T."""
     out = np.zeros((a.shape[0], b.shape[0]))

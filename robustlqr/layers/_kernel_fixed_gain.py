@@ -16,10 +16,10 @@ Newton cannot leave), the caller solves the SDP.
 Every function takes K (m, n), mu (n, n+m), D (n+m, n+m), Q (n, n), R (m, m), float64.
 """
 
-import numba
 import numpy as np
 
 from robustlqr.layers import _kernel_lapack, _kernel_regular
+from robustlqr.layers._kernel_cache import kernel
 from robustlqr.layers._newton import MAX_STEP_HALVINGS, SUFFICIENT_DECREASE
 from robustlqr.layers.robust_kkt import DEFINITENESS_TOLERANCE
 
@@ -29,7 +29,7 @@ START_MARGIN = 5.0
 MAX_LAMBDA_DOUBLINGS = 60
 
 
-@numba.njit(cache=True)
+@kernel
 def _full(y, K):
     """The full program's regime-1 unknowns z = (K, W, P, lambda) from y = (W, P, lambda)."""
     m, n = K.shape
@@ -39,7 +39,7 @@ def _full(y, K):
     return z
 
 
-@numba.njit(cache=True)
+@kernel
 def _residual(y, K, mu, D, Q, R):
     """(F, admissible): the fixed-gain residual where y is admissible (W > 0, lambda D - Xi > 0)."""
     mn = K.shape[0] * K.shape[1]
@@ -49,7 +49,7 @@ def _residual(y, K, mu, D, Q, R):
     return _kernel_regular.residual(z, mu, D, Q, R)[mn:].copy(), True
 
 
-@numba.njit(cache=True)
+@kernel
 def _lyapunov(A, C):
     """X with X = A X A^T + C (A stable), by the Kronecker form (row-major vec)."""
     n = A.shape[0]
@@ -57,7 +57,7 @@ def _lyapunov(A, C):
     return np.linalg.solve(system, C.copy().reshape(n * n)).reshape(n, n)
 
 
-@numba.njit(cache=True)
+@kernel
 def _start(K, mu, D, Q, R):
     """y at the fixed gain's nominal start: W = (1 + lambda) x the nominal closed loop's
     stationary covariance, P its cost-to-go, lambda as `_robust_newton.nominal_parts` and
@@ -87,7 +87,7 @@ def _start(K, mu, D, Q, R):
     return y
 
 
-@numba.njit(cache=True)
+@kernel
 def _certified(y, K, mu, D, Q, R):
     """The certificate of the module docstring at y."""
     n = Q.shape[0]
@@ -113,7 +113,7 @@ def _certified(y, K, mu, D, Q, R):
     )
 
 
-@numba.njit(cache=True)
+@kernel
 def bound(K, mu, D, Q, R):
     """(value, certified): the fixed gain's robust bound (sigma = 1), +inf where the gain does not
     stabilise the nominal model; certified False where Newton found no certified point."""
@@ -156,7 +156,7 @@ def bound(K, mu, D, Q, R):
     return np.sum(np.diag(_kernel_regular.unpack_symmetric(y[t : 2 * t], n))), True
 
 
-@numba.njit(cache=True)
+@kernel
 def bounds(K, mu, D, Q, R):
     """`bound` for each element of a batch: (values, certified)."""
     count = len(K)

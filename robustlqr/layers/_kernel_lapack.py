@@ -7,10 +7,11 @@ ctypes pointers to SciPy's: numba cannot cache a function that holds a ctypes po
 and the kernels must not be compiled again in every process.
 """
 
-import numba
 import numpy as np
 from numba import types
 from numba.np.linalg import _LAPACK, ensure_lapack
+
+from robustlqr.layers._kernel_cache import kernel
 
 ensure_lapack()
 _GETRF = _LAPACK().numba_xxgetrf(types.float64)
@@ -20,7 +21,7 @@ _EVD = _LAPACK().numba_ez_xxxevd(types.float64)
 _DOUBLE = ord("d")
 
 
-@numba.njit(cache=True)
+@kernel
 def lu_factor(matrix, lu, pivots):
     """LU factors of the square `matrix` (C order) into `lu` (C order, holding the factors'
     transpose: its memory is the factors in column-major order, torch's layout) and `pivots`
@@ -30,7 +31,7 @@ def lu_factor(matrix, lu, pivots):
     return _GETRF(_DOUBLE, n, n, lu.ctypes, n, pivots.ctypes) == 0
 
 
-@numba.njit(cache=True)
+@kernel
 def lu_solve(lu, pivots, rhs):
     """matrix^-1 rhs from `lu_factor`'s output (lu holds the factors transposed)."""
     n = rhs.shape[0]
@@ -52,7 +53,7 @@ def lu_solve(lu, pivots, rhs):
     return x
 
 
-@numba.njit(cache=True)
+@kernel
 def inverse(matrix):
     """(matrix^-1, True), or (garbage, False) where the matrix is singular or not finite."""
     n = matrix.shape[0]
@@ -67,7 +68,7 @@ def inverse(matrix):
     return factors.T.copy(), True
 
 
-@numba.njit(cache=True)
+@kernel
 def positive_definite(matrix):
     """Whether the symmetric `matrix` has a Cholesky factor (torch.linalg.cholesky_ex's test)."""
     n = matrix.shape[0]
@@ -77,7 +78,7 @@ def positive_definite(matrix):
     return _POTRF(_DOUBLE, ord("L"), n, factors.ctypes, n) == 0
 
 
-@numba.njit(cache=True)
+@kernel
 def symmetric_eigenvalues(matrix):
     """Ascending eigenvalues of the symmetric `matrix` (its lower triangle read); NaN where
     LAPACK does not converge or the matrix is not finite."""

@@ -14,10 +14,10 @@ The LU factors are LAPACK's (`_kernel_lapack`), in torch.linalg.lu_factor's layo
 backward pass solves with them as it does with torch's.
 """
 
-import numba
 import numpy as np
 
 from robustlqr.layers import _kernel_lapack, _kernel_regular, _kernel_singular
+from robustlqr.layers._kernel_cache import kernel
 from robustlqr.layers._newton import (
     CHORD_CONTRACTION,
     MAX_STEP_HALVINGS,
@@ -28,14 +28,14 @@ from robustlqr.layers._newton import (
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
 
-@numba.njit(cache=True)
+@kernel
 def _singular_admissible(z, n, m):
     """Whether z is where regime-2 Newton keeps its iterates: W > 0 and lambda > 0."""
     _, W, _, lam = _kernel_regular.unknowns(z, n, m)
     return lam > 0 and _kernel_lapack.positive_definite(W)
 
 
-@numba.njit(cache=True)
+@kernel
 def _residual(regime, z, mu, D, Q, R):
     """(F, admissible): F is only computed where z is admissible (the line search needs no
     other), and left NaN elsewhere."""
@@ -48,14 +48,14 @@ def _residual(regime, z, mu, D, Q, R):
     return _kernel_singular.singular_residual(z, mu, D, Q, R), True
 
 
-@numba.njit(cache=True)
+@kernel
 def _jacobian(regime, z, mu, D, Q, R):
     if regime == REGULAR:
         return _kernel_regular.jacobian(z, mu, D, Q, R)
     return _kernel_singular.singular_jacobian(z, mu, D, Q, R)
 
 
-@numba.njit(cache=True)
+@kernel
 def near_singular(z, mu, D, Q, R, ratio):
     """Regime 1: 1 - lambda_max(D^-1 Xi) / lambda < ratio (`_robust_newton._near_singular`)."""
     n, m = Q.shape[0], R.shape[0]
@@ -67,17 +67,17 @@ def near_singular(z, mu, D, Q, R, ratio):
     return 1 - largest / lam < ratio
 
 
-@numba.njit(cache=True)
+@kernel
 def _merit(F):
     return np.sum(F * F)
 
 
-@numba.njit(cache=True)
+@kernel
 def _small(F, z, tolerance):
     return np.max(np.abs(F)) <= tolerance * (1 + np.max(np.abs(z)))
 
 
-@numba.njit(cache=True)
+@kernel
 def _line_search(regime, z, step, reference, mu, D, Q, R, full_step_only):
     """(fraction, found, full step inadmissible, F there): the largest fraction 2^-j
     (j < MAX_STEP_HALVINGS; only j = 0 where `full_step_only`) of the step to an admissible
@@ -96,7 +96,7 @@ def _line_search(regime, z, step, reference, mu, D, Q, R, full_step_only):
     return 0.0, False, full_step_cut, np.zeros_like(z)
 
 
-@numba.njit(cache=True)
+@kernel
 def _step(lu, pivots, singular, J, F):
     """-J^-1 F with the current factors; by the pseudo-inverse of J where it is singular."""
     if not singular:
@@ -106,7 +106,7 @@ def _step(lu, pivots, singular, J, F):
     return -(np.linalg.pinv(J) @ F)
 
 
-@numba.njit(cache=True)
+@kernel
 def _solve_one(regime, z0, mu, D, Q, R, tolerance, max_iterations, boundary_ratio, lu, pivots, factored):
     """Damped Newton for one element (`_newton.solve`'s per-element logic, in the same order);
     `lu`, `pivots` hold usable factors for chord steps where `factored` and are overwritten with
@@ -173,14 +173,14 @@ def _solve_one(regime, z0, mu, D, Q, R, tolerance, max_iterations, boundary_rati
     return z, False, False, iterations, factored
 
 
-@numba.njit(cache=True)
+@kernel
 def _certify(regime, z, mu, D, Q, R):
     if regime == REGULAR:
         return _kernel_regular.certify(z, mu, D, Q, R)
     return _kernel_singular.certify(z, mu, D, Q, R)
 
 
-@numba.njit(cache=True)
+@kernel
 def _with_fitted_duals(z, mu, D, Q, R):
     """Regime-2 z with its dual unknowns (P, p, tau) the least-squares solution of the dual
     equations given the primal ones (`_robust_newton.with_fitted_duals`)."""
@@ -206,7 +206,7 @@ def _with_fitted_duals(z, mu, D, Q, R):
     return z
 
 
-@numba.njit(cache=True)
+@kernel
 def _switch_to_singular(z, mu, D, Q, R):
     """Regime-2 unknowns from a regime-1 iterate near the boundary
     (`_robust_newton.switch_to_singular`)."""
@@ -231,7 +231,7 @@ def _switch_to_singular(z, mu, D, Q, R):
     return _with_fitted_duals(start, mu, D, Q, R)
 
 
-@numba.njit(cache=True)
+@kernel
 def _attempt_in(regime, z0, mu, D, Q, R, tolerance, budget, boundary_ratio, lu, pivots, factored):
     """Newton in one regime from z0 (`_solve_one`), then the certificate; where Newton's end is
     not certified but z0 is, z0 with the factors of the Jacobian there
@@ -249,7 +249,7 @@ def _attempt_in(regime, z0, mu, D, Q, R, tolerance, budget, boundary_ratio, lu, 
     return False, z, iterations
 
 
-@numba.njit(cache=True)
+@kernel
 def _attempt(regime, z0, mu, D, Q, R, tolerance, budgets, boundary_ratio, factored, out):
     """One element's attempt (`_robust_newton.solve`'s `attempt`): Newton in `regime` from z0
     (chord steps with the factors in out's buffers where `factored`), and where regime 1 ends
@@ -279,7 +279,7 @@ def _attempt(regime, z0, mu, D, Q, R, tolerance, budgets, boundary_ratio, factor
     return 0, iterations + more
 
 
-@numba.njit(cache=True)
+@kernel
 def solve_warm(
     regimes, z1, z2, factored, mu, D, Q, R, tolerance, budgets, boundary_ratio, out, solved, iterations
 ):
@@ -307,7 +307,7 @@ def solve_warm(
     return tried
 
 
-@numba.njit(cache=True)
+@kernel
 def _start_at_margin(K, P, W, c, spread, margin, D, doublings):
     """Regime-1 unknowns of the nominal start with the given margin
     (`_robust_newton.start_at_margin`), from the nominal gain K, cost-to-go P and stationary
@@ -330,7 +330,7 @@ def _start_at_margin(K, P, W, c, spread, margin, D, doublings):
     return z
 
 
-@numba.njit(cache=True)
+@kernel
 def solve_cold(
     elements,
     K,

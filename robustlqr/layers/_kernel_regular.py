@@ -12,7 +12,6 @@ into BLAS cost more than the arithmetic. L = [I; K] is read as its two blocks, s
 over the identity's zeros.
 """
 
-import numba
 import numpy as np
 
 from robustlqr.layers import _kernel_lapack
@@ -29,10 +28,11 @@ from robustlqr.layers._kernel_algebra import (
     symmetric_inverse,
     transpose,
 )
+from robustlqr.layers._kernel_cache import kernel
 from robustlqr.layers.robust_kkt import DEFINITENESS_TOLERANCE, GAP_TOLERANCE, RESIDUAL_TOLERANCE
 
 
-@numba.njit(cache=True)
+@kernel
 def unpack_symmetric(packed, n):
     """The symmetric n x n matrix whose upper triangle, row by row, is `packed`."""
     matrix = np.empty((n, n))
@@ -45,7 +45,7 @@ def unpack_symmetric(packed, n):
     return matrix
 
 
-@numba.njit(cache=True)
+@kernel
 def pack_upper(matrix, out):
     """The upper triangle of `matrix`, row by row, into `out`."""
     n = matrix.shape[0]
@@ -56,7 +56,7 @@ def pack_upper(matrix, out):
             index += 1
 
 
-@numba.njit(cache=True)
+@kernel
 def unknowns(z, n, m):
     """(K, W, P, lambda) of packed z."""
     t = n * (n + 1) // 2
@@ -69,7 +69,7 @@ def unknowns(z, n, m):
     return K, W, P, z[m * n + 2 * t]
 
 
-@numba.njit(cache=True)
+@kernel
 def stacked_gain(K, n):
     """L = [I; K]."""
     m = K.shape[0]
@@ -80,7 +80,7 @@ def stacked_gain(K, n):
     return L
 
 
-@numba.njit(cache=True)
+@kernel
 def _times_gain(X, K):
     """X L (X r x (n+m))."""
     m, n = K.shape
@@ -95,7 +95,7 @@ def _times_gain(X, K):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def _gain_transposed_times(K, X):
     """L^T X (X (n+m) x c)."""
     m, n = K.shape
@@ -111,7 +111,7 @@ def _gain_transposed_times(K, X):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def _gain_covariance(K, W):
     """Xi = L W L^T = [[W, (K W)^T], [K W, K W K^T]], symmetric by construction (the block tests
     below read one triangle)."""
@@ -136,7 +136,7 @@ def _gain_covariance(K, W):
     return Xi
 
 
-@numba.njit(cache=True)
+@kernel
 def _set_block(lam, D, Xi):
     """lambda D - Xi."""
     block = np.empty_like(Xi)
@@ -146,7 +146,7 @@ def _set_block(lam, D, Xi):
     return block
 
 
-@numba.njit(cache=True)
+@kernel
 def admissible(z, mu, D, Q, R):
     """Whether z is where regime-1 Newton keeps its iterates: W > 0 and lambda D - Xi > 0."""
     n, m = Q.shape[0], R.shape[0]
@@ -154,7 +154,7 @@ def admissible(z, mu, D, Q, R):
     return positive_definite(W) and positive_definite(_set_block(lam, D, _gain_covariance(K, W)))
 
 
-@numba.njit(cache=True)
+@kernel
 def _derived(z, mu, D, Q, R):
     """F(z) and what the Jacobian and the certificate share with it (`robust_kkt.derive`,
     regime 1): (F, ok, K, W, P, lambda, Xi, lambda D - Xi, Gamma, V, mu_w = mu - V = [A_w, B],
@@ -209,7 +209,7 @@ def _derived(z, mu, D, Q, R):
     return F, ok, K, W, P, lam, Xi, set_block, Gamma, V, mu_w, A, PA, AtPA, BtPA, VD, VDV
 
 
-@numba.njit(cache=True)
+@kernel
 def residual(z, mu, D, Q, R):
     """F(z), as `robust_kkt.residual` in regime 1; NaN where lambda D - Xi is singular."""
     return _derived(z, mu, D, Q, R)[0]
@@ -222,7 +222,7 @@ def residual(z, mu, D, Q, R):
 # stands for. The factors come transposed where that makes the innermost loops run along rows.
 
 
-@numba.njit(cache=True)
+@kernel
 def _gain_rows(J, Gamma, H, hT, At, Bt, R, AtPA, BtPA, BtPB, AtPAW, HW, hTW, BtPAW, FK_lam):
     """J's rows of F_K: d F_K[a, j] / d K[b, l] = g_ab (A^T P A W)_jl + (B^T P B)_ab (H W)_jl
     + (A^T P B)_jb (h^T W)_al + h_jb (B^T P A W)_al + S_22,ab delta_jl (S_22 = B^T P B + R);
@@ -256,7 +256,7 @@ def _gain_rows(J, Gamma, H, hT, At, Bt, R, AtPA, BtPA, BtPB, AtPAW, HW, hTW, BtP
             J[row, mn + 2 * t] = FK_lam[a, j]
 
 
-@numba.njit(cache=True)
+@kernel
 def _cost_to_go_rows(J, H, hT, At, AtPA, BtPA, AtPAW, HW, F, Y_lam):
     """J's rows of F_P: dF_P = T + T^T - dP + A^T dP A, T = dK^T (S L)[n:] + dA^T P A, with
     d T_ij / d K[b, l] = h_ib (A^T P A W)_jl + (H W)_il (A^T P B)_jb + delta_il F_K[b, j] (F_K
@@ -292,7 +292,7 @@ def _cost_to_go_rows(J, H, hT, At, AtPA, BtPA, AtPAW, HW, F, Y_lam):
             row += 1
 
 
-@numba.njit(cache=True)
+@kernel
 def _covariance_rows(J, A, B, AW, VDV):
     """J's rows of F_W: dF_W = dW + d lambda (V D V^T - I) - (B dK W A^T + A W dK^T B^T
     + A dW A^T), so d F_W,ij / d K[b, l] = -B_ib (A W)_jl - B_jb (A W)_il and d / d W_pq =
@@ -318,7 +318,7 @@ def _covariance_rows(J, A, B, AW, VDV):
             row += 1
 
 
-@numba.njit(cache=True)
+@kernel
 def _gap_row(J, half_K, half_W, VDV, half_lam):
     """J's row of the gap: dF_l = trace(dP) - trace(V D V^T dP) + 2 <P V D, d mu_w>, whose
     d / d K is 2 `half_K`, d / d W 2 d <`half_W`, W> / d W and d / d lambda 2 `half_lam`."""
@@ -339,7 +339,7 @@ def _gap_row(J, half_K, half_W, VDV, half_lam):
     J[row, mn + 2 * t] = 2 * half_lam
 
 
-@numba.njit(cache=True)
+@kernel
 def jacobian(z, mu, D, Q, R):
     """(F, dF/dz) in regime 1, as `robust_kkt.regular_jacobian` (its docstring derives the
     blocks); F is NaN where lambda D - Xi is singular."""
@@ -371,7 +371,7 @@ def jacobian(z, mu, D, Q, R):
     return F, J
 
 
-@numba.njit(cache=True)
+@kernel
 def min_eigenvalue_relative(matrix, index):
     """The index-th smallest eigenvalue of matrix's symmetric part over its largest entry's
     magnitude (`robust_kkt.min_eigenvalue_relative`)."""
@@ -383,7 +383,7 @@ def min_eigenvalue_relative(matrix, index):
     return _kernel_lapack.symmetric_eigenvalues(symmetric)[index] / scale
 
 
-@numba.njit(cache=True)
+@kernel
 def lmi_matrix(mu, D, Xi, lam):
     """The program's M, PSD at a feasible point (`robust_kkt.lmi_matrix`)."""
     n, k = mu.shape
@@ -402,7 +402,7 @@ def lmi_matrix(mu, D, Xi, lam):
     return M
 
 
-@numba.njit(cache=True)
+@kernel
 def certified_point(z, F, W, dual, Xi, lam, set_block_ok, S, mu, D, Q, R):
     """The certificate's checks shared by both regimes (`robust_kkt.certify`), given the residual
     F at z, the dual block (P, or [[P, p], [p^T, tau]]) and whether lambda D - Xi passed its
@@ -430,7 +430,7 @@ def certified_point(z, F, W, dual, Xi, lam, set_block_ok, S, mu, D, Q, R):
     )
 
 
-@numba.njit(cache=True)
+@kernel
 def certify(z, mu, D, Q, R):
     """True where z is certified the global optimum in regime 1 (`robust_kkt.certify`)."""
     if not all_finite(z):

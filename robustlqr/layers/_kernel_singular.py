@@ -12,7 +12,6 @@ inadmissible.
 The algebra is `_kernel_algebra`'s loops (why: there).
 """
 
-import numba
 import numpy as np
 
 from robustlqr.layers import _kernel_regular
@@ -34,10 +33,11 @@ from robustlqr.layers._kernel_algebra import (
     symmetric_inverse,
     transpose,
 )
+from robustlqr.layers._kernel_cache import kernel
 from robustlqr.layers.robust_kkt import DEFINITENESS_TOLERANCE
 
 
-@numba.njit(cache=True)
+@kernel
 def _as_column(vector):
     """The vector as a (size x 1) matrix, a factor of a Kronecker product."""
     out = np.empty((vector.shape[0], 1))
@@ -46,7 +46,7 @@ def _as_column(vector):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def _derive(z, mu, D, Q, R):
     """The unknowns of z and what `robust_kkt.derive` makes of them in regime 2:
     (W, P, lam, x, p, tau, L, Xi, D^-1, w, v, Gamma, V, Z22, S, ok); ok is False where D or
@@ -89,7 +89,7 @@ def _derive(z, mu, D, Q, R):
     return W, P, lam, x, p, tau, L, Xi, D_inverse, w, v, Gamma, V, Z22, S, D_ok and Gamma_ok
 
 
-@numba.njit(cache=True)
+@kernel
 def _residual_of(W, P, lam, x, L, Xi, v, V, Z22, S, mu, D):
     """`robust_kkt._residual_of` in regime 2, from what `_derive` made of z."""
     n, m = W.shape[0], L.shape[0] - W.shape[0]
@@ -116,7 +116,7 @@ def _residual_of(W, P, lam, x, L, Xi, v, V, Z22, S, mu, D):
     return F
 
 
-@numba.njit(cache=True)
+@kernel
 def singular_residual(z, mu, D, Q, R):
     """F(z), as `robust_kkt.residual` in regime 2; all NaN where D or lambda D - Xi + w w^T is
     singular."""
@@ -132,7 +132,7 @@ def singular_residual(z, mu, D, Q, R):
 # _of_transpose, _kron_symmetric, _transpose_rows and the packed rows, by the maps below.
 
 
-@numba.njit(cache=True)
+@kernel
 def _span(start, count):
     """The map start, start + 1, ...: a block placed as it is."""
     entries = np.empty(count, np.int64)
@@ -141,7 +141,7 @@ def _span(start, count):
     return entries
 
 
-@numba.njit(cache=True)
+@kernel
 def _transposed(start, r, s):
     """Entry i s + a of vec(Y) (Y r x s) to entry a r + i of vec(Y^T): as rows,
     `robust_kkt._transpose_rows`; as the columns of vec(dK^T) (r, s = n, m), `_of_transpose`."""
@@ -152,7 +152,7 @@ def _transposed(start, r, s):
     return entries
 
 
-@numba.njit(cache=True)
+@kernel
 def _upper(start, n):
     """Entry i n + j of vec(Y) (n x n) to its place in the packed upper triangle, -1 (dropped)
     below the diagonal: the rows `pack_symmetric` keeps."""
@@ -165,7 +165,7 @@ def _upper(start, n):
     return entries
 
 
-@numba.njit(cache=True)
+@kernel
 def _symmetric(start, n):
     """Entry i n + j of vec(S) (n x n, symmetric) to the packed entry of S_ij = S_ji: as columns,
     kron(X, Y) summed onto them is `robust_kkt._kron_symmetric(X, Y)`."""
@@ -176,7 +176,7 @@ def _symmetric(start, n):
     return entries
 
 
-@numba.njit(cache=True)
+@kernel
 def _add_kron(out, rows, columns, X, Y, scale):
     """out[rows[i r + a], columns[j s + b]] += scale X[i, j] Y[a, b] (Y r x s): kron(X, Y) placed
     by the maps; a row mapped to -1 is dropped, columns mapped to the same one add up."""
@@ -194,7 +194,7 @@ def _add_kron(out, rows, columns, X, Y, scale):
                         out[row, columns[j * s + b]] += factor * Y[a, b]
 
 
-@numba.njit(cache=True)
+@kernel
 def _add_block(out, rows, columns, block, scale):
     """out[rows[i], columns[c]] += scale block[i, c]."""
     for i in range(block.shape[0]):
@@ -202,7 +202,7 @@ def _add_block(out, rows, columns, block, scale):
             out[rows[i], columns[c]] += scale * block[i, c]
 
 
-@numba.njit(cache=True)
+@kernel
 def _add_column(out, rows, column, matrix, scale):
     """out[rows, column] += scale vec(matrix)."""
     s = matrix.shape[1]
@@ -212,7 +212,7 @@ def _add_column(out, rows, column, matrix, scale):
                 out[rows[i * s + a], column] += scale * matrix[i, a]
 
 
-@numba.njit(cache=True)
+@kernel
 def _add_packed_gradient(out, row, start, G, scale):
     """out[row, start:] += scale d <G, S> / d packed(S), S symmetric (`robust_kkt._packed_gradient`)."""
     n = G.shape[0]
@@ -223,7 +223,7 @@ def _add_packed_gradient(out, row, start, G, scale):
             index += 1
 
 
-@numba.njit(cache=True)
+@kernel
 def _add_of_mu_w(out, rows, scale, Lf, Rt, model, columns):
     """out[rows] += scale d vec(Lf mu_w Rt) / dz on the columns of K, W, lambda and x (the nested
     `of_mu_w` of `robust_kkt.singular_jacobian`). `model` holds what it reads of the point,
@@ -243,7 +243,7 @@ def _add_of_mu_w(out, rows, scale, Lf, Rt, model, columns):
     _add_kron(out, rows, x_columns, _as_column(ax(Lf, Vw)), GRtT_L, scale)
 
 
-@numba.njit(cache=True)
+@kernel
 def singular_jacobian(z, mu, D, Q, R):
     """(F, dF/dz) in regime 2, as `robust_kkt.singular_jacobian` (its docstring derives the
     blocks, the comments below name them as it does); F and J are NaN where D or
@@ -375,7 +375,7 @@ def singular_jacobian(z, mu, D, Q, R):
     return F, J
 
 
-@numba.njit(cache=True)
+@kernel
 def certify(z, mu, D, Q, R):
     """True where z is certified the global optimum in regime 2 (`robust_kkt.certify`): besides
     the checks of both regimes, lambda D - Xi has one zero eigenvalue and no negative one, and

@@ -44,6 +44,8 @@ fallback).
 """
 
 import functools
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
@@ -52,7 +54,14 @@ import torch
 
 from robustlqr.errors import RobustLQRError
 from robustlqr.implicit import stein_doubling
-from robustlqr.layers import _blas_threads, _kernel_fixed_gain, _kernel_newton, _newton, robust_kkt
+from robustlqr.layers import (
+    _blas_threads,
+    _kernel_cache,
+    _kernel_fixed_gain,
+    _kernel_newton,
+    _newton,
+    robust_kkt,
+)
 from robustlqr.layers.dare import dare_lqr
 from robustlqr.layers.robust_kkt import REGULAR, SINGULAR
 
@@ -352,7 +361,7 @@ def solve(
     by default the kernel where it runs (CPU, float64)."""
     batch, n, m = len(mu), Q.shape[-1], R.shape[-1]
     if compiled is None:
-        compiled = mu.device.type == "cpu" and mu.dtype == torch.float64
+        compiled = _kernel_cache.COMPILED and mu.device.type == "cpu" and mu.dtype == torch.float64
     lu, factored = _no_factors(batch, n, m, mu)
     point = KKTPoint(
         z={r: mu.new_zeros(batch, robust_kkt.size(n, m, r)) for r in (REGULAR, SINGULAR)},
@@ -363,6 +372,8 @@ def solve(
         iterations=torch.zeros(batch, dtype=torch.int64, device=mu.device),
     )
     theta = (mu, D, Q, R)
+    if compiled:
+        compile_kernels()
     attempts = _CompiledAttempts(point, theta) if compiled else _TorchAttempts(point, theta)
     cold = torch.ones(batch, dtype=torch.bool, device=mu.device)
     if warm is not None:
@@ -511,13 +522,31 @@ def _select(parts: NominalStart, rows: torch.Tensor) -> NominalStart:
     return NominalStart(*(t[rows] for t in (parts.K, parts.P, parts.W, parts.c, parts.spread)))
 
 
-def compile_kernels() -> None:
+_KERNELS_READY = threading.Event()
+
+
+def compile_kernels(progress: Callable[[str], None] | None = None) -> None:
     """Compile the kernels (`_kernel_newton`, `_kernel_fixed_gain`), or load them from numba's
-    on-disk cache (beside their modules, or in the user's cache directory where that is not
-    writable): compiling takes a few minutes on a 2-core machine, which setup and a worker's start
-    pay, not a user's first fit; loading takes about a second."""
-    mu = torch.tensor([[[0.5, 1.0]]], dtype=torch.float64)
-    eye = torch.eye(1, dtype=torch.float64)[None]
-    theta = (mu, torch.eye(2, dtype=torch.float64)[None], eye, eye)
-    solve(*theta, warm=solve(*theta, compiled=True), compiled=True)
-    _kernel_fixed_gain.bounds(mu[:, :, 1:].numpy().copy(), *(t.numpy() for t in theta))
+    on-disk cache (`_kernel_cache`), once per process: compiling takes about 4 minutes on a
+    2-core machine, once per install (setup starts it in the background; a worker's start waits
+    for it, `progress` told every 10 s); loading takes about a second. The layers call it before
+    their first kernel call, so that no process compiles beside another. Nothing to do without
+    numba's JIT."""
+    if _KERNELS_READY.is_set() or not _kernel_cache.COMPILED:
+        return
+    with _KERNELS_LOCK, _kernel_cache.compiling(_kernel_newton.solve_cold, progress):
+        if _KERNELS_READY.is_set():
+            return
+        mu = torch.tensor([[[0.5, 1.0]]], dtype=torch.float64)
+        eye = torch.eye(1, dtype=torch.float64)[None]
+        theta = (mu, torch.eye(2, dtype=torch.float64)[None], eye, eye)
+        _KERNELS_READY.set()  # the calls below are the first (`solve` would come back here)
+        try:
+            solve(*theta, warm=solve(*theta, compiled=True), compiled=True)
+            _kernel_fixed_gain.bounds(mu[:, :, 1:].numpy().copy(), *(t.numpy() for t in theta))
+        except BaseException:
+            _KERNELS_READY.clear()
+            raise
+
+
+_KERNELS_LOCK = threading.Lock()

@@ -26,22 +26,19 @@ def expert():
 
 
 def assert_same(alone, together):
-    assert torch.allclose(alone.K, together.K, rtol=0, atol=1e-8)
-    assert [r.iteration for r in alone.history] == [r.iteration for r in together.history]
-    for a, b in zip(alone.history, together.history, strict=True):
-        assert abs(a.train_loss - b.train_loss) <= 1e-10 * max(1.0, abs(a.train_loss))
-    if alone.worst_case_cost in (None, float("inf")) or together.worst_case_cost is None:
-        assert alone.worst_case_cost == together.worst_case_cost
-    else:
-        assert abs(alone.worst_case_cost - together.worst_case_cost) <= 1e-8 * max(1.0, alone.worst_case_cost)
+    """The same outcome to the last bit: gain, parameters, history, best iterate, certificate,
+    every candidate's figures and the recommendation."""
+    assert torch.equal(alone.K, together.K)
+    assert all(torch.equal(alone.parameters[k], together.parameters[k]) for k in alone.parameters)
+    assert [r.as_dict() for r in alone.history] == [r.as_dict() for r in together.history]
+    assert alone.best_iteration == together.best_iteration
+    assert alone.worst_case_cost == together.worst_case_cost
     assert (alone.steps_shortened, alone.steps_rejected) == (
         together.steps_shortened,
         together.steps_rejected,
     )
-    mine, theirs = _figures(alone.robustness.as_dict()), _figures(together.robustness.as_dict())
-    assert len(mine) == len(theirs)
-    for a, b in zip(mine, theirs, strict=True):
-        assert a == b or (isinstance(a, float) and abs(a - b) <= 1e-8 * max(1.0, abs(a)))
+    assert _figures(alone.robustness.as_dict()) == _figures(together.robustness.as_dict())
+    assert [w.as_dict() for w in alone.warnings] == [w.as_dict() for w in together.warnings]
 
 
 def _figures(record):
@@ -187,14 +184,14 @@ def test_robust_fits_backing_off_in_their_cohort_are_each_as_alone(expert):
 def _failing(monkeypatch, fails):
     """The layer raises InfeasibleError on the training passes (those with gradients) for which
     fails(count, stacked, values) is true: count the 1-based number of such passes so far,
-    stacked whether the call solves a group."""
+    stacked whether the call solves several fits (every call has a batch dimension)."""
     calls = {"count": 0}
 
     def failing_some(solve):
         def fail_some(values, **kwargs):
             if torch.is_grad_enabled():
                 calls["count"] += 1
-                if fails(calls["count"], values["A_bar"].ndim == 3, values):
+                if fails(calls["count"], len(values["A_bar"]) > 1, values):
                     raise InfeasibleError("simulated infeasible step")
             return solve(values, **kwargs)
 

@@ -105,17 +105,19 @@ def test_the_callback_stops_the_fit_within_one_iteration(expert):
 
 
 def _failing_steps(monkeypatch, failing):
-    """Make the layer raise InfeasibleError on the training forward passes (those with
-    gradients) whose 1-based count is in `failing`."""
-    calls = {"count": 0}
+    """Make the layer raise InfeasibleError at the parameters of the iterates whose 1-based
+    count is in `failing` (the iterates counted in the order the layer first meets them), as an
+    infeasible problem does, however often it is solved."""
+    seen: list[bytes] = []
 
     def failing_some(solve):
-        def fail_some(*args, **kwargs):
-            if torch.is_grad_enabled():
-                calls["count"] += 1
-                if failing(calls["count"]):
-                    raise InfeasibleError("simulated infeasible step")
-            return solve(*args, **kwargs)
+        def fail_some(values, **kwargs):
+            iterate = b"".join(values[name].detach().numpy().tobytes() for name in sorted(values))
+            if iterate not in seen:
+                seen.append(iterate)
+            if failing(seen.index(iterate) + 1):
+                raise InfeasibleError("simulated infeasible step")
+            return solve(values, **kwargs)
 
         return fail_some
 

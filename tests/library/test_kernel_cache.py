@@ -55,3 +55,56 @@ def test_a_callers_cache_is_dropped_when_a_callee_in_another_file_changes(tmp_pa
     assert _run(tmp_path, guarded=False) == 2.0  # numba alone: the caller's stale code
     assert _run(tmp_path, guarded=True) == 11.0
     assert _run(tmp_path, guarded=True) == 11.0  # and recorded: consistent from then on
+
+
+CONSTANTS = "LIMIT = {value}\n"
+
+KERNEL = """
+import numba
+
+from kernels.constants import LIMIT
+
+@numba.njit(cache=True)
+def clipped(x):
+    return min(x, LIMIT)
+"""
+
+RUN_KERNEL = """
+import sys
+sys.path.insert(0, {folder!r})
+from kernels import kernel
+from robustlqr.layers import _kernel_cache
+if {guarded}:
+    _kernel_cache.keep_consistent([kernel])
+print(kernel.clipped(100.0))
+"""
+
+
+def test_a_kernels_cache_is_dropped_when_a_constant_it_imports_changes(tmp_path):
+    """numba freezes a module-level constant into the machine code it caches; the constant's
+    module is among the sources the stamp hashes."""
+    importlib.invalidate_caches()
+    package = tmp_path / "kernels"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "kernel.py").write_text(KERNEL)
+    (package / "constants.py").write_text(CONSTANTS.format(value="3.0"))
+
+    def run(guarded):
+        script = textwrap.dedent(RUN_KERNEL.format(folder=str(tmp_path), guarded=guarded))
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+        return float(done.stdout)
+
+    assert run(guarded=True) == 3.0
+    (package / "constants.py").write_text(CONSTANTS.format(value="5.0"))
+    assert run(guarded=False) == 3.0  # numba alone: the constant frozen in the cache
+    assert run(guarded=True) == 5.0
+    assert run(guarded=True) == 5.0
+
+
+def test_the_stamp_covers_the_modules_whose_constants_the_robust_layers_kernels_read():
+    from robustlqr.layers import _kernel_cache
+
+    names = {path.name for path in _kernel_cache.sources(_kernel_cache._kernel_files(), "robustlqr")}
+    kernels = {f"{name}.py" for name in _kernel_cache.KERNELS}
+    assert names == kernels | {"_newton.py", "robust_kkt.py", "_kernel_cache.py"}

@@ -11,7 +11,7 @@ from sqlalchemy import select
 
 from app.models import Fit, FitResult, FitState
 from app.services.analysis import MAX_HORIZON, MAX_SAMPLES, MAX_WORK
-from app.services.pyplot_lock import one_at_a_time
+from app.services.pyplot_lock import log_scale, one_at_a_time, power_of_ten
 from robustlqr.experiments.systems import double_integrator, expert_demonstrations
 from robustlqr.imitation import demonstrations, synthetic_expert
 from worker.main import run_worker
@@ -285,6 +285,29 @@ def test_what_users_typed_is_drawn_as_plain_text_and_no_figure_outlives_its_draw
     with pytest.raises(RuntimeError):
         failing()
     assert plt.get_fignums() == []
+
+
+@pytest.mark.parametrize("scale", [{"scale": "log"}, {"scale": "symlog", "linthresh": 1e-3}])
+def test_log_scales_are_labelled_in_plain_text(scale):
+    """matplotlib's log tick labels are mathtext, shown raw ($\\mathdefault{10^{0}}$) with
+    mathtext off: the plots label their decades themselves."""
+    import matplotlib.pyplot as plt
+
+    @one_at_a_time
+    def labels() -> list[str]:
+        figure, axis = plt.subplots()
+        axis.plot([1, 2, 3], [1e-3, 1.0, 1e2] if scale["scale"] == "log" else [-10.0, 0.0, 1e3])
+        log_scale(axis, **scale)
+        figure.canvas.draw()
+        return [label.get_text() for label in axis.get_yticklabels()]
+
+    drawn = [text for text in labels() if text]
+    assert drawn and not any("$" in text or "\\" in text for text in drawn)
+    assert "10\u2070" in drawn and (
+        "10\u207b\u00b3" in drawn if scale["scale"] == "log" else "10\u00b3" in drawn
+    )
+    assert power_of_ten(1e-3) == "10\u207b\u00b3" and power_of_ten(-100.0) == "-10\u00b2"
+    assert power_of_ten(0.0) == "0" and power_of_ten(3e-3) == ""
 
 
 def test_samples_and_horizon_are_bounded_together_by_the_fits_size(client, alice, settings):

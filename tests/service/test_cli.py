@@ -82,11 +82,24 @@ def test_a_fit_submitted_watched_listed_labelled_and_exported(user, client, data
     assert client.get_fit(fit_id)["state"] == "succeeded"
     K = client.controller(fit_id)["K"]
 
-    gain = user("fit", "gain", fit_id)
-    assert gain.returncode == 0 and "K (1 x 2, u = K x):" in gain.stderr
-    rows = gain.stdout.splitlines()
-    assert len(rows) == len(K) and np.allclose(
-        [[float(v) for v in row.split()] for row in rows], K, rtol=1e-5
+    controller = client.controller(fit_id)
+    robustness = controller["robustness"]
+    recommended = next(
+        (c["K"] for c in robustness["candidates"] if c["name"] == robustness["recommended"]), controller["K"]
+    )
+    for arguments, expected in (((), recommended), (("--candidate", "learned"), K)):
+        gain = user("fit", "gain", fit_id, *arguments)  # the gain to deploy on stdout, for a script
+        assert gain.returncode == 0 and "K (1 x 2, u = K x):" in gain.stderr
+        rows = gain.stdout.splitlines()
+        assert len(rows) == len(expected) and np.allclose(
+            [[float(v) for v in row.split()] for row in rows], expected, rtol=1e-5
+        )
+    assert (
+        f"printed: the {robustness['recommended']} gain (recommended)" in user("fit", "gain", fit_id).stderr
+    )
+    missing = user("fit", "gain", fit_id, "--candidate", "nonsense")
+    assert missing.returncode == 1 and one_error_line(missing).startswith(
+        "rlqr: the fit has no candidate 'nonsense'"
     )
     assert json.loads(user("fit", "gain", fit_id, "--json").stdout)["K"] == K
 
@@ -198,6 +211,32 @@ def test_the_demo_runs_a_robust_fit_and_prints_both_gains(user):
     expert = [[float(v) for v in line.split()] for line in learned[1].splitlines()[:3]]
     assert np.array(K).shape == np.array(expert).shape == (3, 3) and np.isfinite(K).all()
     assert "relative error |K - K*| / |K*| = " in shown.stdout
+
+
+@pytest.mark.parametrize("listing", [("dataset", "list"), ("fit", "list")])
+def test_a_listing_whose_reader_stops_reading_ends_quietly(running, listing):
+    """`rlqr fit list | head -1`: the pipe closed before the listing is written."""
+    variables = running.environment(RLQR_URL=running.url, RLQR_KEY=running.key)
+    listed = subprocess.Popen(
+        [sys.executable, "-m", "cli", *listing], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=variables
+    )
+    listed.stdout.close()  # before the command has even started: its first write meets a closed pipe
+    _, errors = listed.communicate(timeout=120)
+    assert listed.returncode == 0 and b"Traceback" not in errors and b"BrokenPipe" not in errors, errors
+
+
+def test_an_invalid_setting_is_one_line_naming_its_variable(running, tmp_path):
+    environment = running.environment(RLQR_GROUP_SIZE="300", RLQR_LEASE_SECONDS="5")
+    shown = rlqr("worker", "--once", environment=environment, cwd=tmp_path)
+    assert shown.returncode == 2, shown.stderr
+    assert (
+        one_error_line(shown)
+        == "rlqr: invalid setting RLQR_GROUP_SIZE: Input should be less than or equal to 256 (got '300')"
+    )
+    shown = rlqr("worker", "--once", environment=environment | {"RLQR_GROUP_SIZE": "4"}, cwd=tmp_path)
+    assert shown.returncode == 2 and one_error_line(shown).startswith(
+        "rlqr: invalid settings: RLQR_WORKER_HEARTBEAT_SECONDS (10) must be less than RLQR_LEASE_SECONDS (5)"
+    )
 
 
 def test_keys_list_refuses_a_database_that_does_not_exist(tmp_path, running):

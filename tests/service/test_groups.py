@@ -5,16 +5,14 @@ worker as a process, one fit of a group cancelled (a worker killed mid-group: te
 import threading
 
 import pytest
-import torch
 from sqlalchemy import select
 from sqlalchemy.exc import DataError, OperationalError
 
 from app import fit_queue
 from app.models import Fit, FitAttempt, FitState
-from robustlqr.imitation import fit
 from tests.service.conftest import BOTH_DATABASES
 from tests.service.processes import robust_sweep, start_worker, stop, wait_for
-from worker.main import load, run_group, run_worker
+from worker.main import run_group, run_worker
 
 pytestmark = BOTH_DATABASES
 
@@ -64,18 +62,37 @@ def test_progress_renews_each_fit_of_a_group_and_answers_for_each(client, alice,
         assert session.get(Fit, kept).iteration == 1 and session.get(Fit, lost).iteration == 0
 
 
-def test_a_groups_fits_each_get_the_result_they_have_alone(client, alice, settings, database, expert_payload):
-    optimizers = [{"name": "adam", "lr": lr} for lr in (0.003, 0.03)]
-    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1], "optimizer": optimizers}, iterations=8)
-    run_worker(settings.model_copy(update={"group_size": 4}), once=True)
-    with database.session() as session:
-        attempts = session.scalars(select(FitAttempt)).all()
-    assert len(attempts) == 4 and len({a.started_at for a in attempts}) == 1  # one claim
-    claimed = load(database, batch["fit_ids"])
+@pytest.mark.parametrize("layer", ["dare", "robust"])
+def test_a_fit_in_a_batch_is_the_same_fit_as_alone_to_the_last_bit(
+    client, alice, settings, database, expert_payload, layer
+):
+    """The same specs submitted one by one and as one batch (trained as one group): every
+    controller (gain, parameters, candidates, certificate, warnings) and every metric equal."""
+    optimizers = [{"name": "adam", "lr": lr} for lr in (0.003, 0.03, 0.1)]
+    batch = dare_batch(client, alice, expert_payload, {"seed": [0, 1], "optimizer": optimizers}, layer=layer)
+    specs = client.get(f"/v1/batches/{batch['id']}", headers=alice).json()
+    alone = []
     for fit_id in batch["fit_ids"]:
-        controller = client.get(f"/v1/fits/{fit_id}/controller", headers=alice).json()
-        alone = fit(claimed.specs[fit_id], claimed.trajectories, ground_truth=claimed.truth)
-        assert torch.allclose(torch.tensor(controller["K"], dtype=torch.float64), alone.K, rtol=0, atol=1e-8)
+        spec = client.get(f"/v1/fits/{fit_id}", headers=alice).json()["spec"]
+        queued = client.post("/v1/fits", json=spec | {"dataset_id": batch["dataset_id"]}, headers=alice)
+        alone.append(queued.json()["id"])
+    run_worker(settings.model_copy(update={"group_size": 16}), once=True)
+    with database.session() as session:
+        claims = {
+            a.started_at
+            for a in session.scalars(select(FitAttempt).where(FitAttempt.fit_id.in_(batch["fit_ids"])))
+        }
+    assert len(claims) == 1, specs  # the batch's fits were claimed, and trained, together
+    for grouped, lone in zip(batch["fit_ids"], alone, strict=True):
+        together, by_itself = (
+            client.get(f"/v1/fits/{f}/controller", headers=alice).json() for f in (grouped, lone)
+        )
+        assert together.pop("fit_id") == grouped and by_itself.pop("fit_id") == lone
+        assert together == by_itself
+        metrics = [
+            client.get(f"/v1/fits/{f}/metrics", headers=alice).json()["items"] for f in (grouped, lone)
+        ]
+        assert metrics[0] == metrics[1] and len(metrics[0]) == 6
 
 
 @pytest.mark.processes
