@@ -1538,8 +1538,11 @@ paths:
       summary: Ready
       description: |-
         200 when the database answers, its schema is at this code's newest migration and a
-        worker's heartbeat is recent (RLQR_WORKER_SEEN_WITHIN_SECONDS); else 503, a problem whose
-        `checks` (as in the 200) say which failed.
+        worker's heartbeat is recent (RLQR_WORKER_SEEN_WITHIN_SECONDS); else 503. Checked at most
+        once a second per API process (RLQR_READINESS_CACHE_SECONDS). With a valid key, the answer
+        (the 503's problem too) has the `checks` and what each found; without one, only whether
+        the service is ready (an invalid key: 401; a key the database is not there to check: as
+        without one).
       operationId: ready
       responses:
         '200':
@@ -1551,8 +1554,12 @@ paths:
           headers:
             X-Request-ID:
               $ref: '#/components/headers/X-Request-ID'
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '422':
           $ref: '#/components/responses/InvalidRequest'
+        '429':
+          $ref: '#/components/responses/TooManyRequests'
         '503':
           description: 'Not ready: the problem''s `checks`, as in the 200, say which
             check failed (database, migrations, workers)'
@@ -1565,6 +1572,8 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/ProblemDetail'
+      security:
+      - HTTPBearer: []
 components:
   schemas:
     Alive:
@@ -3931,11 +3940,14 @@ components:
           title: Status
           description: ready, or not ready (503)
         checks:
-          additionalProperties:
-            $ref: '#/components/schemas/CheckOut'
-          type: object
+          anyOf:
+          - additionalProperties:
+              $ref: '#/components/schemas/CheckOut'
+            type: object
+          - type: 'null'
           title: Checks
-          description: database, migrations, workers
+          description: 'database, migrations, workers: only for a caller with a valid
+            key (null otherwise)'
       type: object
       required:
       - status

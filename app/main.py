@@ -25,6 +25,7 @@ from app.core.processes import SERVE_PID_VARIABLE, exit_when_orphaned
 from app.db import Database
 from app.services.evaluations import EvaluationPool
 from app.services.events import OpenStreams
+from app.services.health import RecentReadiness
 
 
 @asynccontextmanager
@@ -48,6 +49,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     app.state.evaluations = EvaluationPool(settings)
     app.state.database = database or Database.from_settings(settings)
     app.state.request_rate = RequestRate(settings.rate_limit)
+    app.state.readiness = RecentReadiness(settings.readiness_cache_seconds)
     app.state.streams = OpenStreams(settings.max_streams_per_tenant)
     app.state.closing = threading.Event()  # set as the server starts to shut down: streams end
     problems.install(app)

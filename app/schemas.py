@@ -683,4 +683,7 @@ class CheckOut(BaseModel):
 
 class Ready(BaseModel):
     status: str = Field(description="ready, or not ready (503)")
-    checks: dict[str, CheckOut] = Field(description="database, migrations, workers")
+    checks: dict[str, CheckOut] | None = Field(
+        default=None,
+        description="database, migrations, workers: only for a caller with a valid key (null otherwise)",
+    )

@@ -19,8 +19,11 @@ only once a request head is whole. So:
   anything but its descriptor, and the cap is kept below the open-file limit.
 
 h11 rather than httptools (uvicorn's choice when both are installed): h11 refuses a request
-head over `h11_max_incomplete_event_size` (`http_max_header_bytes`), while httptools accepts
-headers without end (50 MB of them were accepted here) and keeps them all in memory. The
+head over `h11_max_incomplete_event_size` (`http_max_header_bytes`) while it is incomplete,
+while httptools accepts headers without end (50 MB of them were accepted here) and keeps them
+all in memory. h11 parses a head that arrives whole in one read whatever its size (100 KB of
+headers sent at once were answered 200), so the head's size is also counted here as it comes:
+past `http_max_header_bytes`, 431 and the connection closed. The
 idle time between two requests is bounded by the smaller of the keep-alive and header
 timeouts, as both run then."""
 
@@ -54,6 +57,7 @@ class ConnectionLimits:
     max_connections: int
     body_timeout_seconds: float
     body_min_bytes_per_second: float
+    max_header_bytes: int
 
 
 @functools.cache
@@ -75,6 +79,7 @@ def connection_limits() -> ConnectionLimits:
         cap,
         settings.http_body_timeout_seconds,
         settings.http_body_min_bytes_per_second,
+        settings.http_max_header_bytes,
     )
 
 
@@ -96,6 +101,16 @@ REFUSED = Tally("closed %d new connection(s) at once: RLQR_HTTP_MAX_CONNECTIONS 
 TIMED_OUT = Tally(
     "closed %d connection(s) whose request head was not whole in RLQR_HTTP_HEADER_TIMEOUT_SECONDS"
 )
+HEAD_TOO_LARGE = Tally("refused %d request(s) whose head was larger than RLQR_HTTP_MAX_HEADER_BYTES")
+_HEAD_TOO_LARGE_BODY = (
+    b'{"type":"about:blank","title":"Request Header Fields Too Large","status":431,'
+    b'"detail":"the request head is larger than the server accepts (RLQR_HTTP_MAX_HEADER_BYTES)"}'
+)
+_HEAD_TOO_LARGE_RESPONSE = (
+    b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-type: application/problem+json\r\n"
+    + f"content-length: {len(_HEAD_TOO_LARGE_BODY)}\r\nconnection: close\r\n\r\n".encode()
+    + _HEAD_TOO_LARGE_BODY
+)
 TOO_SLOW = Tally(
     "closed %d connection(s) whose request body came slower than RLQR_HTTP_BODY_MIN_BYTES_PER_SECOND"
 )
@@ -115,6 +130,7 @@ class GuardedH11Protocol(H11Protocol):
         self.body_check: asyncio.TimerHandle | None = None
         self.body_since = 0.0  # when the body's allowance started
         self.body_bytes = 0  # received since then
+        self.head_bytes = 0  # of the request head being received
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
@@ -127,10 +143,25 @@ class GuardedH11Protocol(H11Protocol):
     def data_received(self, data: bytes) -> None:
         if self.body_check is not None:
             self.body_bytes += len(data)
+        if self.conn.their_state is h11.IDLE and self._head_too_large(data):
+            HEAD_TOO_LARGE.add()
+            self.transport.write(_HEAD_TOO_LARGE_RESPONSE)
+            self.transport.close()
+            return
         super().data_received(data)
+
+    def _head_too_large(self, data: bytes) -> bool:
+        """Whether the request head being received, with `data`, passes the cap (to its blank
+        line, where `data` holds it; else all of it so far)."""
+        before, self.head_bytes = self.head_bytes, self.head_bytes + len(data)
+        end = data.find(b"\r\n\r\n")
+        size = before + end + 4 if end >= 0 else self.head_bytes
+        return size > self.limits.max_header_bytes
 
     def handle_events(self) -> None:
         super().handle_events()
+        if self.conn.their_state is not h11.IDLE:  # the head is whole: the next one counts anew
+            self.head_bytes = 0
         self._watch_request_head()
         self._watch_request_body()
 

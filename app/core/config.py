@@ -53,6 +53,8 @@ class Settings(BaseSettings):
     # to count its worker as there.
     worker_heartbeat_seconds: float = Field(default=10.0, gt=0)
     worker_seen_within_seconds: float = Field(default=60.0, gt=0)
+    # /readyz checks the database at most this often per API process, however many probes ask.
+    readiness_cache_seconds: float = Field(default=1.0, ge=0)
     worker_threads: int = 1
     # The most fits of one batch a worker claims and trains side by side (docs/queue.md, "Groups"):
     # each adds its parameters, optimizer state and the layer's solution (kilobytes at these sizes)
@@ -73,7 +75,7 @@ class Settings(BaseSettings):
     http_body_timeout_seconds: float = Field(default=10.0, gt=0)
     http_body_min_bytes_per_second: float = Field(default=500.0, gt=0)
     http_keep_alive_seconds: int = 5
-    http_max_header_bytes: int = 16 * 1024  # a request head larger: 400
+    http_max_header_bytes: int = 16 * 1024  # a request head larger: 431
     http_backlog: int = 2048  # connections the kernel queues before the server accepts them
 
     @model_validator(mode="after")

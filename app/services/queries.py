@@ -56,15 +56,24 @@ def _result(column: KeyedColumnElement[Any]) -> ColumnElement[Any]:
     return select(column).where(FitResult.fit_id == Fit.id).scalar_subquery()
 
 
+def _bare(annotation: Any) -> Any:
+    """The type a field holds: without `| None` and `Annotated[...]`'s constraints."""
+    while True:
+        if get_origin(annotation) in (typing.Union, types.UnionType):  # T | None
+            annotation = next(a for a in get_args(annotation) if a is not type(None))
+        elif get_origin(annotation) is typing.Annotated:
+            annotation = get_args(annotation)[0]
+        else:
+            return annotation
+
+
 def _spec_leaf(path: list[str], where: str) -> type:
     """The type of the spec field at `path` (a number or a word), or InvalidError."""
     model: type[BaseModel] = FitSpec
     for i, name in enumerate(path):
         if name not in model.model_fields:
             raise InvalidError(f"{where}: the spec has no field {'.'.join(path[: i + 1])}", where)
-        annotation = model.model_fields[name].annotation
-        if get_origin(annotation) in (typing.Union, types.UnionType):  # T | None
-            annotation = next(a for a in get_args(annotation) if a is not type(None))
+        annotation = _bare(model.model_fields[name].annotation)
         if isinstance(annotation, type) and issubclass(annotation, BaseModel) and i < len(path) - 1:
             model = annotation
             continue

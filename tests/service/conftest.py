@@ -71,7 +71,13 @@ def fresh_postgres_url(request, tmp_path):
 def settings(database_url):
     # Evaluations in a thread: a process of their own costs each app ~10 s to start, and the
     # tests of that process (test_evaluations.py, test_serve.py) ask for it.
-    return Settings(database_url=database_url, progress_interval_seconds=0.0, evaluation_processes=0)
+    # Readiness checked afresh on every request: the health tests change what it finds.
+    return Settings(
+        database_url=database_url,
+        progress_interval_seconds=0.0,
+        evaluation_processes=0,
+        readiness_cache_seconds=0.0,
+    )
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 workers are not there, and when they are."""
 
 from datetime import timedelta
+from unittest.mock import patch
 
 from alembic import command
 from fastapi.testclient import TestClient
@@ -12,7 +13,7 @@ from app.db import Database
 from app.main import create_app
 from app.migrate import alembic_config
 from app.models import WorkerHeartbeat, now
-from app.services.health import head_revision
+from app.services.health import RecentReadiness, head_revision
 from tests.service.conftest import BOTH_DATABASES
 
 
@@ -21,8 +22,44 @@ def checks_of(answer) -> dict[str, bool]:
 
 
 @BOTH_DATABASES
-def test_ready_once_a_worker_has_been_seen_lately_and_not_after(client, database, settings):
+def test_without_a_key_readiness_says_only_ready_or_not(client, database, alice):
+    waiting = client.get("/readyz")
+    assert (
+        waiting.status_code == 503
+        and waiting.json()["detail"] == "not ready"
+        and "checks" not in waiting.json()
+    )
+    assert client.get("/readyz", headers={"Authorization": "Bearer not-a-key"}).status_code == 401
+    with database.session() as session:
+        fit_queue.heartbeat(session, "w1", lease_seconds=30)
+    assert client.get("/readyz").json() == {"status": "ready"}
+    assert checks_of(client.get("/readyz", headers=alice)) == {
+        "database": True,
+        "migrations": True,
+        "workers": True,
+    }
+
+
+def test_readiness_is_checked_at_most_once_per_interval():
+    checked = []
+
+    def counting(database, settings):
+        checked.append(1)
+        return {}
+
+    recent = RecentReadiness(seconds=60.0)
+    with patch("app.services.health.readiness", counting):
+        for _ in range(100):
+            recent(None, None)
+        assert len(checked) == 1
+        RecentReadiness(seconds=0.0)(None, None)
+        assert len(checked) == 2
+
+
+@BOTH_DATABASES
+def test_ready_once_a_worker_has_been_seen_lately_and_not_after(client, database, settings, alice):
     assert client.get("/healthz").json() == {"status": "ok"}
+    client.headers.update(alice)  # the checks' details are told to a caller with a key
     waiting = client.get("/readyz")
     assert waiting.status_code == 503 and waiting.headers["content-type"].startswith(
         "application/problem+json"
@@ -47,7 +84,8 @@ def test_ready_once_a_worker_has_been_seen_lately_and_not_after(client, database
 
 
 @BOTH_DATABASES
-def test_not_ready_on_a_schema_behind_this_code(client, database, settings):
+def test_not_ready_on_a_schema_behind_this_code(client, database, settings, alice):
+    client.headers.update(alice)
     with database.session() as session:
         fit_queue.heartbeat(session, "w1", lease_seconds=30)
     database.engine.dispose()
@@ -63,5 +101,7 @@ def test_not_ready_without_the_database(settings):
     with TestClient(create_app(settings, Database(unreachable))) as client:
         assert client.get("/healthz").status_code == 200
         answer = client.get("/readyz")
+        with_a_key = client.get("/readyz", headers={"Authorization": "Bearer a key no one can check"})
     assert answer.status_code == 503 and answer.headers["retry-after"] == "5"
-    assert checks_of(answer) == {"database": False, "migrations": False, "workers": False}
+    assert answer.json()["detail"] == "not ready" and "checks" not in answer.json()
+    assert with_a_key.status_code == 503 and "checks" not in with_a_key.json()

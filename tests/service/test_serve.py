@@ -234,6 +234,37 @@ def test_connections_that_never_finish_their_request_head_are_closed_and_capped(
     assert "closed 1 connection(s) whose request head was not whole" in log_text
 
 
+@pytest.mark.processes
+def test_a_request_head_past_the_cap_is_refused_whether_it_comes_at_once_or_in_pieces(tmp_path):
+    served = start_serve(tmp_path, RLQR_HTTP_MAX_HEADER_BYTES="16384")
+    address = ("127.0.0.1", served.client.base_url.port)
+    try:
+        for padding, pieces in ((100_000, 1), (100_000, 50), (1_000_000, 1), (15_000, 1)):
+            head = b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Padding: " + b"a" * padding + b"\r\n\r\n"
+            with socket.create_connection(address, timeout=30) as connection:
+                size = -(-len(head) // pieces)
+                for start in range(0, len(head), size):
+                    with contextlib.suppress(OSError):  # the server may have closed it already
+                        connection.sendall(head[start : start + size])
+                answer = b""
+                with contextlib.suppress(OSError):
+                    while chunk := connection.recv(65536):
+                        answer += chunk
+                        if b"\r\n\r\n" in answer and padding < 16384:
+                            break
+            status = answer.split(b"\r\n", 1)[0]
+            if padding < 16384:
+                assert status == b"HTTP/1.1 200 OK", answer[:200]
+            else:  # refused; a head sent on past the refusal may reset the connection before the answer
+                assert status in (b"HTTP/1.1 431 Request Header Fields Too Large", b""), (padding, pieces)
+                assert status or pieces == 1, (padding, pieces)  # a reset, never a 200
+        assert served.client.get("/healthz").status_code == 200
+    finally:
+        served.client.close()
+        served.process.terminate()
+        served.process.wait(timeout=60)
+
+
 def _closed_by_server(connection: socket.socket) -> bool:
     """Whether the server has closed it (end of stream), looking without waiting."""
     connection.setblocking(False)

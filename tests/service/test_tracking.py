@@ -112,6 +112,8 @@ def test_fits_carry_labels_and_are_found_by_tag_filter_and_sort(client, alice, b
     assert len(listed("filter=spectral_radius%3C1")) == 3
     done = client.get(f"/v1/fits/{slow['id']}", headers=alice).json()
     assert done["duration_seconds"] > 0 and done["progress"]["iteration"] == 4
+    planned = submit(layer="finite_horizon", horizon=5)  # a number of the spec that may be null
+    assert listed("filter=spec.horizon%3D5") == [planned["id"]] and listed("filter=spec.horizon%3E5") == []
 
 
 @BOTH_DATABASES
