@@ -53,7 +53,8 @@ def as_float64(name: str, value: object) -> torch.Tensor:
                 raise ShapeError(f"{name} must hold real numbers, got complex values", name)
             tensor = torch.as_tensor(value, dtype=torch.float64)
         except (TypeError, ValueError, RuntimeError) as error:  # ragged lists, strings, objects
-            raise ShapeError(f"{name} is not a numeric array: {error}", name) from None
+            why = "its rows have different lengths" if "inhomogeneous" in str(error) else str(error)
+            raise ShapeError(f"{name} is not a numeric array: {why}", name) from None
     if not torch.isfinite(tensor).all():
         raise NonFiniteError(f"{name} contains NaN or infinity", name)
     return tensor

@@ -301,8 +301,14 @@ def _balanced(deployable: list[Candidate], samples: int) -> tuple[str, str]:
         stable = [c for c in deployable if _stable(c) == 1]
         shortlist = _within_action_error_margin(stable)
         lead = "stable on every model drawn from the set" + (
-            ": the only one" if len(stable) == 1 else f", {_action_error_words(stable, shortlist)}"
+            ": the only one" if len(stable) == 1 else f", of those {_action_error_words(stable, shortlist)}"
         )
+        closer = min(deployable, key=lambda c: (_error(c), _order(c)))
+        if _error(closer) < min(_error(c) for c in stable):
+            lead += (
+                f" ({closer.name} imitates better, {_error(closer):.4g}, but is not stable on"
+                f" {1 - _stable(closer):.0%} of the draws)"
+            )
     else:
         imitating = _within_action_error_margin(deployable)
         shortlist = _most_stable(imitating, samples)

@@ -1,5 +1,6 @@
 """Demonstrations: trajectories of different lengths, checked, split, and batched with masks."""
 
+import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -42,10 +43,12 @@ class Trajectory:
 def check_demonstrations(
     trajectories: Iterable[Trajectory | Mapping[str, ArrayLike]],
 ) -> tuple[list[Trajectory], int, int]:
-    """Trajectories (Trajectory objects or {"states", "actions"} mappings) checked for shapes
-    that agree with each other; returns them with n and m."""
+    """Trajectories (Trajectory objects or {"states", "actions"} mappings) checked, as float64,
+    for shapes that agree with each other; returns them with n and m."""
     checked = [
-        t if isinstance(t, Trajectory) else Trajectory.checked(t["states"], t["actions"], i)
+        dataclasses.replace(Trajectory.checked(t.states, t.actions, i), censored=t.censored)
+        if isinstance(t, Trajectory)
+        else Trajectory.checked(t["states"], t["actions"], i)
         for i, t in enumerate(trajectories)
     ]
     if not checked:

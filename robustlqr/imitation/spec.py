@@ -339,16 +339,17 @@ class FitSpec(BaseModel):
                 try:
                     if name == "sigma":
                         values[name] = _checks.positive_scalar(name, value)
-                        if values[name].ndim != 0:
-                            raise SpecError(field, "sigma must be a number")
                     elif name in ("Q", "R", "D"):
                         values[name] = _checks.positive_definite(name, value, expected[name][0])
                     else:
                         values[name] = _checks.matrix(name, value, *expected[name])
                 except RobustLQRError as error:
                     raise SpecError(field, str(error)) from None
+                if name == "sigma" and values[name].ndim != 0:
+                    raise SpecError(field, "sigma must be a number")
                 if name != "sigma" and values[name].ndim != 2:
                     raise SpecError(field, f"{name} must be one matrix")
+                _require_representable(field, value, values[name], definite=name in ("Q", "R", "D"))
         if isinstance(self.robustness.set, EllipsoidSet):
             _check_ellipsoid(self.robustness.set, n, m)
         if self.D_structure == "diagonal" and "D" in self.init:
@@ -370,8 +371,36 @@ def _check_ellipsoid(given: EllipsoidSet, n: int, m: int) -> None:
     for name, value in (("A_bar", given.A_bar), ("B_bar", given.B_bar), ("D", given.D)):
         try:
             if name == "D":
-                _checks.positive_definite(name, value, n + m)
+                checked = _checks.positive_definite(name, value, n + m)
             else:
-                _checks.matrix(name, value, n, n if name == "A_bar" else m)
+                checked = _checks.matrix(name, value, n, n if name == "A_bar" else m)
         except RobustLQRError as error:
             raise SpecError(f"robustness.set.{name}", str(error)) from None
+        _require_representable(f"robustness.set.{name}", value, checked, definite=name == "D")
+
+
+LARGEST_GIVEN = 1e100
+"""The largest magnitude a given number may have, and the smallest a definite matrix's
+eigenvalue may have relative to 1: the fit computes in units the data set (each variable
+divided by its RMS), where numbers near float64's range (1e308) overflow and a matrix whose
+eigenvalues span more than it holds is singular; such a spec fails at its first iteration or
+its end otherwise."""
+
+
+def _require_representable(field: str, given: object, value: torch.Tensor, definite: bool) -> None:
+    """`given` (checked as `value`) within LARGEST_GIVEN's bounds, or SpecError."""
+    largest = float(torch.as_tensor(given, dtype=torch.float64).abs().max())
+    if largest > LARGEST_GIVEN:
+        raise SpecError(
+            field,
+            f"numbers up to {LARGEST_GIVEN:.0e} in magnitude are accepted (the fit works in units the data set,"
+            f" where larger ones overflow); the largest here is {largest:.3g}",
+        )
+    if definite and value.ndim == 2:
+        smallest = float(torch.linalg.eigvalsh(value)[0])
+        if smallest < 1 / LARGEST_GIVEN:
+            raise SpecError(
+                field,
+                f"eigenvalues down to {1 / LARGEST_GIVEN:.0e} are accepted (in the fit's units a smaller one is"
+                f" zero); the smallest here is {smallest:.3g}",
+            )

@@ -202,3 +202,37 @@ def test_a_minibatch_cut_from_the_padded_training_batch_is_the_batch_of_its_traj
         cut, made = whole.rows(chosen), TrajectoryBatch.of([trajectories[i] for i in chosen])
         for name in ("states", "actions", "step_mask", "action_mask"):
             assert torch.equal(getattr(cut, name), getattr(made, name)), (chosen, name)
+
+
+@pytest.mark.parametrize(
+    ("known", "message"),
+    [
+        (
+            {"A_bar": [[1.0, 2.0], [1.0]]},
+            "known.A_bar: A_bar is not a numeric array: its rows have different lengths",
+        ),
+        ({"sigma": [[0.1]]}, "known.sigma: sigma must be a number"),
+        (
+            {"A_bar": [[1e308, 0.0], [0.0, 1.0]]},
+            "known.A_bar: numbers up to 1e+100 in magnitude are accepted",
+        ),
+    ],
+)
+def test_a_given_value_that_cannot_be_used_is_said_once_in_words(known, message):
+    with pytest.raises(SpecError) as refused:
+        FitSpec(learn=["B_bar"], known=known).check_dimensions(2, 1)
+    assert str(refused.value).startswith(message) and refused.value.field == next(iter(known)).join(
+        ["known.", ""]
+    )
+
+
+def test_float32_demonstrations_are_fitted_as_float64(expert):
+    system, trajectories = expert
+    single = [Trajectory(t.states.float(), t.actions.float()) for t in trajectories]
+    spec = FitSpec(layer="dare", iterations=2)
+    assert torch.equal(
+        fit(spec, single).K,
+        fit(
+            spec, [Trajectory(t.states.float().double(), t.actions.float().double()) for t in trajectories]
+        ).K,
+    )

@@ -160,6 +160,13 @@ def test_the_recommendation_rule_picks_the_candidate_each_case_is_built_for(cand
     assert name == expected and reason
 
 
+def test_a_reason_says_when_an_unstable_candidate_imitates_better_than_the_one_chosen():
+    candidates = [candidate("learned", 0.99, stable=0.9), candidate("identified_lqr", 5.948)]
+    name, reason = recommend(candidates, "balanced", samples=200)
+    assert name == "identified_lqr"
+    assert "learned imitates better, 0.99, but is not stable on 10% of the draws" in reason
+
+
 def test_a_fit_judges_every_candidate_on_the_set_the_spec_names():
     system = double_integrator()
     spec = FitSpec(
