@@ -393,14 +393,14 @@ def _require_representable(field: str, given: object, value: torch.Tensor, defin
     if largest > LARGEST_GIVEN:
         raise SpecError(
             field,
-            f"numbers up to {LARGEST_GIVEN:.0e} in magnitude are accepted (the fit works in units the data set,"
-            f" where larger ones overflow); the largest here is {largest:.3g}",
+            f"numbers up to {LARGEST_GIVEN:.0e} in magnitude are accepted (the fit works in units the data"
+            f" set, where larger ones overflow); the largest here is {largest:.3g}",
         )
     if definite and value.ndim == 2:
         smallest = float(torch.linalg.eigvalsh(value)[0])
         if smallest < 1 / LARGEST_GIVEN:
             raise SpecError(
                 field,
-                f"eigenvalues down to {1 / LARGEST_GIVEN:.0e} are accepted (in the fit's units a smaller one is"
-                f" zero); the smallest here is {smallest:.3g}",
+                f"eigenvalues down to {1 / LARGEST_GIVEN:.0e} are accepted (in the fit's units a smaller one"
+                f" is zero); the smallest here is {smallest:.3g}",
             )
