@@ -106,10 +106,17 @@ class Database:
             self._writer_turn.release()
 
 
+class StatementsStoppedError(Exception):
+    """The session's statements were stopped (`Interruptible.interrupt`) before this one."""
+
+
 class Interruptible:
     """The statements of one session that another thread may stop (`interrupt`), between
-    `held(session)` and the end of that block: SQLite's interrupt, PostgreSQL's cancel request.
-    Never after the block, when the connection may be back in the pool and another session's."""
+    `held(session)` and the end of that block: the one running, by SQLite's interrupt or
+    PostgreSQL's cancel request, and every one after it, which raises StatementsStoppedError
+    instead of running (a listing runs several; one whose client left while it waited for the
+    thread pool or a connection never starts). Never after the block, when the connection may
+    be back in the pool and another session's."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -118,21 +125,29 @@ class Interruptible:
 
     @contextmanager
     def held(self, session: Session) -> Iterator[None]:
-        connection = session.connection().connection.dbapi_connection
+        if self.interrupted:
+            raise StatementsStoppedError("stopped before the first statement")
+        bound = session.connection()
         with self._lock:
-            self._connection = connection
+            self._connection = bound.connection.dbapi_connection
+        event.listen(bound, "before_cursor_execute", self._refuse_if_interrupted)
         try:
             yield
         finally:
+            event.remove(bound, "before_cursor_execute", self._refuse_if_interrupted)
             with self._lock:
                 self._connection = None
 
+    def _refuse_if_interrupted(self, *_: Any) -> None:
+        if self.interrupted:
+            raise StatementsStoppedError("stopped before this statement")
+
     def interrupt(self) -> None:
-        """Stop the statement running now (the block's work then raises); none is a no-op."""
+        """Stop the statement running now (the block's work then raises) and those after it."""
         with self._lock:
+            self.interrupted = True
             if self._connection is None:
                 return
-            self.interrupted = True
             if isinstance(self._connection, sqlite3.Connection):
                 self._connection.interrupt()
             else:

@@ -10,7 +10,6 @@ beside the database (`<database>.queued`), whose change a waiting worker looks f
 (a stat: no database work, no lock).
 """
 
-import contextlib
 import logging
 import os
 import threading
@@ -52,12 +51,35 @@ def announce(session: Session) -> None:
 
         def committed(session: Session) -> None:
             _announced(session)
-            with contextlib.suppress(OSError):  # a hint: the workers' next look finds the fits anyway
-                path.touch()
+            _touch(path)
 
     session.info[_ANNOUNCING] = True
     event.listen(session, "after_commit", committed, once=True)
     event.listen(session, "after_rollback", _announced, once=True)
+
+
+_UNTOUCHABLE: set[Path] = set()  # wake-up files said to be untouchable (once per process each)
+
+
+def _touch(path: Path) -> None:
+    """The wake-up file's time set to now (made if need be), never through a symbolic link (a
+    dangling one had its target created); where that cannot be, said once: it is a hint, the
+    workers' next look (every half second) finds the fits anyway."""
+    try:
+        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+        try:
+            os.utime(descriptor)
+        finally:
+            os.close(descriptor)
+    except OSError as error:
+        if path not in _UNTOUCHABLE:
+            _UNTOUCHABLE.add(path)
+            why = "a symbolic link, not followed" if path.is_symlink() else error.strerror or str(error)
+            log.warning(
+                "cannot touch %s (%s): idle workers find queued fits at their next look, every half second",
+                path,
+                why,
+            )
 
 
 def _announced(session: Session) -> None:

@@ -23,7 +23,7 @@ from app.api.limits import RequestRate
 from app.api.problems import Problem
 from app.core.config import Settings
 from app.core.security import tenant_for_key
-from app.db import Database, Interruptible
+from app.db import Database, Interruptible, StatementsStoppedError
 from app.models import Tenant
 
 bearer = HTTPBearer(auto_error=False)
@@ -57,6 +57,8 @@ class Caller:
         leaving.cancel()
         try:
             return await answer
+        except StatementsStoppedError:
+            raise Problem(499, "Client closed request", "the client left before the answer") from None
         except OperationalError:
             if statements.interrupted:
                 raise Problem(499, "Client closed request", "the client left before the answer") from None

@@ -27,6 +27,7 @@ from app.services.errors import ConflictError, InvalidError, NotFoundError, Queu
 from app.services.ownership import Lock, owned
 from app.services.pyplot_lock import log_scale, one_at_a_time
 from robustlqr.imitation import SpecError, group_key
+from robustlqr.imitation.spec import check_planned_steps
 from robustlqr.params import Layer
 
 
@@ -67,6 +68,7 @@ def queue_fit(
     spec = body.fit_spec()
     try:
         spec.check_dimensions(dataset.n, dataset.m)
+        check_planned_steps(spec, max(dataset.lengths))
     except SpecError as error:
         raise InvalidError(str(error), error.field, title="Invalid fit spec") from None
     if spec.action_delay >= max(dataset.lengths):

@@ -36,7 +36,7 @@ from robustlqr.imitation.outcome import (
 )
 from robustlqr.imitation.phases import phase
 from robustlqr.imitation.scaling import Scaling
-from robustlqr.imitation.spec import FitSpec, preparation_key
+from robustlqr.imitation.spec import FitSpec, check_planned_steps, preparation_key
 from robustlqr.imitation.starting import starting_values
 from robustlqr.layers import RobustLQRSolution
 from robustlqr.params import LAYER_FUNCTIONS, LQRParameters
@@ -262,6 +262,7 @@ class Run:
         # The known and initial values as tensors, checked against this data: the library's check for
         # its callers (a fit the service queued was checked against the same n and m when it came in).
         given = spec.check_dimensions(n, data.m)
+        check_planned_steps(spec, data.longest)
         start, started_from = starting_values(
             spec, given, identification, K_cloned, validation or training, scaling, n
         )

@@ -359,6 +359,28 @@ class FitSpec(BaseModel):
         return values
 
 
+MAX_PLANNED_STEPS = 500_000
+"""The most iterations x horizon of a finite-horizon fit: each iteration plans `horizon` steps
+forward and back, about 0.7 ms a step here (30 iterations of a 10,000-step plan took 210 s and
+0.5 GB; at the iteration limit it would have held a worker for some 19 hours): about 6 minutes."""
+
+
+def check_planned_steps(spec: FitSpec, longest: int) -> None:
+    """A finite-horizon fit's planning within MAX_PLANNED_STEPS (its horizon, or the longest
+    demonstration's `longest` steps where it has none), or SpecError on `horizon`."""
+    if spec.layer != "finite_horizon":
+        return
+    horizon = spec.horizon or longest
+    if spec.iterations * horizon > MAX_PLANNED_STEPS:
+        whose = "" if spec.horizon else " (the longest demonstration's, as no horizon is given)"
+        raise SpecError(
+            "horizon",
+            f"iterations x horizon may be at most {MAX_PLANNED_STEPS:,} for the finite_horizon layer (each"
+            f" iteration plans every step, about 0.7 ms each); {spec.iterations} iterations of"
+            f" {horizon} steps{whose} are {spec.iterations * horizon:,}",
+        )
+
+
 def preparation_key(spec: FitSpec) -> tuple[int, float, float, int]:
     """What a fit's prepared data depend on beside the demonstrations: the split (seed,
     validation fraction), the identification's confidence and what is imitated (action delay).

@@ -76,3 +76,34 @@ def test_a_waiter_that_cannot_listen_waits_out_its_time_and_says_so(caplog):
     started = time.monotonic()
     waiter.wait(LONG, stopping)  # a stopping worker does not wait
     assert time.monotonic() - started < LONG / 2
+
+
+def test_the_wake_up_file_is_never_written_through_a_link_and_a_file_that_cannot_be_touched_is_said(
+    tmp_path, caplog, monkeypatch
+):
+    target = tmp_path / "elsewhere" / "created"
+    link = tmp_path / "rlqr.db.queued"
+    link.symlink_to(target)  # dangling
+    with caplog.at_level("WARNING", logger="rlqr.queue"):
+        queue_wakeup._touch(link)
+        queue_wakeup._touch(link)  # said once
+    assert not target.exists() and not target.parent.exists()
+    said = [r.getMessage() for r in caplog.records if "cannot touch" in r.getMessage()]
+    assert len(said) == 1 and "a symbolic link, not followed" in said[0]
+
+    plain = tmp_path / "other.db.queued"
+    queue_wakeup._touch(plain)
+    assert plain.exists()
+    before = plain.stat().st_mtime_ns
+    time.sleep(0.01)
+    queue_wakeup._touch(plain)
+    assert plain.stat().st_mtime_ns > before
+
+    def immutable(*_args, **_kwargs):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(queue_wakeup.os, "open", immutable)  # chattr +i: even root cannot write it
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="rlqr.queue"):
+        queue_wakeup._touch(tmp_path / "immutable.db.queued")
+    assert any("Operation not permitted" in r.getMessage() for r in caplog.records)

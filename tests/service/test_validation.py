@@ -690,6 +690,14 @@ CATALOGUE = [
         "known.A_bar",
     ),
     (
+        "a finite-horizon fit that would plan for hours",
+        "POST",
+        "/v1/fits",
+        {"json": fit(layer="finite_horizon", horizon=10_000, iterations=100)},
+        422,
+        "horizon",
+    ),
+    (
         "no draws from the set",
         "POST",
         "/v1/fits",
