@@ -24,8 +24,9 @@ class Settings(BaseSettings):
     max_trajectory_length: int = 10_000
     max_state_dim: int = 20
     max_action_dim: int = 20
-    # Numbers in one dataset (states and actions): about what a JSON body of max_body_bytes
-    # holds, so that a compressed .npz cannot make the service hold more than JSON can.
+    # Numbers in one dataset (states and actions), however it comes: a compressed .npz cannot
+    # make the service hold more. A JSON or CSV body of max_body_bytes holds about 1 million at
+    # full precision (20 bytes each), 1.9 million at 7 digits.
     max_dataset_values: int = 2_000_000
     max_batch_fits: int = 1_000
     # Per tenant: requests in a moving window (a `limits` rate string), fits queued or running.

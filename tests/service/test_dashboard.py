@@ -107,6 +107,13 @@ def test_every_page_renders_for_its_tenant(client, alice, tracked):
     listed = text_of(fits_page.text)
     assert "first try" in listed and "baseline" in listed and "pendulum demos" in listed
     assert f'href="/fits/{tracked["fit"]}"' in fits_page.text
+    # Which gain to deploy, and whether there is anything to know, on the listing too.
+    assert "<th>recommended</th><th>warnings</th>" in fits_page.text
+    tracked_row = re.search(
+        rf'<tr>\s*<td><a href="/fits/{tracked["fit"]}".*?</tr>', fits_page.text, re.S
+    ).group(0)
+    recommended = client.get(f"/v1/fits/{tracked['fit']}/controller", headers=alice).json()["robustness"]
+    assert f'<td class="recommended">{recommended["recommended"].replace("_", " ")}</td>' in tracked_row
     assert f'href="/datasets/{tracked["dataset"]}"' in fits_page.text
     assert f'href="/batches/{tracked["batch"]}"' in fits_page.text
 
@@ -152,6 +159,8 @@ def test_every_page_renders_for_its_tenant(client, alice, tracked):
     elements = ("gain", "expert-gain", "gain-error", "candidates", "recommended", "recommendation", "costs")
     for element in (*elements, "spread", "spec", "timings"):
         assert f'id="{element}"' in fit.text, element
+    # The gain to deploy comes before the learned gain's figures on the fit's own model.
+    assert fit.text.index('id="recommendation"') < fit.text.index('id="gain"') < fit.text.index('id="costs"')
     for kind in ("model_errors", "response", "poles"):
         assert f'src="/fits/{tracked["fit"]}/plots/{kind}.png"' in fit.text
     batch_fit = client.get(f"/fits/{tracked['batch_fits'][0]}")
