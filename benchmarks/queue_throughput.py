@@ -15,7 +15,11 @@ learning A_bar and B_bar of the n = 2, m = 1 expert (--states, --inputs) from 16
 20 iterations. The batch sweeps seeds, or (--sweep learning-rates) 8 learning rates of Adam times N / 8 seeds.
 --group-sizes: the workers' RLQR_GROUP_SIZE, the most fits of the batch one worker claims and
 trains side by side (docs/queue.md, "Groups"); at 1 each fit is claimed alone, as fits
-submitted one by one are.
+submitted one by one are. --alone: the same specs submitted one by one instead (a POST
+/v1/fits each, as a user without batches would), each then claimed and trained alone.
+
+    .venv/bin/python -m benchmarks.queue_throughput --fits 64 --workers 1 --alone --group-sizes 64 \
+        --sweep learning-rates --iterations 30 --states 3 --inputs 2
 """
 
 import argparse
@@ -50,6 +54,7 @@ def drain(
     group_size: int = 16,
     sweep: str = "seeds",
     shape: tuple[int, int] = (2, 1),
+    alone: bool = False,
 ) -> dict:
     with contextlib.ExitStack() as stack:
         url = (
@@ -63,12 +68,30 @@ def drain(
         points = sweep_of(sweep, fits)
         fits = len(points["seed"]) * len(points.get("optimizer", [None]))
         submitted = datetime.now().astimezone()
-        batch = http.post("/v1/batches", json={"spec": spec, "sweep": points})
-        batch.raise_for_status()
+        if alone:
+            specs = [
+                spec | {"seed": seed} | ({"optimizer": optimizer} if optimizer else {})
+                for optimizer in points.get("optimizer", [None])
+                for seed in points["seed"]
+            ]
+            ids = []
+            for one in specs:
+                queued = http.post("/v1/fits", json=one)
+                queued.raise_for_status()
+                ids.append(queued.json()["id"])
+        else:
+            batch = http.post("/v1/batches", json={"spec": spec, "sweep": points})
+            batch.raise_for_status()
         accepted = datetime.now().astimezone()
         while True:
-            status = http.get(f"/v1/batches/{batch.json()['id']}").json()
-            if status["counts"]["succeeded"] + status["counts"]["failed"] == fits:
+            if alone:
+                status = {"fits": [http.get(f"/v1/fits/{fit_id}").json() for fit_id in ids]}
+                ended = sum(fit["state"] in ("succeeded", "failed") for fit in status["fits"])
+                status["counts"] = {"succeeded": sum(fit["state"] == "succeeded" for fit in status["fits"])}
+            else:
+                status = http.get(f"/v1/batches/{batch.json()['id']}").json()
+                ended = status["counts"]["succeeded"] + status["counts"]["failed"]
+            if ended == fits:
                 break
             time.sleep(0.25)
         logs = service.log_text()
@@ -81,7 +104,7 @@ def drain(
     return {
         "workers": workers,
         "layer": layer,
-        "group_size": group_size,
+        "group_size": "alone" if alone else group_size,
         "fits": fits,
         "seconds": elapsed,
         "fits_per_minute": 60 * fits / elapsed,
@@ -111,9 +134,25 @@ def main(argv=None) -> None:
     parser.add_argument("--states", type=int, default=2, help="the expert's n")
     parser.add_argument("--inputs", type=int, default=1, help="the expert's m")
     parser.add_argument("--postgres-server", help="a PostgreSQL server's URL (default: SQLite files)")
+    parser.add_argument("--alone", action="store_true", help="also the specs submitted one by one")
     args = parser.parse_args(argv)
     rows = []
     for workers in args.workers:
+        if args.alone:
+            rows.append(
+                drain(
+                    args.postgres_server,
+                    workers,
+                    args.fits,
+                    args.iterations,
+                    args.layer,
+                    max(args.group_sizes),
+                    args.sweep,
+                    (args.states, args.inputs),
+                    alone=True,
+                )
+            )
+            print(f"  {workers} workers, submitted one by one: {rows[-1]['seconds']:.1f} s", flush=True)
         for group_size in args.group_sizes:
             rows.append(
                 drain(
