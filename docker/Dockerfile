@@ -9,8 +9,15 @@ COPY app ./app
 COPY worker ./worker
 COPY cli ./cli
 RUN pip install --no-cache-dir .
-# The robust layer's compiled kernel, into numba's cache in the image (about a minute).
-RUN python -c 'import robustlqr.layers; robustlqr.layers.compile_kernels()'
+# The robust layer's compiled kernels, into numba's cache beside them in the image (about 4
+# minutes on 2 cores), readable by all. The service runs as a user who cannot write there: the
+# kernels load that cache read-only (robustlqr/layers/_kernel_cache.py), they do not compile
+# again into a home directory at each container's start.
+RUN python -c 'from robustlqr.layers import compile_kernels; compile_kernels(progress=print)' \
+    && chmod -R a+rX "$(python -c 'import robustlqr, os; print(os.path.dirname(robustlqr.__file__))')"
+RUN useradd --system --uid 10001 --home-dir /nonexistent --no-create-home rlqr \
+    && mkdir /data && chown rlqr /data
+USER rlqr
 
 ENV RLQR_DATABASE_URL=sqlite:////data/rlqr.db
 VOLUME /data
