@@ -32,6 +32,7 @@ EXIT_STATUSES = (
     " 3 the fit failed or was cancelled; 4 --timeout passed (no worker took the fit, or it still runs)"
 )
 WARN_AFTER_SECONDS = 30.0
+DEMO_ACTION_NOISE = 0.1
 DEMO_TIMEOUT_SECONDS = 900.0  # the demo's fit takes well under a minute on one worker
 Command = Callable[[argparse.Namespace, Client], None]
 
@@ -120,42 +121,57 @@ def _wait(args: argparse.Namespace, client: Client, fit_id: str) -> FitJSON:
 
 def demo(args: argparse.Namespace, client: Client) -> None:
     """A synthetic robust expert, its demonstrations posted, a robust fit of D, K beside K*."""
-    import torch
-
-    from robustlqr.imitation import demonstrations, synthetic_expert
-
-    system = synthetic_expert(3, 3, seed=args.seed)
-    trajectories = demonstrations(system, 64, 20, torch.Generator().manual_seed(args.seed))
+    system, trajectories, spec = demo_fit(args.seed, args.iterations)
     dataset = client.create_dataset(
         f"demo expert (seed {args.seed})",
         [(t.states, t.actions) for t in trajectories],
         ground_truth=system.as_dict(),
     )
     print(f"dataset {dataset['id']}: {dataset['trajectory_count']} demonstrations of the expert")
-    known = {k: v for k, v in system.as_dict().items() if k in ("A_bar", "B_bar", "sigma", "Q", "R")}
-    # The paper's S1 setting: the model known, a diagonal D learned from 50 I.
-    fit = client.submit(
-        dataset["id"],
-        name=f"demo (seed {args.seed})",
-        tags=["demo"],
-        layer="robust",
-        learn=["D"],
-        known=known,
-        init={"D": 50.0 * torch.eye(system.D.shape[0], dtype=torch.float64)},
-        D_structure="diagonal",
-        loss="action",
-        iterations=args.iterations,
-        optimizer={"name": "rmsprop", "lr": 0.05},
-    )
+    fit = client.submit(dataset["id"], name=f"demo (seed {args.seed})", tags=["demo"], **spec)
     print(f"fit {fit['id']} queued")
     _wait(args, client, fit["id"])
     controller = client.controller(fit["id"])
+    import torch
+
     K, expert = torch.tensor(controller["K"], dtype=torch.float64), system.K
     assert expert is not None  # synthetic_expert gives the expert's gain
     print(f"learned K:\n{format_matrix(controller['K'])}\nexpert's K*:\n{format_matrix(expert.tolist())}")
     print(f"relative error |K - K*| / |K*| = {float((K - expert).norm() / expert.norm()):.4f}")
     print(f"certified worst-case cost {_number(controller['worst_case_cost'])}")
     print(f"validation cost {_number(controller['validation_cost'])}")
+    recommendation = _recommendation(controller)
+    if recommendation:
+        print(recommendation)
+    for warning in controller["warnings"]:
+        print(_warning_line(warning))
+
+
+def demo_fit(seed: int, iterations: int) -> tuple[Any, list[Any], dict[str, Any]]:
+    """The demo's expert, its demonstrations and the fit's spec: the paper's S1 setting (the
+    model known, a diagonal D learned from 50 I). The expert acts with a spread of its own
+    (DEMO_ACTION_NOISE): one that acts exactly is imitated exactly by least squares, and the
+    fit would end recommending that instead, with warnings."""
+    import torch
+
+    from robustlqr.imitation import demonstrations, synthetic_expert
+
+    system = synthetic_expert(3, 3, seed=seed)
+    trajectories = demonstrations(
+        system, 64, 20, torch.Generator().manual_seed(seed), action_noise=DEMO_ACTION_NOISE
+    )
+    known = {k: v for k, v in system.as_dict().items() if k in ("A_bar", "B_bar", "sigma", "Q", "R")}
+    spec = {
+        "layer": "robust",
+        "learn": ["D"],
+        "known": known,
+        "init": {"D": (50.0 * torch.eye(system.D.shape[0], dtype=torch.float64)).tolist()},
+        "D_structure": "diagonal",
+        "loss": "action",
+        "iterations": iterations,
+        "optimizer": {"name": "rmsprop", "lr": 0.05},
+    }
+    return system, trajectories, spec
 
 
 def fit_submit(args: argparse.Namespace, client: Client) -> None:

@@ -60,18 +60,36 @@ def synthetic_expert(
 
 
 def demonstrations(
-    system: UncertainSystem, count: int, horizon: int, generator: torch.Generator
+    system: UncertainSystem,
+    count: int,
+    horizon: int,
+    generator: torch.Generator,
+    action_noise: float = 0.0,
 ) -> list[Trajectory]:
     """`count` rollouts of the expert gain, each on its own model drawn from the set
-    (`sample_models`, interior), with noise sigma, from x_0 ~ N(0, I)."""
+    (`sample_models`, interior), with noise sigma, from x_0 ~ N(0, I). `action_noise`: the
+    expert acts u = K x + action_noise * N(0, I) (an expert's own spread, which also excites
+    the inputs enough to identify B; the paper's expert acts exactly, 0), and the action it
+    took is the one recorded."""
     n = system.A_bar.shape[0]
     A, B = sample_models(system.A_bar, system.B_bar, system.D, count, generator=generator)
     x0 = torch.randn(count, n, dtype=F64, generator=generator)
     if system.K is None:
         raise ArgumentError("the system has no expert gain K to demonstrate", "K")
-    with torch.no_grad():
-        run = rollout(A, B, system.K, system.Q, system.R, x0, horizon, system.sigma, generator)
-    return [Trajectory(run.states[i], run.actions[i]) for i in range(count)]
+    if action_noise == 0:
+        with torch.no_grad():
+            run = rollout(A, B, system.K, system.Q, system.R, x0, horizon, system.sigma, generator)
+        return [Trajectory(run.states[i], run.actions[i]) for i in range(count)]
+    m = system.B_bar.shape[1]
+    states, actions, x = [x0], [], x0
+    for _ in range(horizon):
+        u = x @ system.K.mT + action_noise * torch.randn(count, m, dtype=F64, generator=generator)
+        w = torch.randn(count, n, dtype=F64, generator=generator)
+        x = (A @ x[..., None])[..., 0] + (B @ u[..., None])[..., 0] + system.sigma * w
+        states.append(x)
+        actions.append(u)
+    path, taken = torch.stack(states, dim=1), torch.stack(actions, dim=1)
+    return [Trajectory(path[i], taken[i]) for i in range(count)]
 
 
 def validation_cost(

@@ -239,6 +239,20 @@ def test_an_invalid_setting_is_one_line_naming_its_variable(running, tmp_path):
     )
 
 
+def test_the_demos_fit_ends_on_its_learned_gain_without_warnings():
+    """A newcomer's first fit: the learned gain recommended, close to the expert's, nothing to warn of."""
+    import torch
+
+    from cli.commands import demo_fit
+    from robustlqr.imitation import FitSpec, fit
+
+    system, trajectories, spec = demo_fit(seed=0, iterations=40)
+    outcome = fit(FitSpec(**spec), trajectories, ground_truth=system)
+    assert outcome.robustness.recommended == "learned" and outcome.warnings == []
+    assert float((outcome.K - system.K).norm() / system.K.norm()) < 0.05
+    assert torch.isfinite(torch.tensor(outcome.worst_case_cost))
+
+
 def test_keys_list_refuses_a_database_that_does_not_exist(tmp_path, running):
     missing = tmp_path / "nowhere.db"
     environment = running.environment()
