@@ -198,6 +198,8 @@ class Cohort:
         left with their attempts, and the piece of the rows kept."""
         chosen = self.chosen
         left = self._leave(failures, chosen)
+        if not self.runs:
+            return left, Piece({}, None, 0)
         self.chosen = [c for r, c in enumerate(chosen) if r not in failures]
         self.values = self._values()
         return left, Piece(self.values, self.warm, len(self.runs))
