@@ -1554,12 +1554,8 @@ paths:
           headers:
             X-Request-ID:
               $ref: '#/components/headers/X-Request-ID'
-        '401':
-          $ref: '#/components/responses/Unauthorized'
         '422':
           $ref: '#/components/responses/InvalidRequest'
-        '429':
-          $ref: '#/components/responses/TooManyRequests'
         '503':
           description: 'Not ready: the problem''s `checks`, as in the 200, say which
             check failed (database, migrations, workers)'
@@ -1572,8 +1568,6 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/ProblemDetail'
-      security:
-      - HTTPBearer: []
 components:
   schemas:
     Alive:

@@ -126,12 +126,12 @@ def test_the_fits_of_killed_workers_are_finished_by_another(
             assert attempts[0].worker_id != attempts[1].worker_id
 
 
-def test_a_running_worker_makes_the_service_ready_and_its_stop_undoes_it(client, settings):
+def test_a_running_worker_makes_the_service_ready_and_its_stop_undoes_it(client, settings, alice):
     assert client.get("/readyz").status_code == 503
     worker = start_worker(settings)
     try:
         wait_for(lambda: client.get("/readyz").status_code == 200, 120, "the worker's heartbeat")
     finally:
         stop(worker)
-    answer = client.get("/readyz")  # signed off as it stopped: not waiting for its beat to age
+    answer = client.get("/readyz", headers=alice)  # signed off as it stopped: not waiting for its beat to age
     assert answer.status_code == 503 and answer.json()["checks"]["workers"]["ok"] is False

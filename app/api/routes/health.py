@@ -2,14 +2,11 @@
 readiness found (the migration at head, the workers seen, a database's error) is told only to a
 caller with a valid key; a probe without one is told ready or not."""
 
-from typing import Annotated
-
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
-from fastapi.security import HTTPAuthorizationCredentials
 
-from app.api.deps import CHALLENGE, bearer
+from app.api.deps import CHALLENGE
 from app.api.problems import PROBLEM_JSON, Problem, ProblemDetail
 from app.schemas import Alive, CheckOut, Ready
 from app.services import health
@@ -24,9 +21,7 @@ async def alive() -> Alive:
 
 
 @router.get("/readyz", response_model=Ready)
-async def ready(
-    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
-) -> JSONResponse:
+async def ready(request: Request) -> JSONResponse:
     """200 when the database answers, its schema is at this code's newest migration and a
     worker's heartbeat is recent (RLQR_WORKER_SEEN_WITHIN_SECONDS); else 503. Checked at most
     once a second per API process (RLQR_READINESS_CACHE_SECONDS). With a valid key, the answer
@@ -35,8 +30,11 @@ async def ready(
     without one)."""
     state = request.app.state
     told = False
-    if credentials is not None:
-        valid = await run_in_threadpool(health.key_is_valid, state.database, credentials.credentials)
+    # Read here, not as the API's security dependency: the document would then say a key is
+    # required, and a probe needs none.
+    scheme, _, key = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() == "bearer" and key:
+        valid = await run_in_threadpool(health.key_is_valid, state.database, key.strip())
         if valid is False:
             raise Problem(401, "Unauthorized", "the key is not valid", headers=CHALLENGE)
         told = bool(valid)  # None: the database cannot say whose key it is, nor hear more
