@@ -124,3 +124,32 @@ def test_a_stopping_worker_gives_a_fit_back_from_its_judging(
         fit = session.get(Fit, fit_id)
         assert fit.state == FitState.QUEUED and fit.worker_id is None
         assert session.scalars(select(FitAttempt.outcome)).all() == ["released"]
+
+
+def test_a_fit_whose_worker_stops_beating_in_its_judging_goes_back_after_the_lease(
+    client, alice, settings, database
+):
+    """A worker killed in a phase (its heartbeat and its reports stop): the lease runs out and the
+    fit is queued again for another, as a fit killed mid-training is (test_faults)."""
+    dataset = client.post("/v1/datasets", json=_small_dataset(), headers=alice).json()["id"]
+    fit_id = client.post("/v1/fits", json={"dataset_id": dataset, "layer": "dare"}, headers=alice).json()[
+        "id"
+    ]
+    with database.session() as session:
+        fit_queue.claim(session, "w1", lease_seconds=1.0)
+        progress = {fit_id: fit_queue.Progress(200, [], "judging candidates: the certificates of 4 gains")}
+        fit_queue.report_progress(session, "w1", 1.0, progress)
+        fit_queue.heartbeat(session, "w1", lease_seconds=1.0)  # alive: renewed
+        assert fit_queue.requeue_expired(session) == 0
+    time.sleep(1.2)  # then killed: nothing renews it
+    with database.session() as session:
+        assert fit_queue.requeue_expired(session) == 1
+        fit = session.get(Fit, fit_id)
+        assert fit.state == FitState.QUEUED and fit.phase is None and fit.worker_id is None
+        assert session.scalars(select(FitAttempt.outcome)).all() == ["lease expired"]
+        assert fit_queue.claim(session, "w2", lease_seconds=60).id == fit_id
+
+
+def _small_dataset() -> dict:
+    states = [[0.1 * (t + k) for k in range(2)] for t in range(4)]
+    return {"name": "small", "trajectories": [{"states": states, "actions": [[0.0]] * 3}]}
