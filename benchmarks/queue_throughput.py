@@ -137,23 +137,11 @@ def main(argv=None) -> None:
     parser.add_argument("--alone", action="store_true", help="also the specs submitted one by one")
     args = parser.parse_args(argv)
     rows = []
+    # (group size, alone): the specs submitted one by one first where asked, then the batch.
+    runs = [(max(args.group_sizes), True)] * args.alone + [(size, False) for size in args.group_sizes]
     for workers in args.workers:
-        if args.alone:
-            rows.append(
-                drain(
-                    args.postgres_server,
-                    workers,
-                    args.fits,
-                    args.iterations,
-                    args.layer,
-                    max(args.group_sizes),
-                    args.sweep,
-                    (args.states, args.inputs),
-                    alone=True,
-                )
-            )
-            print(f"  {workers} workers, submitted one by one: {rows[-1]['seconds']:.1f} s", flush=True)
-        for group_size in args.group_sizes:
+        for group_size, alone in runs:
+            shape = (args.states, args.inputs)
             rows.append(
                 drain(
                     args.postgres_server,
@@ -163,10 +151,12 @@ def main(argv=None) -> None:
                     args.layer,
                     group_size,
                     args.sweep,
-                    (args.states, args.inputs),
+                    shape,
+                    alone,
                 )
             )
-            print(f"  {workers} workers, groups of {group_size}: {rows[-1]['seconds']:.1f} s", flush=True)
+            how = "submitted one by one" if alone else f"groups of {group_size}"
+            print(f"  {workers} workers, {how}: {rows[-1]['seconds']:.1f} s", flush=True)
     database = "PostgreSQL" if args.postgres_server else "SQLite"
     print(
         f"\n{database}; machine: {platform.machine()}, {os.cpu_count()} cores; {rows[0]['fits']}"
