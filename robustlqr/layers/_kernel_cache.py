@@ -27,6 +27,7 @@ import ast
 import atexit
 import contextlib
 import fcntl
+import functools
 import hashlib
 import importlib.util
 import logging
@@ -134,20 +135,19 @@ class _ProcessLocator(caching.UserProvidedCacheLocator):  # type: ignore[misc]  
 
 
 _KERNEL_FILES: set[Path] = set()
-_PROCESS_DIRECTORY: list[Path] = []
 
 
+@functools.cache
 def _process_directory() -> Path:
-    if not _PROCESS_DIRECTORY:
-        folder = Path(tempfile.mkdtemp(prefix="rlqr-kernels-"))
-        atexit.register(shutil.rmtree, folder, ignore_errors=True)
-        _PROCESS_DIRECTORY.append(folder)
-        log.warning(
-            "no writable cache for the robust layer's kernels (install tree and user cache read-only):"
-            " they compile in this process (minutes), into %s",
-            folder,
-        )
-    return _PROCESS_DIRECTORY[0]
+    """The process's own cache directory, made at its first use and removed at its exit."""
+    folder = Path(tempfile.mkdtemp(prefix="rlqr-kernels-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    log.warning(
+        "no writable cache for the robust layer's kernels (install tree and user cache read-only):"
+        " they compile in this process (minutes), into %s",
+        folder,
+    )
+    return folder
 
 
 def install_locators() -> None:

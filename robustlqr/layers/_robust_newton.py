@@ -522,7 +522,8 @@ def _select(parts: NominalStart, rows: torch.Tensor) -> NominalStart:
     return NominalStart(*(t[rows] for t in (parts.K, parts.P, parts.W, parts.c, parts.spread)))
 
 
-_KERNELS_READY = threading.Event()
+_KERNELS_READY = threading.Event()  # this process's kernels compiled or loaded
+_KERNELS_LOCK = threading.Lock()  # one thread of the process compiles them
 
 
 def compile_kernels(progress: Callable[[str], None] | None = None) -> None:
@@ -547,6 +548,3 @@ def compile_kernels(progress: Callable[[str], None] | None = None) -> None:
         except BaseException:
             _KERNELS_READY.clear()
             raise
-
-
-_KERNELS_LOCK = threading.Lock()
